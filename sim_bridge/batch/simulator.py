@@ -1,0 +1,169 @@
+"""Batch simulator of the swarm phase, vectorised over runs, copters and sensors.
+
+Each control tick: cone sensing with sonar noise and dropouts -> AR behaviour -> acceleration =
+force / mass -> limit -> latency buffer. Each physics step: the delayed command is followed with
+a first-order lag, linear drag and an Ornstein-Uhlenbeck gust; speed limit; collisions by centre
+distance. `fidelity = "ideal"` is single-integrator kinematics (velocity = summed force) with every
+other copter sensed at its true distance and bearing, for analytical checks.
+
+Every run draws its randomness from its own seed, so a batch equals the same runs one by one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from spoc_fleet.behaviour import acceleration_command, limit_norm, swarm_force, world_bearing
+from spoc_fleet.genome import Genome, GenomeArrays, genome_arrays
+from spoc_fleet.mission import Mission
+from spoc_fleet.objectives import Objectives, score
+from spoc_fleet.sensing import cone_ranges, sonar_noise, true_neighbours
+
+# Random draws per run are made up front; keep a chunk of runs below this many draws per array.
+_MAX_DRAWS_PER_CHUNK = 8_000_000
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Runs of the swarm phase: positions recorded at the record rate, t = 0 .. swarm_phase_s."""
+
+    times_s: np.ndarray  # (T,)
+    positions_ned: np.ndarray  # (B, T, C, 3)
+    collided: np.ndarray  # (B,) bool
+    first_collision_s: np.ndarray  # (B,) nan where none
+    objectives: Objectives
+
+
+def formation(swarm_size: int, mission: Mission) -> np.ndarray:
+    """Thesis 6.1: leader (copter 0) at the origin, the others evenly on the formation circle, at take-off altitude."""
+    sc = mission.scenario
+    pos = np.zeros((swarm_size, 3))
+    k = np.arange(swarm_size - 1)
+    ang = 2.0 * np.pi * k / max(swarm_size - 1, 1)
+    pos[1:, 0] = sc.formation_radius_m * np.cos(ang)
+    pos[1:, 1] = sc.formation_radius_m * np.sin(ang)
+    pos[:, 2] = -sc.takeoff_altitude_m
+    return pos
+
+
+def simulate(
+    genomes: Sequence[Genome] | GenomeArrays,
+    mission: Mission,
+    seeds: Sequence[int],
+    swarm_size: int | None = None,
+    initial_positions_ned: np.ndarray | None = None,
+) -> BatchResult:
+    """Simulate one run per (genome, seed) pair; `genomes` and `seeds` have the same length."""
+    genes = genomes if isinstance(genomes, GenomeArrays) else genome_arrays(list(genomes), mission)
+    seeds = [int(s) for s in seeds]
+    if genes.size != len(seeds):
+        raise ValueError(f"{genes.size} genomes but {len(seeds)} seeds")
+    c = swarm_size or mission.scenario.swarm_size
+    per_run = _draws_per_run(mission, c)
+    chunk = max(1, _MAX_DRAWS_PER_CHUNK // max(per_run, 1))
+    parts = [
+        _simulate_chunk(genes.take(np.arange(i, min(i + chunk, len(seeds)))), mission, seeds[i : i + chunk], c,
+                        initial_positions_ned)
+        for i in range(0, len(seeds), chunk)
+    ]
+    if len(parts) == 1:
+        return parts[0]
+    return BatchResult(
+        times_s=parts[0].times_s,
+        positions_ned=np.concatenate([p.positions_ned for p in parts]),
+        collided=np.concatenate([p.collided for p in parts]),
+        first_collision_s=np.concatenate([p.first_collision_s for p in parts]),
+        objectives=Objectives(
+            *(np.concatenate([getattr(p.objectives, f) for p in parts]) for f in Objectives.__dataclass_fields__)
+        ),
+    )
+
+
+def _ticks(mission: Mission) -> tuple[int, int, int]:
+    sim = mission.simulator
+    ticks = int(round(mission.scenario.swarm_phase_s * sim.control_rate_hz))
+    record_every = int(round(sim.control_rate_hz / mission.scenario.record_rate_hz))
+    return ticks, sim.substeps, record_every
+
+
+def _draws_per_run(mission: Mission, c: int) -> int:
+    ticks, substeps, _ = _ticks(mission)
+    return max(ticks * c * mission.sensors.max_sensors, ticks * substeps * c * 2)
+
+
+def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: int, init) -> BatchResult:
+    sim, sc, cat = mission.simulator, mission.scenario, mission.sensors
+    ideal = sim.fidelity == "ideal"
+    b, s = genes.size, genes.yaw_rad.shape[1]
+    ticks, substeps, record_every = _ticks(mission)
+    dt = 1.0 / sim.physics_rate_hz
+
+    pos = np.broadcast_to(formation(c, mission) if init is None else np.asarray(init, float), (b, c, 3)).copy()
+    vel = np.zeros((b, c, 2))
+    acc = np.zeros((b, c, 2))
+    gust = np.zeros((b, c, 2))
+    yaw = np.full((b, c), math.radians(sc.initial_yaw_deg))
+    leader = np.zeros((b, c, 2))
+    leader[:, 0, :] = mission.leader_force_ne
+    bearing = world_bearing(yaw, genes.yaw_rad)  # fixed: copters hold their heading
+    half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
+
+    if not ideal:  # every run's randomness from its own seed, drawn up front
+        normal = np.empty((b, ticks, c, s), dtype=np.float32)
+        uniform = np.empty((b, ticks, c, s), dtype=np.float32)
+        gust_n = np.empty((b, ticks * substeps, c, 2), dtype=np.float32)
+        for i, seed in enumerate(seeds):
+            rng = np.random.default_rng(seed)
+            normal[i] = rng.standard_normal((ticks, c, s), dtype=np.float32)
+            uniform[i] = rng.random((ticks, c, s), dtype=np.float32)
+            gust_n[i] = rng.standard_normal((ticks * substeps, c, 2), dtype=np.float32)
+    alpha = 1.0 - math.exp(-dt / sim.response_lag_s) if sim.response_lag_s > 0 else 1.0
+    gust_decay = dt / sim.gust_time_constant_s
+    gust_kick = sim.gust_accel_sd_mps2 * math.sqrt(2.0 * dt / sim.gust_time_constant_s)
+    delay_steps = int(round(sim.latency_s * sim.physics_rate_hz))
+    commands: list[np.ndarray] = []
+    hover = np.zeros((b, c, 2))
+
+    n_rec = ticks // record_every + 1
+    rec = np.empty((b, n_rec, c, 3))
+    collided = np.zeros(b, dtype=bool)
+    first_collision = np.full(b, np.nan)
+    coll2 = mission.vehicle.collision_distance_m**2
+    off_diag = ~np.eye(c, dtype=bool)
+
+    def ideal_velocity(p):
+        dist, det, syaw = true_neighbours(p, yaw)
+        return swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader)
+
+    for k in range(ticks):
+        if k % record_every == 0:
+            rec[:, k // record_every] = pos
+        if not ideal:
+            readings, det = cone_ranges(pos, bearing, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
+                                        cat.min_reading_m)
+            readings, det = sonar_noise(readings, det, range_m, cat, normal[:, k], uniform[:, k])
+            force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, bearing, leader)
+            commands.append(acceleration_command(force, genes.mass_kg, sim.max_accel_mps2))
+        for sub in range(substeps):
+            step = k * substeps + sub
+            if ideal:
+                vel = ideal_velocity(pos)
+            else:
+                src = step - delay_steps
+                applied = commands[src // substeps] if src >= 0 else hover
+                acc += (applied - acc) * alpha
+                gust += -gust * gust_decay + gust_kick * gust_n[:, step]
+                vel = limit_norm(vel + (acc - sim.drag_per_s * vel + gust) * dt, sim.max_speed_mps)
+            pos[..., :2] += vel * dt
+            d = pos[:, :, None, :2] - pos[:, None, :, :2]
+            close = ((d * d).sum(-1) < coll2) & off_diag
+            hit = close.any(axis=(1, 2)) & ~collided
+            first_collision[hit] = (step + 1) * dt
+            collided |= hit
+    rec[:, -1] = pos
+    times = np.arange(n_rec) / sc.record_rate_hz
+    return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))

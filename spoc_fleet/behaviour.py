@@ -1,0 +1,63 @@
+"""Thesis Algorithm 1: attraction-repulsion (AR) forces from sonar readings. The one implementation.
+
+Every simulator and the real-copter agent call these functions; the agent with a batch of one.
+Arrays are batch first: (B, C, S) = runs, copters, sensors. Frames: NED, yaw clockwise from north,
+forces as (north, east) in newtons. A positive AR magnitude attracts towards the sensed copter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+AR_I, AR_II, AR_III = 0, 1, 2
+
+
+def ar_force(ar_id, r_m, pa, pb, pc):
+    """AR magnitude F(r) (thesis Eqs. 4.1-4.3); all arguments broadcast together.
+
+    I: r (Pa - Pb/r^2); II: r (Pa/r - Pb/r^2); III (Gazi-Passino): r (Pa - Pb exp(-r^2/Pc)).
+    """
+    r = np.asarray(r_m, dtype=float)
+    ar_id = np.asarray(ar_id)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        pb_over_r = pb / r
+        f_i = pa * r - pb_over_r
+        f_ii = pa - pb_over_r
+        f_iii = r * (pa - pb * np.exp(-(r * r) / pc))
+    return np.where(ar_id == AR_I, f_i, np.where(ar_id == AR_II, f_ii, f_iii))
+
+
+def world_bearing(copter_yaw_rad, sensor_yaw_rad):
+    """World bearing of each sensor axis, (B, C) + (B, S) -> (B, C, S), radians clockwise from north."""
+    return np.asarray(copter_yaw_rad)[..., :, None] + np.asarray(sensor_yaw_rad)[..., None, :]
+
+
+def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None):
+    """Algorithm 1: sum of F(reading) along each detecting sensor's world bearing, plus the leader's force.
+
+    ar_id, pa, pb, pc: (B,); readings_m, detected, bearing_rad: (B, C, S); leader_force_ne: (B, C, 2) or None
+    (zero for followers). Returns (B, C, 2) force north/east in N.
+    """
+    shape = (-1,) + (1,) * (np.ndim(readings_m) - 1)
+    f = ar_force(
+        np.reshape(ar_id, shape), readings_m, np.reshape(pa, shape), np.reshape(pb, shape), np.reshape(pc, shape)
+    )
+    f = np.where(detected, f, 0.0)
+    force = np.stack([(f * np.cos(bearing_rad)).sum(axis=-1), (f * np.sin(bearing_rad)).sum(axis=-1)], axis=-1)
+    if leader_force_ne is not None:
+        force = force + leader_force_ne
+    return force
+
+
+def limit_norm(vec, max_norm):
+    """Scale vectors (..., D) down to at most `max_norm` in length, keeping their direction."""
+    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(norm > max_norm, max_norm / norm, 1.0)
+    return vec * scale
+
+
+def acceleration_command(force_ne, mass_kg, max_accel_mps2):
+    """Acceleration = force / the genome's mass, limited in magnitude: (B, C, 2), (B,) -> (B, C, 2)."""
+    accel = force_ne / np.reshape(mass_kg, (-1,) + (1,) * (np.ndim(force_ne) - 1))
+    return limit_norm(accel, max_accel_mps2)

@@ -1,0 +1,37 @@
+"""One error type for bad user input, so every edge (CLI, agent, bridge) reports it the same way."""
+
+from __future__ import annotations
+
+
+class SpocInputError(ValueError):
+    """Bad input from a user or a peer: names the field and what is allowed.
+
+    The CLI turns it into a one-line message on stderr and exit status 2.
+    """
+
+    def __init__(self, field: str, problem: str, source: str | None = None):
+        self.field = field
+        self.problem = problem
+        self.source = source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}{field}: {problem}")
+
+
+def from_pydantic(exc, source: str | None = None, prefix: str = "") -> SpocInputError:
+    """Turn a pydantic ValidationError into a SpocInputError naming the first bad field."""
+    errors = exc.errors()
+    first = errors[0]
+    parts = []
+    for item in first.get("loc", ()):
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        else:
+            parts.append(("." if parts else "") + str(item))
+    field = prefix + "".join(parts) if parts else (prefix.rstrip(".") or "(file)")
+    msg = first.get("msg", "invalid")
+    if first.get("type") == "extra_forbidden":
+        msg = "unknown field (check the spelling against the documented schema)"
+    elif "input" in first and first.get("type") not in ("missing",):
+        msg = f"{msg} (got {first['input']!r})"
+    more = f" (and {len(errors) - 1} more problem(s))" if len(errors) > 1 else ""
+    return SpocInputError(field, msg + more, source)

@@ -1,0 +1,49 @@
+"""Atomic file output: a file either appears whole or not at all."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from .errors import SpocInputError
+
+
+def check_writable(path: Path, field: str = "output") -> Path:
+    """Fail early, before any work, if `path` cannot be written."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise SpocInputError(field, f"{path} is a directory; give a file name")
+    if not parent.exists():
+        raise SpocInputError(field, f"folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise SpocInputError(field, f"folder {parent} is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path, field: str = "output") -> Iterator[Path]:
+    """Yield a temporary path beside `path`; rename it over `path` only if the block succeeds."""
+    path = check_writable(Path(path), field)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent or ".")
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_text_atomic(path: Path, text: str, field: str = "output") -> None:
+    with atomic_path(path, field) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_json_atomic(path: Path, obj, field: str = "output") -> None:
+    write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=False) + "\n", field)

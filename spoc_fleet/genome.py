@@ -1,0 +1,244 @@
+"""The genome (`spoc.genome/1`, JSON): AR function, two AR genes and up to 16 sonar sensors.
+
+A sensor whose yaw lies outside [0, 2*pi) is disabled, so the sensor count evolves. Disabled
+sensors stay in the genome (their genes may mutate back), but weigh nothing and sense nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import SpocInputError, from_pydantic
+from .mission import Behaviour, Mission, SensorCatalogue, Vehicle
+
+GENOME_SCHEMA = "spoc.genome/1"
+AR_FUNCTIONS = ("I", "II", "III")
+TWO_PI = 2.0 * math.pi
+
+
+class Sensor(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    yaw_rad: float
+    fov_deg: float = Field(gt=0, lt=180)
+    range_m: float = Field(gt=0)
+
+    @property
+    def enabled(self) -> bool:
+        return 0.0 <= self.yaw_rad < TWO_PI
+
+
+class Genome(BaseModel):
+    """One individual: the swarm's shared behaviour genes and one copter's sensor layout."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+
+    schema_: Literal["spoc.genome/1"] = Field(GENOME_SCHEMA, alias="schema")
+    ar_function: Literal["I", "II", "III"]
+    pa: float = Field(ge=0)
+    pb: float = Field(ge=0)
+    sensors: tuple[Sensor, ...] = Field(max_length=16)
+    meta: dict = Field(default_factory=dict, description="free-form provenance; not part of the genes")
+
+    @field_validator("ar_function", mode="before")
+    @classmethod
+    def _ar_name(cls, v):
+        if isinstance(v, str) and v.upper().removeprefix("AR") in AR_FUNCTIONS:
+            return v.upper().removeprefix("AR")
+        return v
+
+    @model_validator(mode="after")
+    def _ar3_order(self):
+        if self.ar_function == "III" and self.pa > self.pb:
+            raise ValueError(
+                f"AR III needs pb >= pa so that a comfort distance exists (got pa={self.pa}, pb={self.pb}); swap them"
+            )
+        return self
+
+    # ---- derived -----------------------------------------------------------------------
+    @property
+    def enabled(self) -> np.ndarray:
+        return np.array([s.enabled for s in self.sensors], dtype=bool)
+
+    @property
+    def n_enabled(self) -> int:
+        return int(self.enabled.sum())
+
+    def mass_kg(self, vehicle: Vehicle, catalogue: SensorCatalogue) -> float:
+        """Table 2.1 masses plus one sonar per enabled sensor."""
+        return vehicle.bare_mass_kg + catalogue.sensor_kg * self.n_enabled
+
+    def pc(self, behaviour: Behaviour) -> float:
+        """AR III's third parameter from the comfort distance d (DESIGN.md erratum): Pc = d^2 / ln(Pb/Pa)."""
+        return ar3_pc(self.pa, self.pb, behaviour.comfort_distance_m)
+
+    def genes_dict(self) -> dict:
+        return {
+            "ar_function": self.ar_function,
+            "pa": self.pa,
+            "pb": self.pb,
+            "sensors": [s.model_dump() for s in self.sensors],
+        }
+
+    def sha256(self) -> str:
+        """Hash of the genes only (not `meta`), stable across file formatting."""
+        canon = json.dumps(self.genes_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canon.encode()).hexdigest()
+
+    def to_json(self) -> str:
+        data = {"schema": GENOME_SCHEMA, **self.genes_dict()}
+        if self.meta:
+            data["meta"] = self.meta
+        return json.dumps(data, indent=2) + "\n"
+
+    def check_catalogue(self, catalogue: SensorCatalogue, source: str | None = None) -> "Genome":
+        """Raise unless every sensor's genes lie inside the mission's sensor catalogue."""
+        if len(self.sensors) > catalogue.max_sensors:
+            raise SpocInputError(
+                "sensors", f"at most {catalogue.max_sensors} sensors (got {len(self.sensors)})", source
+            )
+        for i, s in enumerate(self.sensors):
+            if not catalogue.fov_deg_min <= s.fov_deg <= catalogue.fov_deg_max:
+                raise SpocInputError(
+                    f"sensors[{i}].fov_deg",
+                    f"must lie in the catalogue's [{catalogue.fov_deg_min}, {catalogue.fov_deg_max}] deg "
+                    f"(got {s.fov_deg})",
+                    source,
+                )
+            if not catalogue.range_m_min <= s.range_m <= catalogue.range_m_max:
+                raise SpocInputError(
+                    f"sensors[{i}].range_m",
+                    f"must lie in the catalogue's [{catalogue.range_m_min}, {catalogue.range_m_max}] m "
+                    f"(got {s.range_m})",
+                    source,
+                )
+        return self
+
+
+def ar3_pc(pa, pb, comfort_distance_m):
+    """Pc = d^2 / ln(Pb/Pa), so that F_III(d) = 0; inf when Pa == Pb, 0 when Pa == 0 (both limits of F)."""
+    pa = np.asarray(pa, dtype=float)
+    pb = np.asarray(pb, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_ratio = np.log(pb / pa)
+        pc = np.where(log_ratio > 0, comfort_distance_m**2 / np.where(log_ratio > 0, log_ratio, 1.0), np.inf)
+        pc = np.where(pa == 0, 0.0, pc)
+    return pc if pc.ndim else float(pc)
+
+
+# ---- construction ------------------------------------------------------------------------
+def reference_genome(ar_function: str = "III", n_sensors: int = 16, range_m: float = 7.0, fov_deg: float = 22.5) -> Genome:
+    """The thesis's hand-designed reference (6.4): 16 evenly spaced sensors, 7 m, 22.5 deg; Pa=2, Pb=1 (swapped for III)."""
+    pa, pb = (1.0, 2.0) if ar_function == "III" else (2.0, 1.0)
+    sensors = tuple(Sensor(yaw_rad=TWO_PI * i / n_sensors, fov_deg=fov_deg, range_m=range_m) for i in range(n_sensors))
+    return Genome(ar_function=ar_function, pa=pa, pb=pb, sensors=sensors, meta={"origin": f"reference AR{ar_function}"})
+
+
+def random_genome(
+    rng: np.random.Generator,
+    catalogue: SensorCatalogue,
+    ar_function: str = "III",
+    init_range: float = 10.0,
+) -> Genome:
+    """A random initial individual (thesis 4.3): all sensors present, genes uniform in their ranges."""
+    n = catalogue.max_sensors
+    yaw = rng.uniform(0.0, TWO_PI, n)
+    fov = rng.uniform(catalogue.fov_deg_min, catalogue.fov_deg_max, n)
+    rng_m = rng.uniform(catalogue.range_m_min, catalogue.range_m_max, n)
+    pa, pb = rng.uniform(0.0, init_range, 2)
+    if ar_function == "III" and pa > pb:
+        pa, pb = pb, pa
+    sensors = tuple(Sensor(yaw_rad=float(y), fov_deg=float(f), range_m=float(r)) for y, f, r in zip(yaw, fov, rng_m))
+    return Genome(ar_function=ar_function, pa=float(pa), pb=float(pb), sensors=sensors)
+
+
+# ---- files ------------------------------------------------------------------------------
+def parse_genome(data, source: str | None = None, catalogue: SensorCatalogue | None = None) -> Genome:
+    if not isinstance(data, dict):
+        raise SpocInputError("(file)", "a genome is a JSON object", source)
+    if "schema" not in data:
+        raise SpocInputError("schema", f'missing; a genome file has "schema": "{GENOME_SCHEMA}"', source)
+    if data["schema"] != GENOME_SCHEMA:
+        raise SpocInputError("schema", f"must be {GENOME_SCHEMA!r} (got {data['schema']!r})", source)
+    if isinstance(data.get("sensors"), list) and len(data["sensors"]) > 16:
+        raise SpocInputError("sensors", f"at most 16 sensors (got {len(data['sensors'])})", source)
+    if "ar_function" in data and not (
+        isinstance(data["ar_function"], str) and data["ar_function"].upper().removeprefix("AR") in AR_FUNCTIONS
+    ):
+        raise SpocInputError("ar_function", f"must be one of I, II, III (got {data['ar_function']!r})", source)
+    try:
+        genome = Genome.model_validate(data)
+    except ValidationError as exc:
+        raise from_pydantic(exc, source) from None
+    if catalogue is not None:
+        genome.check_catalogue(catalogue, source)
+    return genome
+
+
+def load_genome(path: str | Path, catalogue: SensorCatalogue | None = None) -> Genome:
+    """Load and validate a genome file; with a catalogue, also check the sensor bounds."""
+    p = Path(path)
+    if not p.exists():
+        raise SpocInputError("genome", f"file {p} does not exist")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SpocInputError("(file)", f"not JSON ({exc})", str(p)) from None
+    return parse_genome(data, str(p), catalogue)
+
+
+# ---- arrays for the batched math ----------------------------------------------------------
+@dataclass(frozen=True)
+class GenomeArrays:
+    """A batch of genomes as arrays (batch first), sensors padded to `max_sensors` and masked."""
+
+    ar_id: np.ndarray  # (B,) int: 0 = I, 1 = II, 2 = III
+    pa: np.ndarray  # (B,)
+    pb: np.ndarray  # (B,)
+    pc: np.ndarray  # (B,) AR III only (inf/0 limits elsewhere)
+    yaw_rad: np.ndarray  # (B, S)
+    half_fov_rad: np.ndarray  # (B, S)
+    range_m: np.ndarray  # (B, S)
+    enabled: np.ndarray  # (B, S) bool
+    mass_kg: np.ndarray  # (B,)
+
+    @property
+    def size(self) -> int:
+        return self.ar_id.shape[0]
+
+    def take(self, idx) -> "GenomeArrays":
+        """Rows `idx` (e.g. each genome repeated for its repeats)."""
+        return GenomeArrays(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
+
+
+def genome_arrays(genomes: list[Genome], mission: Mission) -> GenomeArrays:
+    s = mission.sensors.max_sensors
+    b = len(genomes)
+    yaw = np.full((b, s), -1.0)
+    fov = np.full((b, s), 1.0)
+    rng_m = np.full((b, s), 1.0)
+    for i, g in enumerate(genomes):
+        for j, sensor in enumerate(g.sensors):
+            yaw[i, j], fov[i, j], rng_m[i, j] = sensor.yaw_rad, sensor.fov_deg, sensor.range_m
+    enabled = (yaw >= 0.0) & (yaw < TWO_PI)
+    pa = np.array([g.pa for g in genomes], dtype=float)
+    pb = np.array([g.pb for g in genomes], dtype=float)
+    return GenomeArrays(
+        ar_id=np.array([AR_FUNCTIONS.index(g.ar_function) for g in genomes], dtype=np.int64),
+        pa=pa,
+        pb=pb,
+        pc=np.atleast_1d(ar3_pc(pa, pb, mission.behaviour.comfort_distance_m)),
+        yaw_rad=yaw,
+        half_fov_rad=np.radians(fov) / 2.0,
+        range_m=rng_m,
+        enabled=enabled,
+        mass_kg=mission.vehicle.bare_mass_kg + mission.sensors.sensor_kg * enabled.sum(axis=1),
+    )

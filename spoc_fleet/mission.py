@@ -1,0 +1,220 @@
+"""Mission files (`spoc.mission/1`, TOML): the scenario, vehicle, sensor catalogue, behaviour and simulator.
+
+Validation lives here and only here; the rest of the code takes a `Mission` as correct.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import SpocInputError, from_pydantic
+
+MISSION_SCHEMA = "spoc.mission/1"
+DEFAULT_MISSION = "thesis-aggregation"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Scenario(_Section):
+    swarm_size: int = Field(7, ge=1, le=1000)
+    formation_radius_m: float = Field(2.5, gt=0)
+    takeoff_altitude_m: float = Field(5.0, gt=0)
+    leader_force_n: float = Field(1.0, ge=0)
+    leader_heading_deg: float = 45.0
+    initial_yaw_deg: float = 0.0
+    swarm_phase_s: float = Field(60.0, gt=0)
+    record_rate_hz: float = Field(10.0, gt=0)
+    objective_window: int = Field(25, ge=3)
+    collision_min_altitude_m: float = Field(4.0, ge=0)
+    penalty_maximised: float = Field(0.2, ge=0, le=1)
+    penalty_minimised: float = Field(1.8, ge=1)
+
+    @model_validator(mode="after")
+    def _window_fits(self):
+        samples = int(round(self.swarm_phase_s * self.record_rate_hz)) + 1
+        if self.objective_window > samples:
+            raise ValueError(
+                f"objective_window {self.objective_window} needs {self.objective_window} samples but "
+                f"swarm_phase_s x record_rate_hz gives only {samples}"
+            )
+        if self.collision_min_altitude_m >= self.takeoff_altitude_m:
+            raise ValueError("collision_min_altitude_m must be below takeoff_altitude_m")
+        return self
+
+    @property
+    def samples(self) -> int:
+        """Recorded positions in the swarm phase, t = 0 included."""
+        return int(round(self.swarm_phase_s * self.record_rate_hz)) + 1
+
+
+class Vehicle(_Section):
+    centre_frame_kg: float = Field(0.168, gt=0)
+    outer_frame_kg: float = Field(0.190, ge=0)
+    battery_kg: float = Field(0.054, ge=0)
+    rotor_kg: float = Field(0.010, ge=0)
+    rotor_count: int = Field(4, ge=3, le=8)
+    frame_radius_m: float = Field(0.18, gt=0, le=2)
+    collision_distance_m: float = Field(0.45, ge=0)
+
+    @property
+    def bare_mass_kg(self) -> float:
+        """Mass without sonars (thesis table 2.1)."""
+        return self.centre_frame_kg + self.outer_frame_kg + self.battery_kg + self.rotor_kg * self.rotor_count
+
+
+class SensorCatalogue(_Section):
+    max_sensors: int = Field(16, ge=1, le=64)
+    fov_deg_min: float = Field(10.0, gt=0, lt=180)
+    fov_deg_max: float = Field(90.0, gt=0, lt=180)
+    range_m_min: float = Field(0.5, gt=0)
+    range_m_max: float = Field(7.65, gt=0)
+    min_reading_m: float = Field(0.1524, ge=0)
+    resolution_m: float = Field(0.01, ge=0)
+    sensor_kg: float = Field(0.006, ge=0)
+    update_rate_hz: float = Field(10.0, gt=0)
+    noise_sd_m: float = Field(0.02, ge=0)
+    noise_sd_fraction: float = Field(0.01, ge=0)
+    dropout_probability: float = Field(0.05, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.fov_deg_min > self.fov_deg_max:
+            raise ValueError("fov_deg_min must not exceed fov_deg_max")
+        if self.range_m_min > self.range_m_max:
+            raise ValueError("range_m_min must not exceed range_m_max")
+        if self.min_reading_m >= self.range_m_min:
+            raise ValueError("min_reading_m must be below range_m_min")
+        return self
+
+
+class Behaviour(_Section):
+    comfort_distance_m: float = Field(3.5, gt=0)
+
+
+class Simulator(_Section):
+    fidelity: Literal["realistic", "ideal"] = "realistic"
+    control_rate_hz: float = Field(10.0, gt=0)
+    physics_rate_hz: float = Field(50.0, gt=0)
+    latency_s: float = Field(0.1, ge=0)
+    response_lag_s: float = Field(0.3, ge=0)
+    max_accel_mps2: float = Field(3.0, gt=0)
+    max_speed_mps: float = Field(5.0, gt=0)
+    drag_per_s: float = Field(0.25, ge=0)
+    gust_accel_sd_mps2: float = Field(0.15, ge=0)
+    gust_time_constant_s: float = Field(2.0, gt=0)
+
+    @model_validator(mode="after")
+    def _rates(self):
+        ratio = self.physics_rate_hz / self.control_rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics_rate_hz must be a whole multiple of control_rate_hz (got {self.physics_rate_hz} / "
+                f"{self.control_rate_hz})"
+            )
+        return self
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.physics_rate_hz / self.control_rate_hz))
+
+
+class Mission(_Section):
+    """A whole mission file. Sections may be omitted; then the thesis defaults apply."""
+
+    schema_: Literal["spoc.mission/1"] = Field(MISSION_SCHEMA, alias="schema")
+    name: str = "unnamed"
+    description: str = ""
+    scenario: Scenario = Scenario()
+    vehicle: Vehicle = Vehicle()
+    sensors: SensorCatalogue = SensorCatalogue()
+    behaviour: Behaviour = Behaviour()
+    simulator: Simulator = Simulator()
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+
+    @model_validator(mode="after")
+    def _control_matches_record(self):
+        ratio = self.simulator.control_rate_hz / self.scenario.record_rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                "simulator.control_rate_hz must be a whole multiple of scenario.record_rate_hz "
+                f"(got {self.simulator.control_rate_hz} / {self.scenario.record_rate_hz})"
+            )
+        return self
+
+    # Derived quantities used throughout, in SI units.
+    @property
+    def leader_force_ne(self) -> tuple[float, float]:
+        h = math.radians(self.scenario.leader_heading_deg)
+        f = self.scenario.leader_force_n
+        return (f * math.cos(h), f * math.sin(h))
+
+    def with_changes(self, **sections) -> "Mission":
+        """A copy with some fields of some sections replaced: `with_changes(scenario={"swarm_size": 5})`."""
+        data = self.model_dump(by_alias=True)
+        for section, values in sections.items():
+            if isinstance(values, dict):
+                data[section] = {**data[section], **values}
+            else:
+                data[section] = values
+        return parse_mission(data, source="(changed mission)")
+
+    def to_toml(self) -> str:
+        """The mission as TOML text (comments are not kept)."""
+        data = self.model_dump(by_alias=True)
+        lines = [f'schema = "{data.pop("schema")}"']
+        for key in ("name", "description"):
+            lines.append(f"{key} = {_toml_value(data.pop(key))}")
+        for section, values in data.items():
+            lines.append(f"\n[{section}]")
+            for k, v in values.items():
+                lines.append(f"{k} = {_toml_value(v)}")
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
+    return f'"{s}"'
+
+
+def parse_mission(data: dict, source: str | None = None) -> Mission:
+    if not isinstance(data, dict):
+        raise SpocInputError("(file)", "a mission is a TOML table", source)
+    if "schema" not in data:
+        raise SpocInputError("schema", f'missing; a mission file starts with schema = "{MISSION_SCHEMA}"', source)
+    if data["schema"] != MISSION_SCHEMA:
+        raise SpocInputError("schema", f"must be {MISSION_SCHEMA!r} (got {data['schema']!r})", source)
+    try:
+        return Mission.model_validate(data)
+    except ValidationError as exc:
+        raise from_pydantic(exc, source) from None
+
+
+def default_mission_path() -> Path:
+    return Path(str(resources.files("missions").joinpath(f"{DEFAULT_MISSION}.toml")))
+
+
+def load_mission(path: str | Path | None = None) -> Mission:
+    """Load and validate a mission file; None means the shipped thesis mission."""
+    p = Path(path) if path is not None else default_mission_path()
+    if not p.exists():
+        raise SpocInputError("mission", f"file {p} does not exist")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise SpocInputError("(file)", "not a text file (a mission is TOML)", str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
+    return parse_mission(data, source=str(p))

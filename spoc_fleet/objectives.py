@@ -1,0 +1,82 @@
+"""Objectives (thesis 4.2) on recorded positions, batch first: positions (B, T, C, 2 or 3).
+
+Only the last `window` samples count (thesis: 25 at 10 Hz). The same code scores the batch
+simulator, the JSBSim backend and a real or simulated flight.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _window(positions, window):
+    pos = np.asarray(positions, dtype=float)[..., -window:, :, :2]
+    if pos.shape[-3] < window:
+        raise ValueError(f"need {window} samples for the objectives, got {pos.shape[-3]}")
+    return pos
+
+
+def aggregation_quality(positions, window=25):
+    """Minimise: variance of the copters' distances to the swarm centre, per sample, averaged over the window."""
+    pos = _window(positions, window)
+    centre = pos.mean(axis=-2, keepdims=True)
+    dist = np.linalg.norm(pos - centre, axis=-1)  # (B, W, C)
+    return dist.var(axis=-1).mean(axis=-1)
+
+
+def cohesion(positions, window=25):
+    """Minimise (beyond the thesis, its proposed fix): mean distance to the swarm centre over the window."""
+    pos = _window(positions, window)
+    centre = pos.mean(axis=-2, keepdims=True)
+    return np.linalg.norm(pos - centre, axis=-1).mean(axis=(-1, -2))
+
+
+def motion_quality(positions, window=25):
+    """Maximise, 0..1: per copter the sum of the angles at the middle of consecutive position triples
+    (pi for a straight line) over (window - 2) pi, averaged over copters. A copter that did not move
+    between two samples has no direction there and scores 0 for that triple."""
+    pos = _window(positions, window)
+    a = pos[..., :-2, :, :] - pos[..., 1:-1, :, :]
+    b = pos[..., 2:, :, :] - pos[..., 1:-1, :, :]
+    na = np.linalg.norm(a, axis=-1)
+    nb = np.linalg.norm(b, axis=-1)
+    ok = (na > 1e-12) & (nb > 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos = np.where(ok, (a * b).sum(axis=-1) / (na * nb), 1.0)
+    angle = np.where(ok, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)  # (B, W-2, C)
+    per_copter = angle.sum(axis=-2) / ((window - 2) * np.pi)
+    return per_copter.mean(axis=-1)
+
+
+@dataclass(frozen=True)
+class Objectives:
+    """Objective values per run (B,), with the collision penalty already applied."""
+
+    aggregation: np.ndarray  # minimise
+    motion: np.ndarray  # maximise
+    cohesion: np.ndarray  # minimise
+    collided: np.ndarray  # bool
+
+    def row(self, i: int) -> dict:
+        return {
+            "aggregation": float(self.aggregation[i]),
+            "motion": float(self.motion[i]),
+            "cohesion": float(self.cohesion[i]),
+            "collided": bool(self.collided[i]),
+        }
+
+
+def score(positions, collided, scenario) -> Objectives:
+    """All objectives of a batch of runs with the thesis's collision penalty (maximised x 0.2, minimised x 1.8)."""
+    w = scenario.objective_window
+    collided = np.asarray(collided, dtype=bool)
+    pen_min = np.where(collided, scenario.penalty_minimised, 1.0)
+    pen_max = np.where(collided, scenario.penalty_maximised, 1.0)
+    return Objectives(
+        aggregation=aggregation_quality(positions, w) * pen_min,
+        motion=motion_quality(positions, w) * pen_max,
+        cohesion=cohesion(positions, w) * pen_min,
+        collided=collided,
+    )
