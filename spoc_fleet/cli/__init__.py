@@ -1,0 +1,24 @@
+"""`spoc-fleet`: the command line. Each concern has its own module; this file only assembles them."""
+
+from __future__ import annotations
+
+import typer
+
+from .common import run_app
+
+app = typer.Typer(
+    name="spoc-fleet",
+    help="Evolve, simulate, fly and evaluate SPOC quadcopter swarms.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+from . import evaluate_cmd, genome_cmd  # noqa: E402  (modules register their commands on `app`)
+
+app.add_typer(genome_cmd.app, name="genome")
+evaluate_cmd.register(app)
+
+
+def main(argv: list[str] | None = None) -> None:
+    run_app(app, argv)

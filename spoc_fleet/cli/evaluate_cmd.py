@@ -1,0 +1,128 @@
+"""`spoc-fleet evaluate`: objectives of a genome over repeated runs of the mission."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.table import Table
+
+import spoc_fleet
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.evaluation import BACKENDS, evaluate
+from spoc_fleet.fileio import atomic_path, check_writable
+from spoc_fleet.genome import load_genome
+from spoc_fleet.mission import default_mission_path, load_mission
+
+from .common import console, guarded
+
+
+def write_trajectory_csv(path: Path, times_s: np.ndarray, positions_ned: np.ndarray) -> None:
+    """CSV with columns t_s,copter,north_m,east_m,down_m (copter 0 is the leader)."""
+    with atomic_path(path, "--trajectory-out") as tmp, open(tmp, "w") as f:
+        f.write("t_s,copter,north_m,east_m,down_m\n")
+        for ti, t in enumerate(times_s):
+            for c in range(positions_ned.shape[1]):
+                n, e, d = positions_ned[ti, c]
+                f.write(f"{t:.3f},{c},{n:.4f},{e:.4f},{d:.4f}\n")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("evaluate")
+    @guarded
+    def evaluate_cmd(
+        genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        repeats: int = typer.Option(10, "--repeats", "-n", help="runs of the scenario"),
+        seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
+        backend: str = typer.Option("batch", "--backend", help="simulator: " + ", ".join(BACKENDS)),
+        swarm: Optional[int] = typer.Option(None, "--swarm", help="override the mission's swarm size"),
+        workers: int = typer.Option(0, "--workers", help="processes (0 = one per core)"),
+        as_json: bool = typer.Option(False, "--json", help="print one JSON object instead of a table"),
+        plot: Optional[Path] = typer.Option(None, "--plot", help="flight paths of the first repeats (PNG/SVG/PDF)"),
+        trajectory_out: Optional[Path] = typer.Option(None, "--trajectory-out", help="CSV of the first repeat"),
+    ):
+        """Evaluate a genome: objective means +- sd over repeats, flight paths, trajectory CSV."""
+        if repeats < 1:
+            raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+        if workers < 0:
+            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        if backend not in BACKENDS:
+            raise SpocInputError("--backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
+        for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out")):
+            if p is not None:
+                check_writable(p, name)
+        m = load_mission(mission)
+        if swarm is not None:
+            if swarm < 1:
+                raise SpocInputError("--swarm", f"must be at least 1 (got {swarm})")
+            m = m.with_changes(scenario={"swarm_size": swarm})
+        g = load_genome(genome, m.sensors)
+        keep = plot is not None or trajectory_out is not None
+        with console.status(f"evaluating {repeats} runs on the {backend} backend", spinner="dots") if not as_json \
+                else _null():
+            (rs,) = evaluate([g], m, repeats, seed, backend, workers or os.cpu_count(), keep_trajectories=keep)
+        summ = rs.summary()
+        if as_json:
+            out = {
+                "schema": "spoc.evaluation/1",
+                "genome": str(genome),
+                "genome_sha256": g.sha256(),
+                "mission": str(mission or default_mission_path()),
+                "backend": backend,
+                "seed": seed,
+                "repeats": repeats,
+                "swarm_size": m.scenario.swarm_size,
+                "version": spoc_fleet.__version__,
+                "aggregation": summ["aggregation"]["mean"],
+                "aggregation_sd": summ["aggregation"]["sd"],
+                "motion": summ["motion"]["mean"],
+                "motion_sd": summ["motion"]["sd"],
+                "cohesion": summ["cohesion"]["mean"],
+                "collision_rate": summ["collision_rate"],
+                "runs": {
+                    "seed": rs.seeds,
+                    "aggregation": rs.aggregation.tolist(),
+                    "motion": rs.motion.tolist(),
+                    "cohesion": rs.cohesion.tolist(),
+                    "collided": rs.collided.tolist(),
+                },
+            }
+            print(json.dumps(out))
+        else:
+            t = Table(title=f"{genome}  ({m.scenario.swarm_size} copters, {repeats} runs, {backend} backend, seed {seed})")
+            t.add_column("objective")
+            t.add_column("mean ± sd", justify="right")
+            t.add_column("goal")
+            t.add_row("aggregation quality", f"{summ['aggregation']['mean']:.3f} ± {summ['aggregation']['sd']:.3f}",
+                      "minimise")
+            t.add_row("motion quality", f"{summ['motion']['mean']:.3f} ± {summ['motion']['sd']:.3f}", "maximise")
+            t.add_row("cohesion [m]", f"{summ['cohesion']['mean']:.3f} ± {summ['cohesion']['sd']:.3f}", "minimise")
+            t.add_row("collision rate", f"{summ['collision_rate']:.2f}", "")
+            console.print(t)
+        if trajectory_out is not None:
+            write_trajectory_csv(trajectory_out, rs.times_s, rs.positions_ned[0])
+            if not as_json:
+                console.print(f"wrote {trajectory_out}")
+        if plot is not None:
+            from spoc_fleet.plots import plot_paths
+
+            n = min(6, repeats)
+            titles = [f"repeat {i}: agg {rs.aggregation[i]:.2f}, motion {rs.motion[i]:.2f}"
+                      + (" (collision)" if rs.collided[i] else "") for i in range(n)]
+            plot_paths([rs.positions_ned[i] for i in range(n)], plot, titles,
+                       suptitle=f"{genome.name}: AR {g.ar_function}, {m.scenario.swarm_size} copters")
+            if not as_json:
+                console.print(f"wrote {plot}")
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False

@@ -1,0 +1,125 @@
+"""Evaluate genomes on a simulator backend: runs = genomes x repeats, each run with its own seed.
+
+Run seeds depend only on (seed, repeat), so every genome meets the same noise in repeat r
+(common random numbers), and a run gives the same result alone or inside any batch.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .errors import SpocInputError
+from .genome import Genome
+from .mission import Mission
+
+
+def run_seed(seed: int, repeat: int) -> int:
+    """The seed of repeat `repeat` of an evaluation seeded with `seed`."""
+    return int(np.random.SeedSequence([int(seed), int(repeat)]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def _batch_backend(genomes, mission, seeds, swarm_size=None):
+    from sim_bridge.batch import simulate
+
+    return simulate(genomes, mission, seeds, swarm_size=swarm_size)
+
+
+BACKENDS: dict[str, Callable] = {"batch": _batch_backend}
+
+
+def register_backend(name: str, fn: Callable) -> None:
+    """Simulators add themselves here: fn(genomes, mission, seeds, swarm_size=None) -> BatchResult-like."""
+    BACKENDS[name] = fn
+
+
+@dataclass(frozen=True)
+class RunSet:
+    """The runs of one genome: per-repeat objectives and, if asked for, trajectories."""
+
+    genome: Genome
+    seeds: list[int]
+    aggregation: np.ndarray
+    motion: np.ndarray
+    cohesion: np.ndarray
+    collided: np.ndarray
+    times_s: np.ndarray | None = None
+    positions_ned: np.ndarray | None = None  # (R, T, C, 3)
+
+    def summary(self) -> dict:
+        def stats(x):
+            return {"mean": float(np.mean(x)), "sd": float(np.std(x, ddof=1)) if len(x) > 1 else 0.0}
+
+        return {
+            "aggregation": stats(self.aggregation),
+            "motion": stats(self.motion),
+            "cohesion": stats(self.cohesion),
+            "collision_rate": float(np.mean(self.collided)),
+        }
+
+
+def _run_chunk(args):
+    backend, genomes, mission, seeds, keep = args
+    res = BACKENDS[backend](genomes, mission, seeds)
+    o = res.objectives
+    return (o.aggregation, o.motion, o.cohesion, o.collided, res.times_s, res.positions_ned if keep else None)
+
+
+def evaluate_runs(
+    genomes: Sequence[Genome],
+    seeds: Sequence[int],
+    mission: Mission,
+    backend: str = "batch",
+    workers: int = 1,
+    keep_trajectories: bool = False,
+):
+    """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays."""
+    if backend not in BACKENDS:
+        raise SpocInputError("backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    n = len(genomes)
+    workers = max(1, min(workers, n))
+    bounds = np.linspace(0, n, workers + 1).astype(int)
+    jobs = [
+        (backend, list(genomes[a:b]), mission, list(seeds[a:b]), keep_trajectories)
+        for a, b in zip(bounds[:-1], bounds[1:])
+        if b > a
+    ]
+    if len(jobs) == 1:
+        parts = [_run_chunk(jobs[0])]
+    else:
+        with ProcessPoolExecutor(max_workers=len(jobs)) as pool:
+            parts = list(pool.map(_run_chunk, jobs))
+    agg, mot, coh, col = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    pos = np.concatenate([p[5] for p in parts]) if keep_trajectories else None
+    return agg, mot, coh, col, parts[0][4], pos
+
+
+def evaluate(
+    genomes: Sequence[Genome],
+    mission: Mission,
+    repeats: int = 1,
+    seed: int = 0,
+    backend: str = "batch",
+    workers: int | None = None,
+    keep_trajectories: bool = False,
+) -> list[RunSet]:
+    """Evaluate each genome `repeats` times; the repeat seeds are shared across genomes."""
+    if repeats < 1:
+        raise SpocInputError("repeats", f"must be at least 1 (got {repeats})")
+    workers = workers or os.cpu_count() or 1
+    seeds = [run_seed(seed, r) for r in range(repeats)]
+    flat_g = [g for g in genomes for _ in range(repeats)]
+    flat_s = seeds * len(genomes)
+    agg, mot, coh, col, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories)
+    out = []
+    for i, g in enumerate(genomes):
+        sl = slice(i * repeats, (i + 1) * repeats)
+        out.append(
+            RunSet(g, seeds, agg[sl], mot[sl], coh[sl], col[sl], times if keep_trajectories else None,
+                   pos[sl] if pos is not None else None)
+        )
+    return out
