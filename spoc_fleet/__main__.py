@@ -1,0 +1,3 @@
+from spoc_fleet.cli import main
+
+main()

@@ -1,0 +1,105 @@
+"""The core commands as a user runs them: real processes, real files."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from spoc_fleet.mission import load_mission
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "spoc_fleet", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def short_mission_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("m") / "short.toml"
+    p.write_text(load_mission().with_changes(scenario={"swarm_phase_s": 5.0}).to_toml())
+    return p
+
+
+def test_genome_new_and_show(tmp_path):
+    ref = tmp_path / "ref.json"
+    r = run("genome", "new", "--reference", "--ar", "III", "-o", ref)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(ref.read_text())
+    assert data["schema"] == "spoc.genome/1" and data["ar_function"] == "III" and len(data["sensors"]) == 16
+    g = tmp_path / "g.json"
+    assert run("genome", "new", "--random", "--seed", "4", "-o", g).returncode == 0
+    g2 = tmp_path / "g2.json"
+    run("genome", "new", "--random", "--seed", "4", "-o", g2)
+    assert json.loads(g.read_text()) == json.loads(g2.read_text())  # a seed reproduces the genome
+    png = tmp_path / "g.png"
+    r = run("genome", "show", g, "--plot", png)
+    assert r.returncode == 0, r.stderr
+    assert "sensors enabled" in r.stdout and "fov" in r.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_evaluate_json_plot_and_trajectory(tmp_path, short_mission_file):
+    ref = tmp_path / "ref.json"
+    run("genome", "new", "--reference", "--ar", "I", "-o", ref)
+    png, csv_path = tmp_path / "paths.png", tmp_path / "t.csv"
+    r = run("evaluate", ref, "--mission", short_mission_file, "--repeats", "3", "--seed", "7", "--json",
+            "--plot", png, "--trajectory-out", csv_path, "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for key in ("aggregation", "motion", "collision_rate", "runs", "genome_sha256", "seed"):
+        assert key in out
+    assert len(out["runs"]["aggregation"]) == 3 and len(out["runs"]["collided"]) == 3
+    assert 0 <= out["motion"] <= 1
+    rows = list(csv.DictReader(csv_path.open()))
+    assert list(rows[0]) == ["t_s", "copter", "north_m", "east_m", "down_m"]
+    assert len(rows) == 51 * 7 and rows[0]["copter"] == "0" and float(rows[0]["north_m"]) == 0.0
+    assert png.stat().st_size > 20_000
+    again = json.loads(run("evaluate", ref, "--mission", short_mission_file, "-n", "3", "--seed", "7", "--json",
+                           "--workers", "2").stdout)
+    assert again["runs"] == out["runs"]  # seeded, and independent of the process split
+
+
+def test_evaluate_table(tmp_path, short_mission_file):
+    ref = tmp_path / "ref.json"
+    run("genome", "new", "--reference", "-o", ref)
+    r = run("evaluate", ref, "--mission", short_mission_file, "-n", "2")
+    assert r.returncode == 0 and "aggregation quality" in r.stdout and "motion quality" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["evaluate", "{bad}"], "pb"),
+        (["evaluate", "{missing}"], "does not exist"),
+        (["evaluate", "{ref}", "--repeats", "0"], "--repeats"),
+        (["evaluate", "{ref}", "--backend", "gazebo"], "--backend"),
+        (["evaluate", "{ref}", "--mission", "{badmission}"], "scenario.swarm_size"),
+        (["evaluate", "{ref}", "--plot", "{nodir}/p.png"], "--plot"),
+        (["evaluate", "{ref}", "--trajectory-out", "{nodir}/t.csv"], "--trajectory-out"),
+        (["genome", "new", "--reference", "--ar", "IV", "-o", "{out}"], "--ar"),
+        (["genome", "new", "-o", "{out}"], "--reference/--random"),
+        (["genome", "show", "{notjson}"], "not JSON"),
+        (["evaluate", "{ref}", "--repeats", "many"], "repeats"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, needle):
+    ref = tmp_path / "ref.json"
+    run("genome", "new", "--reference", "-o", ref)
+    bad = tmp_path / "bad.json"
+    d = json.loads(ref.read_text())
+    d["pb"] = -3
+    bad.write_text(json.dumps(d))
+    notjson = tmp_path / "x.json"
+    notjson.write_text("{nope")
+    badmission = tmp_path / "m.toml"
+    badmission.write_text('schema = "spoc.mission/1"\n[scenario]\nswarm_size = -2\n')
+    names = dict(ref=ref, bad=bad, missing=tmp_path / "missing.json", badmission=badmission, nodir=tmp_path / "nodir",
+                 out=tmp_path / "out.json", notjson=notjson)
+    before = set(tmp_path.iterdir())
+    r = run(*[a.format(**names) for a in args])
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert needle in r.stderr + r.stdout
+    assert "Traceback" not in r.stderr
+    assert set(tmp_path.iterdir()) == before
