@@ -1,0 +1,346 @@
+"""ArduPilot parameters from a genome: the swarm-mode fork's set (thesis listing 5.1), stock ArduPilot, QGC files.
+
+Three flavours:
+- ``spoc-fork`` (default): what the thesis's swarm-mode firmware reads, and exactly what the simulated
+  MAVLink vehicle serves over the parameter protocol: ``SWARM_AP_PRM_A/B/C``, ``SWARM_AP_FUNC``,
+  ``SWARM_N_SENSORS`` and per enabled sensor ``RNGFNDx_YAW``, ``RNGFNDx_TYPE``, ``RNGFNDx_MAX_CM``.
+- ``ardupilot``: stock firmware (10 rangefinder instances, 8 horizontal orientations, proximity from
+  rangefinders); the behaviour genes have no stock parameter and live in the genome the agent loads.
+- ``qgc``: the ``spoc-fork`` set in QGroundControl's tab-separated ``.params`` format.
+
+Units and choices (see docs/export.md):
+- ``RNGFNDx_YAW`` is in **radians**, clockwise from the front, in [0, 2*pi): listing 5.1 shows radian
+  values (1.4859..., 4.7296...), so that is what the fork's firmware reads; it is stored as float32.
+- ``RNGFNDx_MAX_CM`` is an integer in cm (listing 5.1: 299, 519), the genome's range rounded to 1 cm.
+- ``RNGFNDx_TYPE`` is the ArduPilot driver of the suggested part: 2 MaxbotixI2C for the I2CXL parts,
+  1 Analog for LV/XL analog parts; ``rangefinder_type=100`` gives SITL as in the listing.
+- The FOV is no firmware parameter (thesis 5.1.2: the force does not need it, and a name the firmware
+  does not declare can never be set or read back); it is a comment in the files, on the mounting sheet
+  and in the genome the bundle carries.
+- Instance 1 stays the altitude rangefinder; the k-th enabled sensor (genome order) is instance k + 2,
+  named 1-9 then A, B, C, ... (ArduPilot's name for its tenth instance is ``RNGFNDA_``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.genome import AR_FUNCTIONS, Genome
+from spoc_fleet.mission import Mission
+
+from .catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
+
+PARAMS_SCHEMA = "spoc.params/1"
+FLAVOURS = ("spoc-fork", "ardupilot", "qgc")
+ARDUPILOT_VERSIONS = ("4.5", "4.6")
+
+# MAV_PARAM_TYPE
+REAL32, INT32, INT16, INT8 = 9, 6, 4, 2
+INTEGER_TYPES = (INT8, INT16, INT32)
+
+ALTITUDE_INSTANCE = 1  # RNGFND1 measures altitude; proximity sensors start at instance 2
+STOCK_INSTANCES = 10  # RNGFND1..RNGFNDA in stock ArduPilot
+PRX_TYPE_RANGEFINDER = 4  # PRX1_TYPE: proximity from the rangefinders
+ORIENT_NAMES = ("forward", "forward-right", "right", "back-right", "back", "back-left", "left", "forward-left")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter as the firmware holds it: value as float, MAV_PARAM_TYPE, optional comment line."""
+
+    name: str
+    value: float
+    mav_type: int
+    comment: str = ""
+
+
+@dataclass(frozen=True)
+class Quantisation:
+    """A stock-firmware orientation: the sensor's yaw snapped to the nearest 45 deg step."""
+
+    gene: int
+    instance: str
+    yaw_deg: float
+    orient: int
+    orient_deg: float
+    error_deg: float  # yaw - orient angle, wrapped to (-180, 180]
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    flavour: str
+    ardupilot_version: str
+    params: tuple[Param, ...]
+    instances: dict  # genome sensor index -> instance suffix ("2".."9","A",...) for the sensors written
+    quantisation: tuple[Quantisation, ...] = ()
+    not_held: tuple[int, ...] = ()  # enabled genome sensors stock firmware has no instance for
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+# ---- naming -------------------------------------------------------------------------------
+def instance_suffix(instance: int) -> str:
+    """ArduPilot's instance name: 1-9, then A (10), B (11), ... Z (35)."""
+    if not 1 <= instance <= 35:
+        raise ValueError(f"instance {instance} has no single-character name")
+    return str(instance) if instance <= 9 else chr(ord("A") + instance - 10)
+
+
+def suffix_instance(suffix: str) -> int:
+    return int(suffix) if suffix.isdigit() else ord(suffix.upper()) - ord("A") + 10
+
+
+def sensor_instances(genome: Genome) -> dict[int, str]:
+    """Genome sensor index -> rangefinder instance suffix, for the enabled sensors only."""
+    enabled = [i for i, s in enumerate(genome.sensors) if s.enabled]
+    return {gene: instance_suffix(ALTITUDE_INSTANCE + 1 + k) for k, gene in enumerate(enabled)}
+
+
+# ---- numbers as the firmware stores them --------------------------------------------------
+def float32(x: float) -> float:
+    return float(np.float32(x))
+
+
+def stored_value(value: float, mav_type: int) -> float:
+    return float(int(round(value))) if mav_type in INTEGER_TYPES else float32(value)
+
+
+def format_value(p: Param) -> str:
+    """Text that parses back to exactly the stored value (shortest float32 repr for REAL32)."""
+    if p.mav_type in INTEGER_TYPES:
+        return str(int(round(p.value)))
+    return np.format_float_positional(np.float32(p.value), unique=True, trim="-")
+
+
+def orientation(yaw_rad: float) -> tuple[int, float, float]:
+    """Nearest of the 8 stock yaw orientations (0 forward, 1 forward-right, ... 7 forward-left).
+
+    A yaw exactly between two steps goes to the clockwise one. Returns (orient, orient_deg, error_deg).
+    """
+    yaw_deg = math.degrees(yaw_rad) % 360.0
+    orient = int(math.floor((yaw_deg + 22.5) / 45.0)) % 8
+    err = (yaw_deg - 45.0 * orient + 180.0) % 360.0 - 180.0
+    return orient, 45.0 * orient, err
+
+
+# ---- building -----------------------------------------------------------------------------
+def _check_choice(value: str, field_name: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise SpocInputError(field_name, f"must be one of {', '.join(allowed)} (got {value!r})")
+
+
+def build_parameters(
+    genome: Genome,
+    mission: Mission,
+    flavour: str = "spoc-fork",
+    ardupilot_version: str = "4.6",
+    *,
+    catalogue: Catalogue | None = None,
+    rangefinder_type: int | None = None,
+) -> ParamSet:
+    """All parameters of one flavour plus what the builder must know (quantisation, sensors left out)."""
+    _check_choice(flavour, "flavour", FLAVOURS)
+    _check_choice(ardupilot_version, "ardupilot_version", ARDUPILOT_VERSIONS)
+    instances = sensor_instances(genome)
+    parts = {gene: suggest_part(genome.sensors[gene], catalogue) for gene in instances}
+    notes = [f"{gene_note(genome, gene, instances[gene])}: {parts[gene].note}"
+             for gene in instances if not parts[gene].covers]
+
+    def rtype(gene: int) -> int:
+        return rangefinder_type if rangefinder_type is not None else parts[gene].part.rngfnd_type
+
+    def sensor_comment(gene: int) -> str:
+        s, p = genome.sensors[gene], parts[gene].part
+        return (f"sensor gene {gene} -> RNGFND{instances[gene]}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from front, "
+                f"FOV {s.fov_deg:.1f} deg (not a firmware parameter), range {s.range_m:.2f} m, part {p.part} {p.name}")
+
+    if flavour in ("spoc-fork", "qgc"):
+        params = _fork_params(genome, mission, instances, rtype, sensor_comment)
+        return ParamSet(flavour, ardupilot_version, tuple(params), instances, notes=tuple(notes))
+
+    # stock ArduPilot
+    held = {g: sfx for g, sfx in instances.items() if suffix_instance(sfx) <= STOCK_INSTANCES}
+    not_held = tuple(g for g in instances if g not in held)
+    params: list[Param] = []
+    quant: list[Quantisation] = []
+    for gene, sfx in held.items():
+        s = genome.sensors[gene]
+        orient, orient_deg, err = orientation(s.yaw_rad)
+        quant.append(Quantisation(gene, sfx, math.degrees(s.yaw_rad), orient, orient_deg, err))
+        pre = f"RNGFND{sfx}_"
+        params.append(Param(pre + "TYPE", rtype(gene), INT8,
+                            sensor_comment(gene) + f"; ORIENT {orient} ({ORIENT_NAMES[orient]}) is {err:+.1f} deg off"))
+        params.append(Param(pre + "ORIENT", orient, INT8))
+        min_m = parts[gene].part.min_range_m
+        if ardupilot_version == "4.6":
+            params.append(Param(pre + "MIN", min_m, REAL32))
+            params.append(Param(pre + "MAX", s.range_m, REAL32))
+        else:
+            params.append(Param(pre + "MIN_CM", round(min_m * 100), INT16))
+            params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
+    if held:
+        params.append(Param("PRX1_TYPE", PRX_TYPE_RANGEFINDER, INT8, "proximity sensor built from the rangefinders"))
+    seen: dict[int, int] = {}
+    for q in quant:
+        if q.orient in seen:
+            notes.append(f"RNGFND{q.instance} and RNGFND{instances[seen[q.orient]]} share ORIENT {q.orient} "
+                         f"({ORIENT_NAMES[q.orient]}): stock proximity keeps one reading per direction")
+        else:
+            seen[q.orient] = q.gene
+    if not_held:
+        names = ", ".join(gene_note(genome, g, instances[g]) for g in not_held)
+        notes.append(f"stock ArduPilot has {STOCK_INSTANCES} rangefinder instances (RNGFND1 is altitude), so "
+                     f"{len(not_held)} sensor(s) cannot be held: {names}; the spoc-fork firmware or the agent's "
+                     f"own ranges (ranges_source = \"zenoh\") must serve them")
+    notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
+                 "companion agent from the genome file named in its config (agent.toml in the bundle)")
+    return ParamSet(flavour, ardupilot_version, tuple(params), held, tuple(quant), not_held, tuple(notes))
+
+
+def gene_note(genome: Genome, gene: int, suffix: str) -> str:
+    return f"sensor gene {gene} (RNGFND{suffix}, yaw {math.degrees(genome.sensors[gene].yaw_rad):.1f} deg)"
+
+
+def _fork_params(genome, mission, instances, rtype, sensor_comment) -> list[Param]:
+    func = AR_FUNCTIONS.index(genome.ar_function)
+    if genome.ar_function == "III":
+        pc = genome.pc(mission.behaviour)
+        if not math.isfinite(pc):
+            raise SpocInputError("pb", f"AR III with pa == pb ({genome.pa}) has no comfort distance, so Pc is infinite")
+        pc_comment = f"Pc = d^2 / ln(Pb/Pa) with comfort distance d = {mission.behaviour.comfort_distance_m} m"
+    else:
+        pc, pc_comment = 0.0, f"Pc is used by AR III only (this genome is AR {genome.ar_function})"
+    params = [
+        Param("SWARM_AP_PRM_A", genome.pa, REAL32, "AR gene Pa"),
+        Param("SWARM_AP_PRM_B", genome.pb, REAL32, "AR gene Pb"),
+        Param("SWARM_AP_PRM_C", pc, REAL32, pc_comment),
+        Param("SWARM_AP_FUNC", func, INT8, "AR function: 0 = I, 1 = II, 2 = III"),
+        Param("SWARM_N_SENSORS", len(instances), INT8, "enabled proximity sonars"),
+    ]
+    for gene, sfx in instances.items():
+        s = genome.sensors[gene]
+        pre = f"RNGFND{sfx}_"
+        params.append(Param(pre + "YAW", s.yaw_rad, REAL32, sensor_comment(gene)))
+        params.append(Param(pre + "TYPE", rtype(gene), INT8))
+        params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
+    return params
+
+
+def genome_parameters(
+    genome: Genome, mission: Mission, flavour: str = "spoc-fork", ardupilot_version: str = "4.6"
+) -> list[Param]:
+    """The parameters of one flavour for a genome (the contract the sim vehicle and the fly coordinator use)."""
+    return list(build_parameters(genome, mission, flavour, ardupilot_version).params)
+
+
+def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[str]:
+    """Human-readable mismatches of a copter's parameters against the expected ones; [] when they agree.
+
+    Tolerance is what the firmware stores: REAL32 values agree when they are the same float32 (within one
+    float32 step, for values that went through text); integer types when they round to the same integer.
+    Parameters the copter has beyond `expected` are not mismatches.
+    """
+    problems = []
+    for p in expected:
+        if p.name not in actual:
+            problems.append(f"{p.name}: missing on the copter (expected {format_value(p)})")
+            continue
+        a = actual[p.name]
+        if a is None or not math.isfinite(float(a)):
+            problems.append(f"{p.name}: copter has {a!r}, expected {format_value(p)}")
+            continue
+        if p.mav_type in INTEGER_TYPES:
+            ok = int(round(float(a))) == int(round(p.value))
+        else:
+            e32, a32 = np.float32(p.value), np.float32(a)
+            ok = bool(abs(a32 - e32) <= np.spacing(np.abs(e32)))
+        if not ok:
+            problems.append(f"{p.name}: copter has {float(a):g}, expected {format_value(p)}")
+    return problems
+
+
+# ---- files --------------------------------------------------------------------------------
+def header_lines(genome: Genome, flavour: str, source: str, date: str, extra: list[str] | None = None) -> list[str]:
+    import spoc_fleet
+
+    lines = [
+        f"{PARAMS_SCHEMA} flavour={flavour}: ArduPilot parameters for one SPOC genome",
+        f"genome sha256: {genome.sha256()}",
+        f"source: {source}",
+        f"tool: spoc-export {spoc_fleet.__version__}",
+        f"date: {date}",
+        f"AR {genome.ar_function}, {genome.n_enabled} enabled sensors",
+    ]
+    return lines + list(extra or [])
+
+
+def render_param_file(pset: ParamSet, header: list[str]) -> str:
+    """`NAME,VALUE` lines (Mission Planner / MAVProxy / pymavlink mavparm), comments on their own lines."""
+    out = [f"# {h}" for h in header]
+    for note in pset.notes:
+        out.append(f"# NOTE: {note}")
+    for p in pset.params:
+        if p.comment:
+            out.append(f"# {p.comment}")
+        out.append(f"{p.name},{format_value(p)}")
+    return "\n".join(out) + "\n"
+
+
+def render_qgc(pset: ParamSet, header: list[str], vehicle_id: int = 1, component_id: int = 1) -> str:
+    """QGroundControl `.params`: `#` header, then VEHICLE_ID, COMP_ID, NAME, VALUE, TYPE separated by tabs."""
+    out = [f"# {h}" for h in header]
+    out += [f"# NOTE: {n}" for n in pset.notes]
+    out += ["#", "# Vehicle-Id Component-Id Name Value Type"]
+    for p in pset.params:
+        out.append(f"{vehicle_id}\t{component_id}\t{p.name}\t{format_value(p)}\t{p.mav_type}")
+    return "\n".join(out) + "\n"
+
+
+def render(pset: ParamSet, header: list[str]) -> str:
+    return render_qgc(pset, header) if pset.flavour == "qgc" else render_param_file(pset, header)
+
+
+_QGC_LINE = re.compile(r"^\s*(\d+)\t(\d+)\t([A-Za-z0-9_]+)\t([^\t]+)\t(\d+)\s*$")
+
+
+def parse_param_text(text: str, source: str = "(params)") -> dict[str, tuple[float, int | None]]:
+    """Parse `.param` (NAME,VALUE or NAME VALUE) or QGC `.params` text: name -> (value, mav_type or None)."""
+    out: dict[str, tuple[float, int | None]] = {}
+    for n, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#")[0].rstrip()
+        if not line.strip():
+            continue
+        m = _QGC_LINE.match(line)
+        try:
+            if m:
+                out[m.group(3)] = (float(m.group(4)), int(m.group(5)))
+                continue
+            parts = line.replace(",", " ").split()
+            if len(parts) != 2:
+                raise ValueError
+            out[parts[0]] = (float(parts[1]), None)
+        except ValueError:
+            raise SpocInputError(f"line {n}", f"not NAME,VALUE nor a QGC line: {raw!r}", source) from None
+    return out
+
+
+def read_param_file(path: str | Path) -> dict[str, float]:
+    p = Path(path)
+    return {k: v for k, (v, _t) in parse_param_text(p.read_text(encoding="utf-8"), str(p)).items()}
+
+
+def suggested_file_name(flavour: str) -> str:
+    return {"spoc-fork": "spoc-fork.param", "ardupilot": "ardupilot.param", "qgc": "spoc-fork.params"}[flavour]
+
+
+__all__ = [
+    "Param", "ParamSet", "Quantisation", "FLAVOURS", "ARDUPILOT_VERSIONS", "REAL32", "INT32", "INT16", "INT8",
+    "genome_parameters", "build_parameters", "compare_parameters", "instance_suffix", "sensor_instances",
+    "orientation", "format_value", "stored_value", "render", "render_param_file", "render_qgc",
+    "parse_param_text", "read_param_file", "header_lines", "RNGFND_TYPE_SITL",
+]

@@ -1,0 +1,302 @@
+"""Fleet config (`spoc.fleet/1`) and companion-agent config (`spoc.agent/1`), both TOML.
+
+The fleet file describes the real (or simulated) fleet once: its name, how Zenoh connects, optional TLS,
+user/password and access control, and per copter its id, MAVLink connection and genome. `spoc-export
+bundle` turns one copter of it into that copter's `agent.toml`, which `spoc-fleet agent --config FILE`
+loads with `load_agent_config`. Validation lives here only; paths in a file are relative to its folder.
+
+Access control (enforced by issue 5's router/agents; this module only defines and renders it):
+only the coordinator publishes commands (`coordinator_publish`), each copter publishes only its own
+keys (`copter_publish`, `{id}` = its copter id); everyone may subscribe to the fleet's keys.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import SpocInputError, from_pydantic
+from .mission import _toml_value
+
+FLEET_SCHEMA = "spoc.fleet/1"
+AGENT_SCHEMA = "spoc.agent/1"
+
+_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,62}$")
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+_CONNECTION = re.compile(r"^(serial://[^:]+:\d+|udpin://\S+:\d+|udpout://\S+:\d+|tcp(in|out)?://\S+:\d+)$")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+
+
+def _endpoints(v: list[str], field_name: str) -> list[str]:
+    for e in v:
+        if not _ENDPOINT.match(e):
+            raise ValueError(f"{field_name} endpoint {e!r} is not a Zenoh locator like 'tcp/192.168.1.10:7447'")
+    return v
+
+
+class ZenohTls(_Model):
+    """TLS files for `tls/` endpoints (zenoh `transport.link.tls`)."""
+
+    root_ca_certificate: str
+    connect_certificate: str | None = None
+    connect_private_key: str | None = None
+    listen_certificate: str | None = None
+    listen_private_key: str | None = None
+    enable_mtls: bool = False
+
+
+class ZenohAuth(_Model):
+    """User/password authentication (zenoh `transport.auth.usrpwd`). Prefer `password_file` to an inline password."""
+
+    user: str = Field(min_length=1)
+    password: str | None = None
+    password_file: str | None = None
+
+    @model_validator(mode="after")
+    def _one_secret(self):
+        if (self.password is None) == (self.password_file is None):
+            raise ValueError("give exactly one of password or password_file")
+        return self
+
+
+class Zenoh(_Model):
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    tls: ZenohTls | None = None
+    auth: ZenohAuth | None = None
+
+    @field_validator("connect")
+    @classmethod
+    def _c(cls, v):
+        return _endpoints(v, "connect")
+
+    @field_validator("listen")
+    @classmethod
+    def _l(cls, v):
+        return _endpoints(v, "listen")
+
+    @model_validator(mode="after")
+    def _reachable(self):
+        if not self.connect and not self.listen and not self.multicast_scouting:
+            raise ValueError("give connect or listen endpoints (or enable multicast_scouting)")
+        if any(e.startswith(("tls/", "quic/")) for e in self.connect + self.listen) and self.tls is None:
+            raise ValueError("tls/ or quic/ endpoints need a [zenoh.tls] section")
+        return self
+
+    def config_dict(self, auth_password: str | None = None) -> dict:
+        """The zenoh 1.x configuration as a dict (for `zenoh.Config.from_json5(json.dumps(...))`).
+
+        `auth_password` overrides the password (e.g. read from `password_file` by the caller).
+        """
+        cfg: dict = {
+            "mode": self.mode,
+            "connect": {"endpoints": list(self.connect)},
+            "listen": {"endpoints": list(self.listen)},
+            "scouting": {"multicast": {"enabled": self.multicast_scouting}},
+        }
+        transport: dict = {}
+        if self.tls is not None:
+            transport["link"] = {"tls": self.tls.model_dump(exclude_none=True)}
+        if self.auth is not None:
+            pw = auth_password if auth_password is not None else self.auth.password
+            if pw is None:
+                pw = Path(self.auth.password_file).read_text(encoding="utf-8").strip()
+            transport["auth"] = {"usrpwd": {"user": self.auth.user, "password": pw}}
+        if transport:
+            cfg["transport"] = transport
+        return cfg
+
+
+class Acl(_Model):
+    """Who may publish what; key templates use `{fleet}` and `{id}`."""
+
+    enabled: bool = True
+    coordinator_user: str = "coordinator"
+    copter_user: str = "copter-{id}"
+    coordinator_publish: list[str] = Field(default_factory=lambda: ["spoc/{fleet}/cmd/**"])
+    copter_publish: list[str] = Field(default_factory=lambda: ["spoc/{fleet}/copter/{id}/**"])
+    subscribe: list[str] = Field(default_factory=lambda: ["spoc/{fleet}/**"])
+
+    def user(self, copter_id: int | None) -> str:
+        return self.coordinator_user if copter_id is None else self.copter_user.format(id=copter_id)
+
+    def publish_keys(self, fleet: str, copter_id: int | None) -> list[str]:
+        """Key expressions one participant may publish on (copter_id None = the coordinator)."""
+        tmpl = self.coordinator_publish if copter_id is None else self.copter_publish
+        return [t.format(fleet=fleet, id=copter_id) for t in tmpl]
+
+    def access_control(self, fleet: str, copter_ids: list[int]) -> dict:
+        """zenoh 1.x `access_control` section: deny by default, allow the publications above."""
+        pub = ["put", "delete"]
+        sub = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+        everyone = [self.coordinator_user] + [self.user(c) for c in copter_ids]
+        rules = [{"id": "subscribe", "messages": sub, "flows": ["ingress", "egress"], "permission": "allow",
+                  "key_exprs": [t.format(fleet=fleet, id="*") for t in self.subscribe]},
+                 {"id": "deliver", "messages": ["put", "delete"], "flows": ["egress"], "permission": "allow",
+                  "key_exprs": [t.format(fleet=fleet, id="*") for t in self.subscribe]},
+                 {"id": "coordinator-publish", "messages": pub, "flows": ["ingress"], "permission": "allow",
+                  "key_exprs": self.publish_keys(fleet, None)}]
+        subjects = [{"id": "everyone", "usernames": everyone}, {"id": "coordinator", "usernames": [self.coordinator_user]}]
+        policies = [{"rules": ["subscribe", "deliver"], "subjects": ["everyone"]},
+                    {"rules": ["coordinator-publish"], "subjects": ["coordinator"]}]
+        for c in copter_ids:
+            rules.append({"id": f"copter-{c}-publish", "messages": pub, "flows": ["ingress"], "permission": "allow",
+                          "key_exprs": self.publish_keys(fleet, c)})
+            subjects.append({"id": f"copter-{c}", "usernames": [self.user(c)]})
+            policies.append({"rules": [f"copter-{c}-publish"], "subjects": [f"copter-{c}"]})
+        return {"enabled": self.enabled, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                "policies": policies}
+
+
+def _connection(v: str) -> str:
+    if not _CONNECTION.match(v):
+        raise ValueError(
+            f"{v!r} is not a MAVLink connection like 'serial:///dev/ttyAMA0:921600', 'udpin://0.0.0.0:14540' "
+            "or 'udpout://127.0.0.1:14550'"
+        )
+    return v
+
+
+class Copter(_Model):
+    id: int = Field(ge=1, le=250, description="copter id, also its MAVLink system id")
+    connection: str = Field(description="MAVLink connection URL (mavsdk >= 4 form)")
+    genome: str | None = Field(None, description="genome file for this copter, relative to the fleet file")
+    ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
+
+    @field_validator("connection")
+    @classmethod
+    def _conn(cls, v):
+        return _connection(v)
+
+
+class Fleet(_Model):
+    schema_: Literal["spoc.fleet/1"] = Field(FLEET_SCHEMA, alias="schema")
+    name: str
+    description: str = ""
+    mission: str | None = Field(None, description="mission file relative to the fleet file; None = thesis mission")
+    genome: str | None = Field(None, description="default genome for copters that name none")
+    zenoh: Zenoh
+    acl: Acl | None = None
+    copter: tuple[Copter, ...] = Field(min_length=1)
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        if not _NAME.match(v):
+            raise ValueError(f"{v!r}: lower-case letters, digits, '-' and '_' (it is part of Zenoh keys)")
+        return v
+
+    @model_validator(mode="after")
+    def _unique(self):
+        ids = [c.id for c in self.copter]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"copter ids must be unique (repeated: {dup})")
+        if self.acl is not None and self.acl.enabled and self.zenoh.auth is None:
+            raise ValueError("an enabled [acl] needs [zenoh.auth]: access control is by user name")
+        return self
+
+    def copter_by_id(self, copter_id: int) -> Copter:
+        for c in self.copter:
+            if c.id == copter_id:
+                return c
+        raise SpocInputError("--copter-id", f"fleet {self.name!r} has no copter {copter_id} "
+                             f"(ids: {', '.join(str(c.id) for c in self.copter)})")
+
+
+class AgentConfig(_Model):
+    """What one companion agent needs; written by `spoc-export bundle`, read by `spoc-fleet agent --config`."""
+
+    schema_: Literal["spoc.agent/1"] = Field(AGENT_SCHEMA, alias="schema")
+    copter_id: int = Field(ge=1, le=250)
+    fleet: str
+    connection: str
+    genome: str = Field(description="genome file, relative to this file's folder")
+    mission: str = Field(description="mission file, relative to this file's folder")
+    ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
+    params: str | None = Field(None, description="expected spoc-fork parameter file (the agent may check the FC)")
+    zenoh: Zenoh
+    provenance: dict = Field(default_factory=dict, description="genome sha256, tool version, date")
+
+    @field_validator("connection")
+    @classmethod
+    def _conn(cls, v):
+        return _connection(v)
+
+    def resolve(self, config_path: str | Path, rel: str) -> Path:
+        p = Path(rel)
+        return p if p.is_absolute() else Path(config_path).resolve().parent / p
+
+    def to_toml(self) -> str:
+        return dumps_toml(self.model_dump(by_alias=True, exclude_none=True))
+
+
+# ---- loading ----------------------------------------------------------------------------------
+def _load_toml(path: str | Path, what: str) -> tuple[dict, str]:
+    p = Path(path)
+    if not p.exists():
+        raise SpocInputError(what, f"file {p} does not exist")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8")), str(p)
+    except UnicodeDecodeError:
+        raise SpocInputError("(file)", "not a text file (expected TOML)", str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
+
+
+def _validate(model, data: dict, schema: str, source: str):
+    if not isinstance(data, dict) or "schema" not in data:
+        raise SpocInputError("schema", f'missing; the file starts with schema = "{schema}"', source)
+    if data["schema"] != schema:
+        raise SpocInputError("schema", f"must be {schema!r} (got {data['schema']!r})", source)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise from_pydantic(exc, source) from None
+
+
+def parse_fleet(data: dict, source: str | None = None) -> Fleet:
+    return _validate(Fleet, data, FLEET_SCHEMA, source or "(fleet)")
+
+
+def load_fleet(path: str | Path) -> Fleet:
+    data, src = _load_toml(path, "fleet")
+    return parse_fleet(data, src)
+
+
+def parse_agent_config(data: dict, source: str | None = None) -> AgentConfig:
+    return _validate(AgentConfig, data, AGENT_SCHEMA, source or "(agent config)")
+
+
+def load_agent_config(path: str | Path) -> AgentConfig:
+    """Load `agent.toml`; use `cfg.resolve(path, cfg.genome)` for the files it names."""
+    data, src = _load_toml(path, "--config")
+    return parse_agent_config(data, src)
+
+
+# ---- writing TOML (the subset these models need) ---------------------------------------------------
+def _toml_scalar(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_scalar(x) for x in v) + "]"
+    return _toml_value(v)
+
+
+def dumps_toml(data: dict, prefix: str = "") -> str:
+    """Tables after scalars, nested tables as [a.b]; lists of tables are not needed by the agent config."""
+    scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    lines = [f"{k} = {_toml_scalar(v)}" for k, v in scalars.items()]
+    for k, v in tables.items():
+        name = f"{prefix}{k}"
+        lines.append(f"\n[{name}]")
+        lines.append(dumps_toml(v, name + ".").rstrip("\n"))
+    return "\n".join(line for line in lines if line != "") + "\n"
