@@ -32,18 +32,19 @@ def world_bearing(copter_yaw_rad, sensor_yaw_rad):
     return np.asarray(copter_yaw_rad)[..., :, None] + np.asarray(sensor_yaw_rad)[..., None, :]
 
 
-def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None):
+def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None, axes=None):
     """Algorithm 1: sum of F(reading) along each detecting sensor's world bearing, plus the leader's force.
 
     ar_id, pa, pb, pc: (B,); readings_m, detected, bearing_rad: (B, C, S); leader_force_ne: (B, C, 2) or None
-    (zero for followers). Returns (B, C, 2) force north/east in N.
+    (zero for followers); axes: (cos, sin) of bearing_rad if already known. Returns (B, C, 2) force north/east in N.
     """
     shape = (-1,) + (1,) * (np.ndim(readings_m) - 1)
     f = ar_force(
         np.reshape(ar_id, shape), readings_m, np.reshape(pa, shape), np.reshape(pb, shape), np.reshape(pc, shape)
     )
     f = np.where(detected, f, 0.0)
-    force = np.stack([(f * np.cos(bearing_rad)).sum(axis=-1), (f * np.sin(bearing_rad)).sum(axis=-1)], axis=-1)
+    cos_b, sin_b = axes if axes is not None else (np.cos(bearing_rad), np.sin(bearing_rad))
+    force = np.stack([(f * cos_b).sum(axis=-1), (f * sin_b).sum(axis=-1)], axis=-1)
     if leader_force_ne is not None:
         force = force + leader_force_ne
     return force

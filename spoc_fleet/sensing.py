@@ -6,6 +6,7 @@ implementation used by the batch simulator, the JSBSim world and the tests.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -23,27 +24,64 @@ def cone_ranges(positions_ned, bearing_rad, half_fov_rad, range_m, enabled, fram
     The sensor axis is horizontal along the bearing; its apex sits on the frame circle of radius
     frame_radius_m. Returns (readings_m, detected), both (B, C, S); a sensor that sees nothing reads its range.
     """
-    pos = np.asarray(positions_ned, dtype=float)
-    c = pos.shape[-2]
-    rel = pos[..., None, :, :] - pos[..., :, None, :]  # (B, C, C', 3): copter -> other copter
-    rel2 = np.einsum("...k,...k->...", rel, rel)[..., None, :]  # (B, C, 1, C')
-    cos_b, sin_b = np.cos(bearing_rad)[..., None], np.sin(bearing_rad)[..., None]  # (B, C, S, 1)
-    proj = rel[..., None, :, 0] * cos_b + rel[..., None, :, 1] * sin_b  # along the axis from the centre
-    along = proj - frame_radius_m  # along the axis from the mounting point
-    # |other - mount|^2 = |rel|^2 - 2 R proj + R^2 (the axis is a horizontal unit vector)
-    dist2 = rel2 - 2.0 * frame_radius_m * proj + frame_radius_m * frame_radius_m
-    shape = np.shape(bearing_rad)
-    cos2 = (np.cos(np.broadcast_to(half_fov_rad, shape)) ** 2)[..., None]
-    range2 = (np.broadcast_to(range_m, shape) ** 2)[..., None]
-    inside = (along > 0) & (along * along > cos2 * dist2) & (dist2 < range2)
-    inside &= ~np.eye(c, dtype=bool)[:, None, :]  # a copter does not sense itself
-    dist2[~inside] = np.inf
-    nearest2 = dist2.min(axis=-1)
-    detected = np.isfinite(nearest2) & np.broadcast_to(enabled, shape)
-    range_b = np.broadcast_to(range_m, shape)
-    readings = np.where(detected, np.maximum(np.sqrt(nearest2, where=detected, out=np.zeros(shape)), min_reading_m),
-                        range_b)
-    return readings, detected
+    return cone_ranges_axes(positions_ned, sensor_axes(bearing_rad), half_fov_rad, range_m, enabled,
+                            frame_radius_m, min_reading_m)
+
+
+def sensor_axes(bearing_rad):
+    """(cos, sin) of the sensor bearings, (B, C, S) each: compute once while the headings hold."""
+    return np.cos(bearing_rad), np.sin(bearing_rad)
+
+
+def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_radius_m, min_reading_m=0.0):
+    """`cone_ranges` with the bearings given as `sensor_axes(bearing_rad)` (the simulators' hot path)."""
+    cos_b, sin_b = axes
+    shape = np.shape(cos_b)
+    lead, (c, s) = shape[:-2], shape[-2:]
+    pos = np.ascontiguousarray(np.broadcast_to(positions_ned, lead + (c, 3)), dtype=float).reshape(-1, c, 3)
+
+    def flat(x, dtype=float):
+        return np.ascontiguousarray(np.broadcast_to(x, shape), dtype=dtype).reshape(-1, c, s)
+
+    readings = np.empty(pos.shape[:1] + (c, s))
+    detected = np.empty(pos.shape[:1] + (c, s), dtype=np.bool_)
+    _cone_kernel(pos, flat(cos_b), flat(sin_b), flat(np.cos(half_fov_rad) ** 2), flat(range_m),
+                 flat(enabled, np.bool_), float(frame_radius_m), float(min_reading_m), readings, detected)
+    return readings.reshape(shape), detected.reshape(shape)
+
+
+@numba.njit(cache=True, fastmath=False)
+def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_reading, out_r, out_d):
+    """Algorithm 3 as loops, compiled (42x the numpy broadcast version, bench/batch_throughput.py).
+
+    For sensor s of copter i and another copter j: rel = p_j - p_i; along the axis from the mounting point
+    a = rel . axis - R; squared distance from the mounting point d2 = |rel|^2 - 2 R (rel . axis) + R^2.
+    Inside the cone when a > 0 and a^2 > cos^2(half FOV) d2; the nearest inside and within range wins.
+    """
+    nb, nc, ns = cos_b.shape
+    best = np.empty(ns)
+    for b in range(nb):
+        for i in range(nc):
+            for s in range(ns):
+                best[s] = range_m[b, i, s] * range_m[b, i, s]
+            for j in range(nc):
+                if j == i:
+                    continue
+                rx = pos[b, j, 0] - pos[b, i, 0]
+                ry = pos[b, j, 1] - pos[b, i, 1]
+                rz = pos[b, j, 2] - pos[b, i, 2]
+                rel2 = rx * rx + ry * ry + rz * rz
+                for s in range(ns):
+                    proj = rx * cos_b[b, i, s] + ry * sin_b[b, i, s]
+                    along = proj - r_frame
+                    d2 = rel2 - 2.0 * r_frame * proj + r_frame * r_frame
+                    if along > 0.0 and along * along > cos2_half[b, i, s] * d2 and d2 < best[s]:
+                        best[s] = d2
+            for s in range(ns):
+                rmax = range_m[b, i, s]
+                hit = enabled[b, i, s] and best[s] < rmax * rmax
+                out_d[b, i, s] = hit
+                out_r[b, i, s] = max(np.sqrt(best[s]), min_reading) if hit else rmax
 
 
 def sonar_noise(readings_m, detected, range_m, catalogue, normal, uniform):

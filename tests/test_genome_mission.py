@@ -155,3 +155,11 @@ def test_mission_toml_round_trip(tmp_path, mission):
     p.write_text(mission.to_toml())
     assert load_mission(p) == mission
     assert json.loads(json.dumps(mission.model_dump(by_alias=True)))["schema"] == "spoc.mission/1"
+
+
+@pytest.mark.parametrize("ar", ["I", "II", "III"])
+def test_shipped_reference_genomes_are_the_reference(ar, mission):
+    from pathlib import Path
+
+    p = Path(__file__).resolve().parents[1] / "missions" / "genomes" / f"reference-AR{ar}.json"
+    assert load_genome(p, mission.sensors).sha256() == reference_genome(ar).sha256()

@@ -17,11 +17,13 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.behaviour import acceleration_command, limit_norm, swarm_force, world_bearing
+from spoc_fleet.behaviour import acceleration_command, swarm_force, world_bearing
 from spoc_fleet.genome import Genome, GenomeArrays, genome_arrays
 from spoc_fleet.mission import Mission
 from spoc_fleet.objectives import Objectives, score
-from spoc_fleet.sensing import cone_ranges, sonar_noise, true_neighbours
+from spoc_fleet.sensing import cone_ranges_axes, sensor_axes, sonar_noise, true_neighbours
+
+from .kernels import physics_substeps
 
 # Random draws per run are made up front; keep a chunk of runs below this many draws per array.
 _MAX_DRAWS_PER_CHUNK = 8_000_000
@@ -110,6 +112,7 @@ def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: 
     leader = np.zeros((b, c, 2))
     leader[:, 0, :] = mission.leader_force_ne
     bearing = world_bearing(yaw, genes.yaw_rad)  # fixed: copters hold their heading
+    axes = sensor_axes(bearing)
     half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
 
     if not ideal:  # every run's randomness from its own seed, drawn up front
@@ -142,28 +145,28 @@ def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: 
     for k in range(ticks):
         if k % record_every == 0:
             rec[:, k // record_every] = pos
-        if not ideal:
-            readings, det = cone_ranges(pos, bearing, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
-                                        cat.min_reading_m)
-            readings, det = sonar_noise(readings, det, range_m, cat, normal[:, k], uniform[:, k])
-            force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, bearing, leader)
-            commands.append(acceleration_command(force, genes.mass_kg, sim.max_accel_mps2))
-        for sub in range(substeps):
-            step = k * substeps + sub
-            if ideal:
+        if ideal:
+            for sub in range(substeps):  # sensing and behaviour at every physics step: an accurate ODE
                 vel = ideal_velocity(pos)
-            else:
-                src = step - delay_steps
-                applied = commands[src // substeps] if src >= 0 else hover
-                acc += (applied - acc) * alpha
-                gust += -gust * gust_decay + gust_kick * gust_n[:, step]
-                vel = limit_norm(vel + (acc - sim.drag_per_s * vel + gust) * dt, sim.max_speed_mps)
-            pos[..., :2] += vel * dt
-            d = pos[:, :, None, :2] - pos[:, None, :, :2]
-            close = ((d * d).sum(-1) < coll2) & off_diag
-            hit = close.any(axis=(1, 2)) & ~collided
-            first_collision[hit] = (step + 1) * dt
-            collided |= hit
+                pos[..., :2] += vel * dt
+                _check_collisions(pos, coll2, off_diag, collided, first_collision, (k * substeps + sub + 1) * dt)
+            continue
+        readings, det = cone_ranges_axes(pos, axes, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
+                                         cat.min_reading_m)
+        readings, det = sonar_noise(readings, det, range_m, cat, normal[:, k], uniform[:, k])
+        force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, bearing, leader, axes)
+        commands.append(acceleration_command(force, genes.mass_kg, sim.max_accel_mps2))
+        srcs = [k * substeps + sub - delay_steps for sub in range(substeps)]
+        applied = np.stack([commands[src // substeps] if src >= 0 else hover for src in srcs])
+        physics_substeps(pos, vel, acc, gust, applied, gust_n, k * substeps, dt, alpha, sim.drag_per_s, gust_decay,
+                         gust_kick, sim.max_speed_mps, coll2, collided, first_collision)
     rec[:, -1] = pos
     times = np.arange(n_rec) / sc.record_rate_hz
     return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))
+
+
+def _check_collisions(pos, coll2, off_diag, collided, first_collision, t_s):
+    d = pos[:, :, None, :2] - pos[:, None, :, :2]
+    hit = (((d * d).sum(-1) < coll2) & off_diag).any(axis=(1, 2)) & ~collided
+    first_collision[hit] = t_s
+    collided |= hit

@@ -1,0 +1,152 @@
+"""Batch simulator throughput on the thesis scenario, against a plain per-copter Python loop.
+
+Prints `batch_evals_per_s=<value> evals/s` (7 copters, 16 sensors, 60 s swarm phase, 10 Hz sensing
+and control, 50 Hz physics, random genomes, all cores), then the baseline ratio and how the time
+per evaluation grows with the swarm size. Usage: python bench/batch_throughput.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+
+import numpy as np
+
+from sim_bridge.batch import formation, simulate
+from spoc_fleet.evaluation import evaluate_runs
+from spoc_fleet.genome import genome_arrays, random_genome
+from spoc_fleet.mission import load_mission
+from spoc_fleet.objectives import score
+
+
+def genomes(n, mission, seed=0):
+    rng = np.random.default_rng(seed)
+    return [random_genome(rng, mission.sensors, ("I", "II", "III")[i % 3], 10.0) for i in range(n)]
+
+
+def plain_loop_run(genome, mission, seed):
+    """The same model written the obvious way: loops over copters, sensors and other copters (thesis style)."""
+    sim, sc, cat, veh = mission.simulator, mission.scenario, mission.sensors, mission.vehicle
+    g = genome_arrays([genome], mission)
+    c, s = sc.swarm_size, g.yaw_rad.shape[1]
+    ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
+    sub = sim.substeps
+    dt = 1.0 / sim.physics_rate_hz
+    rng = np.random.default_rng(seed)  # same draws, same order as the batch simulator
+    normal = rng.standard_normal((ticks, c, s), dtype=np.float32)
+    uniform = rng.random((ticks, c, s), dtype=np.float32)
+    gust_n = rng.standard_normal((ticks * sub, c, 2), dtype=np.float32)
+    pos = [list(p) for p in formation(c, mission)]
+    vel = [[0.0, 0.0] for _ in range(c)]
+    acc = [[0.0, 0.0] for _ in range(c)]
+    gust = [[0.0, 0.0] for _ in range(c)]
+    yaw = math.radians(sc.initial_yaw_deg)
+    lf = mission.leader_force_ne
+    alpha = 1.0 - math.exp(-dt / sim.response_lag_s)
+    delay = int(round(sim.latency_s * sim.physics_rate_hz))
+    kick = sim.gust_accel_sd_mps2 * math.sqrt(2 * dt / sim.gust_time_constant_s)
+    pa, pb, pc, ar, mass = g.pa[0], g.pb[0], g.pc[0], g.ar_id[0], g.mass_kg[0]
+    commands, rec, collided = [], [], False
+    record_every = int(round(sim.control_rate_hz / sc.record_rate_hz))
+    for k in range(ticks):
+        if k % record_every == 0:
+            rec.append([p[:] for p in pos])
+        cmd = []
+        for i in range(c):
+            fx, fy = (lf if i == 0 else (0.0, 0.0))
+            for j in range(s):
+                if not g.enabled[0, j]:
+                    continue
+                b = yaw + g.yaw_rad[0, j]
+                ax, ay = math.cos(b), math.sin(b)
+                mx, my = pos[i][0] + veh.frame_radius_m * ax, pos[i][1] + veh.frame_radius_m * ay
+                best = g.range_m[0, j]
+                for o in range(c):
+                    if o == i:
+                        continue
+                    vx, vy, vz = pos[o][0] - mx, pos[o][1] - my, pos[o][2] - pos[i][2]
+                    d = math.sqrt(vx * vx + vy * vy + vz * vz)
+                    if d > 0 and math.acos(max(-1.0, min(1.0, (vx * ax + vy * ay) / d))) < g.half_fov_rad[0, j] \
+                            and d < best:
+                        best = d
+                if best >= g.range_m[0, j]:
+                    continue
+                r = max(best, cat.min_reading_m)
+                r = max(round((r + normal[k, i, j] * (cat.noise_sd_m + cat.noise_sd_fraction * r)) / cat.resolution_m)
+                        * cat.resolution_m, cat.min_reading_m)
+                if uniform[k, i, j] < cat.dropout_probability or r >= g.range_m[0, j]:
+                    continue
+                f = (pa * r - pb / r, pa - pb / r, r * (pa - pb * math.exp(-r * r / pc)))[ar]
+                fx, fy = fx + f * ax, fy + f * ay
+            a = math.hypot(fx, fy) / mass
+            scale = min(1.0, sim.max_accel_mps2 / a) if a > 0 else 1.0
+            cmd.append((fx / mass * scale, fy / mass * scale))
+        commands.append(cmd)
+        for u in range(sub):
+            step = k * sub + u
+            src = step - delay
+            applied = commands[src // sub] if src >= 0 else [(0.0, 0.0)] * c
+            for i in range(c):
+                for a in range(2):
+                    acc[i][a] += (applied[i][a] - acc[i][a]) * alpha
+                    gust[i][a] += -gust[i][a] * dt / sim.gust_time_constant_s + kick * gust_n[step, i, a]
+                    vel[i][a] += (acc[i][a] - sim.drag_per_s * vel[i][a] + gust[i][a]) * dt
+                sp = math.hypot(*vel[i])
+                if sp > sim.max_speed_mps:
+                    vel[i] = [v * sim.max_speed_mps / sp for v in vel[i]]
+                pos[i][0] += vel[i][0] * dt
+                pos[i][1] += vel[i][1] * dt
+            for i in range(c):
+                for j in range(i + 1, c):
+                    if math.hypot(pos[i][0] - pos[j][0], pos[i][1] - pos[j][1]) < veh.collision_distance_m:
+                        collided = True
+    rec.append([p[:] for p in pos])
+    return score(np.array(rec)[None], [collided], sc)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="smaller runs (CI smoke)")
+    args = ap.parse_args()
+    mission = load_mission()
+    workers = os.cpu_count() or 1
+    n = 64 if args.quick else 256
+    gs = genomes(n, mission)
+    seeds = list(range(n))
+    evaluate_runs(gs[:workers], seeds[:workers], mission, workers=workers)  # warm up (numba cache, pool)
+    t0 = time.perf_counter()
+    agg, mot, *_ = evaluate_runs(gs, seeds, mission, workers=workers)
+    wall = time.perf_counter() - t0
+    rate = n / wall
+    print(f"batch_evals_per_s={rate:.1f} evals/s  ({n} runs of the thesis scenario: 7 copters, 16 sensors, 60 s, "
+          f"10 Hz control, {mission.simulator.physics_rate_hz:.0f} Hz physics; {workers} processes; "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores)")
+
+    nb = 2
+    t0 = time.perf_counter()
+    base = [plain_loop_run(gs[i], mission, seeds[i]) for i in range(nb)]
+    base_rate = nb / (time.perf_counter() - t0)
+    # the swarm is chaotic: float summation order differs, so compare the two models over 3 s only
+    short = mission.with_changes(scenario={"swarm_phase_s": 3.0})
+    ref = simulate(gs[:nb], short, seeds[:nb]).objectives.aggregation
+    agree = all(abs(plain_loop_run(gs[i], short, seeds[i]).aggregation[0] - ref[i]) <= 1e-6 * max(1.0, ref[i])
+                for i in range(nb))
+    print(f"baseline_plain_loop_evals_per_s={base_rate:.3f} evals/s (one process)  ratio={rate / base_rate:.0f}x  "
+          f"per-core ratio={rate / workers / base_rate:.0f}x  same 3 s objectives: {agree}")
+
+    for c in (7, 20, 50, 100):
+        m = mission.with_changes(scenario={"swarm_size": c})
+        runs = 16 if c <= 20 else 4
+        g = genomes(runs, m, seed=c)
+        simulate(g[:1], m, [0])
+        t0 = time.perf_counter()
+        simulate(g, m, list(range(runs)))
+        per = (time.perf_counter() - t0) / runs
+        print(f"swarm_{c}_s_per_eval={per:.4f} s  (one process, batch of {runs})")
+
+
+if __name__ == "__main__":
+    main()
