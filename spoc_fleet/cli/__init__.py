@@ -18,6 +18,7 @@ from . import evaluate_cmd, genome_cmd  # noqa: E402  (modules register their co
 
 app.add_typer(genome_cmd.app, name="genome")
 evaluate_cmd.register(app)
+from . import evolve_cmd; evolve_cmd.register(app)  # noqa: E402,E702  (evolve, campaign, explore, compare, report)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,1 @@
+"""SPOC's evolution: the EA (Algorithm 2), its SQLite archive, campaigns, exploration, statistics, reports."""

@@ -1,0 +1,229 @@
+"""Experiment files (`spoc.experiment/1`, TOML): one EA run's settings, the thesis's choices as defaults.
+
+A campaign file (`spoc.campaign/1`) is a base experiment plus a grid of parameters to cross;
+an exploration file (`spoc.explore/1`) is the same, searched by successive halving (thesis 6.2).
+Validation lives here; the rest of the evolution code takes these models as correct.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from fractions import Fraction
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from spoc_fleet.errors import SpocInputError, from_pydantic
+from spoc_fleet.mission import Mission, default_mission_path, load_mission
+
+EXPERIMENT_SCHEMA = "spoc.experiment/1"
+CAMPAIGN_SCHEMA = "spoc.campaign/1"
+EXPLORE_SCHEMA = "spoc.explore/1"
+OBJECTIVES = ("aggregation", "motion", "cohesion")
+
+
+def _fraction(v) -> str:
+    """Accept 0.5, "1/3", "0.3333": keep the exact fraction as text (so floor(N R) is exact)."""
+    try:
+        f = Fraction(str(v).strip())
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"must be a number or a fraction like \"1/3\" (got {v!r})") from None
+    if not 0 < f < 1:
+        raise ValueError(f"must lie in (0, 1) (got {v!r})")
+    return str(f)
+
+
+class Evolution(BaseModel):
+    """The EA's settings (thesis 4.3 and 6.2; defaults = parameter set 5 of table A.1)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    ar_function: Literal["I", "II", "III"] = "III"
+    swarm_size: int = Field(6, ge=2, le=1000)
+    init_range: float = Field(10.0, gt=0, description="AR genes start uniform in [0, init_range]")
+    population: int = Field(10, ge=3, le=10_000)
+    reevaluation_rate: str = Field("1/3", description="R: M = floor(N R) parents re-evaluated each generation")
+    mutation_rate: float = Field(0.3, gt=0, le=1, description="P_M, per individual")
+    mutation_scale: float = Field(0.25, gt=0, le=10, description="p: sigma = p (g_max - g_min)")
+    cycle: int = Field(5, ge=1, description="C: generations per co-evolution phase")
+    generations: int = Field(150, ge=1, le=1_000_000)
+    seed: int = Field(0, ge=0)
+    cohesion_objective: bool = Field(False, description="also minimise the mean distance to the swarm centre")
+    selection: Literal["nsga2", "mann-whitney"] = "nsga2"
+    hypervolume_ref: tuple[float, float] = Field(
+        (10000.0, 0.0), description="reference point (aggregation m^2, motion) of the per-generation hypervolume"
+    )
+
+    @field_validator("ar_function", mode="before")
+    @classmethod
+    def _ar(cls, v):
+        return v.upper().removeprefix("AR") if isinstance(v, str) else v
+
+    @field_validator("reevaluation_rate", mode="before")
+    @classmethod
+    def _rate(cls, v):
+        return _fraction(v)
+
+    @model_validator(mode="after")
+    def _parents_fit(self):
+        m = self.parents
+        if m < 1 or m >= self.population:
+            raise ValueError(
+                f"reevaluation_rate {self.reevaluation_rate} with population {self.population} gives "
+                f"M = {m} parents; need 1 <= M < population"
+            )
+        return self
+
+    @property
+    def parents(self) -> int:
+        """M = floor(N R)."""
+        return math.floor(self.population * Fraction(self.reevaluation_rate))
+
+    @property
+    def objectives(self) -> tuple[str, ...]:
+        """Objectives the selection sees, besides age."""
+        return ("aggregation", "motion", "cohesion") if self.cohesion_objective else ("aggregation", "motion")
+
+    def phase(self, generation: int) -> str:
+        """Algorithm 2: sensor phase when gen mod 2C < C, else AR phase."""
+        return "sensor" if generation % (2 * self.cycle) < self.cycle else "ar"
+
+
+class Experiment(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    schema_: Literal["spoc.experiment/1"] = Field(EXPERIMENT_SCHEMA, alias="schema")
+    name: str = ""
+    mission: str = Field("", description="mission file (relative to the experiment file); empty = the thesis mission")
+    backend: str = "batch"
+    evolution: Evolution = Evolution()
+
+    @property
+    def label(self) -> str:
+        """Thesis shorthand, e.g. `ARIII 7 10`."""
+        e = self.evolution
+        return self.name or f"AR{e.ar_function} {e.swarm_size} {e.init_range:g}"
+
+    @property
+    def slug(self) -> str:
+        return "".join(c if c.isalnum() or c in "-_." else "-" for c in self.label)
+
+    def load_mission(self) -> Mission:
+        m = load_mission(self.mission or None)
+        return m.with_changes(scenario={"swarm_size": self.evolution.swarm_size})
+
+    def with_evolution(self, **changes) -> "Experiment":
+        evo = Evolution.model_validate({**self.evolution.model_dump(), **changes})
+        return self.model_copy(update={"evolution": evo})
+
+
+class Grid(BaseModel):
+    """Lists of values to cross; any Evolution field may appear."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    @model_validator(mode="after")
+    def _known(self):
+        for k, v in (self.model_extra or {}).items():
+            if k not in Evolution.model_fields:
+                raise ValueError(f"grid.{k}: unknown parameter; one of {', '.join(Evolution.model_fields)}")
+            if not isinstance(v, list) or not v:
+                raise ValueError(f"grid.{k}: must be a non-empty list")
+        return self
+
+    def items(self) -> list[tuple[str, list]]:
+        return list((self.model_extra or {}).items())
+
+
+class Campaign(BaseModel):
+    """A base experiment crossed with a grid (thesis 6.3: 3 swarm sizes x 3 AR functions x 2 init ranges)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    schema_: Literal["spoc.campaign/1", "spoc.explore/1"] = Field(CAMPAIGN_SCHEMA, alias="schema")
+    name: str = "campaign"
+    description: str = ""
+    mission: str = ""
+    backend: str = "batch"
+    evolution: Evolution = Evolution()
+    grid: Grid = Grid()
+    keep_fraction: float = Field(0.5, gt=0, lt=1, description="explore: share of sets kept per round (floor)")
+
+    def experiments(self) -> list[Experiment]:
+        """The grid in file order; experiment i's seed is the base seed + i."""
+        keys = [k for k, _ in self.grid.items()]
+        out = []
+        for i, values in enumerate(itertools.product(*[v for _, v in self.grid.items()])):
+            changes = dict(zip(keys, values))
+            changes["seed"] = self.evolution.seed + i
+            try:
+                evo = Evolution.model_validate({**self.evolution.model_dump(), **changes})
+            except ValidationError as exc:
+                raise from_pydantic(exc, prefix=f"grid combination {changes}: ") from None
+            out.append(Experiment(mission=self.mission, backend=self.backend, evolution=evo))
+        labels = [e.label for e in out]
+        if self.schema_ == CAMPAIGN_SCHEMA and len(set(labels)) != len(labels):
+            # not named by the thesis shorthand alone: name by index
+            out = [e.model_copy(update={"name": f"{e.label} #{i + 1}"}) for i, e in enumerate(out)]
+        return out
+
+
+def _read_toml(path: Path) -> dict:
+    if not path.exists():
+        raise SpocInputError("experiment", f"file {path} does not exist")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise SpocInputError("(file)", "not a text file (an experiment is TOML)", str(path)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(path)) from None
+
+
+def _resolve_mission(data: dict, path: Path) -> dict:
+    m = data.get("mission")
+    if isinstance(m, str) and m:
+        p = Path(m)
+        if not p.is_absolute():
+            p = (path.parent / p) if (path.parent / p).exists() else p
+        if not p.exists() and not m.endswith(".toml"):
+            p = default_mission_path().parent / f"{m}.toml"
+        if not p.exists():
+            raise SpocInputError("mission", f"mission file {m!r} not found (relative to {path.parent})", str(path))
+        data = {**data, "mission": str(p.resolve())}
+    return data
+
+
+def _parse(data: dict, model, schemas: tuple[str, ...], path: Path):
+    if "schema" not in data:
+        raise SpocInputError("schema", f'missing; the file starts with schema = "{schemas[0]}"', str(path))
+    if data["schema"] not in schemas:
+        raise SpocInputError("schema", f"must be {' or '.join(map(repr, schemas))} (got {data['schema']!r})", str(path))
+    data = _resolve_mission(data, path)
+    try:
+        obj = model.model_validate(data)
+    except ValidationError as exc:
+        raise from_pydantic(exc, str(path)) from None
+    if obj.backend not in _backends():
+        raise SpocInputError("backend", f"must be one of {', '.join(_backends())} (got {obj.backend!r})", str(path))
+    return obj
+
+
+def _backends():
+    from spoc_fleet.evaluation import BACKENDS
+
+    return tuple(BACKENDS)
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    p = Path(path)
+    return _parse(_read_toml(p), Experiment, (EXPERIMENT_SCHEMA,), p)
+
+
+def load_campaign(path: str | Path, schema: str = CAMPAIGN_SCHEMA) -> Campaign:
+    p = Path(path)
+    c = _parse(_read_toml(p), Campaign, (schema,), p)
+    c.experiments()  # every grid combination must validate
+    return c

@@ -1,0 +1,144 @@
+"""Variation operators of SPOC (thesis 4.3.2), built on DEAP's and registered in a DEAP toolbox.
+
+A chromosome is two mutable lists, the shape DEAP's sequence operators expect:
+`ar = [Pa, Pb]` and `sensors = [[yaw_rad, fov_deg, range_m], ...]` (one list per sensor, so
+DEAP's two-point crossover over `sensors` exchanges whole sensors). Each operator works on
+copies and returns new chromosomes. DEAP draws from Python's `random`; `python_random(seed)`
+seeds it from the run's numpy Generator for one breeding step and restores it afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import random
+from dataclasses import dataclass, field
+
+from deap import base, tools
+
+from spoc_fleet.genome import TWO_PI, Genome, Sensor
+from spoc_fleet.mission import SensorCatalogue
+
+PHASES = ("sensor", "ar")
+
+
+@dataclass
+class Chromosome:
+    ar_function: str
+    ar: list[float]
+    sensors: list[list[float]]
+    mutated: bool = field(default=False, compare=False)
+
+    @classmethod
+    def from_genome(cls, g: Genome) -> "Chromosome":
+        return cls(g.ar_function, [g.pa, g.pb], [[s.yaw_rad, s.fov_deg, s.range_m] for s in g.sensors])
+
+    def to_genome(self) -> Genome:
+        sensors = tuple(Sensor(yaw_rad=float(y), fov_deg=float(f), range_m=float(r)) for y, f, r in self.sensors)
+        return Genome(ar_function=self.ar_function, pa=float(self.ar[0]), pb=float(self.ar[1]), sensors=sensors)
+
+    def copy(self) -> "Chromosome":
+        return Chromosome(self.ar_function, list(self.ar), [list(s) for s in self.sensors], self.mutated)
+
+
+@contextlib.contextmanager
+def python_random(seed: int):
+    """Seed Python's global `random` (which DEAP uses) for a block, then restore its previous state."""
+    saved = random.getstate()
+    random.seed(seed)
+    try:
+        yield
+    finally:
+        random.setstate(saved)
+
+
+# ---- crossover ---------------------------------------------------------------------------
+def crossover_sensor(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromosome]:
+    """DEAP two-point crossover over the sensor list: whole sensors change hands, AR genes stay."""
+    a, b = c1.copy(), c2.copy()
+    tools.cxTwoPoint(a.sensors, b.sensors)
+    return a, b
+
+
+def crossover_ar(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromosome]:
+    """DEAP one-point crossover of [Pa, Pb]: the only cut point swaps Pb; sensors stay."""
+    a, b = c1.copy(), c2.copy()
+    tools.cxOnePoint(a.ar, b.ar)
+    return a, b
+
+
+# ---- mutation ----------------------------------------------------------------------------
+def sensor_sigmas(catalogue: SensorCatalogue, scale: float) -> tuple[float, float, float]:
+    """sigma = p (g_max - g_min) for yaw ([0, 2 pi)), FOV and range (the catalogue's bounds)."""
+    return (
+        scale * TWO_PI,
+        scale * (catalogue.fov_deg_max - catalogue.fov_deg_min),
+        scale * (catalogue.range_m_max - catalogue.range_m_min),
+    )
+
+
+def mutate_sensor(c: Chromosome, rate: float, scale: float, catalogue: SensorCatalogue) -> Chromosome:
+    """Gaussian mutation of the 3n sensor genes, each with probability P_M / 3n; FOV and range clipped,
+    yaw left free (outside [0, 2 pi) the sensor is disabled)."""
+    out = c.copy()
+    flat = [g for s in out.sensors for g in s]
+    before = list(flat)
+    sig = sensor_sigmas(catalogue, scale) * len(out.sensors)
+    tools.mutGaussian(flat, 0.0, list(sig), rate / len(flat))
+    for i, s in enumerate(out.sensors):
+        yaw, fov, rng_m = flat[3 * i : 3 * i + 3]
+        s[0] = yaw
+        s[1] = min(max(fov, catalogue.fov_deg_min), catalogue.fov_deg_max)
+        s[2] = min(max(rng_m, catalogue.range_m_min), catalogue.range_m_max)
+    out.mutated = c.mutated or flat != before
+    return out
+
+
+def mutate_ar(c: Chromosome, rate: float, scale: float, init_range: float) -> Chromosome:
+    """Gaussian mutation of Pa, Pb (each with probability P_M / 2, sigma = p * init_range), kept >= 0;
+    for AR III the genes are then swapped if Pa > Pb (so Pc exists)."""
+    out = c.copy()
+    before = list(out.ar)
+    tools.mutGaussian(out.ar, 0.0, scale * init_range, rate / len(out.ar))
+    out.ar = [max(0.0, g) for g in out.ar]
+    out.mutated = c.mutated or out.ar != before
+    return repair_ar3(out)
+
+
+def repair_ar3(c: Chromosome) -> Chromosome:
+    """AR III needs Pb >= Pa: swap them otherwise (thesis 4.3.2)."""
+    if c.ar_function == "III" and c.ar[0] > c.ar[1]:
+        c = c.copy()
+        c.ar = [c.ar[1], c.ar[0]]
+    return c
+
+
+def disabled(yaw_rad: float) -> bool:
+    return not 0.0 <= yaw_rad < TWO_PI
+
+
+# ---- toolbox -----------------------------------------------------------------------------
+def make_toolbox(evolution, catalogue: SensorCatalogue) -> base.Toolbox:
+    """The DEAP toolbox of one experiment: mate/mutate per phase, with the experiment's rates bound."""
+    tb = base.Toolbox()
+    tb.register("mate_sensor", crossover_sensor)
+    tb.register("mate_ar", crossover_ar)
+    tb.register("mutate_sensor", mutate_sensor, rate=evolution.mutation_rate, scale=evolution.mutation_scale,
+                catalogue=catalogue)
+    tb.register("mutate_ar", mutate_ar, rate=evolution.mutation_rate, scale=evolution.mutation_scale,
+                init_range=evolution.init_range)
+    return tb
+
+
+def breed_pair(tb: base.Toolbox, phase: str, p1: Chromosome, p2: Chromosome) -> tuple[Chromosome, Chromosome]:
+    """Algorithm 2 lines 10-15: the phase's crossover, then the phase's mutation of both children."""
+    mate, mutate = (tb.mate_sensor, tb.mutate_sensor) if phase == "sensor" else (tb.mate_ar, tb.mutate_ar)
+    a, b = mate(copy.copy(p1), copy.copy(p2))
+    a.mutated = b.mutated = False
+    return mutate(a), mutate(b)
+
+
+__all__ = [
+    "Chromosome", "python_random", "crossover_sensor", "crossover_ar", "mutate_sensor", "mutate_ar",
+    "repair_ar3", "sensor_sigmas", "disabled", "make_toolbox", "breed_pair", "PHASES",
+]

@@ -1,0 +1,151 @@
+"""Selection from the archive: DEAP's NSGA-II on effective fitness, and Mann-Whitney dominance.
+
+`select_nsga2` gives exactly `deap.tools.selNSGA2` on the whole archive, but first drops (with
+numpy) every individual outside the fronts NSGA-II can reach, so it stays fast when the archive
+holds thousands of individuals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from deap import base, tools
+from scipy.stats import mannwhitneyu
+
+GOALS = {"aggregation": -1.0, "motion": 1.0, "cohesion": -1.0, "age": 1.0}
+
+
+class _Candidate:
+    __slots__ = ("index", "fitness")
+
+    def __init__(self, index, fitness):
+        self.index = index
+        self.fitness = fitness
+
+
+def fitness_class(objectives: tuple[str, ...]):
+    """A DEAP Fitness with the weights of these objectives (-1 minimise, +1 maximise)."""
+    return type("SpocFitness", (base.Fitness,), {"weights": tuple(GOALS[o] for o in objectives)})
+
+
+def front_ranks(values: np.ndarray, weights, max_needed: int | None = None) -> np.ndarray:
+    """Non-domination rank (0 = first front) of each row; rows beyond `max_needed` ranked individuals get -1."""
+    w = np.asarray(values, float) * np.asarray(weights, float)  # maximise all
+    n = len(w)
+    ge = (w[:, None, :] >= w[None, :, :]).all(-1)
+    gt = (w[:, None, :] > w[None, :, :]).any(-1)
+    dom = ge & gt  # dom[i, j]: i dominates j
+    count = dom.sum(axis=0)
+    rank = np.full(n, -1)
+    current = np.flatnonzero(count == 0)
+    r, ranked = 0, 0
+    while current.size:
+        rank[current] = r
+        ranked += current.size
+        if max_needed is not None and ranked >= max_needed:
+            break
+        count = count - dom[current].sum(axis=0)
+        count[rank >= 0] = -1
+        current = np.flatnonzero(count == 0)
+        r += 1
+    return rank
+
+
+def select_nsga2(values: np.ndarray, k: int, objectives: tuple[str, ...]) -> list[int]:
+    """Indices of the k rows NSGA-II (DEAP selNSGA2) picks; `values` (n, objectives) in natural units."""
+    values = np.asarray(values, float)
+    weights = [GOALS[o] for o in objectives]
+    rank = front_ranks(values, weights, max_needed=k)
+    keep = np.flatnonzero(rank >= 0)  # archive order kept, so DEAP's tie-breaking is unchanged
+    fit = fitness_class(objectives)
+    cands = []
+    for i in keep:
+        f = fit()
+        f.values = tuple(values[i])
+        cands.append(_Candidate(int(i), f))
+    return [c.index for c in tools.selNSGA2(cands, k)]
+
+
+def select_nsga2_full(values: np.ndarray, k: int, objectives: tuple[str, ...]) -> list[int]:
+    """Plain DEAP selNSGA2 on all rows (reference for tests)."""
+    fit = fitness_class(objectives)
+    cands = []
+    for i, v in enumerate(np.asarray(values, float)):
+        f = fit()
+        f.values = tuple(v)
+        cands.append(_Candidate(i, f))
+    return [c.index for c in tools.selNSGA2(cands, k)]
+
+
+# ---- Mann-Whitney dominance (thesis 6.4 and its proposal in 7.2) --------------------------
+def mw_better(x, y, goal: float, alpha: float = 0.05) -> bool:
+    """One-sided Mann-Whitney U: is sample x better than y (less when minimised, greater when maximised)?"""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) == 0 or len(y) == 0:
+        return False
+    alt = "less" if goal < 0 else "greater"
+    return bool(mannwhitneyu(x, y, alternative=alt).pvalue < alpha)
+
+
+def mw_dominates(a: dict, b: dict, objectives: tuple[str, ...], alpha: float = 0.05, rule: str = "all") -> bool:
+    """a, b: objective -> sample. rule "all": a is significantly better in every objective (DESIGN.md 6.4);
+    rule "pareto": a is significantly better in at least one and significantly worse in none."""
+    better = [mw_better(a[o], b[o], GOALS[o], alpha) for o in objectives]
+    if rule == "all":
+        return all(better)
+    worse = [mw_better(b[o], a[o], GOALS[o], alpha) for o in objectives]
+    return any(better) and not any(worse)
+
+
+def select_mann_whitney(histories: list[dict], means: np.ndarray, k: int, objectives: tuple[str, ...],
+                        pool: int = 40, alpha: float = 0.05) -> list[int]:
+    """Selection with Mann-Whitney dominance over fitness histories (thesis 7.2), no age objective.
+
+    The pool is the `pool` best archive members by NSGA-II on mean fitness; inside it, fronts come
+    from pairwise Mann-Whitney Pareto dominance of the histories, ties inside the last front are
+    broken by crowding distance on the means (DEAP).
+    """
+    cand = select_nsga2(means, min(pool, len(means)), objectives)
+    n = len(cand)
+    dom = np.zeros((n, n), bool)
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                dom[i, j] = mw_dominates(histories[cand[i]], histories[cand[j]], objectives, alpha, "pareto")
+    count = dom.sum(0)
+    chosen: list[int] = []
+    done = np.zeros(n, bool)
+    fit = fitness_class(objectives)
+    while len(chosen) < k:
+        front = np.flatnonzero((count == 0) & ~done)
+        if front.size == 0:  # cycles cannot occur with a strict test, but stay safe
+            front = np.flatnonzero(~done)
+        if len(chosen) + front.size <= k:
+            chosen += [cand[i] for i in front]
+        else:
+            cs = []
+            for i in front:
+                f = fit()
+                f.values = tuple(means[cand[i]])
+                cs.append(_Candidate(cand[i], f))
+            tools.emo.assignCrowdingDist(cs)
+            cs.sort(key=lambda c: c.fitness.crowding_dist, reverse=True)
+            chosen += [c.index for c in cs[: k - len(chosen)]]
+        done[front] = True
+        count = count - dom[front].sum(0)
+    return chosen
+
+
+def hypervolume_2d(aggregation, motion, ref=(10000.0, 0.0)) -> float:
+    """Area dominated by the (aggregation min, motion max) points up to the reference point."""
+    from deap.benchmarks.tools import hypervolume
+
+    pts = [(a, m) for a, m in zip(aggregation, motion) if a < ref[0] and m > ref[1]]
+    if not pts:
+        return 0.0
+    fit = fitness_class(("aggregation", "motion"))
+    cands = []
+    for p in pts:
+        f = fit()
+        f.values = p
+        cands.append(_Candidate(0, f))
+    return float(hypervolume(cands, ref=np.array([ref[0], -ref[1]])))
