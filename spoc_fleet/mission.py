@@ -126,6 +126,27 @@ class Simulator(_Section):
         return int(round(self.physics_rate_hz / self.control_rate_hz))
 
 
+class Safety(_Section):
+    """The flying agent's safety layer (spoc-fleet agent / fly)."""
+
+    geofence_radius_m: float = Field(60.0, gt=0)
+    geofence_min_altitude_m: float = Field(2.0, ge=0)
+    geofence_max_altitude_m: float = Field(10.0, gt=0)
+    stale_range_periods: float = Field(3.0, gt=0)
+    coordinator_timeout_s: float = Field(2.0, gt=0)
+    hold_before_land_s: float = Field(5.0, ge=0)
+    altitude_kp_per_s2: float = Field(2.0, gt=0)
+    altitude_kd_per_s: float = Field(2.5, ge=0)
+    hold_kp_per_s2: float = Field(1.0, gt=0)
+    hold_kd_per_s: float = Field(1.8, ge=0)
+
+    @model_validator(mode="after")
+    def _band(self):
+        if self.geofence_min_altitude_m >= self.geofence_max_altitude_m:
+            raise ValueError("geofence_min_altitude_m must be below geofence_max_altitude_m")
+        return self
+
+
 class Mission(_Section):
     """A whole mission file. Sections may be omitted; then the thesis defaults apply."""
 
@@ -137,11 +158,18 @@ class Mission(_Section):
     sensors: SensorCatalogue = SensorCatalogue()
     behaviour: Behaviour = Behaviour()
     simulator: Simulator = Simulator()
+    safety: Safety = Safety()
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 
     @model_validator(mode="after")
     def _control_matches_record(self):
+        alt = self.scenario.takeoff_altitude_m
+        if not self.safety.geofence_min_altitude_m < alt < self.safety.geofence_max_altitude_m:
+            raise ValueError(
+                f"scenario.takeoff_altitude_m {alt} must lie inside the safety altitude band "
+                f"({self.safety.geofence_min_altitude_m}, {self.safety.geofence_max_altitude_m})"
+            )
         ratio = self.simulator.control_rate_hz / self.scenario.record_rate_hz
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(
