@@ -1,0 +1,82 @@
+"""kill -9 in the middle of a generation, then --resume: nothing lost, nothing repeated, same archive."""
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from spoc_fleet.evolution.archive import archive_path, content_digest
+from spoc_fleet.evolution.distributed import Evaluator
+from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
+from spoc_fleet.evolution.experiment import Experiment
+
+GENS, POP = 3, 30
+
+
+def evolve_cmd(out, mission_file, *extra):
+    return [sys.executable, "-m", "spoc_fleet", "evolve", "--out", str(out), "--mission", str(mission_file),
+            "--swarm", "4", "--generations", str(GENS), "--population", str(POP), "--seed", "11",
+            "--workers", "2", *extra]
+
+
+def partial_generation(db):
+    """(generation in progress, its evaluations stored) or None while nothing is readable."""
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.05)
+        g = con.execute("SELECT COALESCE(MAX(generation) + 1, 0) FROM generations").fetchone()[0]
+        n = con.execute("SELECT COUNT(*) FROM evaluations WHERE generation = ?", (g,)).fetchone()[0]
+        con.close()
+        return g, n
+    except sqlite3.Error:
+        return None
+
+
+@pytest.fixture
+def mission_file(tmp_path, short_mission):
+    p = tmp_path / "short.toml"
+    p.write_text(short_mission.with_changes(scenario={"swarm_phase_s": 12.0}).to_toml())
+    return p
+
+
+def test_sigkill_mid_generation_then_resume_equals_uninterrupted(tmp_path, mission_file):
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    exp = Experiment(mission=str(mission_file)).with_evolution(swarm_size=4, generations=GENS, population=POP, seed=11)
+    run = EvolutionRun.start(ref, exp)  # the uninterrupted reference, in this process
+    with Evaluator(workers=1) as ev:
+        run_lockstep([run], ev)
+    run.archive.close()
+
+    proc = subprocess.Popen(evolve_cmd(cut, mission_file), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    db = archive_path(cut)
+    killed_at = None
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        state = partial_generation(db) if db.exists() else None
+        if state and state[0] >= 1 and 0 < state[1] < POP:  # some of generation g stored, not all
+            os.kill(proc.pid, signal.SIGKILL)
+            killed_at = state
+            break
+        time.sleep(0.002)
+    proc.wait(timeout=60)
+    assert killed_at is not None, "the run ended before a mid-generation kill could happen"
+    assert proc.returncode == -signal.SIGKILL
+    g, stored = killed_at
+    after_kill = partial_generation(db)
+    assert after_kill[0] == g and after_kill[1] >= stored  # committed evaluations survived the kill
+
+    r = subprocess.run(evolve_cmd(cut, mission_file, "--resume"), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"resuming at generation {g + 1}" in r.stdout
+
+    con = sqlite3.connect(db)
+    # the evaluations stored before the kill were kept (session 1), only the missing ones were run again (session 2)
+    sessions = dict(con.execute("SELECT session_id, COUNT(*) FROM evaluations WHERE generation = ? GROUP BY session_id",
+                                (g,)).fetchall())
+    assert sessions.get(1, 0) >= stored and sessions.get(2, 0) == POP - sessions[1]
+    assert con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0] == GENS * POP
+    con.close()
+    assert content_digest(archive_path(ref)) == content_digest(db)
