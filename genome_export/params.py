@@ -164,7 +164,7 @@ def build_parameters(
         return ParamSet(flavour, ardupilot_version, tuple(params), instances, notes=tuple(notes))
 
     # stock ArduPilot
-    held = {g: sfx for g, sfx in instances.items() if suffix_instance(sfx) <= STOCK_INSTANCES}
+    held = {g: instance_suffix(ALTITUDE_INSTANCE + 1 + k) for k, g in enumerate(stock_selection(genome))}
     not_held = tuple(g for g in instances if g not in held)
     params: list[Param] = []
     quant: list[Quantisation] = []
@@ -188,18 +188,41 @@ def build_parameters(
     seen: dict[int, int] = {}
     for q in quant:
         if q.orient in seen:
-            notes.append(f"RNGFND{q.instance} and RNGFND{instances[seen[q.orient]]} share ORIENT {q.orient} "
+            notes.append(f"RNGFND{q.instance} and RNGFND{held[seen[q.orient]]} share ORIENT {q.orient} "
                          f"({ORIENT_NAMES[q.orient]}): stock proximity keeps one reading per direction")
         else:
             seen[q.orient] = q.gene
     if not_held:
-        names = ", ".join(gene_note(genome, g, instances[g]) for g in not_held)
+        names = ", ".join(f"sensor gene {g} (yaw {math.degrees(genome.sensors[g].yaw_rad):.1f} deg)" for g in not_held)
         notes.append(f"stock ArduPilot has {STOCK_INSTANCES} rangefinder instances (RNGFND1 is altitude), so "
                      f"{len(not_held)} sensor(s) cannot be held: {names}; the spoc-fork firmware or the agent's "
-                     f"own ranges (ranges_source = \"zenoh\") must serve them")
+                     f"own ranges (ranges_source = \"zenoh\") must serve them. Kept: one sensor per orientation "
+                     f"first; instance numbers here differ from the spoc-fork file (see the comments)")
     notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
                  "companion agent from the genome file named in its config (agent.toml in the bundle)")
     return ParamSet(flavour, ardupilot_version, tuple(params), held, tuple(quant), not_held, tuple(notes))
+
+
+def stock_selection(genome: Genome) -> list[int]:
+    """The enabled sensors stock firmware holds (9 instances after the altitude one), in genome order.
+
+    With more, keep one sensor per 45 deg orientation first (the one nearest its orientation), then the
+    rest by smallest quantisation error, so the kept sensors look all round rather than to one side.
+    """
+    enabled = [i for i, s in enumerate(genome.sensors) if s.enabled]
+    room = STOCK_INSTANCES - ALTITUDE_INSTANCE
+    if len(enabled) <= room:
+        return enabled
+    err = {g: abs(orientation(genome.sensors[g].yaw_rad)[2]) for g in enabled}
+    best: dict[int, int] = {}
+    for g in sorted(enabled, key=lambda g: (err[g], g)):
+        best.setdefault(orientation(genome.sensors[g].yaw_rad)[0], g)
+    chosen = set(best.values())
+    for g in sorted(enabled, key=lambda g: (err[g], g)):
+        if len(chosen) >= room:
+            break
+        chosen.add(g)
+    return sorted(chosen)
 
 
 def gene_note(genome: Genome, gene: int, suffix: str) -> str:

@@ -1,0 +1,190 @@
+"""Deployment bundle: everything one copter's companion computer needs, with a SHA-256 manifest.
+
+A bundle folder holds the spoc-fork and stock parameter files, the agent config (`spoc.agent/1`), a systemd
+unit that runs `spoc-fleet agent --config agent.toml` and restarts it on failure, the mounting sheet, the
+genome, the mission and `MANIFEST.json` (`spoc.bundle/1`, SHA-256 and size per file). It is built in a
+temporary folder beside the target and renamed into place, so it appears whole or not at all.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import spoc_fleet
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.fleet import AgentConfig, Fleet, ZenohAuth
+from spoc_fleet.genome import Genome
+from spoc_fleet.mission import Mission
+
+from .params import build_parameters, header_lines, render
+
+MANIFEST = "MANIFEST.json"
+BUNDLE_SCHEMA = "spoc.bundle/1"
+FILES = {
+    "params": "spoc-fork.param",
+    "stock_params": "ardupilot.param",
+    "agent": "agent.toml",
+    "unit": "spoc-agent.service",
+    "sheet": "sheet.pdf",
+    "genome": "genome.json",
+    "mission": "mission.toml",
+}
+DEFAULT_INSTALL_DIR = "/opt/spoc-fleet/bundle"
+DEFAULT_SPOC_FLEET_BIN = "/opt/spoc-fleet/venv/bin/spoc-fleet"
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 16), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def systemd_unit(copter_id: int, fleet: str, install_dir: str, spoc_fleet_bin: str) -> str:
+    return f"""# systemd unit written by spoc-export {spoc_fleet.__version__} ({BUNDLE_SCHEMA})
+# Install: copy the bundle to {install_dir}, then
+#   sudo cp {install_dir}/{FILES['unit']} /etc/systemd/system/ && sudo systemctl enable --now spoc-agent
+[Unit]
+Description=SPOC fleet agent for copter {copter_id} of fleet {fleet}
+Wants=network-online.target
+After=network-online.target
+
+[Service]
+Type=simple
+WorkingDirectory={install_dir}
+ExecStart={spoc_fleet_bin} agent --config {install_dir}/{FILES['agent']}
+Restart=on-failure
+RestartSec=2s
+# the flight controller's serial port
+SupplementaryGroups=dialout
+
+[Install]
+WantedBy=multi-user.target
+"""
+
+
+def _copter_auth(auth: ZenohAuth | None, copter_id: int) -> ZenohAuth | None:
+    if auth is None:
+        return None
+    fmt = {"id": copter_id}
+    return auth.model_copy(update={
+        "user": auth.user.format(**fmt),
+        "password_file": auth.password_file.format(**fmt) if auth.password_file else None,
+    })
+
+
+def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str) -> AgentConfig:
+    copter = fleet.copter_by_id(copter_id)
+    zenoh = fleet.zenoh.model_copy(update={"auth": _copter_auth(fleet.zenoh.auth, copter_id)})
+    return AgentConfig(
+        copter_id=copter.id, fleet=fleet.name, connection=copter.connection, genome=FILES["genome"],
+        mission=FILES["mission"], ranges_source=copter.ranges_source, params=FILES["params"], zenoh=zenoh,
+        provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {spoc_fleet.__version__}", "date": date},
+    )
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    path: Path
+    files: dict  # name -> sha256
+    notes: tuple[str, ...]
+
+
+def check_bundle_target(out_dir: Path) -> Path:
+    out_dir = Path(out_dir)
+    parent = out_dir.parent if str(out_dir.parent) else Path(".")
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise SpocInputError("--output", f"{out_dir} exists and is not an empty folder; remove it or choose another")
+    if not parent.is_dir():
+        raise SpocInputError("--output", f"folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise SpocInputError("--output", f"folder {parent} is not writable")
+    return out_dir
+
+
+def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,
+                 date: str, install_dir: str = DEFAULT_INSTALL_DIR,
+                 spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN) -> BundleResult:
+    from .sheet import write_sheet
+
+    out_dir = check_bundle_target(out_dir)
+    cfg = agent_config(genome, fleet, copter_id, date)  # raises on an unknown copter before any work
+    fork = build_parameters(genome, mission, "spoc-fork")
+    stock = build_parameters(genome, mission, "ardupilot")
+    notes = list(stock.notes)
+    copter = fleet.copter_by_id(copter_id)
+    if copter.genome is not None:
+        notes.append(f"fleet file names genome {copter.genome!r} for copter {copter_id}; the bundle carries {source}")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        extra = [f"fleet {fleet.name}, copter {copter_id}"]
+        (tmp / FILES["params"]).write_text(render(fork, header_lines(genome, "spoc-fork", source, date, extra)))
+        (tmp / FILES["stock_params"]).write_text(render(stock, header_lines(genome, "ardupilot", source, date, extra)))
+        (tmp / FILES["agent"]).write_text(
+            f"# {cfg.schema_} for copter {copter_id} of fleet {fleet.name}, written by spoc-export "
+            f"{spoc_fleet.__version__} on {date}; paths are relative to this file\n" + cfg.to_toml())
+        (tmp / FILES["unit"]).write_text(systemd_unit(copter_id, fleet.name, install_dir, spoc_fleet_bin))
+        (tmp / FILES["genome"]).write_text(genome.to_json())
+        (tmp / FILES["mission"]).write_text(mission.to_toml())
+        write_sheet(genome, mission, tmp / FILES["sheet"], source=source, date=date)
+        files = {name: sha256_file(tmp / name) for name in sorted(FILES.values())}
+        manifest = {
+            "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "genome_sha256": genome.sha256(),
+            "source": source, "mission": mission.name, "tool": f"spoc-export {spoc_fleet.__version__}", "date": date,
+            "files": {name: {"sha256": h, "bytes": (tmp / name).stat().st_size} for name, h in files.items()},
+        }
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+        if out_dir.exists():
+            out_dir.rmdir()  # empty (checked above)
+        os.replace(tmp, out_dir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return BundleResult(out_dir, files, tuple(notes))
+
+
+@dataclass(frozen=True)
+class Verification:
+    ok: bool
+    problems: tuple[str, ...]  # changed or missing files: the bundle is not what was exported
+    warnings: tuple[str, ...]  # files the manifest does not list
+    checked: int
+
+
+def verify_bundle(bundle_dir: Path) -> Verification:
+    """Check every file against MANIFEST.json. Raises SpocInputError when there is no readable manifest."""
+    bundle_dir = Path(bundle_dir)
+    if not bundle_dir.is_dir():
+        raise SpocInputError("DIR", f"{bundle_dir} is not a folder")
+    mpath = bundle_dir / MANIFEST
+    if not mpath.exists():
+        raise SpocInputError("DIR", f"{bundle_dir} has no {MANIFEST}; it is not a spoc-export bundle")
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+        if manifest.get("schema") != BUNDLE_SCHEMA:
+            raise SpocInputError("schema", f"must be {BUNDLE_SCHEMA!r} (got {manifest.get('schema')!r})", str(mpath))
+        entries = manifest["files"]
+        if not isinstance(entries, dict):
+            raise TypeError
+        expected = {name: str(e["sha256"]) for name, e in entries.items()}
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, AttributeError):
+        raise SpocInputError("files", "manifest is not valid JSON with a files table of sha256 values", str(mpath)) from None
+    problems = []
+    for name, want in sorted(expected.items()):
+        p = bundle_dir / name
+        if Path(name).is_absolute() or ".." in Path(name).parts:
+            problems.append(f"{name}: manifest entry points outside the bundle")
+        elif not p.is_file():
+            problems.append(f"{name}: missing")
+        elif (got := sha256_file(p)) != want:
+            problems.append(f"{name}: changed (sha256 {got[:16]}..., manifest {want[:16]}...)")
+    listed = set(expected) | {MANIFEST}
+    warnings = [f"{p.name}: not in the manifest" for p in sorted(bundle_dir.iterdir()) if p.name not in listed]
+    return Verification(not problems, tuple(problems), tuple(warnings), len(expected))

@@ -1,0 +1,180 @@
+"""`spoc-export`: parameter files, mounting sheets and deployment bundles from a genome.
+
+Bad input (genome, mission, fleet, option values, output paths) exits with status 2 and one message naming
+what is wrong, before any output file exists; every file is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from spoc_fleet.cli.common import console, err_console, guarded, option_choice, run_app
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.fileio import atomic_path, check_writable, write_text_atomic
+from spoc_fleet.genome import load_genome
+from spoc_fleet.mission import Mission, load_mission
+
+from .params import ARDUPILOT_VERSIONS, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
+from .sheet import PAPERS_MM
+
+app = typer.Typer(
+    name="spoc-export",
+    help="Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, a deployment bundle.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+MISSION_HELP = "mission file (comfort distance, frame radius, sensor bounds); default: the thesis mission"
+
+
+def now_utc() -> str:
+    """ISO date-time in UTC; SOURCE_DATE_EPOCH (reproducible builds) overrides the clock."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH")
+    t = _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc) if epoch else _dt.datetime.now(_dt.timezone.utc)
+    return t.replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def _inputs(genome: Path, mission: Optional[Path]):
+    m = load_mission(mission)
+    return load_genome(genome, m.sensors), m
+
+
+def _notes(notes) -> None:
+    for n in notes:
+        err_console.print(f"[yellow]note:[/] {n}", highlight=False, soft_wrap=True)
+
+
+@app.command("params")
+@guarded
+def params_cmd(
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
+    flavour: str = typer.Option("spoc-fork", "--flavour", help="spoc-fork | ardupilot | qgc"),
+    ardupilot_version: str = typer.Option("4.6", "--ardupilot-version", help="4.5 (RNGFNDn_MAX_CM) | 4.6 (RNGFNDn_MAX in m)"),
+    sitl: bool = typer.Option(False, "--sitl", help="RNGFNDx_TYPE = 100 (SITL), as thesis listing 5.1"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
+):
+    """ArduPilot parameters: the swarm fork's set (listing 5.1), stock firmware, or a QGroundControl file."""
+    option_choice(flavour, "--flavour", FLAVOURS)
+    option_choice(ardupilot_version, "--ardupilot-version", ARDUPILOT_VERSIONS)
+    if output is not None:
+        check_writable(output, "--output")
+    g, m = _inputs(genome, mission)
+    pset = build_parameters(g, m, flavour, ardupilot_version, rangefinder_type=RNGFND_TYPE_SITL if sitl else None)
+    text = render(pset, header_lines(g, flavour, str(genome), now_utc()))
+    if output is None:
+        sys.stdout.write(text)
+    else:
+        write_text_atomic(output, text, "--output")
+        console.print(f"wrote {output}  ({flavour}, {len(pset.params)} parameters, genome {g.sha256()[:12]})")
+    for q in pset.quantisation:
+        err_console.print(f"RNGFND{q.instance} (gene {q.gene}): yaw {q.yaw_deg:.1f} deg -> ORIENT {q.orient} "
+                          f"({q.orient_deg:.0f} deg), error {q.error_deg:+.1f} deg", highlight=False)
+    _notes(pset.notes)
+
+
+@app.command("sheet")
+@guarded
+def sheet_cmd(
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    output: Path = typer.Option(..., "-o", "--output", help="PDF to write"),
+    svg: Optional[Path] = typer.Option(None, "--svg", help="also the whole template at 1:1 as SVG"),
+    png: Optional[Path] = typer.Option(None, "--png", help="also a PNG preview of the template"),
+    paper: str = typer.Option("a4", "--paper", help="a4 | letter"),
+    max_thrust_n: Optional[float] = typer.Option(None, "--max-thrust-n", help="total max thrust for the mass budget"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
+):
+    """The printable mounting sheet: 1:1 template (tiled when the frame is larger than the paper), table, AR plot."""
+    from .sheet import write_sheet
+
+    option_choice(paper, "--paper", tuple(PAPERS_MM))
+    if max_thrust_n is not None and not max_thrust_n > 0:
+        raise SpocInputError("--max-thrust-n", f"must be > 0 (got {max_thrust_n})")
+    outs = [(output, "--output", ".pdf"), (svg, "--svg", ".svg"), (png, "--png", ".png")]
+    for path, name, suffix in outs:
+        if path is not None:
+            check_writable(path, name)
+            if path.suffix.lower() != suffix:
+                raise SpocInputError(name, f"file name must end in {suffix} (got {path.name})")
+    given = [p.resolve() for p, _n, _s in outs if p is not None]
+    if len(set(given)) != len(given):
+        raise SpocInputError("--output/--svg/--png", "give three different files")
+    g, m = _inputs(genome, mission)
+    with contextlib.ExitStack() as stack:
+        tmp = {name: (stack.enter_context(atomic_path(p, name)) if p is not None else None) for p, name, _s in outs}
+        pages = write_sheet(g, m, tmp["--output"], paper=paper, source=str(genome), date=now_utc(),
+                            svg_path=tmp["--svg"], png_path=tmp["--png"], max_thrust_n=max_thrust_n)
+    console.print(f"wrote {output} ({pages} pages, {paper})" + "".join(f", {p}" for p in (svg, png) if p))
+
+
+def _bundle_mission(mission: Optional[Path], fleet_path: Path, fleet) -> Mission:
+    if mission is not None or fleet.mission is None:
+        return load_mission(mission)
+    return load_mission(fleet_path.resolve().parent / fleet.mission)
+
+
+@app.command("bundle")
+@guarded
+def bundle_cmd(
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    copter_id: int = typer.Option(..., "--copter-id", help="the copter's id in the fleet file"),
+    fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1); default missions/fleets/finken.toml"),
+    output: Path = typer.Option(..., "-o", "--output", help="bundle folder to create (must not exist or be empty)"),
+    install_dir: str = typer.Option("/opt/spoc-fleet/bundle", "--install-dir", help="where the bundle lives on the companion"),
+    spoc_fleet_bin: str = typer.Option("/opt/spoc-fleet/venv/bin/spoc-fleet", "--spoc-fleet-bin",
+                                       help="spoc-fleet executable on the companion"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP + " (or the fleet's)"),
+):
+    """One copter's deployment bundle: params, agent config, systemd unit, sheet, genome, mission, MANIFEST.json."""
+    from importlib import resources
+
+    from spoc_fleet.fleet import load_fleet
+
+    from .bundle import check_bundle_target, write_bundle
+
+    for value, name in ((install_dir, "--install-dir"), (spoc_fleet_bin, "--spoc-fleet-bin")):
+        if not value.startswith("/"):
+            raise SpocInputError(name, f"must be an absolute path on the companion (got {value!r})")
+    check_bundle_target(output)
+    fleet_path = fleet or Path(str(resources.files("missions").joinpath("fleets/finken.toml")))
+    f = load_fleet(fleet_path)
+    f.copter_by_id(copter_id)
+    m = _bundle_mission(mission, fleet_path, f)
+    g = load_genome(genome, m.sensors)
+    res = write_bundle(g, m, f, copter_id, output, source=str(genome), date=now_utc(), install_dir=install_dir,
+                       spoc_fleet_bin=spoc_fleet_bin)
+    console.print(f"wrote bundle {res.path} for copter {copter_id} of fleet {f.name}: {len(res.files)} files + MANIFEST.json")
+    _notes(res.notes)
+
+
+@app.command("verify")
+@guarded
+def verify_cmd(bundle: Path = typer.Argument(..., metavar="DIR", help="bundle folder")):
+    """Check a bundle against its MANIFEST.json: exit 1 when a file changed or is missing."""
+    from .bundle import verify_bundle
+
+    v = verify_bundle(bundle)
+    for w in v.warnings:
+        err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+    if not v.ok:
+        for p in v.problems:
+            err_console.print(f"[bold red]FAIL:[/] {p}", highlight=False, soft_wrap=True)
+        err_console.print(f"bundle {bundle} does not match its manifest ({len(v.problems)} of {v.checked} files)")
+        raise typer.Exit(1)
+    console.print(f"bundle {bundle} OK: {v.checked} files match MANIFEST.json")
+
+
+def main(argv: list[str] | None = None) -> None:
+    run_app(app, argv)
+
+
+if __name__ == "__main__":
+    main()
