@@ -1,0 +1,115 @@
+"""The agent's safety layer as a pure state machine: inputs in, a mode and an action out, every change an event.
+
+Modes: wait (armed, hovering, before the start) -> swarm; swarm <-> hold (stale ranges);
+failsafe_hold (coordinator lost; resumes if it returns in time, else land); geofence (brake, hold,
+then land); land; killed; link_lost (stop streaming: the flight controller's failsafe takes over).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spoc_fleet.mission import Mission
+
+# what the agent does in each mode
+ACTIONS = {
+    "wait": "hold",
+    "swarm": "swarm",
+    "hold": "hold",
+    "failsafe_hold": "hold",
+    "geofence": "hold",
+    "land": "land",
+    "killed": "kill",
+    "link_lost": "stop",
+}
+TERMINAL = {"land", "killed", "link_lost"}
+
+
+@dataclass(frozen=True)
+class Inputs:
+    now_s: float
+    position_ned: tuple[float, float, float]
+    ranges_age_s: float  # inf if none yet
+    coordinator_age_s: float  # since the last coordinator heartbeat
+    link_ok: bool = True
+    command: str | None = None  # "start", "land", "kill" (to this copter or all)
+
+
+@dataclass
+class Decision:
+    mode: str
+    action: str  # "hold", "swarm", "land", "kill", "stop"
+    anchor_ne: np.ndarray
+    events: list[str] = field(default_factory=list)
+
+
+class SafetyLayer:
+    """One copter's safety state. `home_ne` is the geofence centre (the formation centre)."""
+
+    def __init__(self, mission: Mission, home_ne=(0.0, 0.0), sensor_period_s: float | None = None):
+        self.mission = mission
+        self.sf = mission.safety
+        self.home_ne = np.asarray(home_ne, float)
+        period = sensor_period_s or 1.0 / mission.sensors.update_rate_hz
+        self.stale_after_s = self.sf.stale_range_periods * period
+        self.mode = "wait"
+        self.anchor_ne: np.ndarray | None = None
+        self._since_s = 0.0
+        self._resume = "wait"
+
+    def _go(self, mode: str, why: str, inp: Inputs, events: list[str], anchor: bool = False) -> None:
+        events.append(f"{self.mode} -> {mode}: {why}")
+        self.mode = mode
+        self._since_s = inp.now_s
+        if anchor:
+            self.anchor_ne = np.asarray(inp.position_ned[:2], float)
+
+    def step(self, inp: Inputs) -> Decision:
+        events: list[str] = []
+        if self.anchor_ne is None:
+            self.anchor_ne = np.asarray(inp.position_ned[:2], float)
+        m = self.mode
+        if m not in TERMINAL:
+            if not inp.link_ok:
+                self._go("link_lost", "MAVLink link lost; stop streaming, the flight controller's failsafe takes over",
+                         inp, events)
+            elif inp.command == "kill":
+                self._go("killed", "kill command from the coordinator", inp, events)
+            elif inp.command == "land":
+                self._go("land", "land command from the coordinator", inp, events)
+            else:
+                self._guard(inp, events)
+        return Decision(self.mode, ACTIONS[self.mode], self.anchor_ne.copy(), events)
+
+    def _guard(self, inp: Inputs, events: list[str]) -> None:
+        sf = self.sf
+        n, e, d = inp.position_ned
+        dist = math.hypot(n - self.home_ne[0], e - self.home_ne[1])
+        alt = -d
+        if self.mode in ("failsafe_hold", "geofence"):
+            if inp.now_s - self._since_s >= sf.hold_before_land_s:
+                self._go("land", f"held {sf.hold_before_land_s:.1f} s in {self.mode}", inp, events)
+                return
+            if self.mode == "failsafe_hold" and inp.coordinator_age_s <= sf.coordinator_timeout_s:
+                self._go(self._resume, "coordinator heartbeat is back", inp, events, anchor=True)
+            return
+        # here the mode is wait, swarm or hold
+        if dist > sf.geofence_radius_m or not sf.geofence_min_altitude_m <= alt <= sf.geofence_max_altitude_m:
+            self._go("geofence", f"geofence breach ({dist:.1f} m from home, altitude {alt:.1f} m): brake and hold",
+                     inp, events, anchor=True)
+            return
+        if inp.coordinator_age_s > sf.coordinator_timeout_s:
+            self._resume = "swarm" if self.mode == "hold" else self.mode
+            self._go("failsafe_hold", f"coordinator heartbeat lost for {inp.coordinator_age_s:.1f} s", inp, events,
+                     anchor=True)
+            return
+        if self.mode == "wait" and inp.command == "start":
+            self._go("swarm", "synchronised start", inp, events)
+        if self.mode == "swarm" and inp.ranges_age_s > self.stale_after_s:
+            self._go("hold", f"ranges stale ({inp.ranges_age_s:.2f} s > {self.stale_after_s:.2f} s): no swarm force",
+                     inp, events, anchor=True)
+        elif self.mode == "hold" and inp.ranges_age_s <= self.stale_after_s:
+            self._go("swarm", "ranges fresh again", inp, events)
