@@ -20,6 +20,8 @@ app.add_typer(genome_cmd.app, name="genome")
 evaluate_cmd.register(app)
 from . import evolve_cmd; evolve_cmd.register(app)  # noqa: E402,E702  (evolve, campaign, explore, compare, report)
 
+from . import sim_cmd; app.add_typer(sim_cmd.app, name="sim")  # noqa: E402,E702  (the standalone world)
+
 
 def main(argv: list[str] | None = None) -> None:
     run_app(app, argv)

@@ -1,0 +1,100 @@
+"""The vehicle's parameter table: the genome's `spoc-fork` ArduPilot parameters plus a few identity ones.
+
+A ground station reads the copter's configuration as it would from the real flight controller.
+Values travel in PARAM_VALUE's float: PX4 packs integers bit for bit, ArduPilot casts them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from spoc_fleet.genome import Genome
+from spoc_fleet.mission import Mission
+
+from .identity import Identity
+
+log = logging.getLogger("sim_bridge.mavlink")
+
+INT_TYPES = {mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16, mav.MAV_PARAM_TYPE_INT16,
+             mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32}
+
+
+@dataclass
+class ParamEntry:
+    name: str
+    value: float
+    mav_type: int
+
+
+def genome_params(genome: Genome, mission: Mission) -> list[ParamEntry]:
+    """The export's `spoc-fork` flavour (SWARM_* and RNGFND*), as the real FINken's flight controller holds them."""
+    from genome_export.params import genome_parameters
+
+    return [ParamEntry(p.name, float(p.value), int(p.mav_type)) for p in genome_parameters(genome, mission,
+                                                                                          flavour="spoc-fork")]
+
+
+def identity_params(identity: Identity, sysid: int, takeoff_alt_m: float) -> list[ParamEntry]:
+    if identity.name == "px4":
+        return [ParamEntry("MAV_SYS_ID", sysid, mav.MAV_PARAM_TYPE_INT32),
+                ParamEntry("MAV_TYPE", mav.MAV_TYPE_QUADROTOR, mav.MAV_PARAM_TYPE_INT32),
+                ParamEntry("MIS_TAKEOFF_ALT", takeoff_alt_m, mav.MAV_PARAM_TYPE_REAL32)]
+    return [ParamEntry("SYSID_THISMAV", sysid, mav.MAV_PARAM_TYPE_INT16),
+            ParamEntry("FRAME_CLASS", 1, mav.MAV_PARAM_TYPE_INT8),  # 1 = quad
+            ParamEntry("PILOT_TKOFF_ALT", takeoff_alt_m * 100.0, mav.MAV_PARAM_TYPE_REAL32)]  # cm in ArduPilot
+
+
+class ParamTable:
+    """Ordered parameters with PARAM_VALUE encoding; names are at most 16 characters."""
+
+    def __init__(self, entries: list[ParamEntry], bytewise: bool):
+        seen = {}
+        for e in entries:
+            if len(e.name) > 16:
+                raise ValueError(f"parameter name {e.name!r} is longer than 16 characters")
+            seen[e.name] = e  # a later entry (identity) wins over an earlier one of the same name
+        self.entries = list(seen.values())
+        self.index = {e.name: i for i, e in enumerate(self.entries)}
+        self.bytewise = bytewise
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def get(self, name: str) -> float | None:
+        i = self.index.get(name)
+        return None if i is None else self.entries[i].value
+
+    def wire_value(self, e: ParamEntry) -> float:
+        if self.bytewise and e.mav_type in INT_TYPES:
+            fmt = {mav.MAV_PARAM_TYPE_UINT8: "<Bxxx", mav.MAV_PARAM_TYPE_INT8: "<bxxx",
+                   mav.MAV_PARAM_TYPE_UINT16: "<Hxx", mav.MAV_PARAM_TYPE_INT16: "<hxx",
+                   mav.MAV_PARAM_TYPE_UINT32: "<I", mav.MAV_PARAM_TYPE_INT32: "<i"}[e.mav_type]
+            return struct.unpack("<f", struct.pack(fmt, int(e.value)))[0]
+        return float(e.value)
+
+    def from_wire(self, wire: float, mav_type: int) -> float:
+        if self.bytewise and mav_type in INT_TYPES:
+            raw = struct.pack("<f", wire)
+            fmt = {mav.MAV_PARAM_TYPE_UINT8: "<Bxxx", mav.MAV_PARAM_TYPE_INT8: "<bxxx",
+                   mav.MAV_PARAM_TYPE_UINT16: "<Hxx", mav.MAV_PARAM_TYPE_INT16: "<hxx",
+                   mav.MAV_PARAM_TYPE_UINT32: "<I", mav.MAV_PARAM_TYPE_INT32: "<i"}[mav_type]
+            return float(struct.unpack(fmt, raw)[0])
+        return float(wire)
+
+    def set(self, name: str, wire: float, mav_type: int) -> ParamEntry | None:
+        """Store a PARAM_SET value (kept in the parameter's own type); None for an unknown name or a bad value."""
+        i = self.index.get(name)
+        if i is None:
+            return None
+        e = self.entries[i]
+        value = self.from_wire(wire, e.mav_type if mav_type not in INT_TYPES | {mav.MAV_PARAM_TYPE_REAL32}
+                               else mav_type)
+        if not math.isfinite(value):
+            return None
+        e.value = float(round(value)) if e.mav_type in INT_TYPES else value
+        return e

@@ -1,0 +1,620 @@
+"""One simulated copter as a MAVLink autopilot on its own UDP socket (what PX4 / ArduPilot SITL look like).
+
+As PX4 SITL, vehicle i sends to 127.0.0.1:(base_port + i) — a client listens with
+`udpin://0.0.0.0:<port>` — and answers whoever talks to it. It wears one of two identities
+(`identity.py`). The vehicle is driven by the runtime's single loop: `receive()` when its socket
+is readable, `update(time_s)` after every physics step; it never blocks and never raises on what
+a peer sends (bad frames, unknown messages, wrong values are counted in `stats`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import time
+from collections import Counter
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from .identity import BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
+from .params import ParamTable
+
+log = logging.getLogger("sim_bridge.mavlink")
+
+SETPOINT_TIMEOUT_S = 0.5  # no setpoint for this long while following them -> brake and hold
+PEER_TIMEOUT_S = 10.0
+FORCE_DISARM_MAGIC = 21196
+EARTH_RADIUS_M = 6_378_137.0
+# chosen: the FINken's home lab, Otto-von-Guericke-Universitaet Magdeburg (the thesis's swarm lab), ~55 m AMSL
+DEFAULT_ORIGIN_LLA = (52.1395, 11.6455, 55.0)
+
+SENSORS_OK = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+              | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_GPS
+              | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+              | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+              | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_AHRS
+              | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+
+# Streams and their default intervals (s). SET_MESSAGE_INTERVAL changes them per message id.
+DEFAULT_INTERVALS_S = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.2,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.05,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 0.05,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+    mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: None,  # the sonar update rate, set by the vehicle
+}
+MIN_INTERVAL_S = 0.002  # streams faster than 500 Hz are clamped
+MASK_POS = 0b111
+MASK_VEL = 0b111 << 3
+MASK_ACC = 0b111 << 6
+MASK_FORCE = 1 << 9
+MASK_YAW = 1 << 10
+
+
+class _Peers:
+    """Where the vehicle's frames go: the configured target and whoever sent a valid frame recently."""
+
+    def __init__(self, sock: socket.socket, default: tuple[str, int]):
+        self.sock = sock
+        self.default = default
+        self.seen: dict[tuple[str, int], float] = {}
+        self.send_errors = 0
+
+    def write(self, buf: bytes) -> None:
+        now = time.monotonic()
+        targets = {self.default}
+        for addr, t in list(self.seen.items()):
+            if now - t > PEER_TIMEOUT_S:
+                del self.seen[addr]
+            else:
+                targets.add(addr)
+        for addr in targets:
+            try:
+                self.sock.sendto(buf, addr)
+            except OSError:  # nobody listening (ICMP refused), buffer full: UDP drops it, as a radio would
+                self.send_errors += 1
+
+
+class MavlinkVehicle:
+    """A MAVLink autopilot face for one `SimVehicle` of the world."""
+
+    def __init__(self, copter_id: int, sim_vehicle, identity: Identity, params: ParamTable, *,
+                 base_port: int = 14540, target_host: str = "127.0.0.1", bind_host: str = "0.0.0.0",
+                 sysid: int | None = None, home_ned=(0.0, 0.0, 0.0), origin_lla=DEFAULT_ORIGIN_LLA,
+                 sensors=(), sonar_interval_s: float = 0.1, min_distance_m: float = 0.0,
+                 takeoff_alt_m: float = 5.0):
+        self.copter_id = copter_id
+        self.vehicle = sim_vehicle
+        self.identity = identity
+        self.params = params
+        self.sysid = sysid if sysid is not None else copter_id + 1
+        self.home_ned = np.asarray(home_ned, float)
+        self.origin_lla = origin_lla
+        self.sensors = tuple(sensors)  # (genome index, yaw_rad, fov_rad, range_m) of each enabled sensor
+        self.min_distance_m = min_distance_m
+        self.ranges_m: np.ndarray | None = None  # latest readings per genome sensor, set by the runtime
+        self.default_takeoff_alt_m = takeoff_alt_m
+        self.target = (target_host, base_port + copter_id)
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind((bind_host, 0))
+        self._peers = _Peers(self.sock, self.target)
+        self.mav = mav.MAVLink(self._peers, srcSystem=self.sysid, srcComponent=mav.MAV_COMP_ID_AUTOPILOT1)
+        self.mav.robust_parsing = True
+
+        self.stats: Counter[str] = Counter()
+        self.mode = IDLE
+        self.time_s = 0.0
+        self._following = False  # following setpoints (so their loss triggers the failsafe)
+        self._last_setpoint_s = -math.inf
+        self._pending_setpoint = None  # (kind, ned, yaw) last received, applied when the mode allows it
+        self._intervals = dict(DEFAULT_INTERVALS_S)
+        self._sonar_interval_s = sonar_interval_s
+        self._intervals[mav.MAVLINK_MSG_ID_DISTANCE_SENSOR] = sonar_interval_s if self.sensors else None
+        self._next_due = {m: 0.0 for m in self._intervals}
+        self._closed = False
+        self._was_armed = False
+
+    # ---- plumbing --------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def url(self) -> str:
+        """The MAVSDK connection string of a client for this vehicle."""
+        return f"udpin://0.0.0.0:{self.target[1]}"
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.sock.close()
+
+    def _reset_parser(self) -> None:
+        """UDP carries whole frames: what is left of a datagram is a truncated frame, not the next one's start."""
+        if self.mav.buf_len() > 0:
+            self.stats["truncated_frames"] += 1
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = mav.HEADER_LEN_V1 + 2
+
+    def receive(self, max_datagrams: int = 256) -> int:
+        """Read and handle what is waiting on the socket; returns the datagrams read."""
+        n = 0
+        while n < max_datagrams:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable from an earlier send: not a datagram
+                self.stats["socket_errors"] += 1
+                continue
+            n += 1
+            self.stats["datagrams"] += 1
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception as exc:  # pymavlink may still raise on odd input; never let it out
+                self.stats["parse_errors"] += 1
+                log.debug("copter %d: parse error %s", self.copter_id, exc)
+                msgs = []
+            self._reset_parser()
+            valid = False
+            for m in msgs:
+                try:
+                    valid |= self._dispatch(m)
+                except Exception as exc:  # a value our handlers did not expect
+                    self.stats["handler_errors"] += 1
+                    log.warning("copter %d: error handling %s: %s", self.copter_id, m.get_type(), exc)
+            if valid:
+                self._peers.seen[addr] = time.monotonic()
+        return n
+
+    def _send(self, msg) -> None:
+        try:
+            self.mav.send(msg)
+            self.stats["sent"] += 1
+        except Exception as exc:  # a value that does not fit its field: count, never crash the loop
+            self.stats["send_errors"] += 1
+            log.warning("copter %d: cannot send %s: %s", self.copter_id, msg.get_type(), exc)
+
+    # ---- incoming --------------------------------------------------------------------------
+    def _dispatch(self, m) -> bool:
+        """Handle one parsed message; True when it was a valid MAVLink frame from a peer."""
+        mid = m.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_BAD_DATA:
+            self.stats["bad_frames"] += 1
+            return False
+        if mid == mav.MAVLINK_MSG_ID_UNKNOWN:
+            self.stats["unknown_messages"] += 1
+            return True
+        if m.get_srcSystem() == self.sysid and m.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1:
+            self.stats["own_echo"] += 1
+            return False
+        self.stats["messages"] += 1
+        tgt_sys = getattr(m, "target_system", None)
+        if tgt_sys is not None and tgt_sys not in (0, self.sysid):
+            self.stats["for_other_systems"] += 1
+            return True
+        handler = self._handlers.get(mid)
+        if handler is None:
+            self.stats["unhandled_messages"] += 1
+            return True
+        handler(self, m)
+        return True
+
+    def _on_heartbeat(self, m) -> None:
+        pass
+
+    def _on_command_long(self, m) -> None:
+        if getattr(m, "target_component", 0) not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
+            self.stats["for_other_components"] += 1
+            return
+        p = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+        self._command(m, m.command, p)
+
+    def _on_command_int(self, m) -> None:
+        if getattr(m, "target_component", 0) not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
+            self.stats["for_other_components"] += 1
+            return
+        p = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
+        self._command(m, m.command, p)
+
+    def _command(self, m, command: int, p) -> None:
+        self.stats["commands"] += 1
+        handler = self._commands.get(command)
+        if handler is None:
+            result = mav.MAV_RESULT_UNSUPPORTED
+            self.stats["unsupported_commands"] += 1
+        else:
+            try:
+                result = handler(self, p)
+            except Exception as exc:  # a value the handler did not expect: refuse, never crash
+                self.stats["handler_errors"] += 1
+                log.warning("copter %d: command %d failed: %s", self.copter_id, command, exc)
+                result = mav.MAV_RESULT_FAILED
+        self._send(self.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _on_set_mode(self, m) -> None:
+        ok = (m.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and self._set_mode(
+            self.identity.mode_for_custom(m.custom_mode))
+        result = mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED
+        self._send(self.mav.command_ack_encode(mav.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, m.get_srcSystem(),
+                                               m.get_srcComponent()))
+
+    def _on_set_position_target_local_ned(self, m) -> None:
+        if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            self.stats["setpoints_unsupported_frame"] += 1
+            return
+        mask = int(m.type_mask)
+        yaw = None if mask & MASK_YAW else float(m.yaw)
+        if not mask & MASK_POS:
+            kind, ned = "position", np.array([m.x, m.y, m.z], float) + self.home_ned
+        elif not mask & MASK_VEL:
+            kind, ned = "velocity", np.array([m.vx, m.vy, m.vz], float)
+        elif not mask & MASK_ACC and not mask & MASK_FORCE:
+            kind, ned = "acceleration", np.array([m.afx, m.afy, m.afz], float)
+        else:
+            self.stats["setpoints_unsupported_mask"] += 1
+            return
+        if not (np.all(np.isfinite(ned)) and (yaw is None or math.isfinite(yaw))):
+            self.stats["setpoints_not_finite"] += 1
+            return
+        self.stats["setpoints"] += 1
+        self._last_setpoint_s = self.time_s
+        self._pending_setpoint = (kind, ned, yaw)
+        self._apply_setpoint()
+
+    def _on_param_request_list(self, m) -> None:
+        for i in range(len(self.params)):
+            self._send_param(i)
+
+    def _on_param_request_read(self, m) -> None:
+        i = m.param_index
+        if i < 0:
+            i = self.params.index.get(_param_name(m.param_id), -1)
+        if 0 <= i < len(self.params):
+            self._send_param(i)
+        else:
+            self.stats["params_unknown"] += 1
+
+    def _on_param_set(self, m) -> None:
+        name = _param_name(m.param_id)
+        e = self.params.set(name, m.param_value, m.param_type)
+        if e is None:
+            self.stats["params_unknown"] += 1
+            return
+        self.stats["params_set"] += 1
+        self._send_param(self.params.index[name])
+
+    def _on_ping(self, m) -> None:
+        if m.target_system == 0:  # a request, not an answer to ours
+            self._send(self.mav.ping_encode(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _on_timesync(self, m) -> None:
+        if m.tc1 == 0:
+            self._send(self.mav.timesync_encode(int(self.time_s * 1e9), m.ts1))
+
+    _handlers = {
+        mav.MAVLINK_MSG_ID_HEARTBEAT: _on_heartbeat,
+        mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command_long,
+        mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command_int,
+        mav.MAVLINK_MSG_ID_SET_MODE: _on_set_mode,
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_set_position_target_local_ned,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
+        mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
+        mav.MAVLINK_MSG_ID_PING: _on_ping,
+        mav.MAVLINK_MSG_ID_TIMESYNC: _on_timesync,
+    }
+
+    # ---- commands --------------------------------------------------------------------------
+    def _cmd_arm_disarm(self, p) -> int:
+        if p[0] == 1:
+            if self.mode == LAND:
+                return self._deny("PreArm: vehicle in LAND mode")
+            ok, reason = self.vehicle.arm()
+            if not ok:
+                return self._deny(f"PreArm: {reason}")
+            return mav.MAV_RESULT_ACCEPTED
+        if p[0] == 0:
+            ok, reason = self.vehicle.disarm(force=_int(p[1]) == FORCE_DISARM_MAGIC)
+            if not ok:
+                return self._deny(f"Disarm denied: {reason}")
+            self.mode = IDLE
+            self._following = False
+            return mav.MAV_RESULT_ACCEPTED
+        return mav.MAV_RESULT_DENIED
+
+    def _cmd_takeoff(self, p) -> int:
+        if self.identity.name == "ardupilot":
+            if self.mode != GUIDED:
+                return self._deny("Takeoff: switch to GUIDED first")
+            alt = p[6]
+        else:  # PX4: param 7 is AMSL; NaN means "use MIS_TAKEOFF_ALT"
+            alt = p[6] - self.origin_lla[2] + self.home_ned[2] if math.isfinite(p[6]) else math.nan
+        if not (math.isfinite(alt) and alt > 0):
+            alt = self.takeoff_alt_m
+        return self._takeoff(alt)
+
+    def _takeoff(self, alt_m: float) -> int:
+        st = self.vehicle.state()
+        if not st.armed:
+            return self._deny("Takeoff: not armed")
+        if not st.on_ground:
+            return self._deny("Takeoff: already flying")
+        ok, reason = self.vehicle.takeoff(float(alt_m))
+        if not ok:
+            return self._deny(f"Takeoff: {reason}")
+        self.mode = TAKEOFF
+        self._following = False
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_land(self, p) -> int:
+        return mav.MAV_RESULT_ACCEPTED if self._set_mode(LAND) else mav.MAV_RESULT_DENIED
+
+    def _cmd_do_set_mode(self, p) -> int:
+        if not _int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mav.MAV_RESULT_UNSUPPORTED
+        wanted = self.identity.mode_for(_int(p[1]), _int(p[2]))
+        if wanted is None:
+            return mav.MAV_RESULT_UNSUPPORTED
+        return mav.MAV_RESULT_ACCEPTED if self._set_mode(wanted) else mav.MAV_RESULT_DENIED
+
+    def _cmd_set_message_interval(self, p) -> int:
+        mid, interval_us = _int(p[0], -1), p[1]
+        if not math.isfinite(interval_us):
+            return mav.MAV_RESULT_DENIED
+        if mid not in self._intervals or (mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors):
+            return mav.MAV_RESULT_UNSUPPORTED
+        if interval_us < 0:
+            self._intervals[mid] = None
+        elif interval_us == 0:
+            default = DEFAULT_INTERVALS_S[mid]
+            self._intervals[mid] = default if default is not None else self._sonar_interval_s
+        else:
+            self._intervals[mid] = max(interval_us * 1e-6, MIN_INTERVAL_S)
+        self._next_due[mid] = self.time_s
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_request_message(self, p) -> int:
+        builder = self._builders.get(_int(p[0], -1))
+        if builder is None:
+            return mav.MAV_RESULT_UNSUPPORTED
+        for msg in builder(self):
+            self._send(msg)
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_autopilot_capabilities(self, p) -> int:
+        self._send(self._autopilot_version()[0])
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_get_home(self, p) -> int:
+        self._send(self._home_position()[0])
+        return mav.MAV_RESULT_ACCEPTED
+
+    _commands = {
+        mav.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm_disarm,
+        mav.MAV_CMD_NAV_TAKEOFF: _cmd_takeoff,
+        mav.MAV_CMD_NAV_LAND: _cmd_land,
+        mav.MAV_CMD_DO_SET_MODE: _cmd_do_set_mode,
+        mav.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
+        mav.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
+        mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_autopilot_capabilities,
+        mav.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,
+    }
+
+    def _deny(self, reason: str) -> int:
+        self.stats["denied"] += 1
+        self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, reason[:50].encode()))
+        return mav.MAV_RESULT_DENIED
+
+    # ---- modes -----------------------------------------------------------------------------
+    @property
+    def takeoff_alt_m(self) -> float:
+        v = self.params.get(self.identity.takeoff_param)
+        if v is None:
+            return self.default_takeoff_alt_m
+        return v / 100.0 if self.identity.name == "ardupilot" else v
+
+    def _set_mode(self, wanted: str | None) -> bool:
+        """Switch the flight mode; False when the vehicle refuses it in its state."""
+        if wanted is None:
+            return False
+        st = self.vehicle.state()
+        flying = st.armed and not st.on_ground
+        if wanted == IDLE:
+            if flying:
+                return False
+        elif wanted == TAKEOFF:  # PX4 AUTO.TAKEOFF asked as a mode
+            return self._takeoff(self.takeoff_alt_m) == mav.MAV_RESULT_ACCEPTED
+        elif wanted == GUIDED:
+            if self.identity.name == "px4" and self.time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
+                self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Offboard: no setpoints"))
+                return False
+            self.mode = GUIDED
+            if flying:
+                self.vehicle.hold()  # GUIDED without a target holds position
+            self._following = False
+            self._apply_setpoint()
+            return True
+        elif wanted in (HOLD, BRAKE):
+            if flying:
+                self.vehicle.hold()
+        elif wanted == LAND:
+            if not st.armed:
+                return False
+            self.vehicle.land()
+        self.mode = wanted
+        self._following = False
+        return True
+
+    def _apply_setpoint(self) -> None:
+        """Follow the latest setpoint when the mode lets setpoints steer the copter."""
+        if self._pending_setpoint is None or self.mode != GUIDED:
+            return
+        if self.time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
+            return
+        st = self.vehicle.state()
+        if not st.armed or st.mode == "takeoff":
+            return  # ArduPilot ignores guided targets until its take-off completes
+        kind, ned, yaw = self._pending_setpoint
+        if kind == "position":
+            self.vehicle.set_position_target(ned, yaw)
+        elif kind == "velocity":
+            self.vehicle.set_velocity_target(ned, yaw)
+        else:
+            self.vehicle.set_acceleration_target(ned, yaw)
+        self._following = True
+
+    # ---- outgoing --------------------------------------------------------------------------
+    def update(self, time_s: float) -> None:
+        """After a physics step: mode bookkeeping, the setpoint failsafe, and the streams that are due."""
+        self.time_s = time_s
+        st = self.vehicle.state()
+        self._state = st
+        if self._was_armed and not st.armed:  # disarmed by the vehicle itself (touchdown, idle timeout)
+            self.mode = IDLE
+            self._following = False
+        self._was_armed = st.armed
+        if self.mode == TAKEOFF and st.mode != "takeoff":
+            self.mode = GUIDED if self.identity.name == "ardupilot" else HOLD
+        if self._following and time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
+            self._following = False
+            self.stats["setpoint_timeouts"] += 1
+            self.vehicle.hold()
+            if self.identity.name == "px4":  # PX4 leaves offboard for hold; ArduPilot brakes in GUIDED
+                self.mode = HOLD
+            self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Setpoint timeout: holding"))
+        for mid, interval in self._intervals.items():
+            if interval is None or time_s + 1e-9 < self._next_due[mid]:
+                continue
+            for msg in self._builders[mid](self):
+                self._send(msg)
+            nxt = self._next_due[mid] + interval
+            self._next_due[mid] = nxt if nxt > time_s else time_s + interval
+
+    def _boot_ms(self) -> int:
+        return int(self.time_s * 1000.0) & 0xFFFFFFFF
+
+    def _st(self):
+        st = getattr(self, "_state", None)
+        return st if st is not None else self.vehicle.state()
+
+    def _heartbeat(self):
+        st = self._st()
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode == GUIDED:
+            base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if st.armed:
+            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mav.MAV_STATE_ACTIVE if st.armed else mav.MAV_STATE_STANDBY
+        return [self.mav.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, self.identity.autopilot, base,
+                                          self.identity.custom_mode(self.mode), status)]
+
+    def _sys_status(self):
+        errors = self.stats["bad_frames"] + self.stats["truncated_frames"] + self.stats["parse_errors"]
+        return [self.mav.sys_status_encode(SENSORS_OK, SENSORS_OK, SENSORS_OK, 0, 11100, -1, 100, 0,
+                                           min(errors, 65535), 0, 0, 0, 0)]
+
+    def _extended_sys_state(self):
+        st = self._st()
+        if st.on_ground:
+            landed = mav.MAV_LANDED_STATE_ON_GROUND
+        elif self.mode == TAKEOFF:
+            landed = mav.MAV_LANDED_STATE_TAKEOFF
+        elif self.mode == LAND:
+            landed = mav.MAV_LANDED_STATE_LANDING
+        else:
+            landed = mav.MAV_LANDED_STATE_IN_AIR
+        return [self.mav.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, landed)]
+
+    def _local_position_ned(self):
+        st = self._st()
+        x, y, z = (np.asarray(st.position_ned, float) - self.home_ned).tolist()
+        vx, vy, vz = np.asarray(st.velocity_ned, float).tolist()
+        return [self.mav.local_position_ned_encode(self._boot_ms(), x, y, z, vx, vy, vz)]
+
+    def _lat_lon_alt(self, ned):
+        lat0, lon0, alt0 = self.origin_lla
+        lat = lat0 + math.degrees(ned[0] / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - ned[2]) * 1000.0))
+
+    def _global_position_int(self):
+        st = self._st()
+        pos = np.asarray(st.position_ned, float)
+        lat, lon, alt = self._lat_lon_alt(pos)
+        rel = int(round((self.home_ned[2] - pos[2]) * 1000.0))
+        v = np.clip(np.round(np.asarray(st.velocity_ned, float) * 100.0), -32767, 32767).astype(int).tolist()
+        hdg = int(round(math.degrees(float(st.attitude_rpy_rad[2])) * 100.0)) % 36000
+        return [self.mav.global_position_int_encode(self._boot_ms(), lat, lon, alt, rel, v[0], v[1], v[2], hdg)]
+
+    def _attitude(self):
+        st = self._st()
+        r, p, y = (float(a) for a in st.attitude_rpy_rad)
+        y = math.atan2(math.sin(y), math.cos(y))
+        wx, wy, wz = (float(w) for w in st.body_rates_rad_s)
+        return [self.mav.attitude_encode(self._boot_ms(), r, p, y, wx, wy, wz)]
+
+    def _home_position(self):
+        lat, lon, alt = self._lat_lon_alt(self.home_ned)
+        return [self.mav.home_position_encode(lat, lon, alt, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                              int(self.time_s * 1e6))]
+
+    def _autopilot_version(self):
+        sw = (4 << 24) | (5 << 16) | (7 << 8) | 255 if self.identity.name == "ardupilot" else \
+            (1 << 24) | (15 << 16) | (0 << 8) | 255
+        uid = (0x5350_4F43 << 16) | self.sysid  # "SPOC" + system id
+        return [self.mav.autopilot_version_encode(self.identity.capabilities, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                  0, 0, uid, [0] * 18)]
+
+    def _distance_sensors(self):
+        if self.ranges_m is None:
+            return []
+        out = []
+        boot = self._boot_ms()
+        min_cm = int(round(self.min_distance_m * 100.0))
+        for idx, yaw, fov, range_m in self.sensors:
+            max_cm = min(int(round(range_m * 100.0)), 65534)
+            cur_cm = min(int(round(float(self.ranges_m[idx]) * 100.0)), max_cm)
+            q = [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
+            out.append(self.mav.distance_sensor_encode(boot, min_cm, max_cm, cur_cm,
+                                                       mav.MAV_DISTANCE_SENSOR_ULTRASOUND, idx,
+                                                       mav.MAV_SENSOR_ROTATION_CUSTOM, 255, fov, fov, q, 0))
+        return out
+
+    def _send_param(self, i: int) -> None:
+        e = self.params.entries[i]
+        self._send(self.mav.param_value_encode(e.name.encode(), self.params.wire_value(e), e.mav_type,
+                                               len(self.params), i))
+
+    _builders = {
+        mav.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
+        mav.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
+        mav.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+        mav.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+        mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+        mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensors,
+    }
+
+
+def _int(x, default: int = 0) -> int:
+    """A float command parameter as an integer; NaN / inf (\"unused\") give `default`."""
+    return int(x) if isinstance(x, (int, float)) and math.isfinite(x) else default
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, (bytes, bytearray)):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]

@@ -1,0 +1,237 @@
+"""The standalone world: lockstep physics, one MAVLink vehicle per copter, ranges and poses on Zenoh.
+
+One thread does everything, in this order each physics step: step the world, sample the ranges when
+the sonar update is due (sim time), publish ranges / poses, let every vehicle send what is due. Between
+steps it waits on all vehicle sockets (`select`) until the next step's wall deadline, so commands are
+handled as they arrive. `speed` k paces sim time at k x wall time; k = 0 runs as fast as possible.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import threading
+import time
+import uuid
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spoc_fleet.genome import Genome
+from spoc_fleet.messages import PoseMessage, check_fleet_name
+from spoc_fleet.mission import Mission
+
+from .batch.simulator import formation
+from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
+from .mavlink.params import genome_params, identity_params
+from .ranges import RangeService
+
+log = logging.getLogger("sim_bridge.runtime")
+
+LATE_RESYNC_S = 0.25  # further behind the wall clock than this: stop catching up, slip the clock
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How the standalone world runs (the `spoc-fleet sim` options)."""
+
+    n_copters: int = 7
+    autopilot: str = "ardupilot"
+    base_port: int = 14540
+    speed: float = 1.0
+    fleet: str = "sim"
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh: bool = True
+    seed: int = 0
+    physics_rate_hz: float = 200.0
+    pose_rate_hz: float = 10.0
+    target_host: str = "127.0.0.1"
+    bind_host: str = "0.0.0.0"
+    initial_positions_ned: tuple = field(default=None)  # (C, 3); None: the mission's formation on the ground
+
+
+def default_world_factory():
+    from .world import World
+
+    return World
+
+
+class SimRuntime:
+    """The world with its MAVLink vehicles and Zenoh publisher. Use as a context manager, or call close()."""
+
+    def __init__(self, genome: Genome, mission: Mission, config: SimConfig = SimConfig(), world_factory=None):
+        if config.autopilot not in IDENTITIES:
+            raise ValueError(f"autopilot must be one of {', '.join(IDENTITIES)}")
+        check_fleet_name(config.fleet)
+        self.genome, self.mission, self.config = genome, mission, config
+        self.source = uuid.uuid4().hex[:12]
+        n = config.n_copters
+        init = (np.asarray(config.initial_positions_ned, float) if config.initial_positions_ned is not None
+                else _ground_formation(n, mission))
+        seeds = np.random.SeedSequence(config.seed)
+        world_cls = world_factory or default_world_factory()
+        self.world = world_cls(genome, mission, n_copters=n, seed=config.seed,
+                               physics_rate_hz=config.physics_rate_hz, initial_positions_ned=init)
+        self.ranges = RangeService(genome, mission, n, np.random.default_rng(seeds.spawn(1)[0]), self.source)
+        identity = IDENTITIES[config.autopilot]
+        sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
+                   for i, s in enumerate(genome.sensors) if s.enabled]
+        fork = genome_params(genome, mission)
+        alt = mission.scenario.takeoff_altitude_m
+        self.vehicles: list[MavlinkVehicle] = []
+        self.session = None
+        self.bus = None
+        try:
+            for i, sv in enumerate(self.world.vehicles):
+                params = ParamTable(fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
+                self.vehicles.append(MavlinkVehicle(
+                    i, sv, identity, params, base_port=config.base_port, target_host=config.target_host,
+                    bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
+                    sensors=sensors, sonar_interval_s=self.ranges.interval_s,
+                    min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt))
+            if config.zenoh:
+                from .zenoh_bus import FleetPublisher, open_session
+
+                self.session = open_session(config.zenoh_listen, config.zenoh_connect)
+                self.bus = FleetPublisher(self.session, config.fleet, n, self.source)
+        except BaseException:
+            self.close()
+            raise
+        self.pose_interval_s = 1.0 / config.pose_rate_hz
+        self._next_pose_s = 0.0
+        self.steps = 0
+        self.overruns = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self.error: BaseException | None = None
+
+    # ---- one step ----------------------------------------------------------------------------
+    def step_once(self) -> None:
+        w = self.world
+        w.step(1)
+        self.steps += 1
+        t = w.time_s
+        if self.ranges.due(t):
+            readings = self.ranges.sample(t, w.positions_ned(), w.yaws_rad())
+            for v in self.vehicles:
+                v.ranges_m = readings[v.copter_id]
+            if self.bus is not None:
+                for i in range(len(self.vehicles)):
+                    self.bus.publish_ranges(self.ranges.message(i))
+        if self.bus is not None and t + 1e-9 >= self._next_pose_s:
+            self._next_pose_s += self.pose_interval_s * max(1, math.floor((t - self._next_pose_s) /
+                                                                           self.pose_interval_s) + 1)
+            for v in self.vehicles:
+                st = v.vehicle.state()
+                self.bus.publish_pose(PoseMessage(
+                    copter_id=v.copter_id, time_s=t, source=self.source,
+                    position_ned_m=tuple(float(x) for x in st.position_ned),
+                    velocity_ned_mps=tuple(float(x) for x in st.velocity_ned),
+                    attitude_rpy_rad=tuple(float(x) for x in st.attitude_rpy_rad)))
+        for v in self.vehicles:
+            v.update(t)
+
+    def _receive(self, timeout_s: float) -> None:
+        try:
+            ready, _, _ = select.select(self.vehicles, [], [], max(timeout_s, 0.0))
+        except (InterruptedError, ValueError, OSError):  # a signal, or sockets closed under us
+            return
+        for v in ready:
+            v.receive()
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> None:
+        """Run until stop() (or a signal handler calls it), or for `duration_s` of sim time."""
+        speed = self.config.speed
+        dt = self.world.dt_s
+        end = None if duration_s is None else self.world.time_s + duration_s
+        wall0, sim0 = time.monotonic(), self.world.time_s
+        while not self._stop.is_set():
+            if end is not None and self.world.time_s + 1e-9 >= end:
+                break
+            if speed > 0:
+                deadline = wall0 + (self.world.time_s + dt - sim0) / speed
+                wait = deadline - time.monotonic()
+                if wait > 0:
+                    self._receive(wait)
+                    if time.monotonic() < deadline:
+                        continue  # a datagram woke us early; wait out the rest
+                elif wait < -LATE_RESYNC_S:
+                    self.overruns += 1
+                    wall0 -= wait  # slip: sim time runs slower than asked rather than bursting
+                    self._receive(0.0)
+                else:
+                    self._receive(0.0)
+            else:
+                self._receive(0.0)
+            self.step_once()
+
+    def start(self, duration_s: float | None = None) -> "SimRuntime":
+        """Run the loop on a background thread (tests, in-process fleets); stop() ends and joins it."""
+        def target():
+            try:
+                self.run(duration_s)
+            except BaseException as exc:  # surfaced by stop()
+                self.error = exc
+                log.exception("sim loop failed")
+
+        self._thread = threading.Thread(target=target, name="spoc-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=10.0)
+            self._thread = None
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise err
+
+    def close(self) -> None:
+        """Stop the loop, close every socket and the Zenoh session (idempotent)."""
+        if getattr(self, "_closed", False):
+            return
+        try:
+            if getattr(self, "_stop", None) is not None:
+                self.stop()
+        finally:
+            self._closed = True
+            for v in self.vehicles:
+                v.close()
+            if self.bus is not None:
+                self.bus.close()
+            if self.session is not None:
+                self.session.close()
+
+    def __enter__(self) -> "SimRuntime":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- reporting ---------------------------------------------------------------------------
+    def urls(self) -> list[str]:
+        return [v.url() for v in self.vehicles]
+
+    def stats(self) -> dict:
+        total: Counter[str] = Counter()
+        for v in self.vehicles:
+            total.update(v.stats)
+        out = {"sim_time_s": self.world.time_s, "steps": self.steps, "overruns": self.overruns,
+               "mavlink": dict(total)}
+        if self.bus is not None:
+            out["zenoh_published"] = self.bus.published
+            out["zenoh_dropped"] = self.bus.dropped
+        return out
+
+
+def _ground_formation(n: int, mission: Mission) -> np.ndarray:
+    """The thesis formation (leader at the origin, the others on the circle), standing on the ground."""
+    pos = formation(n, mission)
+    pos[:, 2] = 0.0
+    return pos

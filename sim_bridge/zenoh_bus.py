@@ -1,0 +1,103 @@
+"""The world's side of the fleet bus: a Zenoh peer session that publishes ranges and poses, and watches its keys.
+
+Sessions are peers with multicast scouting off; they meet only through the endpoints given
+(`listen` / `connect`, e.g. `tcp/127.0.0.1:7447`), so parallel runs on one machine never mix.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+
+import zenoh
+
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.messages import BusDecoder, PoseMessage, RangesMessage, fleet_keys, pose_key, ranges_key
+
+log = logging.getLogger("sim_bridge.zenoh")
+
+
+def check_endpoint(endpoint: str, field: str = "--zenoh-listen") -> str:
+    """A Zenoh locator such as tcp/127.0.0.1:7447 (protocol/host:port)."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "udp", "quic", "tls", "ws", "unixsock-stream") or (
+        proto != "unixsock-stream" and not (host and port.isdigit() and 0 < int(port) < 65536)
+    ):
+        raise SpocInputError(field, f"must look like tcp/127.0.0.1:7447 (got {endpoint!r})")
+    return endpoint
+
+
+def zenoh_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
+    """Peer mode, no multicast scouting, only the given endpoints."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+def open_session(listen=(), connect=()) -> zenoh.Session:
+    for e in listen:
+        check_endpoint(e, "--zenoh-listen")
+    for e in connect:
+        check_endpoint(e, "--zenoh-connect")
+    try:
+        return zenoh.open(zenoh_config(listen, connect))
+    except zenoh.ZError as exc:
+        raise SpocInputError("--zenoh-listen", f"cannot open a Zenoh session on {list(listen) or list(connect)}: {exc}")
+
+
+class FleetPublisher:
+    """Publishes each copter's ranges and pose; watches the fleet's keys for messages that are not its own."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, n_copters: int, source: str, watch: bool = True):
+        self.session = session
+        self.fleet = fleet
+        self.source = source
+        self._ranges = [session.declare_publisher(ranges_key(fleet, i)) for i in range(n_copters)]
+        self._pose = [session.declare_publisher(pose_key(fleet, i)) for i in range(n_copters)]
+        self.published = 0
+        self.decoder = BusDecoder(fleet)
+        self.foreign_sources: set[str] = set()
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(fleet_keys(fleet), self._on_sample) if watch else None
+
+    def _on_sample(self, sample) -> None:
+        # Zenoh calls this on its own thread: decode, and only count what is not ours.
+        try:
+            key = str(sample.key_expr)
+            payload = sample.payload.to_bytes()
+            if b'"source":"' + self.source.encode() + b'"' in payload:
+                return  # our own publication, looped back
+            with self._lock:
+                msg = self.decoder.decode(key, payload)
+                if msg is not None:
+                    self.foreign_sources.add(msg.source)
+                    self.decoder._drop("foreign", key, f"another publisher ({msg.source!r}) on this fleet's keys")
+                    self.decoder.accepted -= 1
+        except Exception as exc:  # never let a peer's message reach Zenoh's thread as an exception
+            log.warning("bus watcher: %s", exc)
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.decoder.dropped)
+
+    def publish_ranges(self, msg: RangesMessage) -> None:
+        self._ranges[msg.copter_id].put(msg.to_bytes())
+        self.published += 1
+
+    def publish_pose(self, msg: PoseMessage) -> None:
+        self._pose[msg.copter_id].put(msg.to_bytes())
+        self.published += 1
+
+    def close(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        for p in self._ranges + self._pose:
+            p.undeclare()
+        self._ranges, self._pose = [], []

@@ -1,0 +1,100 @@
+"""`spoc-fleet sim`: run the world standalone, for MAVSDK clients, a ground station or MAVProxy to connect to."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.genome import load_genome
+from spoc_fleet.messages import check_fleet_name
+from spoc_fleet.mission import load_mission
+
+from .common import guarded
+
+app = typer.Typer(invoke_without_command=True, add_completion=False, pretty_exceptions_enable=False,
+                  help="Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh.")
+
+
+@app.callback()
+@guarded
+def sim(
+    ctx: typer.Context,
+    copters: int = typer.Option(7, "--copters", "-n", help="copters in the world"),
+    genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+    autopilot: str = typer.Option("ardupilot", "--autopilot", help="vehicle identity: ardupilot or px4"),
+    base_port: int = typer.Option(14540, "--base-port", help="copter i sends MAVLink to UDP base-port + i"),
+    speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (0 = as fast as possible)"),
+    fleet: str = typer.Option("sim", "--fleet", help="fleet name in the Zenoh keys spoc/<fleet>/copter/<id>/..."),
+    zenoh_listen: list[str] = typer.Option([], "--zenoh-listen", help="Zenoh endpoint to listen on, "
+                                           "e.g. tcp/127.0.0.1:7447 (repeatable)"),
+    zenoh_connect: list[str] = typer.Option([], "--zenoh-connect", help="Zenoh endpoint to connect to (repeatable)"),
+    no_zenoh: bool = typer.Option(False, "--no-zenoh", help="MAVLink only, no ranges or poses on Zenoh"),
+    seed: int = typer.Option(0, "--seed", help="seed of the gusts and the sonar noise"),
+    duration: float = typer.Option(0.0, "--duration", help="stop after this much sim time in s (0 = until a "
+                                   "signal)"),
+):
+    """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from sim_bridge.mavlink import IDENTITIES
+    from sim_bridge.runtime import SimConfig, SimRuntime
+
+    if genome is None:
+        raise SpocInputError("--genome", "missing; give the genome file the copters carry")
+    if not 1 <= copters <= 250:
+        raise SpocInputError("--copters", f"must lie in [1, 250] (got {copters})")
+    if autopilot not in IDENTITIES:
+        raise SpocInputError("--autopilot", f"must be one of {', '.join(IDENTITIES)} (got {autopilot!r})")
+    if not 1024 <= base_port <= 65535 - copters + 1:
+        raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
+                                            f"(got {base_port})")
+    if not (speed >= 0 and speed <= 1000):
+        raise SpocInputError("--speed", f"must lie in [0, 1000] (got {speed})")
+    if not duration >= 0:
+        raise SpocInputError("--duration", f"must be >= 0 (got {duration})")
+    check_fleet_name(fleet)
+    if no_zenoh and (zenoh_listen or zenoh_connect):
+        raise SpocInputError("--no-zenoh", "cannot be combined with --zenoh-listen / --zenoh-connect")
+    m = load_mission(mission)
+    g = load_genome(genome, m.sensors)
+    cfg = SimConfig(n_copters=copters, autopilot=autopilot, base_port=base_port, speed=speed, fleet=fleet,
+                    zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
+                    seed=seed)
+    rt = SimRuntime(g, m, cfg)
+    stopping = []
+
+    def on_signal(signum, _frame):
+        stopping.append(signum)
+        rt._stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with rt:
+            for i, url in enumerate(rt.urls()):
+                print(f"copter {i}: {url}")
+            if rt.session is not None:
+                where = ", ".join(list(zenoh_listen) + list(zenoh_connect)) or "peer, no endpoints"
+                print(f"zenoh: spoc/{fleet}/copter/<id>/ranges and /pose ({where})")
+            sys.stdout.flush()
+            rt.run(duration if duration > 0 else None)
+            stats = rt.stats()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"stopped at sim time {stats['sim_time_s']:.2f} s: " + json.dumps(
+        {k: v for k, v in stats.items() if k != "sim_time_s"}, sort_keys=True), file=sys.stderr)
+
+
+try:
+    from . import sim_stepresponse_cmd
+
+    sim_stepresponse_cmd.register(app)
+except ImportError:  # the step-response command arrives with the flight controller's module
+    pass
