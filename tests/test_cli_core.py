@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,9 +44,9 @@ def test_genome_new_and_show(tmp_path):
 def test_evaluate_json_plot_and_trajectory(tmp_path, short_mission_file):
     ref = tmp_path / "ref.json"
     run("genome", "new", "--reference", "--ar", "I", "-o", ref)
-    png, csv_path = tmp_path / "paths.png", tmp_path / "t.csv"
+    png, csv_path, rrd = tmp_path / "paths.png", tmp_path / "t.csv", tmp_path / "run.rrd"
     r = run("evaluate", ref, "--mission", short_mission_file, "--repeats", "3", "--seed", "7", "--json",
-            "--plot", png, "--trajectory-out", csv_path, "--workers", "1")
+            "--plot", png, "--trajectory-out", csv_path, "--rerun", rrd, "--workers", "1")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     for key in ("aggregation", "motion", "collision_rate", "runs", "genome_sha256", "seed"):
@@ -56,6 +57,10 @@ def test_evaluate_json_plot_and_trajectory(tmp_path, short_mission_file):
     assert list(rows[0]) == ["t_s", "copter", "north_m", "east_m", "down_m"]
     assert len(rows) == 51 * 7 and rows[0]["copter"] == "0" and float(rows[0]["north_m"]) == 0.0
     assert png.stat().st_size > 20_000
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)],
+                            capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    assert oct(rrd.stat().st_mode & 0o777) != "0o600"  # atomic writes keep the usual permissions
     again = json.loads(run("evaluate", ref, "--mission", short_mission_file, "-n", "3", "--seed", "7", "--json",
                            "--workers", "2").stdout)
     assert again["runs"] == out["runs"]  # seeded, and independent of the process split

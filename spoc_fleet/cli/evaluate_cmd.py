@@ -14,21 +14,12 @@ from rich.table import Table
 import spoc_fleet
 from spoc_fleet.errors import SpocInputError
 from spoc_fleet.evaluation import BACKENDS, evaluate
-from spoc_fleet.fileio import atomic_path, check_writable
+from spoc_fleet.fileio import check_writable
+from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.genome import load_genome
 from spoc_fleet.mission import default_mission_path, load_mission
 
 from .common import console, guarded
-
-
-def write_trajectory_csv(path: Path, times_s: np.ndarray, positions_ned: np.ndarray) -> None:
-    """CSV with columns t_s,copter,north_m,east_m,down_m (copter 0 is the leader)."""
-    with atomic_path(path, "--trajectory-out") as tmp, open(tmp, "w") as f:
-        f.write("t_s,copter,north_m,east_m,down_m\n")
-        for ti, t in enumerate(times_s):
-            for c in range(positions_ned.shape[1]):
-                n, e, d = positions_ned[ti, c]
-                f.write(f"{t:.3f},{c},{n:.4f},{e:.4f},{d:.4f}\n")
 
 
 def register(app: typer.Typer) -> None:
@@ -45,6 +36,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print one JSON object instead of a table"),
         plot: Optional[Path] = typer.Option(None, "--plot", help="flight paths of the first repeats (PNG/SVG/PDF)"),
         trajectory_out: Optional[Path] = typer.Option(None, "--trajectory-out", help="CSV of the first repeat"),
+        rerun: Optional[Path] = typer.Option(None, "--rerun", help="rerun recording (.rrd) of the first repeat"),
     ):
         """Evaluate a genome: objective means +- sd over repeats, flight paths, trajectory CSV."""
         if repeats < 1:
@@ -53,7 +45,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
         if backend not in BACKENDS:
             raise SpocInputError("--backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
-        for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out")):
+        for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out"), (rerun, "--rerun")):
             if p is not None:
                 check_writable(p, name)
         m = load_mission(mission)
@@ -62,7 +54,7 @@ def register(app: typer.Typer) -> None:
                 raise SpocInputError("--swarm", f"must be at least 1 (got {swarm})")
             m = m.with_changes(scenario={"swarm_size": swarm})
         g = load_genome(genome, m.sensors)
-        keep = plot is not None or trajectory_out is not None
+        keep = plot is not None or trajectory_out is not None or rerun is not None
         with console.status(f"evaluating {repeats} runs on the {backend} backend", spinner="dots") if not as_json \
                 else _null():
             (rs,) = evaluate([g], m, repeats, seed, backend, workers or os.cpu_count(), keep_trajectories=keep)
@@ -108,6 +100,12 @@ def register(app: typer.Typer) -> None:
             write_trajectory_csv(trajectory_out, rs.times_s, rs.positions_ned[0])
             if not as_json:
                 console.print(f"wrote {trajectory_out}")
+        if rerun is not None:
+            from spoc_fleet.recording import write_rerun
+
+            write_rerun(rerun, rs.times_s, rs.positions_ned[0], g, m)
+            if not as_json:
+                console.print(f"wrote {rerun}  (open with: rerun {rerun})")
         if plot is not None:
             from spoc_fleet.plots import plot_paths
 
