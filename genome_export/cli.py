@@ -42,6 +42,29 @@ def now_utc() -> str:
     return t.replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
+def check_output(path: Path, name: str) -> Path:
+    """check_writable, and the parent must be a folder (root may write anywhere, but not under a file)."""
+    check_writable(path, name)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise SpocInputError(name, f"{parent} is not a folder")
+    return path
+
+
+def os_errors(fn):
+    """An OSError while writing (disk full, permissions) becomes bad-output input: exit 2, no traceback."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except OSError as exc:
+            raise SpocInputError("output", f"cannot write {exc.filename or ''}: {exc.strerror or exc}") from None
+
+    return wrapper
+
+
 def _inputs(genome: Path, mission: Optional[Path]):
     m = load_mission(mission)
     return load_genome(genome, m.sensors), m
@@ -54,6 +77,7 @@ def _notes(notes) -> None:
 
 @app.command("params")
 @guarded
+@os_errors
 def params_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
@@ -66,7 +90,7 @@ def params_cmd(
     option_choice(flavour, "--flavour", FLAVOURS)
     option_choice(ardupilot_version, "--ardupilot-version", ARDUPILOT_VERSIONS)
     if output is not None:
-        check_writable(output, "--output")
+        check_output(output, "--output")
     g, m = _inputs(genome, mission)
     pset = build_parameters(g, m, flavour, ardupilot_version, rangefinder_type=RNGFND_TYPE_SITL if sitl else None)
     text = render(pset, header_lines(g, flavour, str(genome), now_utc()))
@@ -83,6 +107,7 @@ def params_cmd(
 
 @app.command("sheet")
 @guarded
+@os_errors
 def sheet_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     output: Path = typer.Option(..., "-o", "--output", help="PDF to write"),
@@ -101,7 +126,7 @@ def sheet_cmd(
     outs = [(output, "--output", ".pdf"), (svg, "--svg", ".svg"), (png, "--png", ".png")]
     for path, name, suffix in outs:
         if path is not None:
-            check_writable(path, name)
+            check_output(path, name)
             if path.suffix.lower() != suffix:
                 raise SpocInputError(name, f"file name must end in {suffix} (got {path.name})")
     given = [p.resolve() for p, _n, _s in outs if p is not None]
@@ -123,6 +148,7 @@ def _bundle_mission(mission: Optional[Path], fleet_path: Path, fleet) -> Mission
 
 @app.command("bundle")
 @guarded
+@os_errors
 def bundle_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     copter_id: int = typer.Option(..., "--copter-id", help="the copter's id in the fleet file"),
