@@ -53,6 +53,10 @@ def _quiet_jsbsim() -> None:
         _logger_quiet = True
 
 
+def mission_weight_n(fdm) -> float:
+    return fdm["inertia/mass-slugs"] * SLUG_TO_KG * 9.80665
+
+
 def sonar_layout(genome: Genome, mission: Mission) -> list[tuple[float, float]]:
     """(kg, yaw_rad) of each of the 16 sonar slots: one sensor_kg mass per enabled sensor, 0 for the rest."""
     slots = [(0.0, 0.0)] * SONAR_SLOTS
@@ -95,7 +99,9 @@ class FinkenFDM:
         fdm.run_ic()
         cg_z_m = fdm["inertia/cg-z-in"] * 0.0254  # structural z up: the CG sits this far above the centre plane
         self.rest_height_m = self.params.ground.foot_below_m + cg_z_m  # CG above the ground on uncompressed feet
-        fdm["ic/h-agl-ft"] = (self.rest_height_m + max(-d0, 0.0)) / FT
+        # on the ground: start on feet compressed by the static load, so the contacts report weight at once
+        sag_m = 0.0 if d0 < 0 else mission_weight_n(fdm) / (4 * self.params.ground.spring_n_per_m)
+        fdm["ic/h-agl-ft"] = (self.rest_height_m + max(-d0, 0.0) - sag_m) / FT
         fdm.run_ic()
         pm = fdm.get_property_manager()
         self._state_nodes = [pm.get_node(p) for p in _STATE_PROPS]

@@ -1,0 +1,280 @@
+"""The controller's per-step arithmetic for all copters, compiled with numba (the world's hot path).
+
+One function, `update_all`, mutates the controller state arrays in place; `FlightController` owns them.
+The gains arrive packed in `GAIN_ORDER` order (see `pack_gains`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+GRAVITY = 9.80665
+IDLE, TAKEOFF, HOLD, LAND, GUIDED = 0, 1, 2, 3, 4
+POS, VEL, ACC, ATT = 0, 1, 2, 3
+EV_NONE, EV_TAKEOFF_DONE, EV_LANDED, EV_AUTO_DISARM = 0, 1, 2, 3
+
+GAIN_ORDER = (
+    "pos_xy_p", "vel_xy_p", "vel_xy_i", "vel_xy_i_max_mps2", "pos_z_p", "vel_z_p", "vel_z_i", "vel_z_i_max_mps2",
+    "drag_ff_per_s", "att_p", "yaw_p", "rate_rp_p", "rate_rp_i", "rate_rp_d", "rate_y_p", "rate_y_i",
+    "rate_i_max_radps2", "max_rate_rp_radps", "max_rate_y_radps", "tilt_max_deg", "max_accel_xy_mps2",
+    "max_speed_xy_mps", "max_speed_up_mps", "max_speed_down_mps", "max_accel_z_mps2", "takeoff_speed_mps",
+    "takeoff_done_m", "land_speed_mps", "land_detect_s", "brake_done_mps", "leash_m", "leash_mps", "spin_arm",
+    "spin_min", "auto_disarm_s", "vel_shape_per_s", "accel_shaping_s",
+)
+
+
+def pack_gains(gains) -> np.ndarray:
+    return np.array([float(getattr(gains, k)) for k in GAIN_ORDER])
+
+
+@numba.njit(cache=True, inline="always")
+def _clip(x, lo, hi):
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True)
+def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust, expo,
+               armed, mode, kind_h, kind_v, p_target, v_target, a_target, att_target, yaw_ref,
+               p_ref, v_ref, a_ref, braking, climb_limit, int_vel, int_rate, prev_rates,
+               land_timer, idle_timer, reinit, att_des, rates_des, accel_cmd, throttle, cmd, events):
+    (pos_xy_p, vel_xy_p, vel_xy_i, vel_xy_i_max, pos_z_p, vel_z_p, vel_z_i, vel_z_i_max, drag_ff, att_p, yaw_p,
+     rate_rp_p, rate_rp_i, rate_rp_d, rate_y_p, rate_y_i, rate_i_max, max_rate_rp, max_rate_y, tilt_max_deg,
+     max_acc_xy, max_v_xy, max_v_up, max_v_dn, max_acc_z, takeoff_speed, takeoff_done, land_speed, land_detect,
+     brake_done, leash_m, leash_mps, spin_arm, spin_min, auto_disarm, vel_shape, accel_shaping) = (
+        G[0], G[1], G[2], G[3], G[4], G[5], G[6], G[7], G[8], G[9], G[10], G[11], G[12], G[13], G[14], G[15],
+        G[16], G[17], G[18], G[19], G[20], G[21], G[22], G[23], G[24], G[25], G[26], G[27], G[28], G[29], G[30],
+        G[31], G[32], G[33], G[34], G[35], G[36])
+    n_rotors = mix.shape[0]
+    tilt_max = math.radians(tilt_max_deg)
+    tan_tilt = math.tan(tilt_max)
+    thr = np.empty(n_rotors)
+    shape_alpha = 1.0 if accel_shaping <= 0 else 1.0 - math.exp(-dt / accel_shaping)
+    for i in range(pos.shape[0]):
+        events[i] = EV_NONE
+        on_ground = feet[i] >= 3
+        vh = math.hypot(vel[i, 0], vel[i, 1])
+        # ---- mode bookkeeping --------------------------------------------------------
+        if mode[i] == TAKEOFF and abs(pos[i, 2] - p_target[i, 2]) < takeoff_done:
+            mode[i] = HOLD
+            braking[i] = False
+            climb_limit[i] = max_v_up
+            events[i] = EV_TAKEOFF_DONE
+        if braking[i] and vh < brake_done:
+            p_target[i, 0] = pos[i, 0]
+            p_target[i, 1] = pos[i, 1]
+            braking[i] = False
+        still = on_ground and abs(vel[i, 2]) < 0.2
+        land_timer[i] = land_timer[i] + dt if (mode[i] == LAND and still and armed[i]) else 0.0
+        idle_timer[i] = idle_timer[i] + dt if (armed[i] and on_ground and mode[i] == IDLE) else 0.0
+        if armed[i] and land_timer[i] >= land_detect:
+            armed[i] = False
+            mode[i] = IDLE
+            events[i] = EV_LANDED
+        elif armed[i] and auto_disarm > 0 and idle_timer[i] >= auto_disarm:
+            armed[i] = False
+            mode[i] = IDLE
+            events[i] = EV_AUTO_DISARM
+        flying = armed[i] and mode[i] != IDLE
+        airborne = flying and not on_ground
+        if not armed[i]:
+            for k in range(n_rotors):
+                cmd[i, k] = 0.0
+            throttle[i] = 0.0
+            for k in range(3):
+                int_vel[i, k] = 0.0
+                int_rate[i, k] = 0.0
+                prev_rates[i, k] = rates[i, k]
+                p_ref[i, k] = pos[i, k]
+                v_ref[i, k] = vel[i, k]
+            reinit[i] = False
+            continue
+        if reinit[i]:
+            for k in range(3):
+                p_ref[i, k] = pos[i, k]
+                v_ref[i, k] = vel[i, k]
+                if not flying:
+                    int_vel[i, k] = 0.0
+            reinit[i] = False
+
+        # ---- references per axis ------------------------------------------------------
+        # velocity and acceleration guidance shape a feasible reference: the reference acceleration follows its
+        # goal (the acceleration target, or the velocity error times vel_shape) through a first-order lag of
+        # accel_shaping_s, is limited, and integrates into the reference velocity and position (kept near the copter)
+        goal = np.empty(3)
+        for k in range(3):
+            kind = kind_h[i] if k < 2 else kind_v[i]
+            if kind == VEL:
+                vt = land_speed if (k == 2 and mode[i] == LAND) else v_target[i, k]
+                goal[k] = vel_shape * (vt - v_ref[i, k])
+            elif kind == ACC:
+                goal[k] = a_target[i, k]
+            else:
+                goal[k] = 0.0
+        gn = math.hypot(goal[0], goal[1])
+        if gn > max_acc_xy:
+            goal[0] *= max_acc_xy / gn
+            goal[1] *= max_acc_xy / gn
+        goal[2] = _clip(goal[2], -max_acc_z, max_acc_z)
+        shaped = np.empty(3)
+        free = np.empty(3)
+        for k in range(3):
+            shaped[k] = v_ref[i, k] + (a_ref[i, k] + (goal[k] - a_ref[i, k]) * shape_alpha) * dt
+            free[k] = shaped[k]
+        vn = math.hypot(shaped[0], shaped[1])
+        if vn > max_v_xy:
+            shaped[0] *= max_v_xy / vn
+            shaped[1] *= max_v_xy / vn
+        shaped[2] = _clip(shaped[2], -max_v_up, max_v_dn)
+        v_cmd = np.empty(3)
+        ff = np.empty(3)
+        for k in range(3):
+            kind = kind_h[i] if k < 2 else kind_v[i]
+            if kind == POS or kind == ATT:
+                vr = 0.0
+                ar = 0.0
+                if braking[i] and k < 2:
+                    pr = pos[i, k]
+                else:
+                    pr = p_target[i, k]
+                ff[k] = 0.0
+            else:
+                vr = _clip(shaped[k], vel[i, k] - leash_mps, vel[i, k] + leash_mps)
+                ar = (vr - v_ref[i, k]) / dt
+                pr = _clip(p_ref[i, k] + vr * dt, pos[i, k] - leash_m, pos[i, k] + leash_m)
+                # feed-forward the goal itself: the copter's own lag then matches the lag of the reference
+                # (model following), so the feedback sees no error when the copter behaves as modelled
+                ff[k] = goal[k] if vr == free[k] else ar
+            p_ref[i, k] = pr
+            v_ref[i, k] = vr
+            a_ref[i, k] = ar
+            v_cmd[k] = vr + (pos_xy_p if k < 2 else pos_z_p) * (pr - pos[i, k])
+        vn = math.hypot(v_cmd[0], v_cmd[1])
+        if vn > max_v_xy:
+            v_cmd[0] *= max_v_xy / vn
+            v_cmd[1] *= max_v_xy / vn
+        v_cmd[2] = _clip(v_cmd[2], -climb_limit[i], max_v_dn)
+
+        # ---- velocity PI -> acceleration command ------------------------------------------
+        a_cmd = np.empty(3)
+        for k in range(3):
+            e = v_cmd[k] - vel[i, k]
+            ki = vel_xy_i if k < 2 else vel_z_i
+            kp = vel_xy_p if k < 2 else vel_z_p
+            imax = (vel_xy_i_max if k < 2 else vel_z_i_max) / max(ki, 1e-9)
+            if airborne:
+                int_vel[i, k] = _clip(int_vel[i, k] + e * dt, -imax, imax)
+            a_cmd[k] = ff[k] + kp * e + ki * int_vel[i, k]
+            if k < 2:
+                a_cmd[k] += drag_ff * v_ref[i, k]
+        an = math.hypot(a_cmd[0], a_cmd[1])
+        if an > max_acc_xy:
+            a_cmd[0] *= max_acc_xy / an
+            a_cmd[1] *= max_acc_xy / an
+        a_cmd[2] = _clip(a_cmd[2], -max_acc_z, max_acc_z)
+        grounded = on_ground and v_cmd[2] > -0.05 and a_cmd[2] > -0.5
+        if grounded:  # on the ground and not climbing: no horizontal effort, do not tip over on the feet
+            a_cmd[0] = 0.0
+            a_cmd[1] = 0.0
+        for k in range(3):
+            accel_cmd[i, k] = a_cmd[k]
+
+        # ---- thrust vector with tilt limit -> attitude target ---------------------------------
+        fx, fy, fz = a_cmd[0], a_cmd[1], min(a_cmd[2] - GRAVITY, -0.2 * GRAVITY)
+        fh = math.hypot(fx, fy)
+        fh_max = -fz * tan_tilt
+        if fh > fh_max:
+            fx *= fh_max / fh
+            fy *= fh_max / fh
+        roll, pitch, yaw = att[i, 0], att[i, 1], att[i, 2]
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        f_fwd = cy * fx + sy * fy
+        f_right = -sy * fx + cy * fy
+        f_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if kind_h[i] == ATT:
+            roll_d, pitch_d = att_target[i, 0], att_target[i, 1]
+        else:
+            roll_d = math.asin(_clip(f_right / f_norm, -1.0, 1.0))
+            pitch_d = math.atan2(-f_fwd, -fz)
+        roll_d = _clip(roll_d, -tilt_max, tilt_max)
+        pitch_d = _clip(pitch_d, -tilt_max, tilt_max)
+        yaw_d = yaw if grounded else yaw_ref[i]
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        if kind_h[i] == ATT:  # attitude target: thrust for the vertical loop only
+            thrust_acc = -fz / max(cp * cr, 0.5)
+        else:  # the thrust vector projected on the body's actual thrust axis
+            zbx, zby, zbz = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+            thrust_acc = -(fx * zbx + fy * zby + fz * zbz)
+        collective = mass[i] * max(thrust_acc, 0.2 * GRAVITY)
+        att_des[i, 0], att_des[i, 1], att_des[i, 2] = roll_d, pitch_d, yaw_d
+
+        # ---- attitude P -> body rates ---------------------------------------------------------
+        dphi = att_p * (roll_d - roll)
+        dtheta = att_p * (pitch_d - pitch)
+        dpsi = _clip(yaw_p * _wrap(yaw_d - yaw), -max_rate_y, max_rate_y)
+        rd = (_clip(dphi - sp * dpsi, -max_rate_rp, max_rate_rp),
+              _clip(cr * dtheta + sr * cp * dpsi, -max_rate_rp, max_rate_rp),
+              _clip(-sr * dtheta + cr * cp * dpsi, -max_rate_y, max_rate_y))
+
+        # ---- body-rate PID -> torques ---------------------------------------------------------
+        tau = np.empty(3)
+        for k in range(3):
+            rates_des[i, k] = rd[k]
+            e = rd[k] - rates[i, k]
+            ki = rate_rp_i if k < 2 else rate_y_i
+            kp = rate_rp_p if k < 2 else rate_y_p
+            kd = rate_rp_d if k < 2 else 0.0
+            if airborne:
+                lim = rate_i_max / max(ki, 1e-9)
+                int_rate[i, k] = _clip(int_rate[i, k] + e * dt, -lim, lim)
+            else:
+                int_rate[i, k] = 0.0
+            dw = (rates[i, k] - prev_rates[i, k]) / dt
+            prev_rates[i, k] = rates[i, k]
+            tau[k] = inertia[i, k] * (kp * e + ki * int_rate[i, k] - kd * dw)
+        if not flying:
+            for k in range(3):
+                int_vel[i, k] = 0.0
+
+        # ---- mix: attitude first, then collective, each rotor inside [0, Tmax] ---------------
+        dmax, dmin = -1e30, 1e30
+        for r in range(n_rotors):
+            d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1] + mix[r, 3] * tau[2]
+            thr[r] = d
+            dmax = max(dmax, d)
+            dmin = min(dmin, d)
+        if dmax - dmin > max_thrust:  # drop yaw, then scale what is left
+            dmax, dmin = -1e30, 1e30
+            for r in range(n_rotors):
+                d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1]
+                thr[r] = d
+                dmax = max(dmax, d)
+                dmin = min(dmin, d)
+            if dmax - dmin > max_thrust:
+                s = max_thrust / (dmax - dmin)
+                for r in range(n_rotors):
+                    thr[r] *= s
+                dmax *= s
+                dmin *= s
+        per = collective / n_rotors
+        per = min(per, max_thrust - dmax)
+        per = max(per, -dmin)
+        ground_idle = mode[i] == IDLE or (grounded and mode[i] != TAKEOFF)
+        total = 0.0
+        for r in range(n_rotors):
+            if ground_idle:
+                u = spin_arm
+            else:
+                f = _clip((per + thr[r]) / max_thrust, 0.0, 1.0)
+                u = f if expo == 0 else (-(1.0 - expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * f)) / (2.0 * expo)
+                u = max(u, spin_min)
+            cmd[i, r] = u
+            total += u
+        throttle[i] = total / n_rotors
