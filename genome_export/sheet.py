@@ -31,7 +31,7 @@ SCALE_BAR_MM = 100.0
 SCALE_BAR_RGB = (0.1, 0.2, 0.3)  # unique stroke colour: tests find the bar in the PDF by it
 SCALE_BAR_GID = "scale-bar-100mm"
 MARGIN_MM = 10.0
-HEADER_MM = 22.0
+HEADER_MM = 25.0
 FOOTER_MM = 17.0
 OVERLAP_MM = 10.0
 WEDGE_MM = 25.0  # FOV wedges are drawn this far beyond the mounting point (the range is in the table)
@@ -192,8 +192,10 @@ def template_pages(genome: Genome, mission: Mission, page_mm, provenance: str) -
              f"sensor axis, wedge = FOV; label = rangefinder instance and yaw (deg clockwise from FRONT).", 7, "normal"),
             ("Tiles overlap by 10 mm: stick them so the grey crosses (every 50 mm) lie on each other." if n > 1
              else "Grey crosses every 50 mm.", 7, "normal"),
-            (provenance, 5.5, "normal"),
         ])
+        pw, ph = page_mm
+        fig.text(1 - MARGIN_MM / pw, (MARGIN_MM + 8.0) / ph, provenance.replace("  source", "\nsource", 1),
+                 fontsize=5.5, ha="right", va="center", linespacing=1.3)
         ax = _mm_axes(fig, page_mm, til.box_mm, origin)
         draw_template(ax, genome, mission)
         from matplotlib.patches import Rectangle
