@@ -58,6 +58,7 @@ class ZenohAuth(_Model):
     user: str = Field(min_length=1)
     password: str | None = None
     password_file: str | None = None
+    dictionary_file: str | None = Field(None, description="listener side (router): file of user:password lines")
 
     @model_validator(mode="after")
     def _one_secret(self):
@@ -111,6 +112,8 @@ class Zenoh(_Model):
             if pw is None:
                 pw = Path(self.auth.password_file).read_text(encoding="utf-8").strip()
             transport["auth"] = {"usrpwd": {"user": self.auth.user, "password": pw}}
+            if self.auth.dictionary_file is not None:
+                transport["auth"]["usrpwd"]["dictionary_file"] = self.auth.dictionary_file
         if transport:
             cfg["transport"] = transport
         return cfg

@@ -128,3 +128,56 @@ def test_bad_agent_config(changes, field):
     with pytest.raises(SpocInputError) as exc:
         parse_agent_config(agent_data(**changes), "agent.toml")
     assert exc.value.field == field
+
+
+def _wait(pred, timeout_s=10.0):
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not pred():
+        time.sleep(0.05)
+    return pred()
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_acl_lets_only_the_coordinator_command_and_each_copter_its_own_keys(tmp_path, enabled):
+    """Real zenoh sessions on loopback: a listener enforcing the rendered ACL, a copter and the coordinator."""
+    import time
+
+    (tmp_path / "users").write_text("coordinator:cpw\ncopter-1:pw1\ncopter-2:pw2\n")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    acl = Acl(enabled=enabled)
+    hub = Zenoh(mode="peer", listen=[ep], auth={"user": "hub", "password": "hpw",
+                                                "dictionary_file": str(tmp_path / "users")}).config_dict()
+    hub["access_control"] = acl.access_control("lab", [1, 2])
+    sessions = [zenoh.open(zenoh.Config.from_json5(json.dumps(hub)))]
+    got = []
+    sessions[0].declare_subscriber("spoc/lab/**", lambda s: got.append((str(s.key_expr), s.payload.to_string())))
+
+    def join(user, pw):
+        cfg = Zenoh(mode="peer", connect=[ep], auth={"user": user, "password": pw}).config_dict()
+        sessions.append(zenoh.open(zenoh.Config.from_json5(json.dumps(cfg))))
+        return sessions[-1]
+
+    try:
+        copter, coordinator = join("copter-1", "pw1"), join("coordinator", "cpw")
+        # wait until both links carry data (a probe on an allowed key from each)
+        assert _wait(lambda: (copter.put("spoc/lab/copter/1/probe", "p"), coordinator.put("spoc/lab/cmd/probe", "p"),
+                              {k for k, _ in got} >= {"spoc/lab/copter/1/probe", "spoc/lab/cmd/probe"})[-1])
+        got.clear()
+        copter.put("spoc/lab/cmd/start", "copter")
+        copter.put("spoc/lab/copter/1/state", "copter")
+        copter.put("spoc/lab/copter/2/state", "copter")
+        coordinator.put("spoc/lab/cmd/start", "coordinator")
+        coordinator.put("spoc/lab/copter/1/state", "coordinator")
+        assert _wait(lambda: len([g for g in got if not g[0].endswith("/probe")]) >= (2 if enabled else 5))
+        time.sleep(0.3)  # anything that should have been dropped would have arrived by now
+    finally:
+        for s in sessions:
+            s.close()
+    got = [g for g in got if not g[0].endswith("/probe")]  # late probes from the wait loop
+    expected = {("spoc/lab/cmd/start", "coordinator"), ("spoc/lab/copter/1/state", "copter")}
+    if enabled:
+        assert set(got) == expected
+    else:  # without enforcement the same traffic all arrives: the check above can fail
+        assert set(got) > expected and ("spoc/lab/cmd/start", "copter") in got
