@@ -103,6 +103,7 @@ class MavlinkVehicle:
 
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # room for a ground station's bursts
         self.sock.bind((bind_host, 0))
         self._peers = _Peers(self.sock, self.target)
         self.mav = mav.MAVLink(self._peers, srcSystem=self.sysid, srcComponent=mav.MAV_COMP_ID_AUTOPILOT1)
