@@ -36,6 +36,16 @@ def _clip(x, lo, hi):
 
 
 @numba.njit(cache=True, inline="always")
+def _limit(v, h_max, z_lo, z_hi):
+    """In place: the horizontal part of the 3-vector v to norm h_max, its vertical part to [z_lo, z_hi]."""
+    n = math.hypot(v[0], v[1])
+    if n > h_max:
+        v[0] *= h_max / n
+        v[1] *= h_max / n
+    v[2] = _clip(v[2], z_lo, z_hi)
+
+
+@numba.njit(cache=True, inline="always")
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -118,21 +128,25 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
                 goal[k] = a_target[i, k]
             else:
                 goal[k] = 0.0
-        gn = math.hypot(goal[0], goal[1])
-        if gn > max_acc_xy:
-            goal[0] *= max_acc_xy / gn
-            goal[1] *= max_acc_xy / gn
-        goal[2] = _clip(goal[2], -max_acc_z, max_acc_z)
+        # the reference may use what the acceleration limit leaves after the drag feed-forward; it approaches the
+        # speed limits smoothly: along the reference velocity, at most vel_shape x the margin left
+        sp = math.hypot(v_ref[i, 0], v_ref[i, 1])
+        _limit(goal, max(max_acc_xy - drag_ff * sp, 0.2 * max_acc_xy), -max_acc_z, max_acc_z)
+        if sp > 1e-6:
+            ux, uy = v_ref[i, 0] / sp, v_ref[i, 1] / sp
+            along = goal[0] * ux + goal[1] * uy
+            allowed = vel_shape * max(max_v_xy - sp, 0.0)
+            if along > allowed:
+                goal[0] -= (along - allowed) * ux
+                goal[1] -= (along - allowed) * uy
+        goal[2] = _clip(goal[2], -vel_shape * max(max_v_up + v_ref[i, 2], 0.0),
+                        vel_shape * max(max_v_dn - v_ref[i, 2], 0.0))
         shaped = np.empty(3)
         free = np.empty(3)
         for k in range(3):
             shaped[k] = v_ref[i, k] + (a_ref[i, k] + (goal[k] - a_ref[i, k]) * shape_alpha) * dt
             free[k] = shaped[k]
-        vn = math.hypot(shaped[0], shaped[1])
-        if vn > max_v_xy:
-            shaped[0] *= max_v_xy / vn
-            shaped[1] *= max_v_xy / vn
-        shaped[2] = _clip(shaped[2], -max_v_up, max_v_dn)
+        _limit(shaped, max_v_xy, -max_v_up, max_v_dn)
         v_cmd = np.empty(3)
         ff = np.empty(3)
         for k in range(3):
@@ -156,11 +170,7 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
             v_ref[i, k] = vr
             a_ref[i, k] = ar
             v_cmd[k] = vr + (pos_xy_p if k < 2 else pos_z_p) * (pr - pos[i, k])
-        vn = math.hypot(v_cmd[0], v_cmd[1])
-        if vn > max_v_xy:
-            v_cmd[0] *= max_v_xy / vn
-            v_cmd[1] *= max_v_xy / vn
-        v_cmd[2] = _clip(v_cmd[2], -climb_limit[i], max_v_dn)
+        _limit(v_cmd, max_v_xy, -climb_limit[i], max_v_dn)
 
         # ---- velocity PI -> acceleration command ------------------------------------------
         a_cmd = np.empty(3)
@@ -174,11 +184,7 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
             a_cmd[k] = ff[k] + kp * e + ki * int_vel[i, k]
             if k < 2:
                 a_cmd[k] += drag_ff * v_ref[i, k]
-        an = math.hypot(a_cmd[0], a_cmd[1])
-        if an > max_acc_xy:
-            a_cmd[0] *= max_acc_xy / an
-            a_cmd[1] *= max_acc_xy / an
-        a_cmd[2] = _clip(a_cmd[2], -max_acc_z, max_acc_z)
+        _limit(a_cmd, max_acc_xy, -max_acc_z, max_acc_z)
         grounded = on_ground and v_cmd[2] > -0.05 and a_cmd[2] > -0.5
         if grounded:  # on the ground and not climbing: no horizontal effort, do not tip over on the feet
             a_cmd[0] = 0.0
@@ -243,29 +249,30 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
             for k in range(3):
                 int_vel[i, k] = 0.0
 
-        # ---- mix: attitude first, then collective, each rotor inside [0, Tmax] ---------------
-        dmax, dmin = -1e30, 1e30
+        # ---- mix: roll/pitch first, then collective, yaw with what is left (PX4-style priorities) -------
+        rmax, rmin = -1e30, 1e30
         for r in range(n_rotors):
-            d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1] + mix[r, 3] * tau[2]
+            d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1]
             thr[r] = d
-            dmax = max(dmax, d)
-            dmin = min(dmin, d)
-        if dmax - dmin > max_thrust:  # drop yaw, then scale what is left
-            dmax, dmin = -1e30, 1e30
+            rmax = max(rmax, d)
+            rmin = min(rmin, d)
+        if rmax - rmin > max_thrust:
+            sc = max_thrust / (rmax - rmin)
             for r in range(n_rotors):
-                d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1]
-                thr[r] = d
-                dmax = max(dmax, d)
-                dmin = min(dmin, d)
-            if dmax - dmin > max_thrust:
-                s = max_thrust / (dmax - dmin)
-                for r in range(n_rotors):
-                    thr[r] *= s
-                dmax *= s
-                dmin *= s
-        per = collective / n_rotors
-        per = min(per, max_thrust - dmax)
-        per = max(per, -dmin)
+                thr[r] *= sc
+            rmax *= sc
+            rmin *= sc
+        per = _clip(collective / n_rotors, -rmin, max_thrust - rmax)
+        y_scale = 1.0
+        for r in range(n_rotors):
+            y = mix[r, 3] * tau[2]
+            if y > 1e-12:
+                y_scale = min(y_scale, (max_thrust - per - thr[r]) / y)
+            elif y < -1e-12:
+                y_scale = min(y_scale, (per + thr[r]) / -y)
+        y_scale = max(y_scale, 0.0)
+        for r in range(n_rotors):
+            thr[r] += y_scale * mix[r, 3] * tau[2]
         ground_idle = mode[i] == IDLE or (grounded and mode[i] != TAKEOFF)
         total = 0.0
         for r in range(n_rotors):
