@@ -88,6 +88,10 @@ def _experiment_from_options(experiment: Optional[Path], **opts):
 
 
 def register(app: typer.Typer) -> None:
+    """evolve, campaign, compare (here), explore and report (below)."""
+    register_explore(app)
+    register_report(app)
+
     @app.command("evolve")
     @guarded
     def evolve_cmd(
@@ -126,10 +130,10 @@ def register(app: typer.Typer) -> None:
             exp = _experiment_from_options(experiment, mission=mission, backend=backend, **given)
         if not resume and archive_path(out).exists():
             raise SpocInputError("--out", f"{out} already holds an archive; add --resume to continue it")
-        run = EvolutionRun.start(out, exp, resume=resume)
-        e = run.evo
-        rate = _Rate()
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:  # a bad --scheduler fails before any file
+            run = EvolutionRun.start(out, exp, resume=resume)
+            e = run.evo
+            rate = _Rate()
             console.print(f"[bold]{run.experiment.label}[/]: N={e.population}, M={e.parents}, P_M={e.mutation_rate}, "
                           f"p={e.mutation_scale}, C={e.cycle}, seed {e.seed}, objectives "
                           f"{', '.join(e.objectives)} + age, selection {e.selection}; evaluating on {ev.where}")
@@ -146,3 +150,187 @@ def register(app: typer.Typer) -> None:
                                   f"({c['evaluated']} individuals, {c['evaluations']} evaluations)", front))
         console.print(f"archive: {run.archive.path}\ngenomes (spoc.genome/1): {folder}/\nsummary: {out / 'summary.json'}")
         run.archive.close()
+
+    @app.command("campaign")
+    @guarded
+    def campaign_cmd(
+        file: Path = typer.Argument(..., help="campaign file (spoc.campaign/1), e.g. missions/experiments/thesis-main.toml"),
+        out: Path = typer.Option(..., "--out", "-o", help="campaign folder: one archive per experiment"),
+        resume: bool = typer.Option(False, "--resume", help="continue the campaign stored in --out"),
+        generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
+        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    ):
+        """Run a campaign (thesis 6.3: 18 experiments) in lockstep, resumable as a whole."""
+        from spoc_fleet.evolution.campaign import open_campaign, run_campaign
+        from spoc_fleet.evolution.distributed import Evaluator
+        from spoc_fleet.evolution.experiment import load_campaign
+
+        if generations is not None and generations < 1:
+            raise SpocInputError("--generations", f"must be at least 1 (got {generations})")
+        if workers < 0:
+            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        camp = load_campaign(file)
+        t0 = time.perf_counter()
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+            runs = open_campaign(camp, out, resume, generations)
+            total = sum(r.evo.generations for r in runs)
+            done = sum(min(r.generation, r.evo.generations) for r in runs)
+            console.print(f"[bold]{camp.name}[/]: {len(runs)} experiments, {total} generations in all, "
+                          f"evaluating on {ev.where}" + (f"; resuming with {done} done" if done else ""))
+            rate = _Rate()
+            with _progress() as prog:
+                task = prog.add_task("campaign", total=total, completed=done, info="")
+
+                def step(r, s):
+                    prog.advance(task)
+                    prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
+
+                rows = run_campaign(runs, ev, on_generation=step, on_chunk=rate.add)
+        t = Table(title=f"{camp.name}: {len(rows)} experiments ({time.perf_counter() - t0:.0f} s this session)")
+        for col in ("experiment", "generations", "evaluations", "individuals", "front", "best aggregation ↓",
+                    "best motion ↑"):
+            t.add_column(col, justify="left" if col == "experiment" else "right")
+        for row in rows:
+            t.add_row(row["label"], str(row["generations"]), str(row["evaluations"]), str(row["individuals"]),
+                      str(row["front"]), f"{row['best_aggregation']:.3f}", f"{row['best_motion']:.4f}")
+        console.print(t)
+        console.print(f"campaign folder: {out}  (one archive.sqlite and front/ per experiment)")
+        for r in runs:
+            r.archive.close()
+
+    @app.command("compare")
+    @guarded
+    def compare_cmd(
+        folder: Path = typer.Argument(..., help="campaign folder (or one evolve run folder)"),
+        repeats: int = typer.Option(31, "--repeats", "-n", help="evaluations per individual (thesis: 31)"),
+        seed: int = typer.Option(0, "--seed", help="seed of the repeats (shared by all individuals)"),
+        alpha: float = typer.Option(0.05, "--alpha", help="significance level of the Mann-Whitney U tests"),
+        cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
+        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    ):
+        """Thesis 6.4 / RQ4: Pareto-optimal evolved individuals vs the hand-designed references (Mann-Whitney)."""
+        from spoc_fleet.evolution.compare import compare
+        from spoc_fleet.evolution.distributed import Evaluator
+        from spoc_fleet.fileio import check_writable, write_json_atomic
+
+        if repeats < 3:
+            raise SpocInputError("--repeats", f"must be at least 3 for a Mann-Whitney test (got {repeats})")
+        if not 0 < alpha < 1:
+            raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
+        if not folder.is_dir():
+            raise SpocInputError("FOLDER", f"{folder} is not a folder")
+        out = out or folder / "compare.json"
+        check_writable(out, "--out")
+        objs = ("aggregation", "motion", "cohesion") if cohesion else ("aggregation", "motion")
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+            with console.status(f"evaluating the Pareto-optimal individuals and the references {repeats} times "
+                                f"on {ev.where}"):
+                res = compare(folder, ev, repeats, seed, alpha, objs)
+        write_json_atomic(out, res)
+        console.print(compare_table(res))
+        n = res["candidates"]
+        console.print(f"{res['dominating_all_references']['all']} of {n} Pareto-optimal evolved individuals "
+                      f"(from {res['archive_size']} evaluated) dominate all {res['references']} references "
+                      f"(significantly better in every objective, p < {alpha}); "
+                      f"{res['dominating_all_references']['pareto']} of {n} with Pareto-style dominance.\nwrote {out}")
+
+
+def compare_table(res: dict, limit: int = 40) -> Table:
+    t = Table(title=f"RQ4: {res['repeats']} runs each, one-sided Mann-Whitney U, p < {res['alpha']}")
+    for col in ("individual", "agg ↓", "motion ↑", "coh [m]", "collided", "beats own ref", "beats all refs",
+                "refs beaten"):
+        t.add_column(col, justify="left" if col == "individual" else "right")
+    refs = [e for e in res["entries"] if e["kind"] == "reference"]
+    for e in [x for x in res["entries"] if x["kind"] == "evolved"][:limit] + refs:
+        m = e["mean"]
+        name = f"{e['experiment']} #{e['id']}" if e["kind"] == "evolved" else e["label"]
+        if e["kind"] == "evolved":
+            extra = ("yes" if e["dominates_own_reference_all"] else "no",
+                     "[green]yes[/]" if e["dominates_all_references_all"] else "no",
+                     f"{len(e['dominates_all'])}/{len(refs)}")
+        else:
+            extra = ("", "", "")
+        t.add_row(name, f"{m['aggregation']:.3f}", f"{m['motion']:.4f}", f"{m['cohesion']:.2f}",
+                  f"{m['collided']:.2f}", *extra)
+    return t
+
+
+def register_explore(app: typer.Typer) -> None:
+    @app.command("explore")
+    @guarded
+    def explore_cmd(
+        file: Optional[Path] = typer.Argument(None, help="exploration file (spoc.explore/1); default the shipped "
+                                              "missions/experiments/thesis-explore.toml (table A.1)"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder: one archive per parameter set"),
+        dry_run: bool = typer.Option(False, "--dry-run", help="print the schedule only"),
+        resume: bool = typer.Option(False, "--resume", help="continue the exploration stored in --out"),
+        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    ):
+        """Thesis 6.2: successive-halving hyper-parameter exploration over the table A.1 grid."""
+        from spoc_fleet.evolution.distributed import Evaluator
+        from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
+        from spoc_fleet.evolution.explore import explore, parameter_sets, schedule
+
+        from spoc_fleet.mission import default_mission_path
+
+        file = file or default_mission_path().parent / "experiments" / "thesis-explore.toml"
+        camp = load_campaign(file, schema=EXPLORE_SCHEMA)
+        sets = parameter_sets(camp)
+        plan = schedule(len(sets), 2 * camp.evolution.cycle, camp.keep_fraction)
+        t = Table(title=f"{camp.name}: {len(sets)} parameter sets, successive halving")
+        for col in ("round", "sets", "generations per set", "generations this round", "generations so far"):
+            t.add_column(col, justify="right")
+        so_far = 0
+        for rd in plan:
+            so_far += rd.total
+            t.add_row(str(rd.number), str(rd.sets), str(rd.generations), str(rd.total), str(so_far))
+        t.caption = f"then 1 set is left: the winner. Without halving: {len(sets)} x " \
+                    f"{plan[-1].until_generation} = {len(sets) * plan[-1].until_generation} generations"
+        console.print(t)
+        console.print(f"total_generations={so_far}")
+        if dry_run:
+            return
+        if out is None:
+            raise SpocInputError("--out", "needed for a real run (or use --dry-run)")
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+            console.print(f"evaluating on {ev.where}")
+            with _progress() as prog:
+                task = prog.add_task("explore", total=so_far, info="")
+
+                def round_done(entry):
+                    kept = [s for s in entry["sets"] if s["kept"]]
+                    prog.console.print(f"round {entry['round']} (generations {entry['generations']}): "
+                                       f"{len(kept)} of {len(entry['sets'])} sets survive: "
+                                       + ", ".join(f"{s['set']} (N={s['population']} M={s['parents']} "
+                                                   f"P_M={s['mutation_rate']} p={s['mutation_scale']})" for s in kept))
+
+                res = explore(camp, out, ev, resume, on_round=round_done,
+                              on_generation=lambda r, s: prog.advance(task))
+        w = res["winner"]
+        console.print(f"[bold]winner: {w['set']}[/]: population {w['population']}, M = {w['parents']} "
+                      f"(R = {w['reevaluation_rate']}), P_M = {w['mutation_rate']}, p = {w['mutation_scale']}\n"
+                      f"wrote {out / 'explore.json'}")
+
+
+def register_report(app: typer.Typer) -> None:
+    @app.command("report")
+    @guarded
+    def report_cmd(
+        folder: Path = typer.Argument(..., help="campaign folder or one evolve run folder"),
+        repeats: int = typer.Option(6, "--repeats", help="flight-path runs per chosen individual"),
+        seed: int = typer.Option(0, "--seed", help="seed of those runs"),
+    ):
+        """Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, hypervolume per generation."""
+        from spoc_fleet.evolution.report import report
+
+        if not folder.is_dir():
+            raise SpocInputError("FOLDER", f"{folder} is not a folder")
+        if repeats < 1:
+            raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+        with console.status("drawing figures"):
+            out = report(folder, repeats=repeats, seed=seed)
+        console.print(f"wrote {out / 'index.html'} and {len(list(out.glob('*.png')))} PNG figures in {out}/")

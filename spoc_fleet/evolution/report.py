@@ -1,0 +1,252 @@
+"""`spoc-fleet report`: the thesis's figures from a campaign folder (or one run), as PNG + one HTML page.
+
+fig 6.3 median population fitness over generations with tercile bands; 6.4 final-generation
+fitness by experiment parameter; 6.5 box plots per configuration; 6.6 evolved vs reference
+scatter (needs `compare`); hypervolume per generation; 6.10-6.15 flight paths and sensor
+layout + AR plot of chosen individuals.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+import spoc_fleet
+from spoc_fleet.fileio import write_text_atomic
+from spoc_fleet.genome import parse_genome
+from spoc_fleet.mission import parse_mission
+from spoc_fleet.plots import _plt, _save, plot_genome, plot_paths
+
+from .archive import Archive, archive_path
+from .campaign import experiment_folders
+from .experiment import Experiment
+
+OBJ = (("aggregation", "aggregation quality (variance, m², ↓)", True), ("motion", "motion quality (↑)", False),
+       ("age", "age (evaluations, ↑)", False))
+
+
+def load_runs(folder: Path) -> list[dict]:
+    out = []
+    for label, f in experiment_folders(folder):
+        a = Archive.open(archive_path(f), readonly=True)
+        meta = a.meta()
+        exp = Experiment.model_validate(meta["experiment"])
+        per_gen = a.con.execute(
+            "SELECT generation, AVG(fit_aggregation), AVG(fit_motion), AVG(age) FROM population "
+            "WHERE age IS NOT NULL GROUP BY generation ORDER BY generation").fetchall()
+        last = a.closed_generations() - 1
+        final = np.array(a.con.execute("SELECT fit_aggregation, fit_motion, age FROM population WHERE generation = ?",
+                                       (last,)).fetchall(), float).reshape(-1, 3)
+        hv = [r[0] for r in a.con.execute("SELECT hypervolume FROM generations ORDER BY generation")]
+        out.append({"label": label, "folder": f, "experiment": exp, "per_gen": np.array(per_gen, float).reshape(-1, 4),
+                    "final": final, "hypervolume": hv, "mission": parse_mission(tomllib.loads(meta["mission"])),
+                    "archive": a})
+    return out
+
+
+def fig_over_generations(runs, path):
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    n = min(len(r["per_gen"]) for r in runs)
+    for k, (ax, (name, title, log)) in enumerate(zip(axes, OBJ)):
+        y = np.array([r["per_gen"][:n, k + 1] for r in runs])
+        gens = np.arange(1, n + 1)
+        med = np.median(y, axis=0)
+        lo, hi = np.quantile(y, 1 / 3, axis=0), np.quantile(y, 2 / 3, axis=0)
+        ax.fill_between(gens, lo, hi, alpha=0.3, label="terciles")
+        ax.plot(gens, med, lw=1.8, label=f"median of {len(runs)} experiment(s)")
+        if n > 6:
+            coef = np.polyfit(gens, med, min(5, n - 1))
+            ax.plot(gens, np.polyval(coef, gens), ":", color="k", lw=1, label="5th-degree fit")
+        ax.set_xlabel("generation")
+        ax.set_title(title, fontsize=10)
+        if log and np.all(y > 0):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Average fitness of the population per generation (thesis fig. 6.3)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _boxes(ax, data, labels, title, log):
+    ax.boxplot(data, tick_labels=labels)
+    if log and all(np.all(d > 0) for d in data):
+        ax.set_yscale("log")
+    ax.set_ylabel(title, fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def fig_by_parameter(runs, path):
+    plt = _plt()
+    params = (("swarm size", lambda e: e.evolution.swarm_size), ("AR function", lambda e: e.evolution.ar_function),
+              ("AR init range", lambda e: f"[0, {e.evolution.init_range:g}]"))
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
+    for col, (pname, key) in enumerate(params):
+        groups: dict = {}
+        for r in runs:
+            groups.setdefault(key(r["experiment"]), []).append(r["final"])
+        names = sorted(groups, key=str)
+        for row, (k, (_, title, log)) in enumerate(zip((0, 1), OBJ[:2])):
+            _boxes(axes[row, col], [np.concatenate(groups[g])[:, k] for g in names], [str(g) for g in names],
+                   title, log)
+            axes[row, col].set_xlabel(pname)
+    fig.suptitle("Final generation by experiment parameter (thesis fig. 6.4)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fig_configurations(runs, path):
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(max(8, 0.6 * len(runs) + 3), 8))
+    order = sorted(runs, key=lambda r: (r["experiment"].evolution.swarm_size, r["experiment"].evolution.ar_function,
+                                        r["experiment"].evolution.init_range))
+    for k, (ax, (_, title, log)) in enumerate(zip(axes, OBJ[:2])):
+        _boxes(ax, [r["final"][:, k] for r in order], [r["label"] for r in order], title, log)
+        ax.tick_params(axis="x", rotation=60, labelsize=8)
+    fig.suptitle("Final generation per configuration (thesis fig. 6.5)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fig_hypervolume(runs, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for r in runs:
+        ax.plot(np.arange(1, len(r["hypervolume"]) + 1), r["hypervolume"], lw=1, label=r["label"])
+    ev = runs[0]["experiment"].evolution
+    ax.set_title(f"Hypervolume of the archive's front (aggregation, motion) vs ref {tuple(ev.hypervolume_ref)}")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("hypervolume")
+    ax.grid(alpha=0.3)
+    if len(runs) <= 18:
+        ax.legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fig_compare(res, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 6.5))
+    refs = [e for e in res["entries"] if e["kind"] == "reference"]
+    evo = [e for e in res["entries"] if e["kind"] == "evolved"]
+    markers = {"I": "s", "II": "^", "III": "D"}
+    for i, e in enumerate(refs):
+        c = f"C{i % 10}"
+        ax.scatter(e["runs"]["aggregation"], e["runs"]["motion"], s=6, color=c, alpha=0.35)
+        ax.scatter([e["mean"]["aggregation"]], [e["mean"]["motion"]], s=90, marker=markers[e["ar_function"]],
+                   color=c, edgecolor="k", label=e["label"])
+    for e in evo:
+        dom = e["dominates_all_references_all"]
+        c = "darkgreen" if dom else "lightgreen"
+        ax.scatter(e["runs"]["aggregation"], e["runs"]["motion"], s=5, color=c, alpha=0.3)
+        ax.scatter([e["mean"]["aggregation"]], [e["mean"]["motion"]], s=70, color=c, edgecolor="k", marker="o")
+    ax.scatter([], [], s=70, color="darkgreen", edgecolor="k", label="evolved, dominates all references")
+    ax.scatter([], [], s=70, color="lightgreen", edgecolor="k", label="evolved, does not")
+    if all(x > 0 for e in res["entries"] for x in e["runs"]["aggregation"]):
+        ax.set_xscale("log")
+    ax.set_xlabel("aggregation quality (↓)")
+    ax.set_ylabel("motion quality (↑)")
+    ax.set_title(f"Pareto-optimal evolved individuals vs references, {res['repeats']} runs each (thesis fig. 6.6)")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def chosen_individuals(runs, res, n: int = 3) -> list[tuple[dict, int]]:
+    """(run, individual id): the best-aggregation dominating individuals from compare, else each front's best."""
+    by_label = {r["label"]: r for r in runs}
+    picks = []
+    if res:
+        evo = sorted([e for e in res["entries"] if e["kind"] == "evolved"],
+                     key=lambda e: (not e["dominates_all_references_all"], e["mean"]["aggregation"]))
+        picks = [(by_label[e["experiment"]], e["id"]) for e in evo if e["experiment"] in by_label][:n]
+    if not picks:
+        for r in runs[:n]:
+            row = r["archive"].con.execute("SELECT id FROM individuals WHERE age > 0 ORDER BY fit_aggregation "
+                                           "LIMIT 1").fetchone()
+            picks.append((r, row[0]))
+    return picks
+
+
+def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0) -> Path:
+    folder = Path(folder)
+    out = folder / "report"
+    out.mkdir(exist_ok=True)
+    runs = load_runs(folder)
+    figs = []
+    fig_over_generations(runs, out / "fig6_3_objectives.png")
+    figs.append(("fig6_3_objectives.png", "Median (over experiments) of the population's average effective fitness "
+                 "per generation, terciles shaded, 5th-degree fit dotted."))
+    fig_by_parameter(runs, out / "fig6_4_by_parameter.png")
+    figs.append(("fig6_4_by_parameter.png", "Effective fitness of the final generation grouped by experiment parameter."))
+    fig_configurations(runs, out / "fig6_5_configurations.png")
+    figs.append(("fig6_5_configurations.png", "Final generation per experiment configuration."))
+    fig_hypervolume(runs, out / "hypervolume.png")
+    figs.append(("hypervolume.png", "Hypervolume of the non-dominated set per generation (beyond the thesis)."))
+    res = None
+    cmp_path = folder / "compare.json"
+    if cmp_path.exists():
+        res = json.loads(cmp_path.read_text())
+        fig_compare(res, out / "fig6_6_compare.png")
+        figs.append(("fig6_6_compare.png", "Each large marker is one individual's mean over its runs (small markers). "
+                     "Dark green: dominates every reference by one-sided Mann-Whitney U tests (p < "
+                     f"{res['alpha']})."))
+    from spoc_fleet.evaluation import evaluate
+
+    for r, iid in chosen_individuals(runs, res):
+        g = parse_genome(json.loads(r["archive"].genome_json(iid)))
+        m = r["mission"]
+        (rs,) = evaluate([g], m, repeats=repeats, seed=seed, workers=1, keep_trajectories=True)
+        stem = f"{r['experiment'].slug}_ind{iid}"
+        titles = [f"run {i}: agg {rs.aggregation[i]:.2f}, motion {rs.motion[i]:.2f}"
+                  + (" (collision)" if rs.collided[i] else "") for i in range(repeats)]
+        plot_paths([rs.positions_ned[i] for i in range(repeats)], out / f"{stem}_paths.png", titles,
+                   suptitle=f"{r['label']} individual {iid}: flight paths")
+        plot_genome(g, m, out / f"{stem}_layout.png")
+        figs.append((f"{stem}_paths.png", f"{r['label']}, individual {iid}: example flight paths (thesis figs. "
+                     "6.10, 6.12, 6.14), top-down, north up."))
+        figs.append((f"{stem}_layout.png", f"{r['label']}, individual {iid}: sensor layout (cones to scale) and AR "
+                     "function (thesis figs. 6.11, 6.13, 6.15)."))
+    for r in runs:
+        r["archive"].close()
+    write_text_atomic(out / "index.html", _html(folder, runs, figs, res))
+    return out
+
+
+def _html(folder, runs, figs, res) -> str:
+    rows = "".join(f"<tr><td>{html.escape(r['label'])}</td><td>{len(r['per_gen'])}</td>"
+                   f"<td>{np.median(r['final'][:, 0]):.3f}</td><td>{np.median(r['final'][:, 1]):.4f}</td></tr>"
+                   for r in runs)
+    cmp = ""
+    if res:
+        body = ""
+        for e in res["entries"]:
+            m = e["mean"]
+            name = f"{e['experiment']} #{e['id']}" if e["kind"] == "evolved" else e["label"]
+            dom = (("yes" if e["dominates_all_references_all"] else "no") if e["kind"] == "evolved" else "")
+            body += (f"<tr><td>{html.escape(name)}</td><td>{m['aggregation']:.3f}</td><td>{m['motion']:.4f}</td>"
+                     f"<td>{m['cohesion']:.2f}</td><td>{m['collided']:.2f}</td><td>{dom}</td></tr>")
+        cmp = (f"<h2>RQ4: evolved vs reference</h2><p>{res['dominating_all_references']['all']} of "
+               f"{res['candidates']} Pareto-optimal individuals (of {res['archive_size']} evaluated) dominate all "
+               f"{res['references']} references ({res['repeats']} runs each, {html.escape(res['test'])}, "
+               f"p &lt; {res['alpha']}, better in every objective).</p><table><tr><th>individual</th>"
+               "<th>aggregation ↓</th><th>motion ↑</th><th>cohesion [m]</th><th>collision rate</th>"
+               f"<th>dominates all references</th></tr>{body}</table>")
+    imgs = "".join(f'<figure><img src="{f}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}</figcaption></figure>'
+                   for f, c in figs)
+    return f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>SPOC report: {html.escape(str(folder))}</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;padding:1em}}img{{max-width:100%}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}
+figure{{margin:1.5em 0}}figcaption{{color:#444}}</style></head><body>
+<h1>SPOC report</h1><p>{html.escape(str(folder))} &middot; {len(runs)} experiment(s) &middot;
+spoc_fleet {spoc_fleet.__version__} &middot; schema spoc.report/1</p>
+<h2>Experiments</h2><table><tr><th>experiment</th><th>generations</th><th>median final aggregation</th>
+<th>median final motion</th></tr>{rows}</table>{cmp}<h2>Figures</h2>{imgs}</body></html>
+"""
