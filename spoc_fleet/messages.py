@@ -1,8 +1,14 @@
 """Messages of the fleet bus (Zenoh): schema-tagged JSON, one pydantic model each, validated here only.
 
 Keys (`<fleet>` is the fleet name, `<id>` the copter index):
-  spoc/<fleet>/copter/<id>/ranges  ->  RangesMessage (`spoc.ranges/1`)
-  spoc/<fleet>/copter/<id>/pose    ->  PoseMessage   (`spoc.pose/1`)
+  spoc/<fleet>/copter/<id>/ranges  ->  RangesMessage    (`spoc.ranges/1`)   world or on-board sonar driver
+  spoc/<fleet>/copter/<id>/pose    ->  PoseMessage      (`spoc.pose/1`)     world (sim) or agent (real)
+  spoc/<fleet>/copter/<id>/status  ->  StatusMessage    (`spoc.status/1`)   agent, a few times a second
+  spoc/<fleet>/copter/<id>/event   ->  EventMessage     (`spoc.event/1`)    agent, each safety transition
+  spoc/<fleet>/cmd/heartbeat       ->  HeartbeatMessage (`spoc.heartbeat/1`) coordinator
+  spoc/<fleet>/cmd/command         ->  CommandMessage   (`spoc.command/1`)  coordinator
+Only the coordinator publishes under cmd/ and each copter only under its own copter/<id>/ (the
+fleet file's access control enforces it on real fleets).
 
 A consumer decodes with `BusDecoder.decode(key, payload)`: a malformed message (not JSON, wrong
 fields) or a foreign one (other schema, a key that does not match the payload or this fleet) is
@@ -103,8 +109,94 @@ class PoseMessage(_Message):
         return self.attitude_rpy_rad[2]
 
 
-BusMessage = Union[RangesMessage, PoseMessage]
-_BY_KIND = {"ranges": (RANGES_SCHEMA, RangesMessage), "pose": (POSE_SCHEMA, PoseMessage)}
+STATUS_SCHEMA = "spoc.status/1"
+EVENT_SCHEMA = "spoc.event/1"
+HEARTBEAT_SCHEMA = "spoc.heartbeat/1"
+COMMAND_SCHEMA = "spoc.command/1"
+PHASES = ("connecting", "preflight", "takeoff", "ready", "flying", "landing", "landed", "error")
+COMMANDS = ("takeoff", "start", "land", "kill", "abort")
+
+
+def status_key(fleet: str, copter_id: int | str) -> str:
+    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/status"
+
+
+def event_key(fleet: str, copter_id: int | str) -> str:
+    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/event"
+
+
+def heartbeat_key(fleet: str) -> str:
+    return f"{KEY_ROOT}/{fleet}/cmd/heartbeat"
+
+
+def command_key(fleet: str) -> str:
+    return f"{KEY_ROOT}/{fleet}/cmd/command"
+
+
+def cmd_keys(fleet: str) -> str:
+    return f"{KEY_ROOT}/{fleet}/cmd/*"
+
+
+class StatusMessage(_Message):
+    """An agent's state: its phase, its safety mode, health, and (in preflight) its flight controller's parameters.
+
+    `time_s` is the agent's mission clock (wall x speed). `latency_ms` holds the range-to-setpoint
+    latency percentiles measured so far (p50, p99).
+    """
+
+    schema_: Literal["spoc.status/1"] = Field(STATUS_SCHEMA, alias="schema")
+    phase: Literal["connecting", "preflight", "takeoff", "ready", "flying", "landing", "landed", "error"]
+    mode: str = Field("", max_length=32)
+    healthy: bool = False
+    armed: bool = False
+    in_air: bool = False
+    position_ned_m: tuple[float, float, float] | None = None
+    genome_sha256: str = Field("", max_length=64)
+    params: dict[str, float] | None = Field(None, max_length=512)
+    setpoints: int = Field(0, ge=0)
+    latency_ms: tuple[float, float] | None = None
+    error: str = Field("", max_length=500)
+
+
+class EventMessage(_Message):
+    """One logged transition of an agent (safety layer, phase change, fault)."""
+
+    schema_: Literal["spoc.event/1"] = Field(EVENT_SCHEMA, alias="schema")
+    text: str = Field(max_length=500)
+    level: Literal["info", "warning", "error"] = "info"
+
+
+class _CoordinatorMessage(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+
+    time_s: float = Field(ge=0, description="the coordinator's mission clock")
+    source: str = Field("", max_length=64, description="run id of the coordinator")
+    seq: int = Field(0, ge=0)
+
+    def to_bytes(self) -> bytes:
+        return self.model_dump_json(by_alias=True).encode()
+
+
+class HeartbeatMessage(_CoordinatorMessage):
+    schema_: Literal["spoc.heartbeat/1"] = Field(HEARTBEAT_SCHEMA, alias="schema")
+
+
+class CommandMessage(_CoordinatorMessage):
+    """A command to all copters (`targets` empty) or to the listed ones; `leader_id` rides on `start`."""
+
+    schema_: Literal["spoc.command/1"] = Field(COMMAND_SCHEMA, alias="schema")
+    command: Literal["takeoff", "start", "land", "kill", "abort"]
+    targets: tuple[int, ...] = Field((), max_length=1000)
+    leader_id: int | None = Field(None, ge=0)
+
+    def addresses(self, copter_id: int) -> bool:
+        return not self.targets or copter_id in self.targets
+
+
+BusMessage = Union[RangesMessage, PoseMessage, StatusMessage, EventMessage, HeartbeatMessage, CommandMessage]
+_BY_KIND = {"ranges": (RANGES_SCHEMA, RangesMessage), "pose": (POSE_SCHEMA, PoseMessage),
+            "status": (STATUS_SCHEMA, StatusMessage), "event": (EVENT_SCHEMA, EventMessage)}
+_CMD_KINDS = {"heartbeat": (HEARTBEAT_SCHEMA, HeartbeatMessage), "command": (COMMAND_SCHEMA, CommandMessage)}
 
 
 class BusDecoder:
@@ -128,6 +220,8 @@ class BusDecoder:
     def decode(self, key: str, payload: bytes) -> BusMessage | None:
         """The message for `key`, or None (dropped and counted) when it is malformed or foreign."""
         parts = str(key).split("/")
+        if len(parts) == 4 and parts[0] == KEY_ROOT and parts[2] == "cmd" and parts[3] in _CMD_KINDS:
+            return self._decode_cmd(key, parts, payload)
         if len(parts) != 5 or parts[0] != KEY_ROOT or parts[2] != "copter" or parts[4] not in _BY_KIND:
             self._drop("foreign", key, "not a copter key of the form spoc/<fleet>/copter/<id>/<kind>")
             return None
@@ -137,7 +231,19 @@ class BusDecoder:
         if not parts[3].isdigit():
             self._drop("foreign", key, f"copter id {parts[3]!r} is not a number")
             return None
-        schema, model = _BY_KIND[parts[4]]
+        msg = self._validate(key, payload, *_BY_KIND[parts[4]])
+        if msg is None:
+            return None
+        if msg.copter_id != int(parts[3]):
+            self._drop("foreign", key, f"copter_id {msg.copter_id} on the key of copter {parts[3]}")
+            return None
+        if self.source_filter is not None and msg.source != self.source_filter:
+            self._drop("foreign", key, f"source {msg.source!r}, expected {self.source_filter!r}")
+            return None
+        self.accepted += 1
+        return msg
+
+    def _validate(self, key: str, payload: bytes, schema: str, model):
         try:
             data = json.loads(bytes(payload))
         except (UnicodeDecodeError, ValueError, TypeError) as exc:
@@ -150,12 +256,17 @@ class BusDecoder:
             self._drop("foreign", key, f"schema {data.get('schema')!r}, expected {schema!r}")
             return None
         try:
-            msg = model.model_validate(data)
+            return model.model_validate(data)
         except ValidationError as exc:
             self._drop("malformed", key, str(exc.errors()[0].get("msg", exc)))
             return None
-        if msg.copter_id != int(parts[3]):
-            self._drop("foreign", key, f"copter_id {msg.copter_id} on the key of copter {parts[3]}")
+
+    def _decode_cmd(self, key: str, parts: list[str], payload: bytes):
+        if parts[1] != self.fleet:
+            self._drop("foreign", key, f"fleet {parts[1]!r}, expected {self.fleet!r}")
+            return None
+        msg = self._validate(key, payload, *_CMD_KINDS[parts[3]])
+        if msg is None:
             return None
         if self.source_filter is not None and msg.source != self.source_filter:
             self._drop("foreign", key, f"source {msg.source!r}, expected {self.source_filter!r}")
