@@ -234,7 +234,7 @@ def table_rows(genome: Genome, catalogue: Catalogue | None = None) -> list[dict]
 def table_page(genome: Genome, mission: Mission, page_mm, provenance: str, catalogue=None, max_thrust_n=None):
     plt = _plt()
     fig = plt.figure(figsize=(page_mm[0] / MM_PER_IN, page_mm[1] / MM_PER_IN))
-    _header(fig, page_mm, [("Sensors, parts and mass budget", 13, "bold"), (provenance, 6.5, "normal")])
+    _header(fig, page_mm, [("Sensors, parts and mass budget", 13, "bold"), (provenance.replace("  source", "\nsource", 1), 6.5, "normal")])
     rows = table_rows(genome, catalogue)
     cols = ["RNGFND", "gene", "yaw [deg cw]", "FOV [deg]", "range [m]", "suggested part", "beam [deg]",
             "part range [m]", "covers"]
@@ -281,7 +281,7 @@ def table_page(genome: Genome, mission: Mission, page_mm, provenance: str, catal
 def ar_page(genome: Genome, mission: Mission, page_mm, provenance: str):
     plt = _plt()
     fig = plt.figure(figsize=(page_mm[0] / MM_PER_IN, page_mm[1] / MM_PER_IN))
-    _header(fig, page_mm, [("Attraction-repulsion behaviour", 13, "bold"), (provenance, 6.5, "normal")])
+    _header(fig, page_mm, [("Attraction-repulsion behaviour", 13, "bold"), (provenance.replace("  source", "\nsource", 1), 6.5, "normal")])
     ax = fig.add_axes([0.14, 0.45, 0.78, 0.4])
     ranges = sorted({round(s.range_m, 3) for s in genome.sensors if s.enabled})
     r_max = max(ranges + [mission.behaviour.comfort_distance_m * 1.5])
