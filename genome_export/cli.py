@@ -167,8 +167,9 @@ def bundle_cmd(
     from .bundle import check_bundle_target, write_bundle
 
     for value, name in ((install_dir, "--install-dir"), (spoc_fleet_bin, "--spoc-fleet-bin")):
-        if not value.startswith("/"):
-            raise SpocInputError(name, f"must be an absolute path on the companion (got {value!r})")
+        if not value.startswith("/") or any(c.isspace() or c in "\"'\\%$" for c in value):
+            raise SpocInputError(name, f"must be an absolute path without spaces, quotes, % or $ (it goes into a "
+                                       f"systemd ExecStart line; got {value!r})")
     check_bundle_target(output)
     fleet_path = fleet or Path(str(resources.files("missions").joinpath("fleets/finken.toml")))
     f = load_fleet(fleet_path)

@@ -124,6 +124,8 @@ BAD = [
     (lambda t, g: ["bundle", g, "--copter-id", "1", "--fleet", _bad_genome(t, 'schema = "spoc.fleet/1"\nname = "x"\n', "f.toml"),
                    "-o", t / "o"], "zenoh"),
     (lambda t, g: ["bundle", g, "--copter-id", "1", "--install-dir", "opt/x", "-o", t / "o"], "--install-dir"),
+    (lambda t, g: ["bundle", g, "--copter-id", "1", "--spoc-fleet-bin", "/opt/my venv/spoc-fleet", "-o", t / "o"],
+     "--spoc-fleet-bin"),
     (lambda t, g: ["verify", t / "o"], "DIR"),
 ]
 

@@ -8,6 +8,8 @@ from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink import mavparm
 
 from genome_export.params import (
@@ -224,3 +226,37 @@ def test_ar3_with_equal_genes_has_no_pc(mission):
     g = Genome(ar_function="III", pa=2, pb=2, sensors=(Sensor(yaw_rad=0, fov_deg=20, range_m=5),))
     with pytest.raises(SpocInputError, match="pb"):
         genome_parameters(g, mission)
+
+
+def test_names_fit_mavlink_param_id(mission, ref3):
+    """PARAM_VALUE.param_id holds 16 characters: every name of every flavour must fit."""
+    for flavour in ("spoc-fork", "ardupilot"):
+        for version in ("4.5", "4.6"):
+            assert max(len(p.name) for p in genome_parameters(ref3, mission, flavour, version)) <= 16
+
+
+sensor_st = st.builds(
+    Sensor,
+    yaw_rad=st.floats(-1.0, 7.0),
+    fov_deg=st.floats(10.0, 90.0),
+    range_m=st.floats(0.5, 7.65),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(sensors=st.lists(sensor_st, min_size=1, max_size=16), pa=st.floats(0.01, 10), dpb=st.floats(0.01, 15))
+def test_any_genome_round_trips_through_mavparm(mission, sensors, pa, dpb):
+    import tempfile
+    from pathlib import Path
+
+    g = Genome(ar_function="III", pa=pa, pb=pa + dpb, sensors=tuple(sensors))
+    with tempfile.TemporaryDirectory() as d:
+        _, path = write(Path(d), g, mission, "spoc-fork")
+        back = mavparm_load(path)
+    assert compare_parameters(genome_parameters(g, mission), back) == []
+    enabled = [s for s in sensors if s.enabled]
+    assert back["SWARM_N_SENSORS"] == len(enabled)
+    for k, s in enumerate(enabled):
+        assert abs(back[f"RNGFND{instance_suffix(k + 2)}_YAW"] - s.yaw_rad) <= 4e-7 * 2 * math.pi
+        assert abs(back[f"RNGFND{instance_suffix(k + 2)}_MAX_CM"] / 100 - s.range_m) <= 0.005
+    assert len([k for k in back if k.endswith("_YAW")]) == len(enabled)
