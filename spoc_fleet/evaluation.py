@@ -29,7 +29,27 @@ def _batch_backend(genomes, mission, seeds, swarm_size=None):
     return simulate(genomes, mission, seeds, swarm_size=swarm_size)
 
 
-BACKENDS: dict[str, Callable] = {"batch": _batch_backend}
+class _LazyBackend:
+    """A backend whose module is imported on first use (keeps jsbsim out of the batch path)."""
+
+    def __init__(self, module: str, attr: str = "simulate"):
+        self.module, self.attr = module, attr
+
+    def _fn(self) -> Callable:
+        import importlib
+
+        return getattr(importlib.import_module(self.module), self.attr)
+
+    def __call__(self, genomes, mission, seeds, swarm_size=None):
+        return self._fn()(genomes, mission, seeds, swarm_size=swarm_size)
+
+    def validate(self, genomes, mission, swarm_size=None) -> None:
+        check = getattr(self._fn(), "validate", None)
+        if check is not None:
+            check(genomes, mission, swarm_size)
+
+
+BACKENDS: dict[str, Callable] = {"batch": _batch_backend, "jsbsim": _LazyBackend("sim_bridge.jsbsim_backend")}
 
 
 def register_backend(name: str, fn: Callable) -> None:
@@ -80,6 +100,9 @@ def evaluate_runs(
     """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays."""
     if backend not in BACKENDS:
         raise SpocInputError("backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
+    check = getattr(BACKENDS[backend], "validate", None)  # bad input fails here, not inside a worker process
+    if check is not None:
+        check(list(genomes), mission)
     n = len(genomes)
     workers = max(1, min(workers, n))
     bounds = np.linspace(0, n, workers + 1).astype(int)

@@ -1,0 +1,164 @@
+"""The JSBSim evaluation backend (`spoc-fleet evaluate --backend jsbsim`): the batch simulator's scenario flown by
+JSBSim FINkens with their flight controller, in one process, no sockets, deterministic per seed.
+
+One run: every copter stands on the ground under its formation slot (`sim_bridge.batch.formation`), arms and takes
+off to the mission altitude; when all are there and still (the ready barrier) the swarm phase of exactly
+`swarm_phase_s` sim seconds starts. Each control tick senses from the true poses (`spoc_fleet.sensing`, Algorithm 3,
+with the sonar noise model drawn from the run's generator), turns the readings into an acceleration setpoint with
+the agent's own control law (`spoc_fleet.fly.control`: Algorithm 1 batch of one, speed limit, altitude hold) and
+streams it with `set_acceleration_target`, as the real agent does over MAVLink. Positions are recorded at the
+record rate from the start of the swarm phase, (B, T, C, 3) like the batch backend; a collision is two centres
+closer than `vehicle.collision_distance_m` or a copter below `scenario.collision_min_altitude_m` (thesis 6.1),
+checked at every physics step; objectives by `spoc_fleet.objectives.score`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from spoc_fleet.behaviour import world_bearing
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.evaluation import register_backend
+from spoc_fleet.fly.control import setpoint, swarm_acceleration
+from spoc_fleet.genome import Genome, genome_arrays
+from spoc_fleet.mission import Mission
+from spoc_fleet.objectives import score
+from spoc_fleet.sensing import cone_ranges, sonar_noise
+
+from .batch.simulator import BatchResult
+
+PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
+MAX_SWARM = 50  # chosen: 50 JSBSim FINkens run at about real time here; evolution belongs to the batch backend
+MAX_TAKEOFF_ALTITUDE_M = 100.0  # SimVehicle.takeoff's limit
+READY_ALTITUDE_M = 0.05  # ready barrier: every copter within this of the mission altitude ...
+READY_SPEED_MPS = 0.05  # ... and slower than this
+READY_TIMEOUT_S = 60.0  # no take-off of 5 m takes this long; past it the model is broken, not the input
+
+
+def physics_rate_hz(mission: Mission) -> float:
+    """The world's physics rate: the smallest whole multiple of the control rate that is >= 200 Hz."""
+    ctl = mission.simulator.control_rate_hz
+    return ctl * max(1, math.ceil(PHYSICS_RATE_HZ / ctl - 1e-9))
+
+
+def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None = None) -> None:
+    """Raise SpocInputError for what the JSBSim FINken cannot fly (checked before any worker starts)."""
+    from .jsbsim.params import load_params
+    from .jsbsim.xmlgen import SONAR_SLOTS
+
+    c = int(swarm_size or mission.scenario.swarm_size)
+    if not 1 <= c <= MAX_SWARM:
+        raise SpocInputError("swarm_size", f"the jsbsim backend flies 1 to {MAX_SWARM} copters (got {c})")
+    params = load_params()
+    if mission.vehicle.rotor_count != params.rotor_count:
+        raise SpocInputError("vehicle.rotor_count", f"the JSBSim FINken has {params.rotor_count} rotors "
+                                                    f"(got {mission.vehicle.rotor_count})")
+    alt = mission.scenario.takeoff_altitude_m
+    if alt > MAX_TAKEOFF_ALTITUDE_M:
+        raise SpocInputError("scenario.takeoff_altitude_m", f"the JSBSim take-off goes up to "
+                                                            f"{MAX_TAKEOFF_ALTITUDE_M:g} m (got {alt:g})")
+    rate = physics_rate_hz(mission)
+    if rate > 5000.0:
+        raise SpocInputError("simulator.control_rate_hz", f"at most 5000 Hz on the jsbsim backend "
+                                                          f"(got {mission.simulator.control_rate_hz:g})")
+    lift_n = params.rotor_count * params.motors.max_thrust_per_motor_n * math.cos(math.radians(30.0))
+    for i, g in enumerate(genomes):
+        if len(g.sensors) > SONAR_SLOTS:
+            raise SpocInputError(f"genome[{i}].sensors", f"the JSBSim FINken carries at most {SONAR_SLOTS} sonars "
+                                                         f"(got {len(g.sensors)})")
+        weight_n = g.mass_kg(mission.vehicle, mission.sensors) * 9.80665
+        if weight_n > lift_n:
+            raise SpocInputError(
+                f"genome[{i}]", f"weighs {weight_n / 9.80665:.2f} kg with {g.n_enabled} sonars; the FINken's rotors "
+                                f"hold at most {lift_n / 9.80665:.2f} kg at a 30 deg tilt, so it cannot fly")
+
+
+def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
+             swarm_size: int | None = None) -> BatchResult:
+    """One JSBSim run per (genome, seed) pair: the backend function `spoc_fleet.evaluation` calls."""
+    genomes, seeds = list(genomes), [int(s) for s in seeds]
+    if len(genomes) != len(seeds):
+        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
+    validate(genomes, mission, swarm_size)
+    c = int(swarm_size or mission.scenario.swarm_size)
+    runs = [fly_run(g, mission, s, c) for g, s in zip(genomes, seeds)]
+    pos = np.stack([r[0] for r in runs])
+    collided = np.array([r[1] for r in runs], dtype=bool)
+    first = np.array([r[2] for r in runs], dtype=float)
+    sc = mission.scenario
+    times = np.arange(pos.shape[1]) / sc.record_rate_hz
+    return BatchResult(times, pos, collided, first, score(pos, collided, sc))
+
+
+simulate.validate = validate  # spoc_fleet.evaluation checks the input in the calling process
+
+
+def take_off(world, mission: Mission) -> float:
+    """Arm every copter, climb to the mission altitude, wait until all are there and still; returns the sim time."""
+    alt = mission.scenario.takeoff_altitude_m
+    for i, v in enumerate(world.vehicles):
+        for action in (v.arm, lambda: v.takeoff(alt)):
+            ok, why = action()
+            if not ok:
+                raise RuntimeError(f"copter {i} could not take off: {why}")
+    tick = max(1, int(round(world.physics_rate_hz / mission.simulator.control_rate_hz)))
+    while world.time_s < READY_TIMEOUT_S:
+        world.step(tick)
+        pos, vel = world.positions_ned(), world.velocities_ned()
+        if (all(v.mode == "hold" for v in world.vehicles) and np.all(np.abs(pos[:, 2] + alt) < READY_ALTITUDE_M)
+                and np.all(np.linalg.norm(vel, axis=1) < READY_SPEED_MPS)):
+            world.drain_events()
+            return world.time_s
+    raise RuntimeError(f"the copters were not all at {alt:g} m after {READY_TIMEOUT_S:g} s of take-off")
+
+
+def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None):
+    """One run: take-off, ready barrier, swarm phase. Returns (positions (T, C, 3), collided, first_collision_s)."""
+    from .world import World  # late: keeps jsbsim out of importing this module's names
+
+    sc, sim, cat, veh = mission.scenario, mission.simulator, mission.sensors, mission.vehicle
+    c = int(swarm_size or sc.swarm_size)
+    rng = np.random.default_rng(int(seed))  # the run's generator: the world's gust seed, then the sonar noise
+    world = World(genome, mission, n_copters=c, seed=int(rng.integers(2**63)), physics_rate_hz=physics_rate_hz(mission))
+    take_off(world, mission)
+
+    genes = genome_arrays([genome], mission)
+    s = genes.yaw_rad.shape[1]
+    half_fov, range_m, enabled = (np.broadcast_to(x[:, None, :], (1, c, s)) for x in
+                                  (genes.half_fov_rad, genes.range_m, genes.enabled))
+    yaw_hold = math.radians(sc.initial_yaw_deg)
+    ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
+    per_tick = int(round(world.physics_rate_hz / sim.control_rate_hz))
+    record_every = int(round(sim.control_rate_hz / sc.record_rate_hz))
+    rec = np.empty((ticks // record_every + 1, c, 3))
+    coll2, floor_d = veh.collision_distance_m ** 2, -sc.collision_min_altitude_m
+    iu = np.triu_indices(c, 1)
+    collided, first = False, math.nan
+
+    for k in range(ticks):
+        pos, vel, yaw = world.positions_ned(), world.velocities_ned(), world.yaws_rad()
+        if k % record_every == 0:
+            rec[k // record_every] = pos
+        bearing = world_bearing(yaw[None], genes.yaw_rad)  # (1, C, S) from the true headings
+        readings, det = cone_ranges(pos[None], bearing, half_fov, range_m, enabled, veh.frame_radius_m,
+                                    cat.min_reading_m)
+        readings, det = sonar_noise(readings, det, range_m, cat, rng.standard_normal((1, c, s)),
+                                    rng.random((1, c, s)))
+        for i, v in enumerate(world.vehicles):
+            a_ne = swarm_acceleration(genes, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
+            v.set_acceleration_target(setpoint(a_ne, float(pos[i, 2]), vel[i], mission), yaw_hold)
+        for j in range(per_tick):
+            world.step(1)
+            if not collided:
+                p = world.positions_ned()
+                d = p[:, None, :2] - p[None, :, :2]
+                if np.any((d * d).sum(-1)[iu] < coll2) or np.any(p[:, 2] > floor_d):
+                    collided, first = True, (k * per_tick + j + 1) * world.dt_s
+    rec[-1] = world.positions_ned()
+    return rec, collided, first
+
+
+register_backend("jsbsim", simulate)
