@@ -71,15 +71,20 @@ class SimVehicle:
         self.copter_id = index
         self.fdm = fdm
         self.mass_kg = fdm.mass_kg
+        self._cache = None
 
     # ---- reading -----------------------------------------------------------------------
     def state(self) -> VehicleState:
+        """The copter's state now. Cached until the world steps or a command changes it; its arrays are read-only."""
         w, i = self._world, self._i
+        ctl = w.controller
+        key = (w.steps, bool(ctl.armed[i]), int(ctl.mode[i]))
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
         att = w._att[i].copy()
         acc = w._acc[i].copy()
         f_body = _rotation_nb(att).T @ (acc - np.array([0.0, 0.0, GRAVITY]))
-        ctl = w.controller
-        return VehicleState(
+        st = VehicleState(
             time_s=w.time_s,
             position_ned=w._pos[i].copy(),
             velocity_ned=w._vel[i].copy(),
@@ -92,6 +97,11 @@ class SimVehicle:
             throttle=float(ctl.throttle[i]),
             mode=MODES[int(ctl.mode[i])],
         )
+        for a in (st.position_ned, st.velocity_ned, st.accel_ned, st.attitude_rpy_rad, st.body_rates_rad_s,
+                  st.specific_force_body):
+            a.setflags(write=False)
+        self._cache = (key, st)
+        return st
 
     @property
     def mode(self) -> str:

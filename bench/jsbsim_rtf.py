@@ -1,0 +1,87 @@
+"""How fast the JSBSim world runs in-process: simulated seconds per wall second.
+
+The thesis scenario (section 6.1) on the JSBSim world: 7 FINkens start in the batch simulator's formation at the
+take-off altitude, and for 60 s of sim time every 0.1 s each copter senses (spoc_fleet.sensing, with the sonar
+noise), computes its AR force (spoc_fleet.behaviour) and gets that acceleration as its guided target; the world
+runs at 200 Hz. Prints `jsbsim_rtf=<value> x` (7 copters), the same for one copter, and the batch simulator's
+figure for one run of the same scenario beside it (`batch_rtf`). Usage: python bench/jsbsim_rtf.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from sim_bridge.batch import formation, simulate
+from sim_bridge.world import World
+from spoc_fleet.behaviour import acceleration_command, swarm_force, world_bearing
+from spoc_fleet.genome import genome_arrays, reference_genome
+from spoc_fleet.mission import load_mission
+from spoc_fleet.sensing import cone_ranges, sonar_noise
+
+
+def swarm_phase(genome, mission, copters: int, seconds: float, seed: int = 0) -> tuple[float, World]:
+    """Fly the swarm phase on a JSBSim world; returns (wall seconds, world). World construction is not timed."""
+    g = genome_arrays([genome], mission)
+    w = World(genome, mission, n_copters=copters, seed=seed, initial_positions_ned=formation(copters, mission))
+    w.run_until(1.0)  # let the motors spin up from the airborne start; warms up the compiled code
+    rng = np.random.default_rng(seed)
+    cat, sim = mission.sensors, mission.simulator
+    leader = np.zeros((1, copters, 2))
+    leader[0, 0] = mission.leader_force_ne
+    ticks = int(round(seconds * sim.control_rate_hz))
+    per_tick = int(round(w.physics_rate_hz / sim.control_rate_hz))
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        pos = w.positions_ned()[None]
+        bearing = world_bearing(w.yaws_rad()[None], g.yaw_rad)
+        readings, det = cone_ranges(pos, bearing, g.half_fov_rad[:, None], g.range_m[:, None], g.enabled[:, None],
+                                    mission.vehicle.frame_radius_m, cat.min_reading_m)
+        shape = readings.shape
+        readings, det = sonar_noise(readings, det, g.range_m[:, None], cat, rng.standard_normal(shape),
+                                    rng.random(shape))
+        force = swarm_force(g.ar_id, g.pa, g.pb, g.pc, readings, det, bearing, leader)
+        accel = acceleration_command(force, g.mass_kg, sim.max_accel_mps2)[0]
+        for v, a in zip(w.vehicles, accel):
+            v.set_acceleration_target((a[0], a[1], 0.0))
+        w.step(per_tick)
+    return time.perf_counter() - t0, w
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 s of sim time instead of 60 s")
+    args = ap.parse_args()
+    mission = load_mission()
+    genome = reference_genome("III")
+    seconds = 10.0 if args.quick else mission.scenario.swarm_phase_s
+    c = mission.scenario.swarm_size
+
+    wall1, _ = swarm_phase(genome, mission, 1, seconds)
+    wall7, w7 = swarm_phase(genome, mission, c, seconds)
+    # the world's own cost: physics + controller only (no sensing/behaviour), 7 copters
+    t0 = time.perf_counter()
+    w7.step(int(round(seconds / w7.dt_s)))
+    wall_world = time.perf_counter() - t0
+
+    scenario = mission.with_changes(scenario={"swarm_phase_s": seconds})
+    simulate([genome], scenario, [0])  # compile / warm up
+    t0 = time.perf_counter()
+    simulate([genome], scenario, [0])
+    wall_batch = time.perf_counter() - t0
+
+    print(f"# machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, "
+          f"python {platform.python_version()}; {seconds:g} s swarm phase, 200 Hz JSBSim world, 10 Hz sensing")
+    print(f"jsbsim_rtf_1={seconds / wall1:.1f} x  (1 copter)")
+    print(f"jsbsim_world_only_rtf={seconds / wall_world:.1f} x  ({c} copters, physics + controller only)")
+    print(f"batch_rtf={seconds / wall_batch:.1f} x  (batch simulator, one run of {c} copters, same scenario)")
+    print(f"jsbsim_rtf={seconds / wall7:.1f} x  ({c} copters; target >= 10; batch simulator "
+          f"{seconds / wall_batch:.0f} x beside it)")
+
+
+if __name__ == "__main__":
+    main()
