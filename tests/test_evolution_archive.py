@@ -81,11 +81,18 @@ def test_parents_come_from_the_whole_archive(tmp_path, short_mission_file):
     e = run.evo
     assert len(s1.parents) == e.parents == 3
     pop2 = run.archive.con.execute("SELECT role, COUNT(*) FROM population WHERE generation = 2 GROUP BY role")
-    assert dict(pop2.fetchall()) == {"parent": 3, "offspring": 7}
+    roles = dict(pop2.fetchall())
+    assert roles["parent"] == 3 and roles["offspring"] + roles.get("clone", 0) == 7
     # offspring record their parents, the phase and the operator
     kids = run.archive.con.execute("SELECT parent1, parent2, phase_born, operator, generation_born FROM individuals "
                                    "WHERE generation_born = 2").fetchall()
-    assert len(kids) == 7
+    assert len(kids) == roles["offspring"]
+    # a child with the genes of an archive member is that member again (same id, older birth)
+    for (born,) in run.archive.con.execute("SELECT i.generation_born FROM population p JOIN individuals i ON "
+                                           "i.id = p.individual_id WHERE p.generation = 2 AND p.role = 'clone'"):
+        assert born < 2
+    shas = [r[0] for r in run.archive.con.execute("SELECT genome_sha256 FROM individuals")]
+    assert len(shas) == len(set(shas))
     for p1, p2, phase, op, born in kids:
         assert p1 in s1.parents and p2 in s1.parents and p1 != p2
         assert phase == "sensor" and op.startswith("cxTwoPoint(sensors)")
@@ -195,3 +202,22 @@ def test_evolve_command_writes_front_genomes(tmp_path, short_mission_file):
     assert summary["schema"] == "spoc.evolution-summary/1" and summary["counts"]["evaluations"] == 30
     meta = Archive.open(archive_path(out)).meta()
     assert meta["schema"] == "spoc.archive/1" and meta["experiment"]["evolution"]["init_range"] == 25
+
+
+def test_front_ranks_match_brute_force(rng):
+    from spoc_fleet.evolution.selection import front_ranks
+
+    for _ in range(30):
+        n = int(rng.integers(1, 120))
+        v = np.column_stack([rng.integers(0, 6, n), rng.integers(0, 6, n), rng.integers(0, 4, n)]).astype(float)
+        w = v * np.array([-1.0, 1.0, 1.0])
+        dom = (w[:, None] >= w[None]).all(-1) & (w[:, None] > w[None]).any(-1)
+        expect = np.full(n, -1)
+        left = np.ones(n, bool)
+        r = 0
+        while left.any():
+            now = left & ~(dom & left[:, None]).any(0)
+            expect[now] = r
+            left &= ~now
+            r += 1
+        assert (front_ranks(v, [-1.0, 1.0, 1.0]) == expect).all()

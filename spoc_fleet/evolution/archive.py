@@ -63,7 +63,7 @@ CREATE TABLE population (
     generation INTEGER NOT NULL,
     slot INTEGER NOT NULL,
     individual_id INTEGER NOT NULL REFERENCES individuals(id),
-    role TEXT NOT NULL CHECK (role IN ('initial', 'parent', 'offspring')),
+    role TEXT NOT NULL CHECK (role IN ('initial', 'parent', 'offspring', 'clone')),  -- clone: a child equal to an archive member
     age INTEGER,                         -- snapshot after this generation's evaluation
     fit_aggregation REAL,
     fit_motion REAL,

@@ -9,6 +9,9 @@ One generation step, read against Algorithm 2:
     for o1, o2 in loop_pairs(...)             ... children of randomly paired parents, the phase's
         crossover_<phase>, mutate_<phase>         crossover and mutation, until N (fill_to_n drops o2)
 
+An individual is a genome: a child whose genes equal an archive member's (crossover of parents
+that share genes, no mutation) is that member again ("clone"), so its history and age continue.
+
 A step's writes are transactions in the archive (see archive.py), so a run resumes exactly.
 """
 
@@ -182,9 +185,15 @@ class EvolutionRun:
             for k, (chrom, p1, p2) in enumerate(children):
                 op = ("cxTwoPoint(sensors)" if phase == "sensor" else "cxOnePoint(ar)") + (
                     "+mutGaussian" if chrom.mutated else "")
-                iid = _insert_individual(con, chrom.to_genome(), p1, p2, g + 1, phase, op)
+                genome = chrom.to_genome()
+                same = con.execute("SELECT id FROM individuals WHERE genome_sha256 = ? ORDER BY id LIMIT 1",
+                                   (genome.sha256(),)).fetchone()
+                if same:  # an unchanged individual: it is the same one, evaluated once more (its age grows)
+                    iid, role = same[0], "clone"
+                else:
+                    iid, role = _insert_individual(con, genome, p1, p2, g + 1, phase, op), "offspring"
                 con.execute("INSERT INTO population (generation, slot, individual_id, role) VALUES (?, ?, ?, ?)",
-                            (g + 1, len(parents) + k, iid, "offspring"))
+                            (g + 1, len(parents) + k, iid, role))
             stats = self._stats(g, phase, values, parents)
             con.execute("INSERT INTO generations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         (g, phase, stats.archive_size, stats.front_size, stats.hypervolume,

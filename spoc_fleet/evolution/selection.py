@@ -27,25 +27,34 @@ def fitness_class(objectives: tuple[str, ...]):
     return type("SpocFitness", (base.Fitness,), {"weights": tuple(GOALS[o] for o in objectives)})
 
 
+def _first_front(w: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Non-dominated rows among w[idx] (all objectives maximised). In lexicographically descending
+    order nothing can dominate an earlier row, so each row still standing joins the front and
+    knocks out what it dominates: O(n * front) instead of O(n^2)."""
+    order = idx[np.lexsort(-w[idx].T[::-1])]
+    pts = w[order]
+    alive = np.ones(len(order), bool)
+    front = []
+    i = 0
+    while i < len(order):
+        if alive[i]:
+            front.append(order[i])
+            p = pts[i]
+            alive &= ~((p >= pts).all(axis=1) & (p > pts).any(axis=1))
+        i += 1
+    return np.array(sorted(front), dtype=int)
+
+
 def front_ranks(values: np.ndarray, weights, max_needed: int | None = None) -> np.ndarray:
-    """Non-domination rank (0 = first front) of each row; rows beyond `max_needed` ranked individuals get -1."""
+    """Non-domination rank (0 = first front) of each row; once `max_needed` rows are ranked the rest get -1."""
     w = np.asarray(values, float) * np.asarray(weights, float)  # maximise all
-    n = len(w)
-    ge = (w[:, None, :] >= w[None, :, :]).all(-1)
-    gt = (w[:, None, :] > w[None, :, :]).any(-1)
-    dom = ge & gt  # dom[i, j]: i dominates j
-    count = dom.sum(axis=0)
-    rank = np.full(n, -1)
-    current = np.flatnonzero(count == 0)
-    r, ranked = 0, 0
-    while current.size:
-        rank[current] = r
-        ranked += current.size
-        if max_needed is not None and ranked >= max_needed:
-            break
-        count = count - dom[current].sum(axis=0)
-        count[rank >= 0] = -1
-        current = np.flatnonzero(count == 0)
+    rank = np.full(len(w), -1)
+    remaining = np.arange(len(w))
+    r = 0
+    while remaining.size and (max_needed is None or (rank >= 0).sum() < max_needed):
+        front = _first_front(w, remaining)
+        rank[front] = r
+        remaining = remaining[rank[remaining] < 0]
         r += 1
     return rank
 
