@@ -49,7 +49,7 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
     from .jsbsim.params import load_params
     from .jsbsim.xmlgen import SONAR_SLOTS
 
-    c = int(swarm_size or mission.scenario.swarm_size)
+    c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
     if not 1 <= c <= MAX_SWARM:
         raise SpocInputError("swarm_size", f"the jsbsim backend flies 1 to {MAX_SWARM} copters (got {c})")
     params = load_params()
@@ -83,7 +83,7 @@ def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
     if len(genomes) != len(seeds):
         raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
     validate(genomes, mission, swarm_size)
-    c = int(swarm_size or mission.scenario.swarm_size)
+    c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
     runs = [fly_run(g, mission, s, c) for g, s in zip(genomes, seeds)]
     pos = np.stack([r[0] for r in runs])
     collided = np.array([r[1] for r in runs], dtype=bool)
@@ -120,7 +120,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     from .world import World  # late: keeps jsbsim out of importing this module's names
 
     sc, sim, cat, veh = mission.scenario, mission.simulator, mission.sensors, mission.vehicle
-    c = int(swarm_size or sc.swarm_size)
+    c = int(sc.swarm_size if swarm_size is None else swarm_size)
     rng = np.random.default_rng(int(seed))  # the run's generator: the world's gust seed, then the sonar noise
     world = World(genome, mission, n_copters=c, seed=int(rng.integers(2**63)), physics_rate_hz=physics_rate_hz(mission))
     take_off(world, mission)
