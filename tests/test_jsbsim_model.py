@@ -160,3 +160,21 @@ def test_drag_slows_a_coasting_copter(mission):
     decel = (v0 - s[3]) / 0.2
     expected = 0.25 * v0 + 0.5 * 1.2 * 0.015 * v0 * v0 / 0.548  # rotor drag + parasitic drag
     assert decel == pytest.approx(expected, rel=0.15)
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda t: t.replace('schema = "spoc.finken/1"', 'schema = "spoc.finken/9"'), "schema"),
+    (lambda t: t.replace("thrust_expo = 0.65", "thrust_expo = 1.5"), "motors.thrust_expo"),
+    (lambda t: t.replace("[aero]", "[aero]\nwing_area_m2 = 1.0"), "aero.wing_area_m2"),
+    (lambda t: t.replace("rotor_spin_ccw = [true, true, false, false]", "rotor_spin_ccw = [true]"), "motors"),
+    (lambda t: t + "\n[[[", "(file)"),
+])
+def test_bad_finken_toml_names_the_field(tmp_path, edit, field):
+    from spoc_fleet.errors import SpocInputError
+    from sim_bridge.jsbsim.params import default_params_path
+
+    p = tmp_path / "finken.toml"
+    p.write_text(edit(default_params_path().read_text(encoding="utf-8")), encoding="utf-8")
+    with pytest.raises(SpocInputError) as exc:
+        load_params(p)
+    assert exc.value.field == field
