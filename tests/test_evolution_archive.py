@@ -221,3 +221,15 @@ def test_front_ranks_match_brute_force(rng):
             left &= ~now
             r += 1
         assert (front_ranks(v, [-1.0, 1.0, 1.0]) == expect).all()
+
+
+def test_resume_with_more_generations_keeps_stored_settings(tmp_path, short_mission_file):
+    out = tmp_path / "r"
+    r = cli("evolve", "--out", out, "--mission", short_mission_file, "--swarm", "4", "--ar", "I", "--generations", "1",
+            "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    r = cli("evolve", "--out", out, "--resume", "--generations", "2", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "resuming at generation 2" in r.stdout and "ARI 4 10" in r.stdout
+    con = sqlite3.connect(archive_path(out))
+    assert con.execute("SELECT COUNT(*) FROM generations").fetchone()[0] == 2

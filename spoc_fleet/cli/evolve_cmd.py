@@ -58,10 +58,10 @@ def front_table(title: str, front: list[dict], limit: int = 30) -> Table:
     return t
 
 
-def _experiment_from_options(experiment: Optional[Path], **opts):
+def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
     from spoc_fleet.evolution.experiment import Experiment, load_experiment
 
-    base = load_experiment(experiment) if experiment else Experiment()
+    base = load_experiment(experiment) if experiment else (base or Experiment())
     changes = {k: v for k, v in opts.items() if v is not None and k not in ("mission", "backend")}
     top = {}
     if opts.get("mission") is not None:
@@ -123,11 +123,15 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
         if out.exists() and not out.is_dir():
             raise SpocInputError("--out", f"{out} is a file; give a folder")
-        if resume and archive_path(out).exists() and experiment is None and all(
-                v is None for v in given.values()) and mission is None and backend is None:
-            exp = None
-        else:
-            exp = _experiment_from_options(experiment, mission=mission, backend=backend, **given)
+        base = None
+        if resume and archive_path(out).exists() and experiment is None:
+            from spoc_fleet.evolution.archive import Archive
+            from spoc_fleet.evolution.experiment import Experiment
+
+            stored = Archive.open(archive_path(out), readonly=True)
+            base = Experiment.model_validate(stored.meta()["experiment"])  # options change the stored settings
+            stored.close()
+        exp = _experiment_from_options(experiment, base, mission=mission, backend=backend, **given)
         if not resume and archive_path(out).exists():
             raise SpocInputError("--out", f"{out} already holds an archive; add --resume to continue it")
         with Evaluator(workers=workers, scheduler=scheduler) as ev:  # a bad --scheduler fails before any file

@@ -164,7 +164,8 @@ def chosen_individuals(runs, res, n: int = 3) -> list[tuple[dict, int]]:
     picks = []
     if res:
         evo = sorted([e for e in res["entries"] if e["kind"] == "evolved"],
-                     key=lambda e: (not e["dominates_all_references_all"], e["mean"]["aggregation"]))
+                     key=lambda e: (not e["dominates_all_references_all"], not e["dominates_own_reference_all"],
+                                    e["mean"]["aggregation"]))
         picks = [(by_label[e["experiment"]], e["id"]) for e in evo if e["experiment"] in by_label][:n]
     if not picks:
         for r in runs[:n]:
@@ -179,6 +180,8 @@ def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0) -> Pat
     out = folder / "report"
     out.mkdir(exist_ok=True)
     runs = load_runs(folder)
+    for old in out.glob("*.png"):  # the folder is the report's own: no figures of an earlier report linger
+        old.unlink()
     figs = []
     fig_over_generations(runs, out / "fig6_3_objectives.png")
     figs.append(("fig6_3_objectives.png", "Median (over experiments) of the population's average effective fitness "
