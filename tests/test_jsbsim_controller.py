@@ -220,3 +220,14 @@ def test_guided_position_target_from_the_ground_takes_off(calm):
     v.set_position_target([1.0, 1.0, -2.0])
     w.run_until(8.0)
     np.testing.assert_allclose(v.state().position_ned, [1.0, 1.0, -2.0], atol=0.1)
+
+
+def test_limits_come_from_the_mission(calm):
+    slow = calm.with_changes(simulator={"max_speed_mps": 2.0, "max_accel_mps2": 1.0})
+    w = World(reference_genome(), slow, n_copters=1, initial_positions_ned=[[0.0, 0.0, -ALT]])
+    w.run_until(2.0)
+    v = w.vehicles[0]
+    v.set_acceleration_target([0.0, 3.0, 0.0])
+    t, vel = record(w, 6.0, lambda s: s.velocity_ned.copy())
+    assert np.abs(np.diff(vel[:, 1])).max() / (2 * w.dt_s) <= 1.1  # 1 m/s^2
+    assert vel[:, 1].max() <= 2.1 and vel[-1, 1] == pytest.approx(2.0, abs=0.1)

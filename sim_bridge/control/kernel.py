@@ -51,6 +51,41 @@ def _wrap(a):
 
 
 @numba.njit(cache=True)
+def mix_thrusts(collective, tau_x, tau_y, tau_z, mix, max_thrust, out):
+    """Rotor thrusts (into `out`, each in [0, max_thrust]) for a collective thrust and body torques.
+
+    PX4-style priorities: roll/pitch first (scaled down together if they alone exceed the motors' span), then
+    the collective (shifted so that every rotor fits), and yaw gets what is left — it never raises the
+    collective. `mix` (R, 4) is the inverse allocation of `Mixer`; its collective column is 1/R for a
+    symmetric layout.
+    """
+    n_rotors = mix.shape[0]
+    rmax, rmin = -1e30, 1e30
+    for r in range(n_rotors):
+        d = mix[r, 1] * tau_x + mix[r, 2] * tau_y
+        out[r] = d
+        rmax = max(rmax, d)
+        rmin = min(rmin, d)
+    if rmax - rmin > max_thrust:
+        sc = max_thrust / (rmax - rmin)
+        for r in range(n_rotors):
+            out[r] *= sc
+        rmax *= sc
+        rmin *= sc
+    per = _clip(collective / n_rotors, -rmin, max_thrust - rmax)
+    y_scale = 1.0
+    for r in range(n_rotors):
+        y = mix[r, 3] * tau_z
+        if y > 1e-12:
+            y_scale = min(y_scale, (max_thrust - per - out[r]) / y)
+        elif y < -1e-12:
+            y_scale = min(y_scale, (per + out[r]) / -y)
+    y_scale = max(y_scale, 0.0)
+    for r in range(n_rotors):
+        out[r] = _clip(per + out[r] + y_scale * mix[r, 3] * tau_z, 0.0, max_thrust)
+
+
+@numba.njit(cache=True)
 def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust, expo,
                armed, mode, kind_h, kind_v, p_target, v_target, a_target, att_target, yaw_ref,
                p_ref, v_ref, a_ref, braking, climb_limit, int_vel, int_rate, prev_rates,
@@ -249,37 +284,15 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
             for k in range(3):
                 int_vel[i, k] = 0.0
 
-        # ---- mix: roll/pitch first, then collective, yaw with what is left (PX4-style priorities) -------
-        rmax, rmin = -1e30, 1e30
-        for r in range(n_rotors):
-            d = mix[r, 1] * tau[0] + mix[r, 2] * tau[1]
-            thr[r] = d
-            rmax = max(rmax, d)
-            rmin = min(rmin, d)
-        if rmax - rmin > max_thrust:
-            sc = max_thrust / (rmax - rmin)
-            for r in range(n_rotors):
-                thr[r] *= sc
-            rmax *= sc
-            rmin *= sc
-        per = _clip(collective / n_rotors, -rmin, max_thrust - rmax)
-        y_scale = 1.0
-        for r in range(n_rotors):
-            y = mix[r, 3] * tau[2]
-            if y > 1e-12:
-                y_scale = min(y_scale, (max_thrust - per - thr[r]) / y)
-            elif y < -1e-12:
-                y_scale = min(y_scale, (per + thr[r]) / -y)
-        y_scale = max(y_scale, 0.0)
-        for r in range(n_rotors):
-            thr[r] += y_scale * mix[r, 3] * tau[2]
+        # ---- mix ----------------------------------------------------------------------------
+        mix_thrusts(collective, tau[0], tau[1], tau[2], mix, max_thrust, thr)
         ground_idle = mode[i] == IDLE or (grounded and mode[i] != TAKEOFF)
         total = 0.0
         for r in range(n_rotors):
             if ground_idle:
                 u = spin_arm
             else:
-                f = _clip((per + thr[r]) / max_thrust, 0.0, 1.0)
+                f = _clip(thr[r] / max_thrust, 0.0, 1.0)
                 u = f if expo == 0 else (-(1.0 - expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * f)) / (2.0 * expo)
                 u = max(u, spin_min)
             cmd[i, r] = u
