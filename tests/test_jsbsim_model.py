@@ -178,3 +178,12 @@ def test_bad_finken_toml_names_the_field(tmp_path, edit, field):
     with pytest.raises(SpocInputError) as exc:
         load_params(p)
     assert exc.value.field == field
+
+
+def test_a_mission_with_another_rotor_count_is_refused(mission):
+    from spoc_fleet.errors import SpocInputError
+
+    hexa = mission.with_changes(vehicle={"rotor_count": 6})
+    with pytest.raises(SpocInputError) as exc:
+        FinkenFDM(hexa, reference_genome(), DT)
+    assert exc.value.field == "vehicle.rotor_count"

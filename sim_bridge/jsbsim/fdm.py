@@ -12,6 +12,7 @@ from pathlib import Path
 import jsbsim
 import numpy as np
 
+from spoc_fleet.errors import SpocInputError
 from spoc_fleet.genome import Genome
 from spoc_fleet.mission import Mission
 
@@ -127,7 +128,8 @@ class FinkenFDM:
                 fdm[f"inertia/pointmass-location-Z-inches[{idx}]"] = -z * M_TO_IN
 
         if v.rotor_count != self.rotor_count:
-            raise ValueError(f"the JSBSim FINken has {self.rotor_count} rotors, the mission says {v.rotor_count}")
+            raise SpocInputError("vehicle.rotor_count", f"the JSBSim FINken has {self.rotor_count} rotors "
+                                                        f"(got {v.rotor_count})")
         put(POINTMASS_CENTRE, v.centre_frame_kg)
         put(POINTMASS_BATTERY, v.battery_kg, (0.0, 0.0, g.battery_below_m))
         for i in range(self.rotor_count):
