@@ -9,6 +9,7 @@ newlines: timestamp, imu (gyro, accel_body), position, velocity, quaternion, and
 Launch (ArduPilot is not installed here; documented for a machine that has it):
     spoc-fleet sim --backend ardupilot-json --genome g.json        # this physics, port 9002
     arducopter --model JSON:127.0.0.1 --defaults copter.parm -I0   # MAVLink then on tcp 5760
+Instance I listens on 9002 + 10 I and pairs with `arducopter ... -I<I>` (MAVLink on tcp 5760 + 10 I).
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import signal
 import socket
 import struct
+import sys
 from collections import Counter
 from dataclasses import dataclass
 
@@ -200,3 +203,57 @@ def serve(bridge: JsonSitlBridge, sock: socket.socket, stop=None, timeout_s: flo
                 sock.sendto(reply, addr)
     finally:
         sock.close()
+
+
+MAX_INSTANCE = (65535 - BASE_PORT) // 10
+
+
+def launch_line(instance: int) -> str:
+    """The ArduPilot command line that flies this physics (documented; no ArduPilot binary ships here)."""
+    return f"arducopter --model JSON:127.0.0.1 --defaults copter.parm -I{instance}"
+
+
+def sim_command(backend: str, genome_path, mission_path, instance: int = 0, duration_s: float = 0.0,
+                host: str = "127.0.0.1") -> dict:
+    """`spoc-fleet sim --backend ardupilot-json`: serve the FINken's physics to one ArduPilot SITL instance until
+    SIGINT/SIGTERM (or `duration_s` of sim time); prints the launch line, returns the frame counts."""
+    from spoc_fleet.errors import SpocInputError
+    from spoc_fleet.genome import load_genome
+    from spoc_fleet.mission import load_mission
+
+    from .jsbsim_backend import validate
+
+    if backend != "ardupilot-json":
+        raise SpocInputError("--backend", f"must be mavlink or ardupilot-json (got {backend!r})")
+    if genome_path is None:
+        raise SpocInputError("--genome", "missing; give the genome file the FINken carries")
+    if not 0 <= instance <= MAX_INSTANCE:
+        raise SpocInputError("--instance", f"must lie in [0, {MAX_INSTANCE}] (UDP 9002 + 10 x instance)")
+    if not duration_s >= 0:
+        raise SpocInputError("--duration", f"must be >= 0 (got {duration_s})")
+    m = load_mission(mission_path)
+    g = load_genome(genome_path, m.sensors)
+    validate([g], m, 1)
+    port = BASE_PORT + 10 * instance
+    try:
+        sock = bind_servo_socket(instance, host)
+    except OSError as exc:
+        raise SpocInputError("--instance", f"UDP {host}:{port} is not free ({exc.strerror}); is another "
+                                           f"instance running? pick another --instance") from None
+    bridge = JsonSitlBridge(FinkenPhysics(g, m, 1.0 / 400.0))  # dt follows the packets' frame_rate
+    stopping: list[int] = []
+    old = {s: signal.signal(s, lambda signum, _f: stopping.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(f"ardupilot-json: FINken physics for instance {instance} on udp {host}:{port} "
+              f"(genome {g.sha256()[:12]}, mission {m.name}); start ArduPilot with:")
+        print(f"  {launch_line(instance)}")
+        sys.stdout.flush()
+        serve(bridge, sock, stop=lambda: bool(stopping) or (duration_s > 0 and bridge.physics.time_s >= duration_s),
+              timeout_s=0.2)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    stats = {"sim_time_s": round(bridge.physics.time_s, 6), **dict(bridge.counts)}
+    print(f"stopped at sim time {bridge.physics.time_s:.3f} s: " + json.dumps(
+        {k: v for k, v in stats.items() if k != "sim_time_s"}, sort_keys=True), file=sys.stderr)
+    return stats

@@ -21,6 +21,7 @@ evaluate_cmd.register(app)
 from . import evolve_cmd; evolve_cmd.register(app)  # noqa: E402,E702  (evolve, campaign, explore, compare, report)
 
 from . import sim_cmd; app.add_typer(sim_cmd.app, name="sim")  # noqa: E402,E702  (the standalone world)
+from . import calibrate_cmd; calibrate_cmd.register(app)  # noqa: E402,E702  (calibrate, reality gap)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -39,9 +39,17 @@ def sim(
     seed: int = typer.Option(0, "--seed", help="seed of the gusts and the sonar noise"),
     duration: float = typer.Option(0.0, "--duration", help="stop after this much sim time in s (0 = until a "
                                    "signal)"),
+    backend: str = typer.Option("mavlink", "--backend", help="mavlink (the world above) or ardupilot-json (FINken "
+                                "physics for a real `arducopter --model JSON`)"),
+    instance: int = typer.Option(0, "--instance", help="ardupilot-json: ArduPilot instance, UDP 9002 + 10 x I"),
 ):
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
+        return
+    if backend != "mavlink":  # issue 7: JSON-SITL physics (sim_bridge.ardupilot_json)
+        from sim_bridge.ardupilot_json import sim_command
+
+        sim_command(backend, genome, mission, instance, duration)
         return
     from sim_bridge.mavlink import IDENTITIES
     from sim_bridge.runtime import SimConfig, SimRuntime

@@ -1,0 +1,132 @@
+"""`spoc-fleet calibrate`: fit the batch simulator's [simulator] settings to the JSBSim FINken; the reality gap."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+import spoc_fleet
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.fileio import check_writable, write_json_atomic, write_text_atomic
+from spoc_fleet.mission import default_mission_path, load_mission
+
+from .common import console, guarded
+
+GAP_SCHEMA = "spoc.reality-gap/1"
+MAX_GAP_GENOMES = 1000
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("calibrate")
+    @guarded
+    def calibrate_cmd(
+        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="write the calibrated mission (TOML)"),
+        plot: Optional[Path] = typer.Option(None, "--plot", help="step responses before/after the fit (PNG/SVG/PDF)"),
+        reality_gap: int = typer.Option(0, "--reality-gap", help="also evaluate N random genomes on both backends "
+                                        "and print the Spearman rank correlation per objective (0 = no)"),
+        repeats: int = typer.Option(3, "--repeats", "-n", help="reality gap: runs per genome and backend"),
+        seed: int = typer.Option(0, "--seed", help="reality gap: seed of the genomes and of the repeats"),
+        workers: int = typer.Option(0, "--workers", help="reality gap: processes (0 = one per core)"),
+        figure: Optional[Path] = typer.Option(None, "--figure", help="reality gap: scatter batch vs JSBSim per "
+                                              "objective, e.g. docs/figures/reality-gap.png"),
+        gap_json: Optional[Path] = typer.Option(None, "--gap-json", help="reality gap: per-genome means and "
+                                                "correlations as JSON (spoc.reality-gap/1)"),
+    ):
+        """Fit latency, lag, acceleration/speed limits and drag to JSBSim step responses; print the fit error."""
+        if reality_gap < 0 or reality_gap == 1 or reality_gap > MAX_GAP_GENOMES:
+            raise SpocInputError("--reality-gap", f"must be 0 (off) or 2 to {MAX_GAP_GENOMES} genomes "
+                                                  f"(got {reality_gap})")
+        if repeats < 1:
+            raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+        if workers < 0:
+            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        if not reality_gap and (figure is not None or gap_json is not None):
+            raise SpocInputError("--figure/--gap-json", "only with --reality-gap N")
+        for p, name in ((output, "--output"), (plot, "--plot"), (figure, "--figure"), (gap_json, "--gap-json")):
+            if p is not None:
+                check_writable(p, name)
+        m = load_mission(mission)
+        from sim_bridge.calibration import calibrate, calibrated_mission, plot_fit
+        from sim_bridge.jsbsim_backend import validate
+
+        validate([], m, 1)
+        src = str(mission or default_mission_path())
+        with console.status("flying the JSBSim FINken through the step program and fitting", spinner="dots"):
+            fit = calibrate(m)
+        cal = calibrated_mission(m, fit, spoc_fleet.__version__)
+
+        t = Table(title=f"batch simulator [simulator] fitted to JSBSim ({src})")
+        t.add_column("setting")
+        t.add_column("mission", justify="right")
+        t.add_column("calibrated", justify="right")
+        for k in fit.before:
+            t.add_row(k, f"{fit.before[k]:g}", f"{fit.after[k]:g}")
+        console.print(t)
+        console.print(f"fit error (RMS velocity over the step program): before {fit.rms_before_mps:.4f} m/s, "
+                      f"after {fit.rms_after_mps:.4f} m/s")
+        if output is not None:
+            header = (f"# Written by spoc-fleet {spoc_fleet.__version__} calibrate from {src}.\n"
+                      f"# [simulator] latency/lag/limits/drag fitted to the JSBSim FINken's acceleration-setpoint\n"
+                      f"# steps: RMS velocity error {fit.rms_before_mps:.4f} -> {fit.rms_after_mps:.4f} m/s.\n")
+            write_text_atomic(output, header + cal.to_toml(), "--output")
+            console.print(f"wrote {output}")
+        if plot is not None:
+            plot_fit(fit, plot, f"batch simulator fitted to JSBSim acceleration-setpoint steps ({m.name})")
+            console.print(f"wrote {plot}")
+        if reality_gap:
+            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json)
+
+
+def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json) -> None:
+    from sim_bridge.calibration import FIT_FIELDS, OBJECTIVES, gap_genomes, plot_gap, reality_gap
+
+    genomes = gap_genomes(n, m, seed)
+    with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim and batch backends",
+                        spinner="dots"):
+        gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers)
+    t = Table(title=f"reality gap: Spearman rank correlation batch vs JSBSim ({n} random genomes, {repeats} repeats, "
+                    f"seed {seed})")
+    t.add_column("objective")
+    t.add_column("mission values", justify="right")
+    t.add_column("calibrated", justify="right")
+    t.add_column("target", justify="right")
+    t.add_column("ceiling: batch vs batch, other seed", justify="right")
+    for o in OBJECTIVES:
+        t.add_row(o, f"{gap.spearman['before'][o]:.3f}", f"{gap.spearman['after'][o]:.3f}", ">= 0.8",
+                  f"{gap.ceiling[o]:.3f}")
+    console.print(t)
+    for o in OBJECTIVES:
+        print(f"spearman_{o}_before={gap.spearman['before'][o]:.3f} spearman_{o}_after={gap.spearman['after'][o]:.3f} "
+              f"spearman_{o}_ceiling={gap.ceiling[o]:.3f}")
+    cr = {k: float(v.mean()) for k, v in gap.collision_rate.items()}
+    console.print("collision rate: " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
+    footer = (f"spoc-fleet {spoc_fleet.__version__} calibrate --reality-gap {n} --repeats {repeats} --seed {seed}; "
+              f"mission {src} ({m.scenario.swarm_size} copters, {m.scenario.swarm_phase_s:g} s); "
+              f"collision rate " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
+    if figure is not None:
+        plot_gap(gap, figure, footer)
+        console.print(f"wrote {figure}")
+    if gap_json is not None:
+        write_json_atomic(gap_json, {
+            "schema": GAP_SCHEMA,
+            "version": spoc_fleet.__version__,
+            "mission": src,
+            "seed": seed,
+            "repeats": repeats,
+            "swarm_size": m.scenario.swarm_size,
+            "swarm_phase_s": m.scenario.swarm_phase_s,
+            "calibrated_simulator": {k: getattr(cal.simulator, k) for k in FIT_FIELDS},
+            "spearman": gap.spearman,
+            "spearman_ceiling": gap.ceiling,
+            "collision_rate": {k: v.tolist() for k, v in gap.collision_rate.items()},
+            "genomes": [{"sha256": g.sha256(), "ar_function": g.ar_function,
+                         **{f"{b}_{o}": float(gap.means[b][o][i]) for b in gap.means for o in OBJECTIVES}}
+                        for i, g in enumerate(gap.genomes)],
+        }, "--gap-json")
+        console.print(f"wrote {gap_json}")
+
