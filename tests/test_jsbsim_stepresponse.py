@@ -15,6 +15,7 @@ BUDGET = {  # step: (max rise s, max overshoot %, max settling s)
     "velocity": (1.0, 10.0, 2.0),
     "acceleration": (0.3, 10.0, 0.5),
     "attitude": (0.3, 5.0, 0.5),
+    "yaw": (1.0, 5.0, 1.5),
     "altitude": (2.0, 5.0, 3.5),
 }
 

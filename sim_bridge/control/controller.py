@@ -42,7 +42,7 @@ class ControllerGains:
     rate_rp_i: float = 15.0
     rate_rp_d: float = 0.6
     rate_y_p: float = 10.0
-    rate_y_i: float = 2.0
+    rate_y_i: float = 0.5  # small: the yaw rate integrator otherwise winds up while the rotors saturate
     rate_i_max_radps2: float = 20.0
     max_rate_rp_radps: float = 3.5  # ~200 deg/s
     max_rate_y_radps: float = 1.57  # 90 deg/s (ArduPilot ATC_RATE_Y_MAX-like)

@@ -1,4 +1,4 @@
-"""Step responses of the flight controller on the JSBSim FINken: position, velocity, acceleration, attitude, altitude.
+"""Step responses of the flight controller on the JSBSim FINken: position, velocity, acceleration, attitude (roll), yaw, altitude.
 
 Each experiment starts one copter hovering at 5 m in calm air, lets it settle, then steps one target and records
 the response. `step_metrics` gives rise time (10 -> 90 %), overshoot and settling time (inside a band of the step).
@@ -80,7 +80,7 @@ def _record(w, duration_s: float, pick):
 
 
 def run_all(genome: Genome, mission: Mission, physics_rate_hz: float = 200.0) -> list[StepResponse]:
-    """The five standard steps; every run starts from a fresh hovering world (deterministic)."""
+    """The six standard steps; every run starts from a fresh hovering world (deterministic)."""
     out = []
 
     def experiment(name, signal, y0, y1, duration_s, command, pick, band=0.05, release=None):
@@ -99,6 +99,9 @@ def run_all(genome: Genome, mission: Mission, physics_rate_hz: float = 200.0) ->
                lambda v: v.set_acceleration_target([1.0, 0.0, 0.0]), lambda s: s.accel_ned[0], band=0.15)
     experiment("attitude", "roll [deg]", 0.0, 10.0, 1.5,
                lambda v: v.set_attitude_target(math.radians(10.0), 0.0), lambda s: math.degrees(s.attitude_rpy_rad[0]))
+    experiment("yaw", "yaw [deg]", 0.0, 45.0, 3.0,
+               lambda v: v.set_position_target([0.0, 0.0, -START_ALT_M], yaw_rad=math.radians(45.0)),
+               lambda s: math.degrees(s.attitude_rpy_rad[2]))
     experiment("altitude", "altitude [m]", START_ALT_M, START_ALT_M + 1.0, 6.0,
                lambda v: v.set_position_target([0.0, 0.0, -START_ALT_M - 1.0]), lambda s: -s.position_ned[2])
     return out

@@ -33,7 +33,7 @@ def register(sim_app: typer.Typer) -> None:
         physics_rate: float = typer.Option(200.0, "--physics-rate", help="physics steps per second (>= 200)"),
         as_json: bool = typer.Option(False, "--json", help="print one JSON object instead of a table"),
     ):
-        """Step the position, velocity, acceleration, attitude and altitude targets of one hovering copter and
+        """Step the position, velocity, acceleration, attitude (roll), yaw and altitude targets of one hovering copter and
         report rise time (10-90 %), overshoot and settling time (5 % band; 15 % for the acceleration)."""
         from sim_bridge.control.stepresponse import plot as plot_responses
         from sim_bridge.control.stepresponse import run_all
