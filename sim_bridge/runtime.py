@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spoc_fleet.errors import SpocInputError
 from spoc_fleet.genome import Genome
 from spoc_fleet.messages import PoseMessage, check_fleet_name
 from spoc_fleet.mission import Mission
@@ -51,6 +52,7 @@ class SimConfig:
     target_host: str = "127.0.0.1"
     bind_host: str = "0.0.0.0"
     initial_positions_ned: tuple = field(default=None)  # (C, 3); None: the mission's formation on the ground
+    param_overrides: tuple[tuple[int, str, float], ...] = ()  # (copter, name, value): a misconfigured FC, for tests
 
 
 def default_world_factory():
@@ -87,6 +89,11 @@ class SimRuntime:
         try:
             for i, sv in enumerate(self.world.vehicles):
                 params = ParamTable(fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
+                for cid, name, value in config.param_overrides:
+                    if cid == i:
+                        if params.get(name) is None:
+                            raise SpocInputError("--param-override", f"copter {i} has no parameter {name!r}")
+                        params.entries[params.index[name]].value = float(value)
                 self.vehicles.append(MavlinkVehicle(
                     i, sv, identity, params, base_port=config.base_port, target_host=config.target_host,
                     bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
@@ -104,6 +111,7 @@ class SimRuntime:
         self._next_pose_s = 0.0
         self.steps = 0
         self.overruns = 0
+        self.muted: set[int] = set()  # copters whose ranges are not published (an injected sonar fault)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
@@ -120,8 +128,12 @@ class SimRuntime:
             for v in self.vehicles:
                 v.ranges_m = readings[v.copter_id]
             if self.bus is not None:
+                for ctl in self.bus.take_control():
+                    self.muted.update(ctl.mute_ranges)
+                    log.warning("sim control: ranges of copters %s muted", sorted(self.muted))
                 for i in range(len(self.vehicles)):
-                    self.bus.publish_ranges(self.ranges.message(i))
+                    if i not in self.muted:
+                        self.bus.publish_ranges(self.ranges.message(i))
         if self.bus is not None and t + 1e-9 >= self._next_pose_s:
             self._next_pose_s += self.pose_interval_s * max(1, math.floor((t - self._next_pose_s) /
                                                                            self.pose_interval_s) + 1)

@@ -13,7 +13,8 @@ import threading
 import zenoh
 
 from spoc_fleet.errors import SpocInputError
-from spoc_fleet.messages import BusDecoder, PoseMessage, RangesMessage, fleet_keys, pose_key, ranges_key
+from spoc_fleet.messages import (BusDecoder, PoseMessage, RangesMessage, fleet_keys, pose_key, ranges_key,
+                                 sim_control_key)
 
 log = logging.getLogger("sim_bridge.zenoh")
 
@@ -30,9 +31,11 @@ def check_endpoint(endpoint: str, field: str = "--zenoh-listen") -> str:
 
 
 def zenoh_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
-    """Peer mode, no multicast scouting, only the given endpoints."""
+    """No multicast scouting, only the given endpoints. A session that only connects is a client (it reaches
+    everyone through the router or peer it connects to; a listener-less peer behind a router receives
+    nothing in zenoh 1.x), one that listens is a peer."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("mode", '"client"' if connect and not listen else '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -63,7 +66,12 @@ class FleetPublisher:
         self.decoder = BusDecoder(fleet)
         self.foreign_sources: set[str] = set()
         self._lock = threading.Lock()
-        self._sub = session.declare_subscriber(fleet_keys(fleet), self._on_sample) if watch else None
+        # watch the kinds this world publishes (agents' status and events on the same copter keys are theirs)
+        self._subs = [session.declare_subscriber(f"{fleet_keys(fleet)[:-2]}/{kind}", self._on_sample)
+                      for kind in ("ranges", "pose")] if watch else []
+        self.control: list = []  # fault-injection messages for a simulated world (spoc/<fleet>/cmd/sim)
+        if watch:
+            self._subs.append(session.declare_subscriber(sim_control_key(fleet), self._on_control))
 
     def _on_sample(self, sample) -> None:
         # Zenoh calls this on its own thread: decode, and only count what is not ours.
@@ -81,6 +89,20 @@ class FleetPublisher:
         except Exception as exc:  # never let a peer's message reach Zenoh's thread as an exception
             log.warning("bus watcher: %s", exc)
 
+    def _on_control(self, sample) -> None:
+        try:
+            with self._lock:
+                msg = self.decoder.decode(str(sample.key_expr), sample.payload.to_bytes())
+                if msg is not None:
+                    self.control.append(msg)
+        except Exception as exc:
+            log.warning("sim control: %s", exc)
+
+    def take_control(self) -> list:
+        with self._lock:
+            out, self.control = self.control, []
+        return out
+
     @property
     def dropped(self) -> dict[str, int]:
         with self._lock:
@@ -95,9 +117,9 @@ class FleetPublisher:
         self.published += 1
 
     def close(self) -> None:
-        if self._sub is not None:
-            self._sub.undeclare()
-            self._sub = None
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
         for p in self._ranges + self._pose:
             p.undeclare()
         self._ranges, self._pose = [], []

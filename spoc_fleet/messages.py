@@ -137,6 +137,11 @@ def cmd_keys(fleet: str) -> str:
     return f"{KEY_ROOT}/{fleet}/cmd/*"
 
 
+def sim_control_key(fleet: str) -> str:
+    """Fault injection into a simulated world (never present on a real fleet)."""
+    return f"{KEY_ROOT}/{fleet}/cmd/sim"
+
+
 class StatusMessage(_Message):
     """An agent's state: its phase, its safety mode, health, and (in preflight) its flight controller's parameters.
 
@@ -154,6 +159,7 @@ class StatusMessage(_Message):
     genome_sha256: str = Field("", max_length=64)
     params: dict[str, float] | None = Field(None, max_length=512)
     setpoints: int = Field(0, ge=0)
+    dropped_messages: int = Field(0, ge=0, description="malformed or foreign bus messages the agent dropped")
     latency_ms: tuple[float, float] | None = None
     error: str = Field("", max_length=500)
 
@@ -193,10 +199,19 @@ class CommandMessage(_CoordinatorMessage):
         return not self.targets or copter_id in self.targets
 
 
-BusMessage = Union[RangesMessage, PoseMessage, StatusMessage, EventMessage, HeartbeatMessage, CommandMessage]
+class SimControlMessage(_CoordinatorMessage):
+    """Tell a simulated world to stop publishing some copters' ranges (a sonar fault, for tests)."""
+
+    schema_: Literal["spoc.simcontrol/1"] = Field("spoc.simcontrol/1", alias="schema")
+    mute_ranges: tuple[int, ...] = Field((), max_length=1000)
+
+
+BusMessage = Union[RangesMessage, PoseMessage, StatusMessage, EventMessage, HeartbeatMessage, CommandMessage,
+                   SimControlMessage]
 _BY_KIND = {"ranges": (RANGES_SCHEMA, RangesMessage), "pose": (POSE_SCHEMA, PoseMessage),
             "status": (STATUS_SCHEMA, StatusMessage), "event": (EVENT_SCHEMA, EventMessage)}
-_CMD_KINDS = {"heartbeat": (HEARTBEAT_SCHEMA, HeartbeatMessage), "command": (COMMAND_SCHEMA, CommandMessage)}
+_CMD_KINDS = {"heartbeat": (HEARTBEAT_SCHEMA, HeartbeatMessage), "command": (COMMAND_SCHEMA, CommandMessage),
+              "sim": ("spoc.simcontrol/1", SimControlMessage)}
 
 
 class BusDecoder:

@@ -22,6 +22,7 @@ from . import evolve_cmd; evolve_cmd.register(app)  # noqa: E402,E702  (evolve, 
 
 from . import sim_cmd; app.add_typer(sim_cmd.app, name="sim")  # noqa: E402,E702  (the standalone world)
 from . import calibrate_cmd; calibrate_cmd.register(app)  # noqa: E402,E702  (calibrate, reality gap)
+from . import fly_cmd; fly_cmd.register(app)  # noqa: E402,E702  (fly and agent)
 
 
 def main(argv: list[str] | None = None) -> None:

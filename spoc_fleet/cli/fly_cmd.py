@@ -1,0 +1,298 @@
+"""`spoc-fleet fly` (the coordinator, and in simulation everything) and `spoc-fleet agent` (one per copter)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.genome import load_genome, reference_genome
+from spoc_fleet.mission import default_mission_path, load_mission
+
+from .common import console, err_console, guarded
+
+EXIT_PREFLIGHT = 3
+
+
+def _check_speed(speed: float) -> float:
+    if not 0 < speed <= 20:
+        raise SpocInputError("--speed", f"must lie in (0, 20] (got {speed})")
+    return speed
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    o = summary["objectives"]
+    t = Table(title=f"flight: {summary['copters']} copters, {summary['swarm_phase_s']:g} s swarm phase")
+    t.add_column("objective")
+    t.add_column("value", justify="right")
+    t.add_column("goal")
+    t.add_row("aggregation quality", f"{o['aggregation']:.3f}", "minimise")
+    t.add_row("motion quality", f"{o['motion']:.3f}", "maximise")
+    t.add_row("cohesion [m]", f"{o['cohesion']:.3f}", "minimise")
+    t.add_row("collision", "yes" + (f" at {o['first_collision_s']:.1f} s" if o["first_collision_s"] is not None
+                                    else "") if o["collided"] else "no", "")
+    lat = summary["latency"]
+    if lat["p99_ms"] is not None:
+        t.add_row("range-to-setpoint latency", f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms", "")
+    console.print(t)
+    problems = [e for e in summary["events"] if e["level"] != "info"]
+    if problems:
+        console.print(f"[yellow]{len(problems)} warning(s)/error(s) during the flight; see summary.json[/]")
+    console.print(f"run folder: {out}  (trajectory.csv, summary.json, paths.png, run.rrd)")
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("fly")
+    @guarded
+    def fly(
+        sim: bool = typer.Option(False, "--sim", help="fly in simulation: world, agents and coordinator on this machine"),
+        fleet_file: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1) of a real fleet"),
+        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
+        reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual (default)"),
+        ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
+        copters: int = typer.Option(0, "--copters", "-n", help="swarm size (default: the mission's)"),
+        duration: float = typer.Option(0.0, "--duration", help="swarm phase in s (default: the mission's 60 s)"),
+        speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (simulation only)"),
+        seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
+        autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
+        fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T or "
+                                        "mute-ranges:ID@T, T in s after the start (repeatable)"),
+        param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
+                                                 "flight controller another value, ID:NAME=VALUE (repeatable)"),
+        rerun: bool = typer.Option(False, "--rerun", help="open the rerun viewer on the recording (needs a display)"),
+        logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
+    ):
+        """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
+        from spoc_fleet.fly.launcher import SimFlight, fly_sim, parse_fault
+
+        if sim == (fleet_file is not None):
+            raise SpocInputError("--sim/--fleet", "give --sim to fly in simulation or --fleet FILE for a real fleet")
+        if genome is not None and reference:
+            raise SpocInputError("--genome/--reference", "give one of them")
+        if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
+            raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
+        _check_speed(speed)
+        if duration < 0:
+            raise SpocInputError("--duration", f"must be > 0 (got {duration})")
+        m = load_mission(mission)
+        if fleet_file is not None:
+            return _fly_fleet(fleet_file, m, mission, genome, duration, out)
+        n = copters or m.scenario.swarm_size
+        if not 1 <= n <= 50:
+            raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
+        if autopilot not in ("ardupilot", "px4"):
+            raise SpocInputError("--autopilot", f"must be ardupilot or px4 (got {autopilot!r})")
+        faults = [parse_fault(f, n) for f in fault]
+        for o in param_override:
+            if ":" not in o or "=" not in o:
+                raise SpocInputError("--param-override", f"must look like 2:SWARM_AP_PRM_A=3.5 (got {o!r})")
+        if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
+            raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
+                                 f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
+        m = m.with_changes(scenario={"swarm_size": n})
+        out = out or Path("runs") / f"fly-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+        from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
+
+        if out.parent and not out.parent.exists() and out.parent == Path("runs"):
+            out.parent.mkdir()
+        check_out_dir(out)
+        tmp = Path(tempfile.mkdtemp(prefix="spoc-fly-"))
+        try:
+            if genome is None:
+                g = reference_genome(ar.upper().removeprefix("AR"))
+                gpath = tmp / f"reference-AR{g.ar_function}.json"
+                gpath.write_text(g.to_json())
+            else:
+                g = load_genome(genome, m.sensors)
+                gpath = genome.resolve()
+            mpath = tmp / "mission.toml"  # the effective mission (swarm size) for every process
+            mpath.write_text(m.to_toml())
+            log_dir = tmp / "logs" if logs else None
+            if log_dir:
+                log_dir.mkdir()
+            cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
+                            duration_s=duration or None, speed=speed, seed=seed, autopilot=autopilot,
+                            faults=faults, param_overrides=list(param_override))
+            t0 = time.monotonic()
+            console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
+                          f"speed {speed:g}")
+            record = _guard_flight(lambda: _run_async(fly_sim(
+                cfg, progress=lambda s: console.print(f"  {s}", highlight=False), log_dir=log_dir)))
+            summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
+                                       mission_path=str(mission or default_mission_path()),
+                                       extra={"speed": speed, "seed": seed, "autopilot": autopilot, "sim": True,
+                                              "faults": [f.__dict__ for f in faults],
+                                              "wall_s": round(time.monotonic() - t0, 2)})
+            if log_dir:
+                shutil.copytree(log_dir, out / "logs")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        _print_summary(summary, out)
+        if rerun:
+            _open_viewer(out / "run.rrd")
+
+    @app.command("agent")
+    @guarded
+    def agent(
+        config: Optional[Path] = typer.Option(None, "--config", help="agent config (spoc.agent/1) from spoc-export bundle"),
+        connection: Optional[str] = typer.Option(None, "--connection", help="MAVLink URL: udpin://0.0.0.0:14540, "
+                                                 "serial:///dev/ttyAMA0:921600"),
+        copter_id: Optional[int] = typer.Option(None, "--copter-id", help="this copter's id in the fleet"),
+        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file"),
+        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        fleet: str = typer.Option("sim", "--fleet", help="fleet name (Zenoh keys spoc/<fleet>/...)"),
+        zenoh_connect: list[str] = typer.Option([], "--zenoh-connect", help="Zenoh endpoint, e.g. tcp/HOST:7447"),
+        zenoh_listen: list[str] = typer.Option([], "--zenoh-listen", help="Zenoh endpoint to listen on"),
+        ranges: str = typer.Option("", "--ranges", help="where ranges come from: zenoh (default) or mavlink"),
+        speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
+        publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
+        verbose: bool = typer.Option(False, "--verbose", "-v", help="log to stderr"),
+    ):
+        """The companion-computer app: fly one copter of the swarm under the coordinator."""
+        from spoc_fleet.fleet import load_agent_config
+        from spoc_fleet.fly.agent import Agent, AgentSettings
+        from spoc_fleet.messages import check_fleet_name
+
+        logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
+                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
+        _check_speed(speed)
+        if config is not None:
+            if connection or copter_id is not None or genome:
+                raise SpocInputError("--config", "give either --config or --connection/--copter-id/--genome")
+            cfg = load_agent_config(config)
+            m = load_mission(cfg.resolve(config, cfg.mission))
+            g = load_genome(cfg.resolve(config, cfg.genome), m.sensors)
+            pw = None
+            if cfg.zenoh.auth is not None and cfg.zenoh.auth.password_file:
+                pw_path = cfg.resolve(config, cfg.zenoh.auth.password_file)
+                if not pw_path.exists():
+                    raise SpocInputError("zenoh.auth.password_file", f"{pw_path} does not exist")
+                pw = pw_path.read_text().strip()
+            settings = AgentSettings(copter_id=cfg.copter_id, connection=cfg.connection, genome=g, mission=m,
+                                     fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
+                                     ranges_source=ranges or cfg.ranges_source, speed=speed,
+                                     publish_pose=True)
+        else:
+            if not connection or copter_id is None or genome is None:
+                raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
+            from spoc_fleet.fleet import _connection
+
+            try:
+                _connection(connection)
+            except ValueError as exc:
+                raise SpocInputError("--connection", str(exc)) from None
+            if not 0 <= copter_id <= 65535:
+                raise SpocInputError("--copter-id", f"must lie in [0, 65535] (got {copter_id})")
+            check_fleet_name(fleet)
+            from sim_bridge.zenoh_bus import check_endpoint
+
+            for e in zenoh_connect:
+                check_endpoint(e, "--zenoh-connect")
+            for e in zenoh_listen:
+                check_endpoint(e, "--zenoh-listen")
+            m = load_mission(mission)
+            g = load_genome(genome, m.sensors)
+            settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
+                                     zenoh_connect=tuple(zenoh_connect), zenoh_listen=tuple(zenoh_listen),
+                                     ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose)
+        if settings.ranges_source not in ("zenoh", "mavlink"):
+            raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
+        code = _run_async(Agent(settings).run(), land_on_signal=True)
+        raise typer.Exit(code)
+
+
+def _run_async(coro, land_on_signal: bool = False):
+    """Run a coroutine; SIGTERM/SIGINT cancel it (the finally blocks tear down what it started)."""
+    async def main():
+        task = asyncio.ensure_future(coro)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        try:
+            return await task
+        except asyncio.CancelledError:
+            err_console.print("interrupted: stopped every process this run started")
+            raise SystemExit(130) from None
+
+    return asyncio.run(main())
+
+
+def _open_viewer(rrd: Path) -> None:
+    if not _has_display():
+        console.print(f"no display here: open the recording elsewhere with `rerun {rrd}`")
+        return
+    exe = Path(sys.executable).parent / "rerun"
+    subprocess.Popen([str(exe if exe.exists() else "rerun"), str(rrd)], start_new_session=True,
+                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path]) -> None:
+    """The real coordinator: connect to the fleet's Zenoh, preflight every copter, fly, write the folder."""
+    from genome_export.params import genome_parameters
+    from spoc_fleet.fleet import load_fleet
+    from spoc_fleet.fly.bus import open_bus
+    from spoc_fleet.fly.coordinator import Coordinator
+    from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
+
+    fl = load_fleet(fleet_file)
+    base = fleet_file.resolve().parent
+    if fl.mission and mission_path is None:
+        m = load_mission(base / fl.mission)
+    gp = genome_path or (base / fl.genome if fl.genome else None)
+    if gp is None:
+        raise SpocInputError("--genome", "the fleet file names no genome; give --genome")
+    g = load_genome(gp, m.sensors)
+    ids = [c.id for c in fl.copter]
+    m = m.with_changes(scenario={"swarm_size": len(ids)})
+    out = out or Path("runs") / f"flight-{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}"
+    if out.parent == Path("runs") and not out.parent.exists():
+        out.parent.mkdir()
+    check_out_dir(out)
+    pw = None
+    if fl.zenoh.auth is not None and fl.zenoh.auth.password_file:
+        pw = (base / fl.zenoh.auth.password_file).read_text().strip()
+    session = open_bus(fl.zenoh, password=pw)
+    try:
+        coord = Coordinator(session, fl.name, ids, g, m, speed=1.0, duration_s=duration or None, leader_id=ids[0],
+                            expected_params=genome_parameters(g, m, "spoc-fork"),
+                            progress=lambda s: console.print(f"  {s}", highlight=False))
+        record = _guard_flight(lambda: _run_async(coord.fly(ready_timeout_s=300.0)))
+    finally:
+        session.close()
+    summary = write_run_folder(out, record, g, m, genome_path=str(gp), mission_path=str(mission_path or fl.mission
+                                                                                      or default_mission_path()),
+                               extra={"fleet": fl.name, "sim": False})
+    _print_summary(summary, out)
+
+
+def _guard_flight(run):
+    """A refused preflight is exit 3, a fleet that never got ready exit 1; both say why."""
+    from spoc_fleet.fly.coordinator import FleetNotReady, PreflightRefused
+
+    try:
+        return run()
+    except PreflightRefused as exc:
+        err_console.print(f"[bold red]{exc}[/]", highlight=False)
+        raise SystemExit(EXIT_PREFLIGHT) from None
+    except FleetNotReady as exc:
+        err_console.print(f"[bold red]the fleet did not get ready:[/] {exc}", highlight=False)
+        raise SystemExit(1) from None

@@ -1,0 +1,422 @@
+"""The companion agent: one per copter, the same code in simulation and on a FINken.
+
+It connects to its flight controller with MAVSDK (native binding), waits for health, reports its
+parameters, takes off when the coordinator says so, holds in offboard acceleration mode until the
+synchronised start, then flies the swarm behaviour: every new set of ranges -> Algorithm 1 (the one
+implementation, batch of one) -> acceleration / mass -> limits + altitude hold -> set_acceleration_ned.
+The safety layer (`safety.py`) decides every tick what it may do. One asyncio task per concern, and
+every await that talks to the vehicle has an explicit timeout.
+
+Clocks: the agent's mission clock is wall time x `speed` (1 on hardware, k in a sped-up simulation),
+so the safety timeouts (stale ranges, coordinator heartbeat, hold before land) are in mission seconds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spoc_fleet.fleet import Zenoh
+from spoc_fleet.genome import Genome, genome_arrays
+from spoc_fleet.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
+                                 StatusMessage, command_key, event_key, heartbeat_key, pose_key, ranges_key,
+                                 status_key)
+from spoc_fleet.mission import Mission
+
+from .bus import Inbox, Publisher, open_bus
+from .control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
+from .safety import Inputs, SafetyLayer
+
+log = logging.getLogger("spoc_fleet.agent")
+
+VEHICLE_TIMEOUT_S = 5.0  # any single MAVSDK call
+STATUS_PERIOD_S = 0.25  # wall
+POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
+
+
+@dataclass
+class AgentSettings:
+    copter_id: int
+    connection: str
+    genome: Genome
+    mission: Mission
+    fleet: str = "sim"
+    zenoh: Zenoh | None = None  # a fleet/agent file's section; None = loopback endpoints below
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_password: str | None = None
+    ranges_source: str = "zenoh"  # or "mavlink" (DISTANCE_SENSOR from the flight controller)
+    speed: float = 1.0
+    publish_pose: bool = False  # real fleets: the agent publishes its pose (the sim world does it in simulation)
+    connect_timeout_s: float = 30.0
+    health_timeout_s: float = 60.0
+    takeoff_timeout_s: float = 60.0  # mission time
+    command_timeout_s: float = 300.0  # wall: how long to wait in preflight for the coordinator
+
+
+@dataclass
+class _Latest:
+    """What the agent knows now; written by the telemetry and bus tasks, read by the control loop."""
+
+    position_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    telemetry_wall_s: float = -math.inf
+    armed: bool = False
+    in_air: bool = False
+    link_ok: bool = True
+    readings: np.ndarray | None = None
+    detected: np.ndarray | None = None
+    ranges_wall_s: float = -math.inf
+    heartbeat_wall_s: float = -math.inf
+    commands: list = field(default_factory=list)
+    leader_id: int | None = None
+
+
+class Agent:
+    def __init__(self, settings: AgentSettings):
+        self.s = settings
+        self.genes = genome_arrays([settings.genome], settings.mission)
+        self.latest = _Latest()
+        self.phase = "connecting"
+        self.safety: SafetyLayer | None = None
+        self.latencies_ms: list[float] = []
+        self.setpoints = 0
+        self.error = ""
+        self._ranges_event = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._params: dict[str, float] | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._last_ranges_rx = 0.0
+
+    # ---- clocks ------------------------------------------------------------------------------
+    def mission_age_s(self, wall_s: float) -> float:
+        return (time.monotonic() - wall_s) * self.s.speed
+
+    def mission_now_s(self) -> float:
+        return time.monotonic() * self.s.speed
+
+    # ---- bus ---------------------------------------------------------------------------------
+    def _event(self, text: str, level: str = "info") -> None:
+        getattr(log, "warning" if level != "info" else "info")("copter %d: %s", self.s.copter_id, text)
+        try:
+            self.pub.put(event_key(self.s.fleet, self.s.copter_id),
+                         EventMessage(copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0),
+                                      text=text[:500], level=level))
+        except Exception as exc:  # the bus is best effort; flying goes on
+            log.warning("event not published: %s", exc)
+
+    def _status(self) -> StatusMessage:
+        lat = None
+        if self.latencies_ms:
+            a = np.asarray(self.latencies_ms)
+            lat = (float(np.percentile(a, 50)), float(np.percentile(a, 99)))
+        la = self.latest
+        return StatusMessage(
+            copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0), phase=self.phase,
+            mode=self.safety.mode if self.safety else "", healthy=self.phase not in ("connecting", "error"),
+            armed=la.armed, in_air=la.in_air,
+            position_ned_m=tuple(float(x) for x in la.position_ned) if la.telemetry_wall_s > -math.inf else None,
+            genome_sha256=self.s.genome.sha256(), params=self._params if self.phase == "preflight" else None,
+            setpoints=self.setpoints, dropped_messages=sum(self.inbox.dropped.values()), latency_ms=lat,
+            error=self.error[:500])
+
+    async def _status_task(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.pub.put(status_key(self.s.fleet, self.s.copter_id), self._status())
+            except Exception as exc:
+                log.warning("status not published: %s", exc)
+            await asyncio.sleep(STATUS_PERIOD_S)
+
+    def _on_ranges(self, msg: RangesMessage) -> None:
+        if msg.copter_id != self.s.copter_id:
+            return
+        self.latest.readings, self.latest.detected = readings_vector(self.genes, msg.sensor_index, msg.ranges_m)
+        self.latest.ranges_wall_s = time.monotonic()
+        self._ranges_event.set()
+
+    def _on_heartbeat(self, msg: HeartbeatMessage) -> None:
+        self.latest.heartbeat_wall_s = time.monotonic()
+
+    def _on_command(self, msg: CommandMessage) -> None:
+        if msg.addresses(self.s.copter_id):
+            if msg.command == "start":
+                self.latest.leader_id = msg.leader_id
+            self.latest.commands.append(msg.command)
+            self.latest.heartbeat_wall_s = time.monotonic()  # a command is a sign of life too
+            self._ranges_event.set()  # wake the control loop
+
+    def _take_command(self) -> str | None:
+        cmds = self.latest.commands
+        if not cmds:
+            return None
+        for urgent in ("kill", "abort", "land"):
+            if urgent in cmds:
+                cmds.clear()
+                return urgent
+        return cmds.pop(0)
+
+    # ---- vehicle tasks -----------------------------------------------------------------------
+    async def _position_task(self, tel) -> None:
+        async for pv in tel.subscribe_position_velocity_ned():
+            p, v = pv.position, pv.velocity
+            self.latest.position_ned = (p.north_m, p.east_m, p.down_m)
+            self.latest.velocity_ned = (v.north_m_s, v.east_m_s, v.down_m_s)
+            self.latest.telemetry_wall_s = time.monotonic()
+
+    async def _attitude_task(self, tel) -> None:
+        async for att in tel.subscribe_attitude_euler():
+            self.latest.yaw_rad = math.radians(att.yaw_deg)
+
+    async def _armed_task(self, tel) -> None:
+        async for armed in tel.subscribe_armed():
+            self.latest.armed = bool(armed)
+
+    async def _in_air_task(self, tel) -> None:
+        async for in_air in tel.subscribe_in_air():
+            self.latest.in_air = bool(in_air)
+
+    async def _link_task(self, system) -> None:
+        async for connected in system.is_connected_state():
+            if self.latest.link_ok and not connected:
+                self._event("MAVLink link lost", "error")
+            self.latest.link_ok = bool(connected)
+            self._ranges_event.set()
+
+    async def _pose_task(self) -> None:
+        while not self._stop.is_set():
+            la = self.latest
+            if la.telemetry_wall_s > -math.inf:
+                self.pub.put(pose_key(self.s.fleet, self.s.copter_id), PoseMessage(
+                    copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0),
+                    position_ned_m=la.position_ned, velocity_ned_mps=la.velocity_ned,
+                    attitude_rpy_rad=(0.0, 0.0, la.yaw_rad)))
+            await asyncio.sleep(POSE_PERIOD_S / self.s.speed)
+
+    async def _distance_sensor_task(self, system) -> None:
+        """`--ranges mavlink`: the flight controller's DISTANCE_SENSOR messages, one per sonar (id = genome index)."""
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        direct = MavlinkDirectAsync(system)
+        readings = self.genes.range_m[0].copy()
+        async for m in direct.subscribe_message("DISTANCE_SENSOR"):
+            try:
+                f = json.loads(m.fields_json)
+                i, cur, mx = int(f["id"]), float(f["current_distance"]) / 100.0, float(f["max_distance"]) / 100.0
+            except (ValueError, KeyError, TypeError):
+                continue
+            if 0 <= i < readings.shape[0] and self.genes.enabled[0, i]:
+                readings[i] = min(cur, mx, self.genes.range_m[0, i])
+                det = readings < self.genes.range_m[0]
+                self.latest.readings, self.latest.detected = readings.copy(), det & self.genes.enabled[0]
+                self.latest.ranges_wall_s = time.monotonic()
+                self._ranges_event.set()
+
+    # ---- the flight --------------------------------------------------------------------------
+    async def run(self) -> int:
+        """Fly one mission; returns the process exit status (0 = landed or aborted on the ground)."""
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+        loop = asyncio.get_running_loop()
+        self.session = open_bus(self.s.zenoh, self.s.zenoh_listen, self.s.zenoh_connect, self.s.zenoh_password)
+        self.pub = Publisher(self.session)
+        self.inbox = Inbox(self.session, self.s.fleet, loop)
+        if self.s.ranges_source == "zenoh":
+            self.inbox.subscribe(ranges_key(self.s.fleet, self.s.copter_id), self._on_ranges)
+        self.inbox.subscribe(heartbeat_key(self.s.fleet), self._on_heartbeat)
+        self.inbox.subscribe(command_key(self.s.fleet), self._on_command)
+        self._tasks.append(asyncio.create_task(self._status_task()))
+        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        try:
+            return await self._fly(mavsdk)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            self.phase, self.error = "error", f"{type(exc).__name__}: {exc}"
+            self._event(f"agent stopped: {self.error}", "error")
+            return 1
+        finally:
+            self._stop.set()
+            for t in self._tasks:
+                t.cancel()
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+            try:
+                self.pub.put(status_key(self.s.fleet, self.s.copter_id), self._status())
+            except Exception:
+                pass
+            mavsdk.destroy()
+            self.inbox.close()
+            self.pub.close()
+            self.session.close()
+
+    async def _call(self, coro, what: str, timeout_s: float = VEHICLE_TIMEOUT_S):
+        try:
+            return await asyncio.wait_for(coro, timeout_s)
+        except asyncio.TimeoutError:
+            raise TimeoutError(f"{what}: no answer from the flight controller within {timeout_s:.0f} s") from None
+
+    async def _fly(self, mavsdk) -> int:
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.param import ParamAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        s = self.s
+        await self._call(mavsdk.add_any_connection(s.connection), f"connect {s.connection}")
+        system = await self._call(mavsdk.first_autopilot(timeout_s=s.connect_timeout_s),
+                                  f"discover an autopilot on {s.connection}", s.connect_timeout_s + 2)
+        if system is None:
+            raise TimeoutError(f"no autopilot on {s.connection} within {s.connect_timeout_s:.0f} s")
+        self._event(f"connected to the flight controller on {s.connection}")
+        tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        for task in (self._position_task(tel), self._attitude_task(tel), self._armed_task(tel),
+                     self._in_air_task(tel), self._link_task(system)):
+            self._tasks.append(asyncio.create_task(task))
+        if s.ranges_source == "mavlink":
+            self._tasks.append(asyncio.create_task(self._distance_sensor_task(system)))
+        if s.publish_pose:
+            self._tasks.append(asyncio.create_task(self._pose_task()))
+
+        end = time.monotonic() + s.health_timeout_s
+        while not await self._call(tel.health_all_ok(), "read health"):
+            if time.monotonic() > end:
+                raise TimeoutError(f"the flight controller is not healthy after {s.health_timeout_s:.0f} s")
+            await asyncio.sleep(0.2)
+        all_params = await self._call(ParamAsync(system).get_all_params(), "read parameters", 30.0)
+        self._params = {p.name: float(p.value) for p in list(all_params.int_params) + list(all_params.float_params)}
+        self.phase = "preflight"
+        self._event(f"healthy; {len(self._params)} parameters read; waiting for the coordinator")
+
+        cmd = await self._wait_command(("takeoff", "abort", "kill", "land"), s.command_timeout_s)
+        if cmd != "takeoff":
+            self.phase = "landed"
+            self._event(f"{cmd or 'no command'} before take-off: staying on the ground")
+            return 0 if cmd else 1
+        alt = s.mission.scenario.takeoff_altitude_m
+        self.phase = "takeoff"
+        await self._call(act.set_takeoff_altitude(alt), "set take-off altitude")
+        await self._call(act.arm(), "arm")
+        await self._call(act.takeoff(), "take off")
+        self._event(f"armed, taking off to {alt} m")
+        end = time.monotonic() + s.takeoff_timeout_s / s.speed
+        while True:
+            n, e, d = self.latest.position_ned
+            if abs(-d - alt) < 0.25 and abs(self.latest.velocity_ned[2]) < 0.25:
+                break
+            if time.monotonic() > end:
+                raise TimeoutError(f"not at {alt} m after {s.takeoff_timeout_s:.0f} s")
+            await asyncio.sleep(0.05)
+        # hold in offboard acceleration mode from now on, so the start needs no mode change
+        self.safety = SafetyLayer(s.mission, home_ne=(0.0, 0.0))
+        await self._send(off, self._hold_setpoint(np.asarray(self.latest.position_ned[:2])))
+        await self._call(off.start(), "start offboard")
+        self.phase = "ready"
+        self._event("ready: hovering in offboard mode, waiting for the start")
+        return await self._control_loop(act, off)
+
+    async def _wait_command(self, wanted, timeout_s: float) -> str | None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            cmd = self._take_command()
+            if cmd in wanted:
+                return cmd
+            self._ranges_event.clear()
+            try:
+                await asyncio.wait_for(self._ranges_event.wait(), 0.2)
+            except asyncio.TimeoutError:
+                pass
+        return None
+
+    def _hold_setpoint(self, anchor_ne) -> tuple[float, float, float]:
+        la = self.latest
+        a_ne = hold_acceleration(np.asarray(la.position_ned[:2]), np.asarray(la.velocity_ned[:2]), anchor_ne,
+                                 self.s.mission)
+        return setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), self.s.mission)
+
+    async def _send(self, off, accel_ned) -> None:
+        from mavsdk.asyncio.plugins.offboard import AccelerationNed
+
+        await self._call(off.set_acceleration_ned(AccelerationNed(*accel_ned)), "send a setpoint", 1.0)
+        self.setpoints += 1
+
+    async def _control_loop(self, act, off) -> int:
+        s, la = self.s, self.latest
+        period_wall = 1.0 / (s.mission.simulator.control_rate_hz * s.speed)
+        while True:
+            self._ranges_event.clear()
+            try:  # a tick on new ranges (lowest latency) or at the control period, whichever comes first
+                await asyncio.wait_for(self._ranges_event.wait(), period_wall)
+            except asyncio.TimeoutError:
+                pass
+            fresh = la.ranges_wall_s > self._last_ranges_rx
+            rx_wall = la.ranges_wall_s
+            cmd = self._take_command()
+            d = self.safety.step(Inputs(
+                now_s=self.mission_now_s(), position_ned=la.position_ned,
+                ranges_age_s=self.mission_age_s(la.ranges_wall_s), coordinator_age_s=self.mission_age_s(
+                    la.heartbeat_wall_s), link_ok=la.link_ok, command=cmd))
+            for text in d.events:
+                self._event(text, "warning" if "->" in text and any(
+                    w in text for w in ("stale", "lost", "geofence", "kill")) else "info")
+            if d.mode == "swarm" and self.phase == "ready":
+                self.phase = "flying"
+            if d.action == "swarm":
+                if la.readings is None:
+                    a_ne = hold_acceleration(np.asarray(la.position_ned[:2]), np.asarray(la.velocity_ned[:2]),
+                                             d.anchor_ne, s.mission)
+                else:
+                    a_ne = swarm_acceleration(self.genes, la.readings, la.detected, la.yaw_rad,
+                                              la.leader_id == s.copter_id, s.mission)
+                await self._send(off, setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), s.mission))
+                if fresh:
+                    self.latencies_ms.append((time.monotonic() - rx_wall) * 1000.0)
+                    self._last_ranges_rx = rx_wall
+            elif d.action == "hold":
+                await self._send(off, self._hold_setpoint(d.anchor_ne))
+            elif d.action == "land":
+                return await self._land(act, off)
+            elif d.action == "kill":
+                self.phase = "landed"
+                await self._call(act.kill(), "kill the motors")
+                self._event("motors killed on the coordinator's command", "error")
+                return 0
+            elif d.action == "stop":
+                self.phase, self.error = "error", "MAVLink link lost"
+                try:
+                    await asyncio.wait_for(off.stop(), 1.0)
+                except Exception:
+                    pass
+                return 1
+
+    async def _land(self, act, off) -> int:
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: F401  (kept for symmetry)
+
+        self.phase = "landing"
+        try:
+            await asyncio.wait_for(off.stop(), VEHICLE_TIMEOUT_S)
+        except Exception as exc:  # landing matters more than a clean offboard exit
+            log.warning("offboard stop: %s", exc)
+        await self._call(act.land(), "land")
+        self._event("landing")
+        end = time.monotonic() + 60.0 / self.s.speed
+        while self.latest.in_air or self.latest.position_ned[2] < -0.3:
+            if time.monotonic() > end:
+                raise TimeoutError("still in the air 60 s after the land command")
+            if not self.latest.link_ok:
+                raise ConnectionError("MAVLink link lost while landing")
+            await asyncio.sleep(0.1)
+        self.phase = "landed"
+        self._event("landed")
+        if self.latest.armed:
+            try:
+                await asyncio.wait_for(act.disarm(), VEHICLE_TIMEOUT_S)
+            except Exception as exc:  # ArduPilot disarms by itself after landing
+                log.info("disarm: %s", exc)
+        return 0

@@ -1,0 +1,308 @@
+"""The fleet coordinator (ground side): preflight, the ready barrier, the synchronised start, the
+recording of exactly the swarm phase, land-all, and the run folder.
+
+It talks to the agents only over Zenoh: their status/event messages in, heartbeat and commands
+out. Poses come from the world (simulation) or the agents (real fleets) on the copters' pose keys.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+import uuid
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spoc_fleet.genome import Genome
+from spoc_fleet.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
+                                 StatusMessage, command_key, heartbeat_key)
+from spoc_fleet.mission import Mission
+
+from .bus import Inbox, Publisher
+
+log = logging.getLogger("spoc_fleet.coordinator")
+
+HEARTBEAT_PERIOD_S = 0.1  # wall
+LOST_AFTER_S = 2.0  # mission seconds without a status message
+
+
+class PreflightRefused(RuntimeError):
+    """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy)."""
+
+
+class FleetNotReady(RuntimeError):
+    """Copters did not reach a phase in time."""
+
+
+@dataclass
+class CopterTrack:
+    """What the coordinator knows of one copter."""
+
+    copter_id: int
+    status: StatusMessage | None = None
+    status_wall_s: float = -math.inf
+    poses: list[tuple[float, tuple, tuple]] = field(default_factory=list)  # (sim time, position, rpy)
+    ranges: list[tuple[float, tuple, tuple]] = field(default_factory=list)  # (sim time, index, readings)
+    lost: bool = False
+
+
+@dataclass
+class FlightRecord:
+    """The swarm phase as flown: positions sampled at the record rate from the start, events, statuses."""
+
+    times_s: np.ndarray
+    positions_ned: np.ndarray  # (T, C, 3)
+    yaws_rad: np.ndarray  # (T, C)
+    readings_m: np.ndarray | None  # (T, C, S) or None
+    detected: np.ndarray | None
+    collided: bool
+    first_collision_s: float | None
+    events: list[dict]
+    statuses: dict[int, dict]
+    start_sim_s: float
+    dropped: dict[str, int]
+
+
+class Coordinator:
+    def __init__(self, session, fleet: str, copter_ids: list[int], genome: Genome, mission: Mission,
+                 speed: float = 1.0, duration_s: float | None = None, leader_id: int | None = None,
+                 expected_params=None, progress=None):
+        self.session, self.fleet = session, fleet
+        self.ids = list(copter_ids)
+        self.genome, self.mission = genome, mission
+        self.speed = speed
+        self.duration_s = duration_s if duration_s is not None else mission.scenario.swarm_phase_s
+        self.leader_id = self.ids[0] if leader_id is None else leader_id
+        self.expected_params = expected_params
+        self.progress = progress or (lambda text: None)
+        self.run_id = uuid.uuid4().hex[:12]
+        self.tracks = {i: CopterTrack(i) for i in self.ids}
+        self.events: list[dict] = []
+        self._seq = 0
+        self._t0_wall = time.monotonic()
+
+    # ---- bus ---------------------------------------------------------------------------------
+    def now_s(self) -> float:
+        return (time.monotonic() - self._t0_wall) * self.speed
+
+    def _log_event(self, source: str, text: str, level: str = "info", time_s: float | None = None) -> None:
+        self.events.append({"time_s": round(self.now_s() if time_s is None else time_s, 3), "source": source,
+                            "level": level, "text": text})
+        (log.warning if level != "info" else log.info)("%s: %s", source, text)
+        if level != "info" or source == "coordinator":
+            self.progress(f"{source}: {text}")
+
+    def _on_status(self, msg: StatusMessage) -> None:
+        tr = self.tracks.get(msg.copter_id)
+        if tr is None:
+            return
+        if tr.lost:
+            tr.lost = False
+            self._log_event(f"copter {msg.copter_id}", "status messages are back")
+        tr.status, tr.status_wall_s = msg, time.monotonic()
+
+    def _on_event(self, msg: EventMessage) -> None:
+        if msg.copter_id in self.tracks:
+            self._log_event(f"copter {msg.copter_id}", msg.text, msg.level)
+
+    def _on_pose(self, msg: PoseMessage) -> None:
+        tr = self.tracks.get(msg.copter_id)
+        if tr is not None:
+            tr.poses.append((msg.time_s, msg.position_ned_m, msg.attitude_rpy_rad))
+
+    def _on_ranges(self, msg: RangesMessage) -> None:
+        tr = self.tracks.get(msg.copter_id)
+        if tr is not None:
+            tr.ranges.append((msg.time_s, msg.sensor_index, msg.ranges_m))
+
+    def command(self, command: str, targets=(), **kw) -> None:
+        self._seq += 1
+        self.pub.put(command_key(self.fleet), CommandMessage(time_s=self.now_s(), source=self.run_id, seq=self._seq,
+                                                             command=command, targets=tuple(targets), **kw))
+        self._log_event("coordinator", f"command {command}" + (f" to {list(targets)}" if targets else " to all"))
+
+    async def _heartbeat(self) -> None:
+        seq = 0
+        while True:
+            seq += 1
+            self.pub.put(heartbeat_key(self.fleet), HeartbeatMessage(time_s=self.now_s(), source=self.run_id, seq=seq))
+            self._check_lost()
+            await asyncio.sleep(HEARTBEAT_PERIOD_S)
+
+    def _check_lost(self) -> None:
+        for tr in self.tracks.values():
+            if tr.status is not None and not tr.lost and tr.status.phase not in ("landed", "error") and \
+                    (time.monotonic() - tr.status_wall_s) * self.speed > LOST_AFTER_S:
+                tr.lost = True
+                self._log_event(f"copter {tr.copter_id}", f"lost: no status for {LOST_AFTER_S:.0f} s", "error")
+
+    # ---- phases ------------------------------------------------------------------------------
+    async def _until(self, ok, timeout_wall_s: float, what: str, describe) -> None:
+        end = time.monotonic() + timeout_wall_s
+        last, last_wall = None, -math.inf
+        while not ok():
+            now = time.monotonic()
+            if now > end:
+                raise FleetNotReady(f"{what}: timed out after {timeout_wall_s:.0f} s ({describe()})")
+            text = describe()
+            if text != last and now - last_wall >= 5.0:  # progress, at most every 5 s
+                self.progress(f"{what}: {text}")
+                last, last_wall = text, now
+            await asyncio.sleep(0.1)
+
+    def _phases(self) -> str:
+        return ", ".join(f"{i}:{(t.status.phase if t.status else 'unseen') + (' LOST' if t.lost else '')}"
+                         for i, t in self.tracks.items())
+
+    def preflight(self) -> None:
+        """Every copter healthy, flying this genome, with its flight controller's parameters as exported."""
+        from genome_export.params import compare_parameters
+
+        problems = []
+        for i, tr in self.tracks.items():
+            st = tr.status
+            if st.genome_sha256 != self.genome.sha256():
+                problems.append(f"copter {i}: carries genome {st.genome_sha256[:12]}, the fleet flies "
+                                f"{self.genome.sha256()[:12]}")
+            if self.expected_params is not None:
+                for m in compare_parameters(self.expected_params, st.params or {}):
+                    problems.append(f"copter {i}: {m}")
+        if problems:
+            raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
+        self._log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
+
+    async def fly(self, ready_timeout_s: float = 120.0) -> FlightRecord:
+        """The whole mission. Raises PreflightRefused / FleetNotReady (after commanding abort or land)."""
+        loop = asyncio.get_running_loop()
+        self.pub = Publisher(self.session)
+        self.inbox = Inbox(self.session, self.fleet, loop)
+        from spoc_fleet.messages import KEY_ROOT
+
+        root = f"{KEY_ROOT}/{self.fleet}/copter/*"
+        self.inbox.subscribe(f"{root}/status", self._on_status)
+        self.inbox.subscribe(f"{root}/event", self._on_event)
+        self.inbox.subscribe(f"{root}/pose", self._on_pose)
+        self.inbox.subscribe(f"{root}/ranges", self._on_ranges)
+        hb = asyncio.create_task(self._heartbeat())
+        try:
+            return await self._mission(ready_timeout_s)
+        finally:
+            hb.cancel()
+            await asyncio.gather(hb, return_exceptions=True)
+            self.inbox.close()
+            self.pub.close()
+
+    async def _mission(self, ready_timeout_s: float) -> FlightRecord:
+        tr = self.tracks
+        try:
+            await self._until(lambda: all(t.status and t.status.phase == "preflight" and t.status.params is not None
+                                          for t in tr.values()), ready_timeout_s, "waiting for the copters",
+                              self._phases)
+            self.preflight()
+        except (PreflightRefused, FleetNotReady):
+            self.command("abort")
+            await asyncio.sleep(0.5)
+            raise
+        self.command("takeoff")
+        try:
+            await self._until(lambda: all(t.status and t.status.phase == "ready" for t in tr.values()),
+                              ready_timeout_s, "take-off", self._phases)
+        except FleetNotReady:
+            self.command("land")
+            await asyncio.sleep(0.5)
+            raise
+        start_sim = max((t.poses[-1][0] for t in tr.values() if t.poses), default=0.0)
+        self.command("start", leader_id=self.leader_id)
+        self._log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
+        end_sim = start_sim + self.duration_s
+        budget_wall = self.duration_s / self.speed * 2 + 30
+
+        def done():
+            return all(t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values())
+
+        try:
+            await self._until(done, budget_wall, "swarm phase", lambda: f"sim time {self._sim_now():.1f} / "
+                              f"{end_sim:.1f} s")
+        finally:
+            self.command("land")
+        try:
+            await self._until(lambda: all(t.lost or (t.status and t.status.phase in ("landed", "error"))
+                                          for t in tr.values()), 90.0 / self.speed + 10, "landing", self._phases)
+        except FleetNotReady as exc:
+            self._log_event("coordinator", str(exc), "warning")
+        return self.record(start_sim)
+
+    def _sim_now(self) -> float:
+        return max((t.poses[-1][0] for t in self.tracks.values() if t.poses), default=0.0)
+
+    # ---- the record --------------------------------------------------------------------------
+    def record(self, start_sim: float) -> FlightRecord:
+        """Sample every copter's pose at the record rate over exactly the swarm phase (linear interpolation)."""
+        sc = self.mission.scenario
+        n = int(round(self.duration_s * sc.record_rate_hz)) + 1
+        times = np.arange(n) / sc.record_rate_hz
+        c = len(self.ids)
+        pos = np.full((n, c, 3), np.nan)
+        yaw = np.zeros((n, c))
+        s = self.mission.sensors.max_sensors
+        readings = np.full((n, c, s), np.nan)
+        have_ranges = False
+        for j, i in enumerate(self.ids):
+            poses = self.tracks[i].poses
+            if not poses:
+                continue
+            t = np.array([p[0] for p in poses])
+            order = np.argsort(t, kind="stable")
+            t = t[order]
+            p = np.array([poses[k][1] for k in order])
+            y = np.unwrap(np.array([poses[k][2][2] for k in order]))
+            for axis in range(3):
+                pos[:, j, axis] = np.interp(start_sim + times, t, p[:, axis], left=np.nan, right=np.nan)
+            yaw[:, j] = np.interp(start_sim + times, t, y)
+            rng = self.tracks[i].ranges
+            if rng:
+                have_ranges = True
+                rt = np.array([r[0] for r in rng])
+                for k, tk in enumerate(start_sim + times):
+                    q = int(np.searchsorted(rt, tk + 1e-9)) - 1  # latest reading at or before the sample
+                    if q >= 0:
+                        full = np.full(s, np.nan)
+                        full[list(rng[q][1])] = rng[q][2]
+                        readings[k, j] = full
+        # a copter whose poses stopped early keeps its last known position (it is reported lost)
+        for j in range(c):
+            col = pos[:, j]
+            ok = ~np.isnan(col[:, 0])
+            if ok.any() and not ok.all():
+                last = np.flatnonzero(ok)[-1]
+                col[last + 1:] = col[last]
+                first = np.flatnonzero(ok)[0]
+                col[:first] = col[first]
+        collided, first = self._collisions(times, pos)
+        detected = None
+        if have_ranges:
+            from spoc_fleet.genome import genome_arrays
+
+            g = genome_arrays([self.genome], self.mission)
+            rmax = np.broadcast_to(g.range_m[0], readings.shape)
+            readings = np.where(np.isnan(readings), rmax, readings)
+            detected = (readings < rmax) & g.enabled[0]
+        statuses = {i: (t.status.model_dump(by_alias=True, exclude={"params"}) if t.status else None)
+                    for i, t in self.tracks.items()}
+        return FlightRecord(times, pos, yaw, readings if have_ranges else None, detected, collided, first,
+                            self.events, statuses, start_sim, self.inbox.dropped)
+
+    def _collisions(self, times, pos) -> tuple[bool, float | None]:
+        """The thesis's rule on the record: centres closer than the collision distance, or below 4 m."""
+        sc, veh = self.mission.scenario, self.mission.vehicle
+        d = np.linalg.norm(pos[:, :, None, :2] - pos[:, None, :, :2], axis=-1)
+        c = pos.shape[1]
+        close = (d < veh.collision_distance_m) & ~np.eye(c, dtype=bool)
+        low = -pos[..., 2] < sc.collision_min_altitude_m
+        hit = close.any(axis=(1, 2)) | low.any(axis=1)
+        if not hit.any():
+            return False, None
+        return True, float(times[np.flatnonzero(hit)[0]])

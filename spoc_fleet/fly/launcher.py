@@ -1,0 +1,243 @@
+"""`spoc-fleet fly --sim`: start the world, one agent process per copter and the coordinator; fly; tear down.
+
+Children run in their own sessions (a Ctrl-C reaches only us, and we stop them in order) and die
+with us even on SIGKILL (PR_SET_PDEATHSIG). The coordinator's session is a Zenoh router on a free
+loopback port (a ground station's role); the world and the agents connect to it. Faults can be
+injected for tests and experiments.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ctypes
+import logging
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from spoc_fleet.errors import SpocInputError
+from spoc_fleet.genome import Genome
+from spoc_fleet.mission import Mission
+
+from .bus import open_router
+from .coordinator import Coordinator
+
+log = logging.getLogger("spoc_fleet.fly")
+_PR_SET_PDEATHSIG = 1
+FAULT_RE = re.compile(r"^(kill-agent|mute-ranges):(\d+)@([0-9.]+)$")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Something that goes wrong on purpose, `at_s` mission seconds after the start of the swarm phase."""
+
+    kind: str  # kill-agent | mute-ranges
+    copter_id: int
+    at_s: float
+
+
+def parse_fault(text: str, n_copters: int) -> Fault:
+    m = FAULT_RE.match(text)
+    if not m:
+        raise SpocInputError("--fault", f"must look like kill-agent:2@10 or mute-ranges:3@5 (got {text!r})")
+    f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
+    if not 0 <= f.copter_id < n_copters:
+        raise SpocInputError("--fault", f"copter {f.copter_id} is not in 0..{n_copters - 1}")
+    return f
+
+
+@dataclass
+class SimFlight:
+    genome: Genome
+    genome_path: Path
+    mission: Mission
+    mission_path: Path | None
+    copters: int = 7
+    duration_s: float | None = None
+    speed: float = 1.0
+    seed: int = 0
+    autopilot: str = "ardupilot"
+    faults: list[Fault] = field(default_factory=list)
+    param_overrides: list[str] = field(default_factory=list)  # "copter:NAME=VALUE" on the sim vehicles
+    fleet: str = "sim"
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:  # not Linux: the finally blocks still stop the children
+        pass
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_base(n: int) -> int:
+    """A base port with n free UDP ports above it (the copters' MAVLink client ports)."""
+    import random
+
+    rnd = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        base = rnd.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("0.0.0.0", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range on this machine")
+
+
+class Children:
+    """The processes of a flight; stop() ends them all, politely then firmly."""
+
+    def __init__(self, log_dir: Path | None = None):
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.log_dir = log_dir
+        self._logs = []
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        err = subprocess.PIPE if self.log_dir is None else open(self.log_dir / f"{name}.log", "wb")
+        if err is not subprocess.PIPE:
+            self._logs.append(err)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
+                             start_new_session=True, preexec_fn=_die_with_parent, env=env)
+        self.procs[name] = p
+        return p
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def kill(self, name: str) -> None:
+        p = self.procs.get(name)
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + grace_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        for f in self._logs:
+            f.close()
+        for p in self.procs.values():
+            for s in (p.stdout, p.stderr):
+                if s is not None:
+                    s.close()
+
+
+def _spoc(*args) -> list[str]:
+    return [sys.executable, "-m", "spoc_fleet", *map(str, args)]
+
+
+async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[str]:
+    """Read the world's stdout until it printed its n copter URLs."""
+    loop = asyncio.get_running_loop()
+    urls: list[str] = []
+    end = time.monotonic() + timeout_s
+    while len(urls) < n:
+        left = end - time.monotonic()
+        if left <= 0 or proc.poll() is not None:
+            err = proc.stderr.read().decode(errors="replace")[-2000:] if proc.stderr and proc.poll() is not None else ""
+            raise RuntimeError(f"the sim world did not start ({len(urls)} of {n} copters up): {err}")
+        line = await asyncio.wait_for(loop.run_in_executor(None, proc.stdout.readline), left)
+        text = line.decode(errors="replace").strip()
+        if text.startswith("copter "):
+            urls.append(text.split(": ", 1)[1])
+    return urls
+
+
+async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None):
+    """Fly the scenario in simulation; returns the coordinator's FlightRecord."""
+    from genome_export.params import genome_parameters
+
+    n = cfg.copters
+    port = free_tcp_port()
+    base = free_udp_base(n)
+    hub = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    session = None
+    try:
+        session = open_router([hub])  # the coordinator's session is the fleet's router
+        world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", base, "--speed", cfg.speed,
+                      "--fleet", cfg.fleet, "--zenoh-connect", hub, "--seed", cfg.seed, "--autopilot", cfg.autopilot]
+        if cfg.mission_path is not None:
+            world_args += ["--mission", cfg.mission_path]
+        for o in cfg.param_overrides:
+            world_args += ["--param-override", o]
+        world = kids.start("world", _spoc(*world_args))
+        progress(f"world: {n} JSBSim FINkens, MAVLink from UDP {base}, Zenoh hub {hub}, speed {cfg.speed:g}")
+        await _wait_world(world, n, 120.0)
+        for i in range(n):
+            args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
+                    cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", cfg.speed]
+            if cfg.mission_path is not None:
+                args += ["--mission", cfg.mission_path]
+            kids.start(f"agent-{i}", _spoc(*args))
+        progress(f"agents: {n} processes (MAVSDK offboard acceleration)")
+        coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
+                            duration_s=cfg.duration_s, leader_id=0,
+                            expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
+                            progress=progress)
+        watcher = asyncio.create_task(_watch(kids, coord, cfg))
+        try:
+            record = await coord.fly()
+        finally:
+            watcher.cancel()
+            await asyncio.gather(watcher, return_exceptions=True)
+        return record
+    finally:
+        if session is not None:
+            session.close()
+        kids.stop()
+
+
+async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight) -> None:
+    """Report children that exit, and inject the faults at their times."""
+    reported: set[str] = set()
+    pending = sorted(cfg.faults, key=lambda f: f.at_s)
+    start_mission_s = None
+    while True:
+        for name, code in kids.exited().items():
+            if name not in reported:
+                reported.add(name)
+                level = "info" if code == 0 else "error"
+                coord._log_event(name, f"process exited with status {code}", level)
+        if start_mission_s is None and any(e["text"].startswith("command start") for e in coord.events):
+            start_mission_s = coord.now_s()
+        while pending and start_mission_s is not None and coord.now_s() - start_mission_s >= pending[0].at_s:
+            f = pending.pop(0)
+            coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
+            if f.kind == "kill-agent":
+                kids.kill(f"agent-{f.copter_id}")
+            elif f.kind == "mute-ranges":
+                from spoc_fleet.messages import SimControlMessage, sim_control_key
+
+                coord.pub.put(sim_control_key(cfg.fleet), SimControlMessage(
+                    time_s=coord.now_s(), source=coord.run_id, mute_ranges=(f.copter_id,)))
+        await asyncio.sleep(0.1)
