@@ -20,11 +20,6 @@ BUDGET = {  # step: (max rise s, max overshoot %, max settling s)
 }
 
 
-def cli(*args):
-    return subprocess.run([sys.executable, "-m", "spoc_fleet", "sim", "stepresponse", *map(str, args)],
-                          capture_output=True, text=True, timeout=120)
-
-
 def test_step_metrics_of_a_known_curve():
     import numpy as np
 
@@ -46,15 +41,19 @@ def test_tuned_responses_within_budget(mission):
 
 
 def test_cli_plots_and_reports(tmp_path):
+    from typer.testing import CliRunner
+
+    from spoc_fleet.cli import app
+
     out = tmp_path / "steps.png"
-    p = cli("--plot", out, "--json")
-    assert p.returncode == 0, p.stderr
-    data = json.loads(p.stdout)
+    res = CliRunner().invoke(app, ["sim", "stepresponse", "--plot", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
     assert data["schema"] == "spoc.stepresponse/1" and len(data["genome_sha256"]) == 64
     assert [s["step"] for s in data["steps"]] == list(BUDGET)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    p = cli()
-    assert p.returncode == 0 and "overshoot" in p.stdout and "settling" in p.stdout
+    res = CliRunner().invoke(app, ["sim", "stepresponse"], env={"COLUMNS": "160"})
+    assert res.exit_code == 0 and "overshoot" in res.stdout and "settling" in res.stdout
 
 
 @pytest.mark.parametrize("args, field", [
