@@ -12,7 +12,7 @@ import zenoh
 
 from sim_bridge.runtime import SimConfig, SimRuntime
 from sim_bridge.zenoh_bus import zenoh_config
-from sim_helpers import free_tcp_port, free_udp_base, world_factory
+from sim_helpers import free_tcp_port, free_udp_base, wait_sim_time, world_factory
 from spoc_fleet.behaviour import world_bearing
 from spoc_fleet.genome import genome_arrays
 from spoc_fleet.messages import (POSE_SCHEMA, RANGES_SCHEMA, BusDecoder, PoseMessage, RangesMessage, fleet_keys,
@@ -111,7 +111,7 @@ def test_ranges_on_zenoh_match_the_sensing_for_the_same_poses(bus_sim, ref3, mis
                                           "resolution_m": 0.0})
     n = 4
     rt, client, col = bus_sim(exact, n)
-    time.sleep(1.5)
+    wait_sim_time(rt, 2.0)
     msgs = col.take()
     ranges = [m for m in msgs if isinstance(m, RangesMessage)]
     poses = {(m.copter_id, round(m.time_s, 6)): m for m in msgs if isinstance(m, PoseMessage)}
@@ -139,7 +139,7 @@ def test_ranges_on_zenoh_match_the_sensing_for_the_same_poses(bus_sim, ref3, mis
 
 def test_noisy_ranges_scatter_around_the_truth(bus_sim, mission):
     rt, client, col = bus_sim(None, 4)
-    time.sleep(1.5)
+    wait_sim_time(rt, 2.0)
     ranges = [m for m in col.take() if isinstance(m, RangesMessage)]
     leader = [m for m in ranges if m.copter_id == 0]
     assert len(leader) >= 5
@@ -156,7 +156,7 @@ def test_noisy_ranges_scatter_around_the_truth(bus_sim, mission):
 
 def test_garbage_on_the_fleet_keys_is_dropped_and_counted(bus_sim, ref3):
     rt, client, col = bus_sim(None, 2)
-    time.sleep(0.5)
+    wait_sim_time(rt, 0.5)
     pub = client.declare_publisher(ranges_key(FLEET, 0))
     foreign = ranges_msg(copter_id=0, source="another-sim").to_bytes()
     for payload in (b"", b"\x00" * 1000, b"{", b'{"schema": "spoc.ranges/1"}', foreign, bytes(range(256)) * 100):
