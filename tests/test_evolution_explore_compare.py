@@ -86,6 +86,39 @@ def test_mann_whitney_selection_prefers_significantly_better_histories():
     assert select_mann_whitney(hist, means, 2, ("aggregation", "motion")) == [1, 3]
 
 
+def test_compare_in_process(tmp_path, short_mission):
+    from spoc_fleet.evolution.campaign import open_campaign, run_campaign
+    from spoc_fleet.evolution.compare import compare
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.experiment import Campaign
+
+    mfile = tmp_path / "short.toml"
+    mfile.write_text(short_mission.to_toml())
+    camp = Campaign(mission=str(mfile), evolution={"generations": 2, "population": 4, "swarm_size": 3},
+                    grid={"ar_function": ["I", "II"]})
+    with Evaluator(workers=1) as ev:
+        runs = open_campaign(camp, tmp_path / "c", resume=False)
+        rows = run_campaign(runs, ev)
+        assert [r["label"] for r in rows] == ["ARI 3 10", "ARII 3 10"]
+        res = compare(tmp_path / "c", ev, repeats=4)
+    refs = [e for e in res["entries"] if e["kind"] == "reference"]
+    assert [e["label"] for e in refs] == ["reference ARI 3", "reference ARII 3", "reference ARIII 3"]
+    evolved = [e for e in res["entries"] if e["kind"] == "evolved"]
+    assert res["candidates"] == len(evolved) >= 1
+    # the candidates are exactly the non-dominated individuals over both archives
+    for e in evolved:
+        assert not any(o["aggregation"] <= e["aggregation"] and o["motion"] >= e["motion"]
+                       and (o["aggregation"] < e["aggregation"] or o["motion"] > e["motion"]) for o in evolved)
+    # common random numbers: every entry met the same seeds, so the reference of AR I equals a fresh evaluation
+    from spoc_fleet.evaluation import evaluate
+    from spoc_fleet.genome import reference_genome
+
+    (rs,) = evaluate([reference_genome("I")], short_mission.with_changes(scenario={"swarm_size": 3}), repeats=4,
+                     seed=0, workers=1)
+    assert np.allclose(refs[0]["runs"]["aggregation"], rs.aggregation)
+
+
+@pytest.mark.slow
 def test_campaign_resume_and_compare_and_report(tmp_path, short_mission):
     mfile = tmp_path / "short.toml"
     mfile.write_text(short_mission.to_toml())
