@@ -100,9 +100,6 @@ def sim(
         {k: v for k, v in stats.items() if k != "sim_time_s"}, sort_keys=True), file=sys.stderr)
 
 
-try:
-    from . import sim_stepresponse_cmd
+from . import sim_stepresponse_cmd  # noqa: E402  (spoc-fleet sim stepresponse)
 
-    sim_stepresponse_cmd.register(app)
-except ImportError:  # the step-response command arrives with the flight controller's module
-    pass
+sim_stepresponse_cmd.register(app)
