@@ -39,6 +39,29 @@ def test_dask_localcluster_equals_local(tmp_path, short_mission):
     assert content_digest(archive_path(tmp_path / "cli")) == ref
 
 
+@pytest.mark.slow
+def test_whole_experiments_as_dask_tasks_equal_lockstep(tmp_path, short_mission):
+    from distributed import LocalCluster
+
+    mfile = tmp_path / "short.toml"
+    mfile.write_text(short_mission.to_toml())
+    camp = tmp_path / "camp.toml"
+    camp.write_text(f'schema = "spoc.campaign/1"\nname = "tiny"\nmission = "{mfile}"\n'
+                    '[evolution]\ngenerations = 3\npopulation = 6\nswarm_size = 3\n[grid]\nar_function = ["I", "III"]\n')
+    base = [sys.executable, "-m", "spoc_fleet", "campaign", str(camp)]
+    r = subprocess.run(base + ["--out", str(tmp_path / "lock"), "--workers", "1"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        r = subprocess.run(base + ["--out", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address,
+                                   "--per-experiment"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "one task per experiment" in r.stdout and "done: ARIII 3 10" in r.stdout
+    for folder in ("ARI-3-10", "ARIII-3-10"):
+        assert content_digest(archive_path(tmp_path / "dask" / folder)) == \
+            content_digest(archive_path(tmp_path / "lock" / folder))
+
+
 def scheduler_error(tmp_path, addr):
     r = subprocess.run([sys.executable, "-m", "spoc_fleet", "evolve", "--out", str(tmp_path / "x"),
                         "--generations", "1", "--scheduler", addr], capture_output=True, text=True, timeout=120)

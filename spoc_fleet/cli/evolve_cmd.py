@@ -164,9 +164,12 @@ def register(app: typer.Typer) -> None:
         generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
         workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
         scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+        per_experiment: bool = typer.Option(False, "--per-experiment",
+                                            help="with --scheduler: one Dask task per whole experiment (workers "
+                                                 "need --out on a shared filesystem)"),
     ):
         """Run a campaign (thesis 6.3: 18 experiments) in lockstep, resumable as a whole."""
-        from spoc_fleet.evolution.campaign import open_campaign, run_campaign
+        from spoc_fleet.evolution.campaign import open_campaign, run_campaign, run_campaign_per_experiment
         from spoc_fleet.evolution.distributed import Evaluator
         from spoc_fleet.evolution.experiment import load_campaign
 
@@ -176,6 +179,16 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
         camp = load_campaign(file)
         t0 = time.perf_counter()
+        if per_experiment:
+            if not scheduler:
+                raise SpocInputError("--per-experiment", "needs --scheduler tcp://HOST:8786")
+            with Evaluator(scheduler=scheduler) as ev:
+                console.print(f"[bold]{camp.name}[/]: one task per experiment on {ev.where}")
+                rows = run_campaign_per_experiment(
+                    camp, out, ev._client, resume, generations,
+                    on_done=lambda row: console.print(f"done: {row['label']} ({row['generations']} generations)"))
+            console.print(_campaign_table(camp, rows, t0))
+            return
         with Evaluator(workers=workers, scheduler=scheduler) as ev:
             runs = open_campaign(camp, out, resume, generations)
             total = sum(r.evo.generations for r in runs)
@@ -191,14 +204,7 @@ def register(app: typer.Typer) -> None:
                     prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
 
                 rows = run_campaign(runs, ev, on_generation=step, on_chunk=rate.add)
-        t = Table(title=f"{camp.name}: {len(rows)} experiments ({time.perf_counter() - t0:.0f} s this session)")
-        for col in ("experiment", "generations", "evaluations", "individuals", "front", "best aggregation ↓",
-                    "best motion ↑"):
-            t.add_column(col, justify="left" if col == "experiment" else "right")
-        for row in rows:
-            t.add_row(row["label"], str(row["generations"]), str(row["evaluations"]), str(row["individuals"]),
-                      str(row["front"]), f"{row['best_aggregation']:.3f}", f"{row['best_motion']:.4f}")
-        console.print(t)
+        console.print(_campaign_table(camp, rows, t0))
         console.print(f"campaign folder: {out}  (one archive.sqlite and front/ per experiment)")
         for r in runs:
             r.archive.close()
@@ -240,6 +246,16 @@ def register(app: typer.Typer) -> None:
                       f"(from {res['archive_size']} evaluated) dominate all {res['references']} references "
                       f"(significantly better in every objective, p < {alpha}); "
                       f"{res['dominating_all_references']['pareto']} of {n} with Pareto-style dominance.\nwrote {out}")
+
+
+def _campaign_table(camp, rows, t0) -> Table:
+    t = Table(title=f"{camp.name}: {len(rows)} experiments ({time.perf_counter() - t0:.0f} s this session)")
+    for col in ("experiment", "gens", "evals", "individuals", "front", "best agg ↓", "best motion ↑"):
+        t.add_column(col, justify="left" if col == "experiment" else "right", no_wrap=col == "experiment")
+    for row in rows:
+        t.add_row(row["label"], str(row["generations"]), str(row["evaluations"]), str(row["individuals"]),
+                  str(row["front"]), f"{row['best_aggregation']:.3f}", f"{row['best_motion']:.4f}")
+    return t
 
 
 def compare_table(res: dict, limit: int = 40) -> Table:

@@ -83,4 +83,40 @@ def run_campaign(runs: list[EvolutionRun], evaluator, on_generation=None, on_chu
     return rows
 
 
-__all__ = ["open_campaign", "run_campaign", "experiment_folders", "Experiment"]
+def run_experiment_task(out_dir: str, experiment_json: str, resume: bool) -> dict:
+    """One whole experiment, run where this is called (a Dask worker): its own archive, in-process evaluation."""
+    from .distributed import Evaluator
+
+    exp = Experiment.model_validate_json(experiment_json)
+    run = EvolutionRun.start(Path(out_dir), exp, resume=resume and archive_exists(Path(out_dir)))
+    with Evaluator(workers=1) as ev:
+        (row,) = run_campaign([run], ev)
+    run.archive.close()
+    return row
+
+
+def archive_exists(folder: Path) -> bool:
+    return (Path(folder) / "archive.sqlite").exists()
+
+
+def run_campaign_per_experiment(campaign: Campaign, out_dir: Path, client, resume: bool,
+                                generations: int | None = None, on_done=None) -> list[dict]:
+    """Whole experiments as Dask tasks, each worker owning one archive (out_dir must be on a filesystem the
+    workers share). The manifest is written here; each experiment resumes from its own archive."""
+    from distributed import as_completed
+
+    runs = open_campaign(campaign, out_dir, resume, generations)
+    jobs = [(str(r.out_dir.resolve()), r.experiment.model_dump_json(by_alias=True)) for r in runs]
+    for r in runs:
+        r.archive.close()
+    futs = [client.submit(run_experiment_task, d, e, True, pure=False) for d, e in jobs]
+    rows = {}
+    for fut in as_completed(futs):
+        row = fut.result()
+        rows[row["label"]] = row
+        if on_done:
+            on_done(row)
+    return [rows[r.experiment.label] for r in runs]
+
+
+__all__ = ["open_campaign", "run_campaign", "run_campaign_per_experiment", "experiment_folders", "Experiment"]
