@@ -167,6 +167,8 @@ def test_set_message_interval_is_honoured(sim):
         pass
     time.sleep(0.5)
     assert c0.recv_match(type="ATTITUDE", blocking=False) is None
+    c0.mav.mission_request_list_send(1, 1)
+    assert recv(c0, "MISSION_COUNT").count == 0  # a ground station's mission download ends at once
     assert command(c0, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == mav.MAV_RESULT_UNSUPPORTED
     assert command(c0, 1, mav.MAV_CMD_DO_FLIGHTTERMINATION, 1) == mav.MAV_RESULT_UNSUPPORTED
     c0.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0,
@@ -186,7 +188,6 @@ def test_arm_is_refused_with_a_reason_when_the_copter_is_flying(sim):
     assert any("Disarm" in t and "land first" in t for t in c0.texts), c0.texts
 
 
-@pytest.mark.slow
 def test_setpoint_timeout_brakes_and_holds(sim):
     """Acceleration setpoints (type_mask 3135) steer the copter; when they stop for 0.5 s it brakes and holds."""
     rt, (c0,) = sim("ardupilot", n=1, speed=4.0)

@@ -295,6 +295,11 @@ class MavlinkVehicle:
         self.stats["params_set"] += 1
         self._send_param(self.params.index[name])
 
+    def _on_mission_request_list(self, m) -> None:
+        """No missions here: an empty list, so a ground station's mission download ends at once."""
+        self._send(self.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                 getattr(m, "mission_type", 0)))
+
     def _on_ping(self, m) -> None:
         if m.target_system == 0:  # a request, not an answer to ours
             self._send(self.mav.ping_encode(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))
@@ -312,6 +317,7 @@ class MavlinkVehicle:
         mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
         mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
         mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
+        mav.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: _on_mission_request_list,
         mav.MAVLINK_MSG_ID_PING: _on_ping,
         mav.MAVLINK_MSG_ID_TIMESYNC: _on_timesync,
     }
