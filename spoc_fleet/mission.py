@@ -129,7 +129,7 @@ class Simulator(_Section):
 class Safety(_Section):
     """The flying agent's safety layer (spoc-fleet agent / fly)."""
 
-    geofence_radius_m: float = Field(60.0, gt=0)
+    geofence_radius_m: float = Field(400.0, gt=0)
     geofence_min_altitude_m: float = Field(2.0, ge=0)
     geofence_max_altitude_m: float = Field(10.0, gt=0)
     stale_range_periods: float = Field(3.0, gt=0)

@@ -68,8 +68,8 @@ def register(app: typer.Typer) -> None:
         genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
         reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual (default)"),
         ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
-        copters: int = typer.Option(0, "--copters", "-n", help="swarm size (default: the mission's)"),
-        duration: float = typer.Option(0.0, "--duration", help="swarm phase in s (default: the mission's 60 s)"),
+        copters: Optional[int] = typer.Option(None, "--copters", "-n", help="swarm size (default: the mission's)"),
+        duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
         speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (simulation only)"),
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
@@ -91,12 +91,12 @@ def register(app: typer.Typer) -> None:
         if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
         _check_speed(speed)
-        if duration < 0:
+        if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
         if fleet_file is not None:
-            return _fly_fleet(fleet_file, m, mission, genome, duration, out)
-        n = copters or m.scenario.swarm_size
+            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out)
+        n = m.scenario.swarm_size if copters is None else copters
         if not 1 <= n <= 50:
             raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
         if autopilot not in ("ardupilot", "px4"):

@@ -39,6 +39,8 @@ def sim(
     seed: int = typer.Option(0, "--seed", help="seed of the gusts and the sonar noise"),
     duration: float = typer.Option(0.0, "--duration", help="stop after this much sim time in s (0 = until a "
                                    "signal)"),
+    param_override: list[str] = typer.Option([], "--param-override", help="give copter ID's flight controller "
+                                             "another parameter value, ID:NAME=VALUE (to test preflight checks)"),
     backend: str = typer.Option("mavlink", "--backend", help="mavlink (the world above) or ardupilot-json (FINken "
                                 "physics for a real `arducopter --model JSON`)"),
     instance: int = typer.Option(0, "--instance", help="ardupilot-json: ArduPilot instance, UDP 9002 + 10 x I"),
@@ -72,7 +74,18 @@ def sim(
         raise SpocInputError("--no-zenoh", "cannot be combined with --zenoh-listen / --zenoh-connect")
     m = load_mission(mission)
     g = load_genome(genome, m.sensors)
-    cfg = SimConfig(n_copters=copters, autopilot=autopilot, base_port=base_port, speed=speed, fleet=fleet,
+    overrides = []
+    for o in param_override:
+        try:
+            cid, rest = o.split(":", 1)
+            name, value = rest.split("=", 1)
+            overrides.append((int(cid), name.strip(), float(value)))
+        except ValueError:
+            raise SpocInputError("--param-override", f"must look like 2:SWARM_AP_PRM_A=3.5 (got {o!r})") from None
+        if not 0 <= overrides[-1][0] < copters:
+            raise SpocInputError("--param-override", f"copter {overrides[-1][0]} is not in 0..{copters - 1}")
+    cfg = SimConfig(n_copters=copters, param_overrides=tuple(overrides), autopilot=autopilot, base_port=base_port,
+                    speed=speed, fleet=fleet,
                     zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
                     seed=seed)
     rt = SimRuntime(g, m, cfg)

@@ -355,8 +355,9 @@ class Agent:
                 await asyncio.wait_for(self._ranges_event.wait(), period_wall)
             except asyncio.TimeoutError:
                 pass
-            fresh = la.ranges_wall_s > self._last_ranges_rx
             rx_wall = la.ranges_wall_s
+            fresh = rx_wall > self._last_ranges_rx  # ranges that arrived since the last tick
+            self._last_ranges_rx = rx_wall
             cmd = self._take_command()
             d = self.safety.step(Inputs(
                 now_s=self.mission_now_s(), position_ned=la.position_ned,
@@ -377,7 +378,6 @@ class Agent:
                 await self._send(off, setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), s.mission))
                 if fresh:
                     self.latencies_ms.append((time.monotonic() - rx_wall) * 1000.0)
-                    self._last_ranges_rx = rx_wall
             elif d.action == "hold":
                 await self._send(off, self._hold_setpoint(d.anchor_ne))
             elif d.action == "land":

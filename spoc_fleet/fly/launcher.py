@@ -30,14 +30,16 @@ from .coordinator import Coordinator
 
 log = logging.getLogger("spoc_fleet.fly")
 _PR_SET_PDEATHSIG = 1
-FAULT_RE = re.compile(r"^(kill-agent|mute-ranges):(\d+)@([0-9.]+)$")
+FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage):(\d+)@([0-9.]+)$")
+GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
+           b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
 
 
 @dataclass(frozen=True)
 class Fault:
     """Something that goes wrong on purpose, `at_s` mission seconds after the start of the swarm phase."""
 
-    kind: str  # kill-agent | mute-ranges
+    kind: str  # kill-agent | mute-ranges | garbage (malformed messages on the copter's and the command keys)
     copter_id: int
     at_s: float
 
@@ -45,7 +47,8 @@ class Fault:
 def parse_fault(text: str, n_copters: int) -> Fault:
     m = FAULT_RE.match(text)
     if not m:
-        raise SpocInputError("--fault", f"must look like kill-agent:2@10 or mute-ranges:3@5 (got {text!r})")
+        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5 or garbage:0@1 "
+                                        f"(got {text!r})")
     f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
     if not 0 <= f.copter_id < n_copters:
         raise SpocInputError("--fault", f"copter {f.copter_id} is not in 0..{n_copters - 1}")
@@ -235,6 +238,14 @@ async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight) -> None:
             coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
             if f.kind == "kill-agent":
                 kids.kill(f"agent-{f.copter_id}")
+            elif f.kind == "garbage":
+                from spoc_fleet.messages import command_key, heartbeat_key, ranges_key, status_key
+
+                keys = [ranges_key(cfg.fleet, f.copter_id), status_key(cfg.fleet, f.copter_id),
+                        command_key(cfg.fleet), heartbeat_key(cfg.fleet), f"spoc/{cfg.fleet}/copter/x/ranges"]
+                for key in keys:
+                    for payload in GARBAGE:
+                        coord.session.put(key, payload)
             elif f.kind == "mute-ranges":
                 from spoc_fleet.messages import SimControlMessage, sim_control_key
 

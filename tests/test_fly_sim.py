@@ -1,0 +1,129 @@
+"""`spoc-fleet fly --sim` end to end: real world process, real agent processes with mavsdk, real Zenoh router."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+
+def fly(tmp_path, *args, timeout=240):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--out", str(out), *map(str, args)],
+                       capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+    return r, out
+
+
+def children_of(pid: int) -> list[int]:
+    """Processes whose parent is `pid` (what a flight must not leave behind)."""
+    kids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            if ppid == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def summary_of(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_short_flight_writes_a_complete_run_folder(tmp_path):
+    r, out = fly(tmp_path, "--copters", 3, "--duration", 5, "--speed", 2)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "aggregation quality" in r.stdout and "motion quality" in r.stdout
+    for name in ("trajectory.csv", "summary.json", "paths.png", "run.rrd", "genome.json", "mission.toml"):
+        assert (out / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert list(rows[0]) == ["t_s", "copter", "north_m", "east_m", "down_m"]
+    assert len(rows) == 51 * 3  # exactly the swarm phase at 10 Hz, t = 0 .. 5 s
+    alt = [float(x["down_m"]) for x in rows]
+    assert all(-5.6 < d < -4.4 for d in alt)  # flown at the mission altitude
+    s = summary_of(out)
+    assert s["schema"] == "spoc.flight/1" and s["copters"] == 3 and s["samples"] == 51
+    assert set(s["objectives"]) >= {"aggregation", "motion", "cohesion", "collided"}
+    assert 0 <= s["objectives"]["motion"] <= 1
+    texts = [e["text"] for e in s["events"]]
+    assert any("preflight passed" in t for t in texts) and any(t.startswith("command start") for t in texts)
+    assert sum("wait -> swarm" in t for t in texts) == 3  # every copter started
+    assert sum(t == "landed" for t in texts) == 3  # and landed
+    assert s["latency"]["p50_ms"] is not None and s["latency"]["p50_ms"] < 50
+    assert all(st["setpoints"] > 10 for st in s["copter_status"].values())
+    assert s["versions"]["mavsdk"] and len(s["genome_sha256"]) == 64
+    rerun = Path(sys.executable).parent / "rerun"
+    v = subprocess.run([str(rerun), "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True, timeout=60)
+    assert v.returncode == 0, v.stderr
+    assert children_of(os.getpid()) == []  # nothing left running
+
+
+def test_bad_input_exits_2_and_flies_nothing(tmp_path):
+    cases = [(["--copters", 0], "--copters"), (["--speed", 0], "--speed"), (["--duration", 1], "--duration"),
+             (["--fault", "explode:1@2"], "--fault"), (["--fault", "kill-agent:9@2", "--copters", 3], "--fault"),
+             (["--genome", tmp_path / "missing.json"], "does not exist"), (["--ar", "V"], "--ar"),
+             (["--autopilot", "betaflight"], "--autopilot")]
+    for args, needle in cases:
+        r, out = fly(tmp_path, *args, timeout=60)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert needle in r.stderr, (args, r.stderr)
+        assert not out.exists()
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "old.txt").write_text("keep me")
+    r, _ = fly(tmp_path, "--copters", 2, timeout=60)
+    assert r.returncode == 2 and "--out" in r.stderr
+    assert (tmp_path / "run" / "old.txt").read_text() == "keep me"
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "fly"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--sim/--fleet" in r.stderr
+
+
+@pytest.mark.slow
+def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path):
+    r, out = fly(tmp_path, "--copters", 3, "--duration", 3, "--speed", 2, "--param-override", "1:SWARM_AP_PRM_A=9.5")
+    assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "copter 1" in r.stderr and "SWARM_AP_PRM_A" in r.stderr
+    assert not out.exists()
+    assert children_of(os.getpid()) == []
+
+
+@pytest.mark.slow
+def test_faults_one_agent_killed_one_muted_and_garbage(tmp_path):
+    r, out = fly(tmp_path, "--copters", 4, "--duration", 8, "--speed", 2, "--fault", "kill-agent:3@2",
+                 "--fault", "mute-ranges:2@2", "--fault", "garbage:1@1", timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = summary_of(out)
+    ev = [(e["source"], e["text"]) for e in s["events"]]
+    # the killed agent: reported, the run goes on and writes its folder
+    assert any(src == "agent-3" and "exited" in t for src, t in ev)
+    assert any(src == "copter 3" and "lost" in t for src, t in ev)
+    assert s["samples"] == 81
+    # the muted copter holds: no swarm force without ranges
+    assert any(src == "copter 2" and "swarm -> hold" in t and "stale" in t for src, t in ev)
+    # garbage: dropped and counted by the agent and the coordinator, nobody crashed
+    assert s["copter_status"]["1"]["dropped_messages"] > 0
+    assert sum(s["dropped_messages"].values()) > 0
+    for i in (0, 1, 2):
+        assert any(src == f"copter {i}" and t == "landed" for src, t in ev), i
+    assert children_of(os.getpid()) == []
+
+
+@pytest.mark.slow
+def test_geofence_breach_brakes_holds_and_lands(tmp_path):
+    from spoc_fleet.mission import load_mission
+
+    m = load_mission().with_changes(safety={"geofence_radius_m": 4.0, "hold_before_land_s": 2.0},
+                                    scenario={"leader_force_n": 2.0})
+    mp = tmp_path / "small-fence.toml"
+    mp.write_text(m.to_toml())
+    r, out = fly(tmp_path, "--copters", 2, "--duration", 10, "--speed", 2, "--mission", mp, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    ev = [(e["source"], e["text"]) for e in summary_of(out)["events"]]
+    i = next(k for k, (src, t) in enumerate(ev) if src == "copter 0" and "-> geofence" in t)
+    assert any(src == "copter 0" and "geofence -> land" in t for src, t in ev[i:])
+    assert any(src == "copter 0" and t == "landed" for src, t in ev[i:])
