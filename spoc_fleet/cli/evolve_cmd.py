@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from rich.text import Text
 
 from spoc_fleet.errors import SpocInputError
 
@@ -17,9 +18,19 @@ from .common import console, guarded
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
 
+class _StatsProgress(Progress):
+    """A progress bar with the latest generation's statistics on the line below it (they do not fit beside it)."""
+
+    def get_renderables(self):
+        yield self.make_tasks_table(self.tasks)
+        info = self.tasks[0].fields.get("info") if self.tasks else ""
+        if info:
+            yield Text(info, style="dim")
+
+
 def _progress() -> Progress:
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console, transient=False)
+    return _StatsProgress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                          TextColumn("generations"), TimeElapsedColumn(), console=console, transient=False)
 
 
 class _Rate:
