@@ -9,6 +9,8 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_bridge.runtime import SimConfig, SimRuntime
 from sim_bridge.zenoh_bus import zenoh_config
@@ -174,3 +176,27 @@ def test_garbage_on_the_fleet_keys_is_dropped_and_counted(bus_sim, ref3):
     n_before = len(col.take())
     time.sleep(0.5)
     assert len(col.take()) > n_before
+
+
+@settings(max_examples=150, deadline=None)
+@given(key=st.sampled_from([ranges_key(FLEET, 0), pose_key(FLEET, 1), f"spoc/{FLEET}/copter/0/x", "a/b"]),
+       payload=st.one_of(st.binary(max_size=400), st.text(max_size=200).map(str.encode),
+                         st.dictionaries(st.text(max_size=12), st.one_of(st.floats(), st.integers(), st.text()),
+                                         max_size=8).map(lambda d: json.dumps(d).encode())))
+def test_decoder_never_raises(key, payload):
+    dec = BusDecoder(FLEET, log_interval_s=1e9)
+    m = dec.decode(key, payload)
+    assert (m is None) == (dec.dropped_total == 1)
+
+
+def test_ranges_are_deterministic_for_a_seed_in_process(ref3, mission):
+    def run(seed):
+        with SimRuntime(ref3, mission, SimConfig(n_copters=3, base_port=free_udp_base(3), speed=0.0, zenoh=False,
+                                                 seed=seed), world_factory=world_factory()) as rt:
+            rt.run(1.0)
+            return rt.ranges.latest_m.copy(), rt.world.positions_ned()
+
+    (r1, p1), (r2, p2), (r3, _) = run(5), run(5), run(6)
+    np.testing.assert_array_equal(r1, r2)
+    np.testing.assert_array_equal(p1, p2)
+    assert not np.array_equal(r1, r3)  # another seed, other sonar noise
