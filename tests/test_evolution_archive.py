@@ -111,12 +111,14 @@ def test_same_seed_same_archive_other_seed_other_archive(tmp_path, short_mission
     assert len(digests[0]["evaluations"]) == 3 * 10
 
 
-def test_extending_a_run_equals_running_it_long(tmp_path, short_mission_file):
+def test_extending_a_run_equals_running_it_long(tmp_path, short_mission_file, short_mission):
     long = EvolutionRun.start(tmp_path / "long", small_experiment(short_mission_file, generations=4))
     short = EvolutionRun.start(tmp_path / "short", small_experiment(short_mission_file, generations=2))
     with Evaluator(workers=1) as ev:
         run_lockstep([long, short], ev)
         short.archive.close()
+        # editing the mission file meanwhile does not change the resumed run: it flies the stored mission
+        short_mission_file.write_text(short_mission.with_changes(scenario={"leader_force_n": 3.0}).to_toml())
         short = EvolutionRun.start(tmp_path / "short", small_experiment(short_mission_file, generations=4), resume=True)
         run_lockstep([short], ev)
     assert content_digest(long.archive.path) == content_digest(short.archive.path)

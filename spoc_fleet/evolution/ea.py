@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import time
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +27,7 @@ import numpy as np
 
 from spoc_fleet.errors import SpocInputError
 from spoc_fleet.genome import Genome, parse_genome, random_genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.mission import Mission, parse_mission
 
 from .archive import Archive, EvalRow, archive_path
 from .experiment import Experiment
@@ -85,7 +86,8 @@ class EvolutionRun:
         self.archive = archive
         self.experiment = experiment
         self.evo = experiment.evolution
-        self.mission = experiment.load_mission()
+        # the mission as stored when the run began: editing the mission file cannot change a resumed run
+        self.mission = parse_mission(tomllib.loads(archive.meta()["mission"]), source=str(archive.path))
         self.out_dir = Path(out_dir)
         self.toolbox = make_toolbox(self.evo, self.mission.sensors)
         self._t0 = time.perf_counter()
