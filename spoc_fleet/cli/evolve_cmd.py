@@ -18,6 +18,22 @@ from .common import console, guarded
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
 
+def resumable(fn):
+    """Ctrl-C ends a long run with one line, not a traceback: everything committed is kept for --resume."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except KeyboardInterrupt:
+            console.print("\n[yellow]interrupted[/]: every finished evaluation is in the archive; "
+                          "run the same command with --resume to continue")
+            raise SystemExit(130) from None
+
+    return wrapper
+
+
 class _StatsProgress(Progress):
     """A progress bar with the latest generation's statistics on the line below it (they do not fit beside it)."""
 
@@ -105,6 +121,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("evolve")
     @guarded
+    @resumable
     def evolve_cmd(
         out: Path = typer.Option(..., "--out", "-o", help="run folder (holds archive.sqlite, front/, summary.json)"),
         experiment: Optional[Path] = typer.Option(None, "--experiment", "-e", help="experiment file (spoc.experiment/1)"),
@@ -168,6 +185,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("campaign")
     @guarded
+    @resumable
     def campaign_cmd(
         file: Path = typer.Argument(..., help="campaign file (spoc.campaign/1), e.g. missions/experiments/thesis-main.toml"),
         out: Path = typer.Option(..., "--out", "-o", help="campaign folder: one archive per experiment"),
@@ -292,6 +310,7 @@ def compare_table(res: dict, limit: int = 40) -> Table:
 def register_explore(app: typer.Typer) -> None:
     @app.command("explore")
     @guarded
+    @resumable
     def explore_cmd(
         file: Optional[Path] = typer.Argument(None, help="exploration file (spoc.explore/1); default the shipped "
                                               "missions/experiments/thesis-explore.toml (table A.1)"),
