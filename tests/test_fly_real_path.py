@@ -1,0 +1,163 @@
+"""The real-hardware path against the sim vehicle: a serial link (a pty pair) between the agent and the
+flight controller, and a coordinator that dies mid-flight. The pieces run as they would on a fleet:
+the ground router, the world (standing in for the copters), agent processes, a coordinator."""
+
+import asyncio
+import os
+import pty
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from sim_bridge.runtime import SimConfig, SimRuntime
+from sim_helpers import free_tcp_port, free_udp_base, world_factory
+from spoc_fleet.fly.bus import open_bus, open_router
+from spoc_fleet.fly.coordinator import Coordinator
+
+SPEED = 2.0
+
+
+@pytest.fixture
+def fleet(ref3, mission, tmp_path):
+    """A router, a running world of n copters connected to it, and a way to start agents."""
+    made = {"procs": [], "rt": None}
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_router([ep])
+    gpath = tmp_path / "g.json"
+    gpath.write_text(ref3.to_json())
+
+    def start_world(n, name):
+        base = free_udp_base(n)
+        rt = SimRuntime(ref3, mission, SimConfig(n_copters=n, base_port=base, speed=SPEED, fleet=name,
+                                                 zenoh_connect=(ep,)), world_factory=world_factory())
+        made["rt"] = rt.start()
+        return rt, base
+
+    def start_agent(copter_id, connection, name, log):
+        p = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "agent", "--connection", connection, "--copter-id",
+                              str(copter_id), "--genome", str(gpath), "--fleet", name, "--zenoh-connect", ep,
+                              "--speed", str(SPEED), "-v"], stdout=subprocess.DEVNULL, stderr=open(log, "wb"))
+        made["procs"].append(p)
+        return p
+
+    yield ep, start_world, start_agent, gpath
+    for p in made["procs"]:
+        if p.poll() is None:
+            p.kill()
+        p.wait(10)
+    if made["rt"] is not None:
+        made["rt"].close()
+    router.close()
+
+
+class PtyRelay:
+    """A serial line for the agent: pty slave <-> master <-> UDP to the sim vehicle."""
+
+    def __init__(self, udp_port: int):
+        self.master, slave = pty.openpty()
+        self.slave_path = os.ttyname(slave)
+        self._slave = slave  # keep it open so the master does not see a hangup before MAVSDK opens it
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", udp_port))
+        self.vehicle = None
+        self.bytes = 0
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self._stop:
+            r, _, _ = select.select([self.sock, self.master], [], [], 0.1)
+            if self.sock in r:
+                data, self.vehicle = self.sock.recvfrom(65536)
+                os.write(self.master, data)
+                self.bytes += len(data)
+            if self.master in r:
+                try:
+                    data = os.read(self.master, 65536)
+                except OSError:
+                    continue
+                if self.vehicle is not None:
+                    self.sock.sendto(data, self.vehicle)
+                self.bytes += len(data)
+
+    def close(self):
+        self._stop = True
+        self.thread.join(2)
+        self.sock.close()
+        os.close(self.master)
+        os.close(self._slave)
+
+
+@pytest.mark.slow
+def test_agent_flies_over_a_serial_link(fleet, ref3, mission, tmp_path):
+    ep, start_world, start_agent, _ = fleet
+    rt, base = start_world(1, "serial")
+    relay = PtyRelay(base)
+    try:
+        agent = start_agent(0, f"serial://{relay.slave_path}:921600", "serial", tmp_path / "agent.log")
+
+        async def coordinate():
+            session = open_bus(connect=[ep])
+            try:
+                coord = Coordinator(session, "serial", [0], ref3, mission, speed=SPEED, duration_s=3.0)
+                return await coord.fly(ready_timeout_s=60)
+            finally:
+                session.close()
+
+        record = asyncio.run(coordinate())
+        assert agent.wait(30) == 0, (tmp_path / "agent.log").read_text()[-2000:]
+    finally:
+        relay.close()
+    assert relay.bytes > 10_000  # MAVLink really went over the pty
+    assert record.times_s.shape == (31,)
+    assert (-record.positions_ned[:, 0, 2] > 4.4).all()  # flew the swarm phase at altitude
+    log = (tmp_path / "agent.log").read_text()
+    assert "connected to the flight controller on serial://" in log and "landed" in log
+
+
+@pytest.mark.slow
+def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
+    ep, start_world, start_agent, gpath = fleet
+    rt, base = start_world(2, "orphan")
+    agents = [start_agent(i, f"udpin://0.0.0.0:{base + i}", "orphan", tmp_path / f"agent{i}.log") for i in range(2)]
+    script = (
+        "import asyncio, sys\n"
+        "from spoc_fleet.fly.bus import open_bus\n"
+        "from spoc_fleet.fly.coordinator import Coordinator\n"
+        "from spoc_fleet.genome import load_genome\n"
+        "from spoc_fleet.mission import load_mission\n"
+        f"s = open_bus(connect=[{ep!r}])\n"
+        f"c = Coordinator(s, 'orphan', [0, 1], load_genome({str(gpath)!r}), load_mission(), speed={SPEED}, "
+        "duration_s=60.0)\n"
+        "asyncio.run(c.fly())\n")
+    coord = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 90
+        while time.monotonic() < end:  # until both fly the swarm phase
+            if all("wait -> swarm" in (tmp_path / f"agent{i}.log").read_text() for i in range(2)):
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the swarm phase never started")
+        time.sleep(1.0)
+        coord.send_signal(signal.SIGKILL)
+        coord.wait(5)
+        for i, a in enumerate(agents):
+            assert a.wait(60) == 0, (tmp_path / f"agent{i}.log").read_text()[-2000:]
+    finally:
+        if coord.poll() is None:
+            coord.kill()
+    for i in range(2):
+        log = (tmp_path / f"agent{i}.log").read_text()
+        assert "-> failsafe_hold: coordinator heartbeat lost" in log
+        assert "failsafe_hold -> land" in log and "landed" in log
+    for v in rt.world.vehicles:
+        st = v.state()
+        assert st.on_ground and -st.position_ned[2] < 0.3
