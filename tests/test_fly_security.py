@@ -1,12 +1,15 @@
 """Zenoh security for a real fleet: with the fleet file's auth + ACL, only the coordinator commands the fleet.
 
-Real zenoh sessions on loopback: a router enforcing the rendered ACL (the ground station's role),
-the agent's own subscription code (Inbox + CommandMessage), the coordinator and intruders.
+Real zenoh sessions on loopback: a router enforcing the ACL (the ground station's role, with the config
+`spoc-fleet fleet router-config` writes), the agent's own subscription code (Inbox + CommandMessage),
+the coordinator and an intruder holding a copter's credentials.
 """
 
 import asyncio
 import json
 import socket
+import subprocess
+import sys
 
 import pytest
 import zenoh
@@ -14,6 +17,8 @@ import zenoh
 from spoc_fleet.fleet import Acl, Zenoh
 from spoc_fleet.fly.bus import Inbox
 from spoc_fleet.messages import CommandMessage, command_key
+
+USERS = "coordinator:cpw\ncopter-1:pw1\ncopter-2:pw2\n"
 
 
 def free_port():
@@ -27,15 +32,9 @@ def open_as(ep, user, pw, mode="client"):
     return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
 
 
-@pytest.mark.parametrize("enforced", [True, False])
-def test_only_the_coordinator_can_command_the_fleet(tmp_path, enforced):
-    (tmp_path / "users").write_text("coordinator:cpw\ncopter-1:pw1\ncopter-2:pw2\n")
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = Zenoh(mode="peer", listen=[ep], auth={"user": "router", "password": "rpw",
-                                                   "dictionary_file": str(tmp_path / "users")}).config_dict()
-    router["mode"] = "router"
-    router["access_control"] = Acl(enabled=enforced).access_control("lab", [1, 2])
-    sessions = [zenoh.open(zenoh.Config.from_json5(json.dumps(router)))]
+def commands_received(router_cfg: dict, ep: str) -> list[str]:
+    """Coordinator sends takeoff (until it arrives) then land; a copter-2 intruder sends kill in between."""
+    sessions = [zenoh.open(zenoh.Config.from_json5(json.dumps(router_cfg)))]
 
     async def scenario():
         loop = asyncio.get_running_loop()
@@ -57,7 +56,7 @@ def test_only_the_coordinator_can_command_the_fleet(tmp_path, enforced):
                 break
         assert got, "the coordinator's command never arrived"
         got.clear()
-        cmd(intruder, "kill")  # a copter's credentials, but not the coordinator's
+        cmd(intruder, "kill")
         cmd(coordinator, "land")
         await asyncio.sleep(0.5)
         inbox.close()
@@ -67,10 +66,40 @@ def test_only_the_coordinator_can_command_the_fleet(tmp_path, enforced):
         received = asyncio.run(scenario())
         with pytest.raises(zenoh.ZError):  # a wrong password does not even get a session
             sessions.append(open_as(ep, "coordinator", "guess"))
+        return received
     finally:
         for s in sessions:
             s.close()
+
+
+@pytest.mark.parametrize("enforced", [True, False])
+def test_only_the_coordinator_can_command_the_fleet(tmp_path, enforced):
+    (tmp_path / "users").write_text(USERS)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = {"mode": "router", "listen": {"endpoints": [ep]}, "scouting": {"multicast": {"enabled": False}},
+              "transport": {"auth": {"usrpwd": {"dictionary_file": str(tmp_path / "users")}}},
+              "access_control": Acl(enabled=enforced).access_control("lab", [1, 2])}
+    received = commands_received(router, ep)
     if enforced:
         assert received == ["land"]
     else:  # without the ACL the intruder's kill gets through: the check above can fail
         assert "kill" in received and "land" in received
+
+
+def test_router_config_from_the_fleet_file_enforces_the_acl(tmp_path):
+    (tmp_path / "users").write_text(USERS)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    (tmp_path / "fleet.toml").write_text(
+        'schema = "spoc.fleet/1"\nname = "lab"\n[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:7447"]\n'
+        '[zenoh.auth]\nuser = "coordinator"\npassword = "cpw"\n[acl]\nenabled = true\n'
+        '[[copter]]\nid = 1\nconnection = "serial:///dev/ttyAMA0:921600"\n'
+        '[[copter]]\nid = 2\nconnection = "serial:///dev/ttyAMA0:921600"\n')
+    out = tmp_path / "zenohd.json5"
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "fleet", "router-config", str(tmp_path / "fleet.toml"),
+                        "-o", str(out), "--listen", ep, "--users", str(tmp_path / "users")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert commands_received(json.loads(out.read_text()), ep) == ["land"]
+    bad = subprocess.run([sys.executable, "-m", "spoc_fleet", "fleet", "router-config", str(tmp_path / "fleet.toml"),
+                          "-o", str(tmp_path / "x.json5")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--users" in bad.stderr and not (tmp_path / "x.json5").exists()
