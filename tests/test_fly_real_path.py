@@ -161,3 +161,35 @@ def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
     for v in rt.world.vehicles:
         st = v.state()
         assert st.on_ground and -st.position_ned[2] < 0.3
+
+
+@pytest.mark.slow
+def test_sigterm_mid_flight_lands_before_the_agent_exits(fleet, ref3, mission, tmp_path):
+    """`systemctl stop spoc-agent` in the air must not drop the copter."""
+    ep, start_world, start_agent, _ = fleet
+    rt, base = start_world(1, "stop")
+    log = tmp_path / "agent.log"
+    agent = start_agent(0, f"udpin://0.0.0.0:{base}", "stop", log)
+
+    async def coordinate():
+        session = open_bus(connect=[ep])
+        coord = Coordinator(session, "stop", [0], ref3, mission, speed=SPEED, duration_s=60.0)
+        task = asyncio.create_task(coord.fly(ready_timeout_s=60))
+        try:
+            end = time.monotonic() + 60
+            while "wait -> swarm" not in log.read_text():
+                assert time.monotonic() < end and not task.done(), "the swarm phase never started"
+                await asyncio.sleep(0.2)
+            agent.send_signal(signal.SIGTERM)
+            code = await asyncio.get_running_loop().run_in_executor(None, agent.wait, 60)
+            return code
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            session.close()
+
+    assert asyncio.run(coordinate()) == 0, log.read_text()[-2000:]
+    text = log.read_text()
+    assert "asked to stop: landing first" in text and "landed" in text
+    st = rt.world.vehicles[0].state()
+    assert st.on_ground and -st.position_ned[2] < 0.3

@@ -216,17 +216,29 @@ def register(app: typer.Typer) -> None:
                                      ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose)
         if settings.ranges_source not in ("zenoh", "mavlink"):
             raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
-        code = _run_async(Agent(settings).run(), land_on_signal=True)
+        agent_app = Agent(settings)
+        code = _run_async(agent_app.run(), first_signal=agent_app.request_land)
         raise typer.Exit(code)
 
 
-def _run_async(coro, land_on_signal: bool = False):
-    """Run a coroutine; SIGTERM/SIGINT cancel it (the finally blocks tear down what it started)."""
+def _run_async(coro, first_signal=None):
+    """Run a coroutine; SIGTERM/SIGINT cancel it (the finally blocks tear down what it started).
+
+    With `first_signal`, the first signal calls it instead and, if it returns True (the agent lands
+    first), the coroutine goes on; a second signal cancels it.
+    """
     async def main():
         task = asyncio.ensure_future(coro)
         loop = asyncio.get_running_loop()
+        seen = []
+
+        def on_signal():
+            seen.append(1)
+            if not (first_signal is not None and len(seen) == 1 and first_signal()):
+                task.cancel()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
+            loop.add_signal_handler(sig, on_signal)
         try:
             return await task
         except asyncio.CancelledError:

@@ -153,6 +153,16 @@ class Agent:
             self.latest.heartbeat_wall_s = time.monotonic()  # a command is a sign of life too
             self._ranges_event.set()  # wake the control loop
 
+    def request_land(self) -> bool:
+        """SIGTERM (systemctl stop): if the copter may be flying, land it as if the coordinator said so (True);
+        on the ground there is nothing to do first (False: stop now)."""
+        if self.phase in ("connecting", "preflight", "landed", "error"):
+            return False
+        self._event("asked to stop: landing first", "warning")
+        self.latest.commands.append("land")
+        self._ranges_event.set()
+        return True
+
     def _take_command(self) -> str | None:
         cmds = self.latest.commands
         if not cmds:
@@ -289,6 +299,12 @@ class Agent:
             if time.monotonic() > end:
                 raise TimeoutError(f"the flight controller is not healthy after {s.health_timeout_s:.0f} s")
             await asyncio.sleep(0.2)
+        if self.latest.in_air or await self._call(tel.in_air(), "read in-air state"):
+            # restarted (systemd) while flying: do not wait for a take-off that already happened
+            self.phase = "landing"
+            self._event("started while the copter is in the air: landing it", "warning")
+            await self._call(act.land(), "land")
+            return await self._wait_landed(act)
         all_params = await self._call(ParamAsync(system).get_all_params(), "read parameters", 30.0)
         self._params = {p.name: float(p.value) for p in list(all_params.int_params) + list(all_params.float_params)}
         self.phase = "preflight"
@@ -396,8 +412,6 @@ class Agent:
                 return 1
 
     async def _land(self, act, off) -> int:
-        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: F401  (kept for symmetry)
-
         self.phase = "landing"
         try:
             await asyncio.wait_for(off.stop(), VEHICLE_TIMEOUT_S)
@@ -405,6 +419,9 @@ class Agent:
             log.warning("offboard stop: %s", exc)
         await self._call(act.land(), "land")
         self._event("landing")
+        return await self._wait_landed(act)
+
+    async def _wait_landed(self, act) -> int:
         end = time.monotonic() + 60.0 / self.s.speed
         while self.latest.in_air or self.latest.position_ned[2] < -0.3:
             if time.monotonic() > end:
