@@ -96,3 +96,39 @@ def write_rerun(path: Path, times_s, positions_ned, genome: Genome, mission: Mis
             rec.log("world/forces", rr.Arrows3D(origins=p, vectors=vec, colors=[[220, 30, 30]], radii=0.03))
         rec.flush()
         rec.disconnect()
+
+
+class LiveRecording:
+    """Copters and their trails streamed to a rerun viewer while they fly (`fly --rerun`).
+
+    `spawn=True` starts a viewer (needs a display); otherwise the stream goes to `path` (same data).
+    """
+
+    def __init__(self, n_copters: int, spawn: bool = True, path: Path | None = None):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rr.RecordingStream("spoc_fleet_fly_live")
+        if spawn:
+            self.rec.spawn()
+        else:
+            self.rec.save(str(path))
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        self.trails: list[list] = [[] for _ in range(n_copters)]
+
+    def pose(self, copter_id: int, time_s: float, position_ned) -> None:
+        rr = self.rr
+        if not 0 <= copter_id < len(self.trails):
+            return
+        trail = self.trails[copter_id]
+        trail.append(tuple(position_ned))
+        del trail[:-50]  # 5 s at 10 Hz
+        self.rec.set_time("sim_time", duration=float(time_s))
+        colour = [150, 150, 150] if copter_id == 0 else [31, 119, 180]
+        self.rec.log(f"world/copter/{copter_id}", rr.Points3D([position_ned], colors=[colour], radii=0.18))
+        if len(trail) > 1:
+            self.rec.log(f"world/trail/{copter_id}", rr.LineStrips3D([trail], colors=[colour]))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

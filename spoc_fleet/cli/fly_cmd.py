@@ -7,7 +7,6 @@ import logging
 import os
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -78,7 +77,8 @@ def register(app: typer.Typer) -> None:
                                         "mute-ranges:ID@T, T in s after the start (repeatable)"),
         param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
                                                  "flight controller another value, ID:NAME=VALUE (repeatable)"),
-        rerun: bool = typer.Option(False, "--rerun", help="open the rerun viewer on the recording (needs a display)"),
+        rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
+                                   "display; the run folder's run.rrd is written either way)"),
         logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
     ):
         """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
@@ -132,11 +132,25 @@ def register(app: typer.Typer) -> None:
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
                             duration_s=duration or None, speed=speed, seed=seed, autopilot=autopilot,
                             faults=faults, param_overrides=list(param_override))
+            live = None
+            if rerun:
+                if _has_display():
+                    from spoc_fleet.recording import LiveRecording
+
+                    live = LiveRecording(n, spawn=True)
+                else:
+                    console.print("--rerun: no display here; open the recording later with `rerun "
+                                  f"{out / 'run.rrd'}`")
             t0 = time.monotonic()
             console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
                           f"speed {speed:g}")
-            record = _guard_flight(lambda: _run_async(fly_sim(
-                cfg, progress=lambda s: console.print(f"  {s}", highlight=False), log_dir=log_dir)))
+            try:
+                record = _guard_flight(lambda: _run_async(fly_sim(
+                    cfg, progress=lambda s: console.print(f"  {s}", highlight=False), log_dir=log_dir,
+                    on_pose=live.pose if live else None)))
+            finally:
+                if live is not None:
+                    live.close()
             summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
                                        mission_path=str(mission or default_mission_path()),
                                        extra={"speed": speed, "seed": seed, "autopilot": autopilot, "sim": True,
@@ -147,8 +161,6 @@ def register(app: typer.Typer) -> None:
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         _print_summary(summary, out)
-        if rerun:
-            _open_viewer(out / "run.rrd")
 
     @app.command("agent")
     @guarded
@@ -246,15 +258,6 @@ def _run_async(coro, first_signal=None):
             raise SystemExit(130) from None
 
     return asyncio.run(main())
-
-
-def _open_viewer(rrd: Path) -> None:
-    if not _has_display():
-        console.print(f"no display here: open the recording elsewhere with `rerun {rrd}`")
-        return
-    exe = Path(sys.executable).parent / "rerun"
-    subprocess.Popen([str(exe if exe.exists() else "rerun"), str(rrd)], start_new_session=True,
-                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path]) -> None:

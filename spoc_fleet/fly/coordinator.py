@@ -69,7 +69,7 @@ class FlightRecord:
 class Coordinator:
     def __init__(self, session, fleet: str, copter_ids: list[int], genome: Genome, mission: Mission,
                  speed: float = 1.0, duration_s: float | None = None, leader_id: int | None = None,
-                 expected_params=None, progress=None):
+                 expected_params=None, progress=None, on_pose=None):
         self.session, self.fleet = session, fleet
         self.ids = list(copter_ids)
         self.genome, self.mission = genome, mission
@@ -78,6 +78,7 @@ class Coordinator:
         self.leader_id = self.ids[0] if leader_id is None else leader_id
         self.expected_params = expected_params
         self.progress = progress or (lambda text: None)
+        self.on_pose = on_pose  # e.g. a live rerun stream: on_pose(copter_id, sim time, position)
         self.run_id = uuid.uuid4().hex[:12]
         self.tracks = {i: CopterTrack(i) for i in self.ids}
         self.events: list[dict] = []
@@ -112,6 +113,12 @@ class Coordinator:
         tr = self.tracks.get(msg.copter_id)
         if tr is not None:
             tr.poses.append((msg.time_s, msg.position_ned_m, msg.attitude_rpy_rad))
+            if self.on_pose is not None:
+                try:
+                    self.on_pose(msg.copter_id, msg.time_s, msg.position_ned_m)
+                except Exception as exc:  # a viewer that went away never stops the flight
+                    log.warning("live view: %s", exc)
+                    self.on_pose = None
 
     def _on_ranges(self, msg: RangesMessage) -> None:
         tr = self.tracks.get(msg.copter_id)

@@ -175,7 +175,7 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
-async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None):
+async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, on_pose=None):
     """Fly the scenario in simulation; returns the coordinator's FlightRecord."""
     from genome_export.params import genome_parameters
 
@@ -206,7 +206,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None):
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,
                             expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
-                            progress=progress)
+                            progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, cfg))
         try:
             record = await coord.fly()
