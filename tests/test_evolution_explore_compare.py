@@ -176,3 +176,8 @@ def test_explore_runs_successive_halving(tmp_path, short_mission):
     survivors = [s["set"] for s in res["rounds"][0]["sets"] if s["kept"]]
     assert [s["set"] for s in res["rounds"][1]["sets"]] == survivors
     assert res["winner"]["set"] in survivors and "winner" in r.stdout
+    assert cli("explore", f, "--out", tmp_path / "x", "--workers", "1").returncode == 2  # not empty: needs --resume
+    r = cli("explore", f, "--out", tmp_path / "x", "--workers", "1", "--resume")  # all done: same answer, no new runs
+    assert r.returncode == 0, r.stderr
+    again = json.loads((tmp_path / "x" / "explore.json").read_text())
+    assert again["rounds"] == res["rounds"] and again["winner"] == res["winner"]
