@@ -127,3 +127,26 @@ def test_geofence_breach_brakes_holds_and_lands(tmp_path):
     i = next(k for k, (src, t) in enumerate(ev) if src == "copter 0" and "-> geofence" in t)
     assert any(src == "copter 0" and "geofence -> land" in t for src, t in ev[i:])
     assert any(src == "copter 0" and t == "landed" for src, t in ev[i:])
+
+
+@pytest.mark.slow
+def test_sim_in_the_loop_objectives_fall_in_the_spread_of_the_jsbsim_backend(tmp_path):
+    """The same genome and mission: the flown run's objectives lie within (20 % around) the spread of the
+    in-process JSBSim backend, which flies the same control law without processes, MAVLink or Zenoh."""
+    from spoc_fleet.mission import load_mission
+
+    m = load_mission().with_changes(scenario={"swarm_size": 3, "swarm_phase_s": 10.0})
+    mp = tmp_path / "m3.toml"
+    mp.write_text(m.to_toml())
+    genome = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+    ev = subprocess.run([sys.executable, "-m", "spoc_fleet", "evaluate", str(genome), "--mission", str(mp),
+                         "--backend", "jsbsim", "-n", "12", "--json"], capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 0, ev.stderr
+    runs = json.loads(ev.stdout)["runs"]
+    r, out = fly(tmp_path, "--genome", genome, "--mission", mp, "--speed", 2, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    flown = summary_of(out)["objectives"]
+    for key in ("aggregation", "motion", "cohesion"):
+        lo, hi = min(runs[key]), max(runs[key])
+        pad = 0.2 * (hi - lo) + 1e-6
+        assert lo - pad <= flown[key] <= hi + pad, (key, flown[key], runs[key])
