@@ -3,8 +3,14 @@
 The thesis scenario (section 6.1) on the JSBSim world: 7 FINkens start in the batch simulator's formation at the
 take-off altitude, and for 60 s of sim time every 0.1 s each copter senses (spoc_fleet.sensing, with the sonar
 noise), computes its AR force (spoc_fleet.behaviour) and gets that acceleration as its guided target; the world
-runs at 200 Hz. Prints `jsbsim_rtf=<value> x` (7 copters), the same for one copter, and the batch simulator's
-figure for one run of the same scenario beside it (`batch_rtf`). Usage: python bench/jsbsim_rtf.py [--quick]
+runs at 200 Hz. Prints `jsbsim_loop_rtf=<value> x` (7 copters), the same for one copter, and the batch simulator's
+figure for one run of the same scenario beside it (`batch_rtf`).
+
+The headline `jsbsim_rtf=<value> x` is the evaluate path (issue 7): `spoc_fleet.evaluation.evaluate(...,
+backend="jsbsim")` of one run, i.e. world construction, take-off to the ready barrier, the swarm phase flown with
+the agent's control law and collision checks at every physics step, and the scoring; swarm-phase sim seconds per
+wall second of the whole call, with `batch_eval_rtf` (the batch backend through the same call) beside it.
+Usage: python bench/jsbsim_rtf.py [--quick]
 """
 
 from __future__ import annotations
@@ -52,6 +58,15 @@ def swarm_phase(genome, mission, copters: int, seconds: float, seed: int = 0) ->
     return time.perf_counter() - t0, w
 
 
+def evaluate_path(genome, mission, backend: str) -> float:
+    """Wall seconds of `evaluate` for one run of the scenario on `backend` (one process)."""
+    from spoc_fleet.evaluation import evaluate
+
+    t0 = time.perf_counter()
+    evaluate([genome], mission, repeats=1, seed=0, backend=backend, workers=1)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 s of sim time instead of 60 s")
@@ -79,8 +94,22 @@ def main() -> None:
     print(f"jsbsim_rtf_1={seconds / wall1:.1f} x  (1 copter)")
     print(f"jsbsim_world_only_rtf={seconds / wall_world:.1f} x  ({c} copters, physics + controller only)")
     print(f"batch_rtf={seconds / wall_batch:.1f} x  (batch simulator, one run of {c} copters, same scenario)")
-    print(f"jsbsim_rtf={seconds / wall7:.1f} x  ({c} copters; target >= 10; batch simulator "
+    print(f"jsbsim_loop_rtf={seconds / wall7:.1f} x  ({c} copters, World.step loop; batch simulator "
           f"{seconds / wall_batch:.0f} x beside it)")
+
+    from sim_bridge.jsbsim_backend import take_off
+
+    takeoff_s = take_off(World(genome, mission, n_copters=c, seed=0), mission)  # sim time to the ready barrier
+    evaluate_path(genome, scenario.with_changes(scenario={"swarm_phase_s": 3.0}), "jsbsim")  # warm up
+    wall_eval = evaluate_path(genome, scenario, "jsbsim")
+    evaluate_path(genome, scenario, "batch")  # warm up
+    wall_beval = evaluate_path(genome, scenario, "batch")
+    print(f"jsbsim_eval_total_rtf={(seconds + takeoff_s) / wall_eval:.1f} x  (take-off {takeoff_s:g} s + swarm phase "
+          f"{seconds:g} s of sim time in {wall_eval:.2f} s wall)")
+    print(f"batch_eval_rtf={seconds / wall_beval:.1f} x  (batch backend through evaluate, one run, same scenario)")
+    print(f"jsbsim_rtf={seconds / wall_eval:.1f} x  ({c} copters, evaluate --backend jsbsim path, swarm-phase sim s "
+          f"per wall s of the whole run incl. take-off; target >= 10; batch backend {seconds / wall_beval:.0f} x "
+          f"beside it)")
 
 
 if __name__ == "__main__":

@@ -264,8 +264,11 @@ def plot_gap(gap: Gap, path, footer: str = "") -> None:
         lo = min(np.min(y), *(np.min(gap.means[k][o]) for k in gap.spearman))
         hi = max(np.max(y), *(np.max(gap.means[k][o]) for k in gap.spearman))
         if o != "motion" and lo > 0:
+            from matplotlib.ticker import NullFormatter
+
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
         ax.plot([lo, hi], [lo, hi], "k:", lw=1)
         goal = "maximise" if o == "motion" else "minimise"
         ax.set_title(f"{o} ({goal})", fontsize=10)

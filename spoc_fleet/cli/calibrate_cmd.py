@@ -55,7 +55,7 @@ def register(app: typer.Typer) -> None:
         from sim_bridge.jsbsim_backend import validate
 
         validate([], m, 1)
-        src = str(mission or default_mission_path())
+        src = str(mission) if mission is not None else f"{default_mission_path().stem} (shipped)"
         with console.status("flying the JSBSim FINken through the step program and fitting", spinner="dots"):
             fit = calibrate(m)
         cal = calibrated_mission(m, fit, spoc_fleet.__version__)
