@@ -127,7 +127,8 @@ def main():
 
     nb = 2
     t0 = time.perf_counter()
-    base = [plain_loop_run(gs[i], mission, seeds[i]) for i in range(nb)]
+    for i in range(nb):
+        plain_loop_run(gs[i], mission, seeds[i])
     base_rate = nb / (time.perf_counter() - t0)
     # the swarm is chaotic: float summation order differs, so compare the two models over 3 s only
     short = mission.with_changes(scenario={"swarm_phase_s": 3.0})

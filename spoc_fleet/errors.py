@@ -35,3 +35,19 @@ def from_pydantic(exc, source: str | None = None, prefix: str = "") -> SpocInput
         msg = f"{msg} (got {first['input']!r})"
     more = f" (and {len(errors) - 1} more problem(s))" if len(errors) > 1 else ""
     return SpocInputError(field, msg + more, source)
+
+
+def validate_file(model, data, schema: str, source: str | None, what: str = "file"):
+    """The one way a file's content becomes a model: a table with the right schema tag, then pydantic."""
+    from pydantic import ValidationError
+
+    if not isinstance(data, dict):
+        raise SpocInputError("(file)", f"a {what} is a table/object with \"schema\": \"{schema}\"", source)
+    if "schema" not in data:
+        raise SpocInputError("schema", f'missing; a {what} starts with schema = "{schema}"', source)
+    if data["schema"] != schema:
+        raise SpocInputError("schema", f"must be {schema!r} (got {data['schema']!r})", source)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise from_pydantic(exc, source) from None

@@ -17,9 +17,9 @@ import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import SpocInputError, from_pydantic
+from .errors import SpocInputError, validate_file
 from .mission import _toml_value
 
 FLEET_SCHEMA = "spoc.fleet/1"
@@ -257,14 +257,7 @@ def _load_toml(path: str | Path, what: str) -> tuple[dict, str]:
 
 
 def _validate(model, data: dict, schema: str, source: str):
-    if not isinstance(data, dict) or "schema" not in data:
-        raise SpocInputError("schema", f'missing; the file starts with schema = "{schema}"', source)
-    if data["schema"] != schema:
-        raise SpocInputError("schema", f"must be {schema!r} (got {data['schema']!r})", source)
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise from_pydantic(exc, source) from None
+    return validate_file(model, data, schema, source)
 
 
 def parse_fleet(data: dict, source: str | None = None) -> Fleet:

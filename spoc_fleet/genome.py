@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .errors import SpocInputError, from_pydantic
+from .errors import SpocInputError, validate_file
 from .mission import Behaviour, Mission, SensorCatalogue, Vehicle
 
 GENOME_SCHEMA = "spoc.genome/1"
@@ -162,22 +162,13 @@ def random_genome(
 
 # ---- files ------------------------------------------------------------------------------
 def parse_genome(data, source: str | None = None, catalogue: SensorCatalogue | None = None) -> Genome:
-    if not isinstance(data, dict):
-        raise SpocInputError("(file)", "a genome is a JSON object", source)
-    if "schema" not in data:
-        raise SpocInputError("schema", f'missing; a genome file has "schema": "{GENOME_SCHEMA}"', source)
-    if data["schema"] != GENOME_SCHEMA:
-        raise SpocInputError("schema", f"must be {GENOME_SCHEMA!r} (got {data['schema']!r})", source)
-    if isinstance(data.get("sensors"), list) and len(data["sensors"]) > 16:
-        raise SpocInputError("sensors", f"at most 16 sensors (got {len(data['sensors'])})", source)
-    if "ar_function" in data and not (
-        isinstance(data["ar_function"], str) and data["ar_function"].upper().removeprefix("AR") in AR_FUNCTIONS
-    ):
-        raise SpocInputError("ar_function", f"must be one of I, II, III (got {data['ar_function']!r})", source)
-    try:
-        genome = Genome.model_validate(data)
-    except ValidationError as exc:
-        raise from_pydantic(exc, source) from None
+    if isinstance(data, dict) and data.get("schema") == GENOME_SCHEMA:  # friendlier words for two common slips
+        if isinstance(data.get("sensors"), list) and len(data["sensors"]) > 16:
+            raise SpocInputError("sensors", f"at most 16 sensors (got {len(data['sensors'])})", source)
+        ar = data.get("ar_function", "I")
+        if not (isinstance(ar, str) and ar.upper().removeprefix("AR") in AR_FUNCTIONS):
+            raise SpocInputError("ar_function", f"must be one of I, II, III (got {ar!r})", source)
+    genome = validate_file(Genome, data, GENOME_SCHEMA, source, "genome")
     if catalogue is not None:
         genome.check_catalogue(catalogue, source)
     return genome

@@ -11,9 +11,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .errors import SpocInputError, from_pydantic
+from .errors import SpocInputError, validate_file
 
 MISSION_SCHEMA = "spoc.mission/1"
 DEFAULT_MISSION = "thesis-aggregation"
@@ -218,16 +218,7 @@ def _toml_value(v) -> str:
 
 
 def parse_mission(data: dict, source: str | None = None) -> Mission:
-    if not isinstance(data, dict):
-        raise SpocInputError("(file)", "a mission is a TOML table", source)
-    if "schema" not in data:
-        raise SpocInputError("schema", f'missing; a mission file starts with schema = "{MISSION_SCHEMA}"', source)
-    if data["schema"] != MISSION_SCHEMA:
-        raise SpocInputError("schema", f"must be {MISSION_SCHEMA!r} (got {data['schema']!r})", source)
-    try:
-        return Mission.model_validate(data)
-    except ValidationError as exc:
-        raise from_pydantic(exc, source) from None
+    return validate_file(Mission, data, MISSION_SCHEMA, source, "mission file")
 
 
 def default_mission_path() -> Path:

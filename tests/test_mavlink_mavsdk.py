@@ -9,7 +9,6 @@ import asyncio
 import math
 import time
 
-import numpy as np
 import pytest
 
 from sim_bridge.runtime import SimConfig, SimRuntime
