@@ -29,7 +29,8 @@ def register(app: typer.Typer) -> None:
         plot: Optional[Path] = typer.Option(None, "--plot", help="step responses before/after the fit (PNG/SVG/PDF)"),
         reality_gap: int = typer.Option(0, "--reality-gap", help="also evaluate N random genomes on both backends "
                                         "and print the Spearman rank correlation per objective (0 = no)"),
-        repeats: int = typer.Option(3, "--repeats", "-n", help="reality gap: runs per genome and backend"),
+        repeats: int = typer.Option(20, "--repeats", "-n", help="reality gap: runs per genome and backend (fewer make "
+                                     "the per-genome means too noisy to rank: see the printed ceiling)"),
         seed: int = typer.Option(0, "--seed", help="reality gap: seed of the genomes and of the repeats"),
         workers: int = typer.Option(0, "--workers", help="reality gap: processes (0 = one per core)"),
         figure: Optional[Path] = typer.Option(None, "--figure", help="reality gap: scatter batch vs JSBSim per "
