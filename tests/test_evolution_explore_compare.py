@@ -54,6 +54,9 @@ def test_thesis_main_campaign_has_18_named_experiments():
     e = camp.experiments()[0].evolution
     assert (e.population, e.parents, e.mutation_rate, e.mutation_scale, e.cycle, e.generations) == (10, 3, 0.3, 0.25,
                                                                                                      5, 150)
+    coh = load_campaign(EXPERIMENTS / "thesis-main-cohesion.toml").experiments()
+    assert [e.label for e in coh] == labels and all(e.evolution.cohesion_objective for e in coh)
+    assert [e.evolution.seed for e in coh] == [e.evolution.seed for e in camp.experiments()]
 
 
 def test_mann_whitney_on_constructed_samples():
