@@ -16,6 +16,9 @@ class SpocInputError(ValueError):
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{field}: {problem}")
 
+    def __reduce__(self):  # so it crosses process boundaries (worker pools) intact
+        return (type(self), (self.field, self.problem, self.source))
+
 
 def from_pydantic(exc, source: str | None = None, prefix: str = "") -> SpocInputError:
     """Turn a pydantic ValidationError into a SpocInputError naming the first bad field."""

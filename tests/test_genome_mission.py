@@ -163,3 +163,11 @@ def test_shipped_reference_genomes_are_the_reference(ar, mission):
 
     p = Path(__file__).resolve().parents[1] / "missions" / "genomes" / f"reference-AR{ar}.json"
     assert load_genome(p, mission.sensors).sha256() == reference_genome(ar).sha256()
+
+
+def test_input_errors_cross_process_boundaries():
+    import pickle
+
+    e = pickle.loads(pickle.dumps(SpocInputError("sensors[2].fov_deg", "too wide", "g.json")))
+    assert (e.field, e.problem, e.source, str(e)) == ("sensors[2].fov_deg", "too wide", "g.json",
+                                                     "g.json: sensors[2].fov_deg: too wide")
