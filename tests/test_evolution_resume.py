@@ -80,3 +80,41 @@ def test_sigkill_mid_generation_then_resume_equals_uninterrupted(tmp_path, missi
     assert con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0] == GENS * POP
     con.close()
     assert content_digest(archive_path(ref)) == content_digest(db)
+
+
+@pytest.mark.slow
+def test_campaign_killed_at_random_moments_ends_with_the_same_archives(tmp_path, mission_file):
+    import random
+
+    camp = tmp_path / "camp.toml"
+    camp.write_text(f'schema = "spoc.campaign/1"\nname = "kills"\nmission = "{mission_file}"\n'
+                    '[evolution]\ngenerations = 25\npopulation = 12\nswarm_size = 4\n'
+                    '[grid]\nar_function = ["I", "III"]\ninit_range = [10, 25]\n')
+    base = [sys.executable, "-m", "spoc_fleet", "campaign", str(camp), "--workers", "2"]
+    t0 = time.perf_counter()
+    r = subprocess.run(base + ["--out", str(tmp_path / "ref")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    t_ref = time.perf_counter() - t0
+    out = tmp_path / "cut"
+    rnd = random.Random(7)
+    kills = 0
+    for attempt in range(20):
+        cmd = base + ["--out", str(out)] + (["--resume"] if (out / "campaign.json").exists() else [])
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            proc.wait(timeout=rnd.uniform(0.5, 0.9) * t_ref)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+            done = [partial_generation(archive_path(f))[0] for f in out.glob("AR*") if archive_path(f).exists()]
+            if 0 < sum(done) < 4 * 25:
+                kills += 1  # killed in the middle of the campaign
+            continue
+        assert proc.returncode == 0, proc.stderr.read()
+        break
+    else:
+        r = subprocess.run(base + ["--out", str(out), "--resume"], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+    assert kills >= 2
+    for folder in ("ARI-4-10", "ARI-4-25", "ARIII-4-10", "ARIII-4-25"):
+        assert content_digest(archive_path(out / folder)) == content_digest(archive_path(tmp_path / "ref" / folder))
