@@ -343,11 +343,12 @@ class Agent:
             cmd = self._take_command()
             if cmd in wanted:
                 return cmd
+            if not self._ranges_event.is_set():
+                try:
+                    await asyncio.wait_for(self._ranges_event.wait(), 0.2)
+                except asyncio.TimeoutError:
+                    pass
             self._ranges_event.clear()
-            try:
-                await asyncio.wait_for(self._ranges_event.wait(), 0.2)
-            except asyncio.TimeoutError:
-                pass
         return None
 
     def _hold_setpoint(self, anchor_ne) -> tuple[float, float, float]:
@@ -366,11 +367,14 @@ class Agent:
         s, la = self.s, self.latest
         period_wall = 1.0 / (s.mission.simulator.control_rate_hz * s.speed)
         while True:
+            # a tick on new ranges (lowest latency) or at the control period, whichever comes first; the event
+            # is cleared on waking, not before waiting, so ranges that arrive while a tick runs are not missed
+            if not self._ranges_event.is_set():
+                try:
+                    await asyncio.wait_for(self._ranges_event.wait(), period_wall)
+                except asyncio.TimeoutError:
+                    pass
             self._ranges_event.clear()
-            try:  # a tick on new ranges (lowest latency) or at the control period, whichever comes first
-                await asyncio.wait_for(self._ranges_event.wait(), period_wall)
-            except asyncio.TimeoutError:
-                pass
             rx_wall = la.ranges_wall_s
             fresh = rx_wall > self._last_ranges_rx  # ranges that arrived since the last tick
             self._last_ranges_rx = rx_wall
