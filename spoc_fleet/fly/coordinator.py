@@ -196,6 +196,11 @@ class Coordinator:
         hb = asyncio.create_task(self._heartbeat())
         try:
             return await self._mission(ready_timeout_s)
+        except asyncio.CancelledError:  # Ctrl-C on the ground station: land everyone before going away
+            if any(e["text"].startswith("command takeoff") for e in self.events):
+                self.command("land")
+                time.sleep(0.3)  # let Zenoh deliver it; the loop is being cancelled
+            raise
         finally:
             hb.cancel()
             await asyncio.gather(hb, return_exceptions=True)
