@@ -86,35 +86,37 @@ def test_sigkill_mid_generation_then_resume_equals_uninterrupted(tmp_path, missi
 def test_campaign_killed_at_random_moments_ends_with_the_same_archives(tmp_path, mission_file):
     import random
 
+    gens, folders = 25, ("ARI-4-10", "ARI-4-25", "ARIII-4-10", "ARIII-4-25")
     camp = tmp_path / "camp.toml"
     camp.write_text(f'schema = "spoc.campaign/1"\nname = "kills"\nmission = "{mission_file}"\n'
-                    '[evolution]\ngenerations = 25\npopulation = 12\nswarm_size = 4\n'
+                    f'[evolution]\ngenerations = {gens}\npopulation = 12\nswarm_size = 4\n'
                     '[grid]\nar_function = ["I", "III"]\ninit_range = [10, 25]\n')
     base = [sys.executable, "-m", "spoc_fleet", "campaign", str(camp), "--workers", "2"]
-    t0 = time.perf_counter()
     r = subprocess.run(base + ["--out", str(tmp_path / "ref")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    t_ref = time.perf_counter() - t0
     out = tmp_path / "cut"
+
+    def progress():
+        """(closed generations over all experiments, evaluations stored) as far as readable now."""
+        done = [partial_generation(archive_path(out / f)) for f in folders if archive_path(out / f).exists()]
+        done = [d for d in done if d]
+        return sum(d[0] for d in done), sum(d[1] for d in done)
+
     rnd = random.Random(7)
-    kills = 0
-    for attempt in range(20):
+    thresholds = sorted(rnd.uniform(0.1, 0.9) * 4 * gens for _ in range(3))  # kill when the campaign passes these
+    for threshold in thresholds:
         cmd = base + ["--out", str(out)] + (["--resume"] if (out / "campaign.json").exists() else [])
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        try:
-            proc.wait(timeout=rnd.uniform(0.5, 0.9) * t_ref)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
-            done = [partial_generation(archive_path(f))[0] for f in out.glob("AR*") if archive_path(f).exists()]
-            if 0 < sum(done) < 4 * 25:
-                kills += 1  # killed in the middle of the campaign
-            continue
-        assert proc.returncode == 0, proc.stderr.read()
-        break
-    else:
-        r = subprocess.run(base + ["--out", str(out), "--resume"], capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
-    assert kills >= 2
-    for folder in ("ARI-4-10", "ARI-4-25", "ARIII-4-10", "ARIII-4-25"):
+        deadline = time.time() + 240
+        while proc.poll() is None and time.time() < deadline:
+            if progress()[0] >= threshold:
+                os.kill(proc.pid, signal.SIGKILL)
+                break
+            time.sleep(0.005)
+        proc.wait(timeout=60)
+        assert proc.returncode == -signal.SIGKILL, "the campaign ended before the kill"
+        assert 0 < progress()[0] < 4 * gens
+    r = subprocess.run(base + ["--out", str(out), "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for folder in folders:
         assert content_digest(archive_path(out / folder)) == content_digest(archive_path(tmp_path / "ref" / folder))
