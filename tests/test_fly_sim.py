@@ -149,3 +149,42 @@ def test_sim_in_the_loop_objectives_fall_in_the_spread_of_the_jsbsim_backend(tmp
         lo, hi = min(runs[key]), max(runs[key])
         pad = 0.2 * (hi - lo) + 1e-6
         assert lo - pad <= flown[key] <= hi + pad, (key, flown[key], runs[key])
+
+
+def _processes_mentioning(marker: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if marker.encode() in (d / "cmdline").read_bytes():
+                    pids.append(int(d.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.slow
+def test_ctrl_c_mid_flight_leaves_no_process_behind(tmp_path):
+    import signal
+    import time
+
+    genome = tmp_path / "unique-genome-for-this-test.json"
+    genome.write_text((Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARI.json").read_text())
+    p = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--copters", "3", "--genome",
+                          str(genome), "--out", str(tmp_path / "run")], stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    seen = []
+    for line in p.stdout:  # until the copters are taking off
+        seen.append(line)
+        if "take-off" in line or "command takeoff" in line:
+            break
+    assert len(_processes_mentioning(genome.name)) >= 4  # the world and three agents are running
+    p.send_signal(signal.SIGINT)
+    rest = p.communicate(timeout=60)[0]
+    assert p.returncode == 130, "".join(seen) + rest
+    assert "interrupted" in rest
+    deadline = time.monotonic() + 10
+    while _processes_mentioning(genome.name) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_mentioning(genome.name) == []
+    assert not (tmp_path / "run").exists()  # nothing half-written
