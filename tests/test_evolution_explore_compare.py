@@ -184,3 +184,8 @@ def test_explore_runs_successive_halving(tmp_path, short_mission):
     assert r.returncode == 0, r.stderr
     again = json.loads((tmp_path / "x" / "explore.json").read_text())
     assert again["rounds"] == res["rounds"] and again["winner"] == res["winner"]
+    from spoc_fleet.evolution.report import report
+
+    rep = report(tmp_path / "x", repeats=1)  # an exploration folder: fig 6.2 plus the per-set figures
+    assert (rep / "fig6_2_explore.png").read_bytes()[:4] == b"\x89PNG"
+    assert "fig6_2_explore.png" in (rep / "index.html").read_text()

@@ -59,6 +59,9 @@ def experiment_folders(campaign_dir: Path) -> list[tuple[str, Path]]:
         if data.get("schema") != CAMPAIGN_RUN_SCHEMA:
             raise SpocInputError("campaign", f"{manifest}: schema must be {CAMPAIGN_RUN_SCHEMA!r}")
         return [(x["label"], campaign_dir / x["folder"]) for x in data["experiments"]]
+    if (campaign_dir / "explore.json").exists():  # an exploration: every parameter set's archive
+        sets = json.loads((campaign_dir / "explore.json").read_text())["rounds"][0]["sets"]
+        return [(x["set"], campaign_dir / x["set"].replace(" ", "-")) for x in sets]
     if (campaign_dir / "archive.sqlite").exists():
         from .archive import Archive
 

@@ -158,6 +158,33 @@ def fig_compare(res, path):
     _save(fig, path)
 
 
+POP_COLOURS = {10: "C0", 16: "C1", 22: "C2"}  # the thesis grid's population sizes
+
+
+def fig_explore(res, path):
+    plt = _plt()
+    rounds = res["rounds"]
+    fig, axes = plt.subplots(1, len(rounds), figsize=(4 * len(rounds), 4), squeeze=False)
+    for ax, rd in zip(axes[0], rounds):
+        for s in rd["sets"]:
+            c = POP_COLOURS.get(s["population"], "C3")
+            ax.scatter([s["mean"]["aggregation"]], [s["mean"]["motion"]], s=40, facecolors=c if s["kept"] else "none",
+                       edgecolors=c)
+            if len(rd["sets"]) <= 13:
+                ax.annotate(s["set"].replace("set ", ""), (s["mean"]["aggregation"], s["mean"]["motion"]), fontsize=7)
+        ax.set_title(f"generation {rd['generations'].split('-')[1]}: {sum(s['kept'] for s in rd['sets'])} of "
+                     f"{len(rd['sets'])} kept", fontsize=9)
+        ax.set_xlabel("mean aggregation (↓)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("mean motion (↑)")
+    for n, c in POP_COLOURS.items():
+        axes[0][0].scatter([], [], color=c, label=f"population {n}")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"Successive halving (thesis fig. 6.2); winner {res['winner']['set']}")
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def chosen_individuals(runs, res, n: int = 3) -> list[tuple[dict, int]]:
     """(run, individual id): the best-aggregation dominating individuals from compare, else each front's best."""
     by_label = {r["label"]: r for r in runs}
@@ -192,6 +219,10 @@ def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0) -> Pat
     figs.append(("fig6_5_configurations.png", "Final generation per experiment configuration."))
     fig_hypervolume(runs, out / "hypervolume.png")
     figs.append(("hypervolume.png", "Hypervolume of the non-dominated set per generation (beyond the thesis)."))
+    if (folder / "explore.json").exists():
+        fig_explore(json.loads((folder / "explore.json").read_text()), out / "fig6_2_explore.png")
+        figs.insert(0, ("fig6_2_explore.png", "Mean fitness of the parameter sets at each cut-off point; filled: "
+                        "kept for the next round, open: discarded (thesis fig. 6.2)."))
     res = None
     cmp_path = folder / "compare.json"
     if cmp_path.exists():
