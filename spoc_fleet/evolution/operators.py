@@ -113,10 +113,6 @@ def repair_ar3(c: Chromosome) -> Chromosome:
     return c
 
 
-def disabled(yaw_rad: float) -> bool:
-    return not 0.0 <= yaw_rad < TWO_PI
-
-
 # ---- toolbox -----------------------------------------------------------------------------
 def make_toolbox(evolution, catalogue: SensorCatalogue) -> base.Toolbox:
     """The DEAP toolbox of one experiment: mate/mutate per phase, with the experiment's rates bound."""
@@ -140,5 +136,5 @@ def breed_pair(tb: base.Toolbox, phase: str, p1: Chromosome, p2: Chromosome) -> 
 
 __all__ = [
     "Chromosome", "python_random", "crossover_sensor", "crossover_ar", "mutate_sensor", "mutate_ar",
-    "repair_ar3", "sensor_sigmas", "disabled", "make_toolbox", "breed_pair", "PHASES",
+    "repair_ar3", "sensor_sigmas", "make_toolbox", "breed_pair", "PHASES",
 ]
