@@ -33,12 +33,17 @@ POSE_SCHEMA = "spoc.pose/1"
 KEY_ROOT = "spoc"
 
 
+def copter_key(fleet: str, copter_id: int | str, kind: str) -> str:
+    """spoc/<fleet>/copter/<id>/<kind>: everything one copter (or its world stand-in) publishes."""
+    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/{kind}"
+
+
 def ranges_key(fleet: str, copter_id: int | str) -> str:
-    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/ranges"
+    return copter_key(fleet, copter_id, "ranges")
 
 
 def pose_key(fleet: str, copter_id: int | str) -> str:
-    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/pose"
+    return copter_key(fleet, copter_id, "pose")
 
 
 def fleet_keys(fleet: str) -> str:
@@ -113,16 +118,14 @@ STATUS_SCHEMA = "spoc.status/1"
 EVENT_SCHEMA = "spoc.event/1"
 HEARTBEAT_SCHEMA = "spoc.heartbeat/1"
 COMMAND_SCHEMA = "spoc.command/1"
-PHASES = ("connecting", "preflight", "takeoff", "ready", "flying", "landing", "landed", "error")
-COMMANDS = ("takeoff", "start", "land", "kill", "abort")
 
 
 def status_key(fleet: str, copter_id: int | str) -> str:
-    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/status"
+    return copter_key(fleet, copter_id, "status")
 
 
 def event_key(fleet: str, copter_id: int | str) -> str:
-    return f"{KEY_ROOT}/{fleet}/copter/{copter_id}/event"
+    return copter_key(fleet, copter_id, "event")
 
 
 def heartbeat_key(fleet: str) -> str:
