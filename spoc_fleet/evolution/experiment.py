@@ -16,7 +16,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from spoc_fleet.errors import SpocInputError, from_pydantic
+from spoc_fleet.errors import SpocInputError, from_pydantic, validate_file
 from spoc_fleet.mission import Mission, default_mission_path, load_mission
 
 EXPERIMENT_SCHEMA = "spoc.experiment/1"
@@ -196,16 +196,10 @@ def _resolve_mission(data: dict, path: Path) -> dict:
     return data
 
 
-def _parse(data: dict, model, schemas: tuple[str, ...], path: Path):
-    if "schema" not in data:
-        raise SpocInputError("schema", f'missing; the file starts with schema = "{schemas[0]}"', str(path))
-    if data["schema"] not in schemas:
-        raise SpocInputError("schema", f"must be {' or '.join(map(repr, schemas))} (got {data['schema']!r})", str(path))
-    data = _resolve_mission(data, path)
-    try:
-        obj = model.model_validate(data)
-    except ValidationError as exc:
-        raise from_pydantic(exc, str(path)) from None
+def _parse(data: dict, model, schema: str, path: Path, what: str):
+    if data.get("schema") == schema:  # find the mission relative to this file; validate_file reports a bad schema
+        data = _resolve_mission(data, path)
+    obj = validate_file(model, data, schema, str(path), what)
     if obj.backend not in _backends():
         raise SpocInputError("backend", f"must be one of {', '.join(_backends())} (got {obj.backend!r})", str(path))
     return obj
@@ -219,11 +213,11 @@ def _backends():
 
 def load_experiment(path: str | Path) -> Experiment:
     p = Path(path)
-    return _parse(_read_toml(p), Experiment, (EXPERIMENT_SCHEMA,), p)
+    return _parse(_read_toml(p), Experiment, EXPERIMENT_SCHEMA, p, "experiment file")
 
 
 def load_campaign(path: str | Path, schema: str = CAMPAIGN_SCHEMA) -> Campaign:
     p = Path(path)
-    c = _parse(_read_toml(p), Campaign, (schema,), p)
+    c = _parse(_read_toml(p), Campaign, schema, p, "campaign file" if schema == CAMPAIGN_SCHEMA else "exploration file")
     c.experiments()  # every grid combination must validate
     return c
