@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+from evolution_helpers import campaign_file
 
 from spoc_fleet.evolution.archive import archive_path, content_digest
 from spoc_fleet.evolution.distributed import Evaluator
@@ -43,11 +44,8 @@ def test_dask_localcluster_equals_local(tmp_path, short_mission):
 def test_whole_experiments_as_dask_tasks_equal_lockstep(tmp_path, short_mission):
     from distributed import LocalCluster
 
-    mfile = tmp_path / "short.toml"
-    mfile.write_text(short_mission.to_toml())
-    camp = tmp_path / "camp.toml"
-    camp.write_text(f'schema = "spoc.campaign/1"\nname = "tiny"\nmission = "{mfile}"\n'
-                    '[evolution]\ngenerations = 3\npopulation = 6\nswarm_size = 3\n[grid]\nar_function = ["I", "III"]\n')
+    camp = campaign_file(tmp_path, short_mission, "generations = 3\npopulation = 6\nswarm_size = 3",
+                         'ar_function = ["I", "III"]')
     base = [sys.executable, "-m", "spoc_fleet", "campaign", str(camp)]
     r = subprocess.run(base + ["--out", str(tmp_path / "lock"), "--workers", "1"], capture_output=True, text=True,
                        timeout=300)

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from evolution_helpers import campaign_file
 
 from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
 from spoc_fleet.evolution.explore import parameter_sets, schedule
@@ -123,12 +124,8 @@ def test_compare_in_process(tmp_path, short_mission):
 
 @pytest.mark.slow
 def test_campaign_resume_and_compare_and_report(tmp_path, short_mission):
-    mfile = tmp_path / "short.toml"
-    mfile.write_text(short_mission.to_toml())
-    camp = tmp_path / "camp.toml"
-    camp.write_text(f'schema = "spoc.campaign/1"\nname = "tiny"\nmission = "{mfile}"\n'
-                    '[evolution]\ngenerations = 3\npopulation = 6\nreevaluation_rate = "1/3"\n'
-                    '[grid]\nar_function = ["I", "III"]\nswarm_size = [3, 4]\n')
+    camp = campaign_file(tmp_path, short_mission, 'generations = 3\npopulation = 6\nreevaluation_rate = "1/3"',
+                         'ar_function = ["I", "III"]\nswarm_size = [3, 4]')
     out = tmp_path / "c"
     r = cli("campaign", camp, "--out", out, "--generations", "2", "--workers", "1")
     assert r.returncode == 0, r.stderr

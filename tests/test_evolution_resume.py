@@ -6,13 +6,16 @@ import sqlite3
 import subprocess
 import sys
 import time
+import tomllib
 
 import pytest
+from evolution_helpers import campaign_file
 
 from spoc_fleet.evolution.archive import archive_path, content_digest
 from spoc_fleet.evolution.distributed import Evaluator
 from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
 from spoc_fleet.evolution.experiment import Experiment
+from spoc_fleet.mission import parse_mission
 
 GENS, POP = 3, 30
 
@@ -87,10 +90,9 @@ def test_campaign_killed_at_random_moments_ends_with_the_same_archives(tmp_path,
     import random
 
     gens, folders = 25, ("ARI-4-10", "ARI-4-25", "ARIII-4-10", "ARIII-4-25")
-    camp = tmp_path / "camp.toml"
-    camp.write_text(f'schema = "spoc.campaign/1"\nname = "kills"\nmission = "{mission_file}"\n'
-                    f'[evolution]\ngenerations = {gens}\npopulation = 12\nswarm_size = 4\n'
-                    '[grid]\nar_function = ["I", "III"]\ninit_range = [10, 25]\n')
+    camp = campaign_file(tmp_path, parse_mission(tomllib.loads(mission_file.read_text())),
+                         f"generations = {gens}\npopulation = 12\nswarm_size = 4",
+                         'ar_function = ["I", "III"]\ninit_range = [10, 25]', name="kills")
     base = [sys.executable, "-m", "spoc_fleet", "campaign", str(camp), "--workers", "2"]
     r = subprocess.run(base + ["--out", str(tmp_path / "ref")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
