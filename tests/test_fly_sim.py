@@ -10,25 +10,41 @@ from pathlib import Path
 import pytest
 
 
+REFERENCE = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+
+
 def fly(tmp_path, *args, timeout=240):
+    """Run `fly --sim`; the genome is a copy under tmp_path, so every process of the flight names tmp_path."""
     out = tmp_path / "run"
+    if "--genome" not in args:
+        genome = tmp_path / "genome.json"
+        genome.write_text(REFERENCE.read_text())
+        args = ("--genome", genome) + tuple(args)
     r = subprocess.run([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--out", str(out), *map(str, args)],
                        capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
     return r, out
 
 
-def children_of(pid: int) -> list[int]:
-    """Processes whose parent is `pid` (what a flight must not leave behind)."""
-    kids = []
+def _processes_mentioning(marker: str) -> list[int]:
+    pids = []
     for d in Path("/proc").iterdir():
-        if d.name.isdigit():
+        if d.name.isdigit() and int(d.name) != os.getpid():
             try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
+                if marker.encode() in (d / "cmdline").read_bytes():
+                    pids.append(int(d.name))
+            except OSError:
                 continue
-            if ppid == pid:
-                kids.append(int(d.name))
-    return kids
+    return pids
+
+
+def leftovers(tmp_path, wait_s: float = 10.0) -> list[int]:
+    """Processes of this test's flight still running after it ended (what a flight must not leave behind)."""
+    import time
+
+    end = time.monotonic() + wait_s
+    while _processes_mentioning(str(tmp_path)) and time.monotonic() < end:
+        time.sleep(0.2)
+    return _processes_mentioning(str(tmp_path))
 
 
 def summary_of(out: Path) -> dict:
@@ -60,7 +76,7 @@ def test_short_flight_writes_a_complete_run_folder(tmp_path):
     rerun = Path(sys.executable).parent / "rerun"
     v = subprocess.run([str(rerun), "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True, timeout=60)
     assert v.returncode == 0, v.stderr
-    assert children_of(os.getpid()) == []  # nothing left running
+    assert leftovers(tmp_path) == []  # nothing left running
 
 
 def test_bad_input_exits_2_and_flies_nothing(tmp_path):
@@ -88,7 +104,7 @@ def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path):
     assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-2000:]
     assert "copter 1" in r.stderr and "SWARM_AP_PRM_A" in r.stderr
     assert not out.exists()
-    assert children_of(os.getpid()) == []
+    assert leftovers(tmp_path) == []
 
 
 @pytest.mark.slow
@@ -109,7 +125,7 @@ def test_faults_one_agent_killed_one_muted_and_garbage(tmp_path):
     assert sum(s["dropped_messages"].values()) > 0
     for i in (0, 1, 2):
         assert any(src == f"copter {i}" and t == "landed" for src, t in ev), i
-    assert children_of(os.getpid()) == []
+    assert leftovers(tmp_path) == []
 
 
 @pytest.mark.slow
@@ -137,7 +153,7 @@ def test_sim_in_the_loop_objectives_fall_in_the_spread_of_the_jsbsim_backend(tmp
     m = load_mission().with_changes(scenario={"swarm_size": 3, "swarm_phase_s": 10.0})
     mp = tmp_path / "m3.toml"
     mp.write_text(m.to_toml())
-    genome = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+    genome = REFERENCE
     ev = subprocess.run([sys.executable, "-m", "spoc_fleet", "evaluate", str(genome), "--mission", str(mp),
                          "--backend", "jsbsim", "-n", "12", "--json"], capture_output=True, text=True, timeout=300)
     assert ev.returncode == 0, ev.stderr
@@ -149,18 +165,6 @@ def test_sim_in_the_loop_objectives_fall_in_the_spread_of_the_jsbsim_backend(tmp
         lo, hi = min(runs[key]), max(runs[key])
         pad = 0.2 * (hi - lo) + 1e-6
         assert lo - pad <= flown[key] <= hi + pad, (key, flown[key], runs[key])
-
-
-def _processes_mentioning(marker: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit() and int(d.name) != os.getpid():
-            try:
-                if marker.encode() in (d / "cmdline").read_bytes():
-                    pids.append(int(d.name))
-            except OSError:
-                continue
-    return pids
 
 
 @pytest.mark.slow
