@@ -192,3 +192,16 @@ def test_ctrl_c_mid_flight_leaves_no_process_behind(tmp_path):
         time.sleep(0.2)
     assert _processes_mentioning(genome.name) == []
     assert not (tmp_path / "run").exists()  # nothing half-written
+
+
+@pytest.mark.slow
+def test_ranges_from_the_flight_controllers_distance_sensor_messages(tmp_path):
+    """`--ranges mavlink`: the agents use the vehicles' DISTANCE_SENSOR stream (mavlink_direct), not Zenoh."""
+    r, out = fly(tmp_path, "--copters", 3, "--duration", 5, "--speed", 2, "--ranges", "mavlink")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    s = summary_of(out)
+    texts = [e["text"] for e in s["events"]]
+    assert sum("wait -> swarm" in t for t in texts) == 3
+    assert not any("stale" in t for t in texts)  # ranges kept coming, over MAVLink
+    assert all(st["latency_ms"] is not None for st in s["copter_status"].values())
+    assert leftovers(tmp_path) == []

@@ -77,6 +77,8 @@ def register(app: typer.Typer) -> None:
                                         "mute-ranges:ID@T, T in s after the start (repeatable)"),
         param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
                                                  "flight controller another value, ID:NAME=VALUE (repeatable)"),
+        ranges: str = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
+                                   "publication) or mavlink (the flight controller's DISTANCE_SENSOR)"),
         rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
                                    "display; the run folder's run.rrd is written either way)"),
         logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
@@ -101,6 +103,8 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
         if autopilot not in ("ardupilot", "px4"):
             raise SpocInputError("--autopilot", f"must be ardupilot or px4 (got {autopilot!r})")
+        if ranges not in ("zenoh", "mavlink"):
+            raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {ranges!r})")
         faults = [parse_fault(f, n) for f in fault]
         for o in param_override:
             if ":" not in o or "=" not in o:
@@ -131,7 +135,7 @@ def register(app: typer.Typer) -> None:
                 log_dir.mkdir()
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
                             duration_s=duration or None, speed=speed, seed=seed, autopilot=autopilot,
-                            faults=faults, param_overrides=list(param_override))
+                            faults=faults, param_overrides=list(param_override), ranges_source=ranges)
             live = None
             if rerun:
                 if _has_display():

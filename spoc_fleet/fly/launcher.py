@@ -69,6 +69,7 @@ class SimFlight:
     faults: list[Fault] = field(default_factory=list)
     param_overrides: list[str] = field(default_factory=list)  # "copter:NAME=VALUE" on the sim vehicles
     fleet: str = "sim"
+    ranges_source: str = "zenoh"  # or "mavlink": the agents read the vehicles' DISTANCE_SENSOR messages
 
 
 def _die_with_parent() -> None:
@@ -198,7 +199,8 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
         await _wait_world(world, n, 120.0)
         for i in range(n):
             args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
-                    cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", cfg.speed]
+                    cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", cfg.speed,
+                    "--ranges", cfg.ranges_source]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
             kids.start(f"agent-{i}", _spoc(*args))
