@@ -73,7 +73,7 @@ class Vehicle(_Section):
 class SensorCatalogue(_Section):
     max_sensors: int = Field(16, ge=1, le=64)
     fov_deg_min: float = Field(10.0, gt=0, lt=180)
-    fov_deg_max: float = Field(90.0, gt=0, lt=180)
+    fov_deg_max: float = Field(80.0, gt=0, lt=180)
     range_m_min: float = Field(0.5, gt=0)
     range_m_max: float = Field(7.65, gt=0)
     min_reading_m: float = Field(0.1524, ge=0)
