@@ -13,7 +13,7 @@ import threading
 import zenoh
 
 from spoc_fleet.errors import SpocInputError
-from spoc_fleet.messages import (BusDecoder, PoseMessage, RangesMessage, fleet_keys, pose_key, ranges_key,
+from spoc_fleet.messages import (BusDecoder, PoseMessage, RangesMessage, copter_key, pose_key, ranges_key,
                                  sim_control_key)
 
 log = logging.getLogger("sim_bridge.zenoh")
@@ -67,7 +67,7 @@ class FleetPublisher:
         self.foreign_sources: set[str] = set()
         self._lock = threading.Lock()
         # watch the kinds this world publishes (agents' status and events on the same copter keys are theirs)
-        self._subs = [session.declare_subscriber(f"{fleet_keys(fleet)[:-2]}/{kind}", self._on_sample)
+        self._subs = [session.declare_subscriber(copter_key(fleet, "*", kind), self._on_sample)
                       for kind in ("ranges", "pose")] if watch else []
         self.control: list = []  # fault-injection messages for a simulated world (spoc/<fleet>/cmd/sim)
         if watch:

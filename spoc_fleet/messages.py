@@ -46,6 +46,19 @@ def pose_key(fleet: str, copter_id: int | str) -> str:
     return copter_key(fleet, copter_id, "pose")
 
 
+def status_key(fleet: str, copter_id: int | str) -> str:
+    return copter_key(fleet, copter_id, "status")
+
+
+def event_key(fleet: str, copter_id: int | str) -> str:
+    return copter_key(fleet, copter_id, "event")
+
+
+def cmd_key(fleet: str, kind: str) -> str:
+    """spoc/<fleet>/cmd/<kind>: what only the coordinator publishes."""
+    return f"{KEY_ROOT}/{fleet}/cmd/{kind}"
+
+
 def fleet_keys(fleet: str) -> str:
     """Key expression matching every copter message of a fleet."""
     return f"{KEY_ROOT}/{fleet}/copter/*/*"
@@ -120,29 +133,17 @@ HEARTBEAT_SCHEMA = "spoc.heartbeat/1"
 COMMAND_SCHEMA = "spoc.command/1"
 
 
-def status_key(fleet: str, copter_id: int | str) -> str:
-    return copter_key(fleet, copter_id, "status")
-
-
-def event_key(fleet: str, copter_id: int | str) -> str:
-    return copter_key(fleet, copter_id, "event")
-
-
 def heartbeat_key(fleet: str) -> str:
-    return f"{KEY_ROOT}/{fleet}/cmd/heartbeat"
+    return cmd_key(fleet, "heartbeat")
 
 
 def command_key(fleet: str) -> str:
-    return f"{KEY_ROOT}/{fleet}/cmd/command"
-
-
-def cmd_keys(fleet: str) -> str:
-    return f"{KEY_ROOT}/{fleet}/cmd/*"
+    return cmd_key(fleet, "command")
 
 
 def sim_control_key(fleet: str) -> str:
     """Fault injection into a simulated world (never present on a real fleet)."""
-    return f"{KEY_ROOT}/{fleet}/cmd/sim"
+    return cmd_key(fleet, "sim")
 
 
 class StatusMessage(_Message):

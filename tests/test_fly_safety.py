@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spoc_fleet.fly.control import altitude_acceleration, hold_acceleration, readings_vector, setpoint, swarm_acceleration
-from spoc_fleet.fly.safety import Inputs, SafetyLayer
+from spoc_fleet.fly.safety import Inputs, SafetyLayer, event_level
 from spoc_fleet.genome import genome_arrays, reference_genome
 
 
@@ -36,7 +36,9 @@ def test_stale_ranges_hold_and_resume(mission):
     d = s.step(inp(1.1, pos=(1.0, 2.0, -5.0), ranges_age=stale * 1.1))
     assert d.mode == "hold" and d.action == "hold" and "stale" in d.events[0]
     np.testing.assert_allclose(d.anchor_ne, [1.0, 2.0])
-    assert s.step(inp(1.5, ranges_age=0.05)).mode == "swarm"
+    back = s.step(inp(1.5, ranges_age=0.05))
+    assert back.mode == "swarm"
+    assert event_level(d.events[0]) == "warning" and event_level(back.events[0]) == "info"
 
 
 def test_coordinator_lost_holds_then_lands(mission):

@@ -31,7 +31,7 @@ from spoc_fleet.mission import Mission
 
 from .bus import Inbox, Publisher, open_bus
 from .control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
-from .safety import Inputs, SafetyLayer
+from .safety import Inputs, SafetyLayer, event_level
 
 log = logging.getLogger("spoc_fleet.agent")
 
@@ -384,8 +384,7 @@ class Agent:
                 ranges_age_s=self.mission_age_s(la.ranges_wall_s), coordinator_age_s=self.mission_age_s(
                     la.heartbeat_wall_s), link_ok=la.link_ok, command=cmd))
             for text in d.events:
-                self._event(text, "warning" if "->" in text and any(
-                    w in text for w in ("stale", "lost", "geofence", "kill")) else "info")
+                self._event(text, event_level(text))
             if d.mode == "swarm" and self.phase == "ready":
                 self.phase = "flying"
             if d.action == "swarm":

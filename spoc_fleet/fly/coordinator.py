@@ -18,7 +18,7 @@ import numpy as np
 
 from spoc_fleet.genome import Genome
 from spoc_fleet.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
-                                 StatusMessage, command_key, heartbeat_key)
+                                 StatusMessage, command_key, copter_key, heartbeat_key)
 from spoc_fleet.mission import Mission
 
 from .bus import Inbox, Publisher
@@ -186,13 +186,9 @@ class Coordinator:
         loop = asyncio.get_running_loop()
         self.pub = Publisher(self.session)
         self.inbox = Inbox(self.session, self.fleet, loop)
-        from spoc_fleet.messages import KEY_ROOT
-
-        root = f"{KEY_ROOT}/{self.fleet}/copter/*"
-        self.inbox.subscribe(f"{root}/status", self._on_status)
-        self.inbox.subscribe(f"{root}/event", self._on_event)
-        self.inbox.subscribe(f"{root}/pose", self._on_pose)
-        self.inbox.subscribe(f"{root}/ranges", self._on_ranges)
+        for kind, handler in (("status", self._on_status), ("event", self._on_event), ("pose", self._on_pose),
+                              ("ranges", self._on_ranges)):
+            self.inbox.subscribe(copter_key(self.fleet, "*", kind), handler)
         hb = asyncio.create_task(self._heartbeat())
         try:
             return await self._mission(ready_timeout_s)

@@ -26,6 +26,13 @@ ACTIONS = {
     "link_lost": "stop",
 }
 TERMINAL = {"land", "killed", "link_lost"}
+ABNORMAL = {"hold", "failsafe_hold", "geofence", "killed", "link_lost"}  # entering one is a warning
+
+
+def event_level(event: str) -> str:
+    """'warning' for a transition into an abnormal mode ("swarm -> hold: ..."), else 'info'."""
+    target = event.split(" -> ", 1)[-1].split(":", 1)[0]
+    return "warning" if target in ABNORMAL else "info"
 
 
 @dataclass(frozen=True)
