@@ -11,7 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .errors import SpocInputError, validate_file
 
@@ -21,6 +21,14 @@ DEFAULT_MISSION = "thesis-aggregation"
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, value, info):
+        """`latency_s = true` is a typo, not 1.0: numbers must be written as numbers."""
+        if isinstance(value, bool) and cls.model_fields[info.field_name].annotation in (int, float):
+            raise ValueError(f"must be a number, not {str(value).lower()}")
+        return value
 
 
 class Scenario(_Section):
@@ -215,6 +223,53 @@ def _toml_value(v) -> str:
         return repr(v)
     s = str(v).replace("\\", "\\\\").replace('"', '\\"')
     return f'"{s}"'
+
+
+def apply_settings(mission: Mission, settings: list[str], option: str = "--set") -> Mission:
+    """The mission with `SECTION.FIELD=VALUE` settings applied (the CLI's `--set`, repeatable).
+
+    VALUE is a TOML scalar (`0`, `0.5`, `true`, `"ideal"`; a bare word that is not TOML is taken as a
+    string), and the changed mission is validated by the same model as a file, so an unknown key or an
+    ill-typed value is an error naming `--set KEY`.
+    """
+    data = mission.model_dump(by_alias=True)
+    for item in settings:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise SpocInputError(option, f"must be KEY=VALUE with KEY a dotted mission field, e.g. "
+                                         f"simulator.latency_s=0 (got {item!r})")
+        section, dot, field = key.partition(".")
+        sections = {k for k, v in Mission.model_fields.items() if isinstance(v.default, BaseModel)}
+        if not dot:
+            if section in sections:
+                raise SpocInputError(f"{option} {key}", f"is a section; name a field in it, e.g. {section}."
+                                     f"{next(iter(type(Mission.model_fields[section].default).model_fields))}")
+            if section not in ("name", "description"):
+                raise SpocInputError(f"{option} {key}", "unknown mission field (allowed: name, description, or "
+                                     f"SECTION.FIELD with SECTION one of {', '.join(sorted(sections))})")
+        elif section not in sections:
+            raise SpocInputError(f"{option} {key}", f"unknown mission section (allowed: {', '.join(sorted(sections))})")
+        elif field not in type(Mission.model_fields[section].default).model_fields:
+            allowed = ", ".join(type(Mission.model_fields[section].default).model_fields)
+            raise SpocInputError(f"{option} {key}", f"unknown field of section {section} (allowed: {allowed})")
+        value = _toml_scalar(text.strip())
+        if dot:
+            data[section] = {**data[section], field: value}
+        else:
+            data[section] = value
+    try:
+        return parse_mission(data, source=None)
+    except SpocInputError as exc:
+        raise SpocInputError(f"{option} {exc.field}", exc.problem) from None
+
+
+def _toml_scalar(text: str):
+    """A TOML scalar from the command line; a bare word (`ideal`) is a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
 
 
 def parse_mission(data: dict, source: str | None = None) -> Mission:

@@ -66,6 +66,28 @@ def test_evaluate_json_plot_and_trajectory(tmp_path, short_mission_file):
     assert again["runs"] == out["runs"]  # seeded, and independent of the process split
 
 
+def test_evaluate_set_changes_the_mission(tmp_path, short_mission_file):
+    """`--set` changes one mission field like an edited file would, and says so in the result."""
+    ref = tmp_path / "ref.json"
+    run("genome", "new", "--reference", "--ar", "III", "-o", ref)
+    base = ["evaluate", ref, "--mission", short_mission_file, "-n", "2", "--json", "--workers", "1"]
+    plain = json.loads(run(*base).stdout)
+    r = run(*base, "--set", "simulator.latency_s=0", "--set", "scenario.leader_force_n=0")
+    assert r.returncode == 0, r.stderr
+    changed = json.loads(r.stdout)
+    assert changed["set"] == ["simulator.latency_s=0", "scenario.leader_force_n=0"] and plain["set"] == []
+    assert changed["runs"]["aggregation"] != plain["runs"]["aggregation"]
+    # the same change written into a mission file gives the same runs
+    edited = tmp_path / "edited.toml"
+    edited.write_text(load_mission(short_mission_file).with_changes(
+        simulator={"latency_s": 0.0}, scenario={"leader_force_n": 0.0}).to_toml())
+    from_file = json.loads(run("evaluate", ref, "--mission", edited, "-n", "2", "--json", "--workers", "1").stdout)
+    assert from_file["runs"] == changed["runs"]
+    # a bare word is a string: the fidelity switch needs no TOML quotes
+    ideal = json.loads(run(*base, "--set", "simulator.fidelity=ideal").stdout)
+    assert ideal["runs"]["aggregation"] != plain["runs"]["aggregation"]
+
+
 def test_evaluate_table(tmp_path, short_mission_file):
     ref = tmp_path / "ref.json"
     run("genome", "new", "--reference", "-o", ref)
@@ -87,6 +109,13 @@ def test_evaluate_table(tmp_path, short_mission_file):
         (["genome", "new", "-o", "{out}"], "--reference/--random"),
         (["genome", "show", "{notjson}"], "not JSON"),
         (["evaluate", "{ref}", "--repeats", "many"], "repeats"),
+        (["evaluate", "{ref}", "--set", "simulator.latncy_s=0", "--plot", "{ref}.png"], "--set simulator.latncy_s"),
+        (["evaluate", "{ref}", "--set", "simulator.latency_s=fast", "--json"], "--set simulator.latency_s"),
+        (["evaluate", "{ref}", "--set", "simulator.latency_s=true"], "--set simulator.latency_s"),
+        (["evaluate", "{ref}", "--set", "scenario.swarm_size=2.5"], "--set scenario.swarm_size"),
+        (["evaluate", "{ref}", "--set", "sim.latency_s=0"], "--set sim.latency_s"),
+        (["evaluate", "{ref}", "--set", "latency_s"], "KEY=VALUE"),
+        (["evaluate", "{ref}", "--set", "simulator.fidelity=perfect"], "--set simulator.fidelity"),
     ],
 )
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, needle):

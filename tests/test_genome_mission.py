@@ -124,6 +124,7 @@ def test_every_chosen_default_in_the_shipped_mission_is_justified():
         ({"simulator": {"physics_rate_hz": 55.0}}, "simulator"),
         ({"sensors": {"fov_deg_min": 100.0, "fov_deg_max": 20.0}}, "sensors"),
         ({"vehicle": {"frame_radius_m": float("inf")}}, "vehicle.frame_radius_m"),
+        ({"simulator": {"latency_s": True}}, "simulator.latency_s"),  # a typo, not 1.0 s
     ],
 )
 def test_bad_missions_name_the_field(patch, field, mission):
@@ -148,6 +149,25 @@ def test_mission_file_errors(tmp_path):
         load_mission(p)
     p.write_text("schema = 'spoc.mission/1'\n[scenario]\nswarm_size = 5\n")
     assert load_mission(p).scenario.swarm_size == 5  # omitted fields take the thesis defaults
+
+
+def test_settings_change_fields_and_name_bad_keys(mission):
+    from spoc_fleet.mission import apply_settings
+
+    m = apply_settings(mission, ["simulator.latency_s=0", "scenario.leader_force_n=0.5", "simulator.fidelity=ideal",
+                                 'name="ablation"'])
+    assert (m.simulator.latency_s, m.scenario.leader_force_n, m.simulator.fidelity, m.name) == (0.0, 0.5, "ideal",
+                                                                                               "ablation")
+    assert m == mission.with_changes(simulator={"latency_s": 0.0, "fidelity": "ideal"},
+                                     scenario={"leader_force_n": 0.5}, name="ablation")
+    assert apply_settings(mission, []) == mission
+    for bad, field in [("scenario.swarm_sise=5", "--set scenario.swarm_sise"), ("simulatr.latency_s=0", "--set simulatr.latency_s"),
+                       ("scenario.swarm_size=-1", "--set scenario.swarm_size"), ("scenario=1", "--set scenario"),
+                       ("latency_s=0", "--set latency_s"), ("noequals", "--set"),
+                       ("scenario.takeoff_altitude_m=3.5", "--set scenario")]:
+        with pytest.raises(SpocInputError) as e:
+            apply_settings(mission, [bad])
+        assert e.value.field == field, (bad, e.value)
 
 
 def test_mission_toml_round_trip(tmp_path, mission):

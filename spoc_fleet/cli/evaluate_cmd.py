@@ -16,7 +16,7 @@ from spoc_fleet.evaluation import BACKENDS, evaluate
 from spoc_fleet.fileio import check_writable
 from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.genome import load_genome
-from spoc_fleet.mission import default_mission_path, load_mission
+from spoc_fleet.mission import apply_settings, default_mission_path, load_mission
 
 from .common import console, guarded
 
@@ -27,6 +27,9 @@ def register(app: typer.Typer) -> None:
     def evaluate_cmd(
         genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
+                                           help="change one mission field, e.g. simulator.latency_s=0 (repeatable; "
+                                                "VALUE is a TOML scalar, validated like the file)"),
         repeats: int = typer.Option(10, "--repeats", "-n", help="runs of the scenario"),
         seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
         backend: str = typer.Option("batch", "--backend", help="simulator: " + ", ".join(BACKENDS)),
@@ -47,7 +50,7 @@ def register(app: typer.Typer) -> None:
         for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out"), (rerun, "--rerun")):
             if p is not None:
                 check_writable(p, name)
-        m = load_mission(mission)
+        m = apply_settings(load_mission(mission), settings)
         if swarm is not None:
             if swarm < 1:
                 raise SpocInputError("--swarm", f"must be at least 1 (got {swarm})")
@@ -64,6 +67,7 @@ def register(app: typer.Typer) -> None:
                 "genome": str(genome),
                 "genome_sha256": g.sha256(),
                 "mission": str(mission or default_mission_path()),
+                "set": list(settings),
                 "backend": backend,
                 "seed": seed,
                 "repeats": repeats,
