@@ -5,7 +5,6 @@ from __future__ import annotations
 import sys
 from typing import Callable
 
-import click
 import typer
 from rich.console import Console
 
@@ -49,4 +48,4 @@ def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
     return value
 
 
-__all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "click", "sys"]
+__all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "sys"]

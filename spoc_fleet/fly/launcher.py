@@ -70,6 +70,9 @@ class SimFlight:
     param_overrides: list[str] = field(default_factory=list)  # "copter:NAME=VALUE" on the sim vehicles
     fleet: str = "sim"
     ranges_source: str = "zenoh"  # or "mavlink": the agents read the vehicles' DISTANCE_SENSOR messages
+    # how an agent process starts (default: this interpreter, `-m spoc_fleet`); e.g. another venv's
+    # `spoc-fleet` to fly agents from a companion (base-only) install against this machine's world
+    agent_command: tuple[str, ...] = ()
 
 
 def _die_with_parent() -> None:
@@ -203,7 +206,8 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
                     "--ranges", cfg.ranges_source]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
-            kids.start(f"agent-{i}", _spoc(*args))
+            argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
+            kids.start(f"agent-{i}", argv)
         progress(f"agents: {n} processes (MAVSDK offboard acceleration)")
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,

@@ -1,0 +1,211 @@
+"""What one companion agent costs: start-up time, resident memory and CPU per control tick, flying one copter.
+
+Flies `fly --sim` with one copter (the JSBSim world, the coordinator and one `spoc-fleet agent` process, as
+the launcher starts them) and watches the agent from outside through /proc:
+- start-up: from the agent process's start (/proc/<pid>/stat) to its first status message on Zenoh (imports,
+  config and genome checks, the Zenoh session; the MAVLink connection comes after);
+- RSS: the agent's peak resident set (VmHWM) over the flight, and its mavsdk_server child's, which a
+  Raspberry Pi holds as well;
+- CPU per control tick: the agent's CPU time (utime + stime) over the swarm phase divided by the nominal
+  control ticks (control_rate_hz x swarm-phase wall seconds), and the same for mavsdk_server.
+Baseline in the same run: a bare `python -c 'import mavsdk, zenoh'` (best of 5): its wall time, peak RSS and
+CPU time. Each figure is printed as a ratio to it, which is what carries over to another machine: the agent
+is interpreter + its libraries, so on a Raspberry Pi it scales with that bare process. The shared yardstick
+runs before and after (`ratio_to_yardstick=`, the bare process's start-up rate against it).
+
+Usage: python bench/agent_footprint.py [--duration 30] [--agent-python PATH]
+(--agent-python: run the agent from another venv, e.g. one with only the base install)
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from yardstick_ref import ratio_line, yardstick_evals_per_s  # noqa: E402
+
+TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _stat(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def cpu_s(pid: int) -> float:
+    f = _stat(pid)
+    return (int(f[11]) + int(f[12])) / TCK  # utime + stime
+
+
+def started_boot_s(pid: int) -> float:
+    return int(_stat(pid)[19]) / TCK  # starttime, seconds since boot (CLOCK_BOOTTIME)
+
+
+def hwm_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def children(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def bare_baseline(runs: int = 5) -> dict:
+    """Best of `runs` bare `python -c 'import mavsdk, zenoh'`: wall s, peak RSS MB, CPU s (from wait4)."""
+    best = None
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        p = subprocess.Popen([sys.executable, "-c", "import mavsdk, zenoh"])
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode != 0:
+            raise SystemExit("the baseline `python -c 'import mavsdk, zenoh'` failed")
+        r = {"wall_s": wall, "rss_mb": ru.ru_maxrss / 1024, "cpu_s": ru.ru_utime + ru.ru_stime}
+        best = r if best is None else {k: min(best[k], r[k]) for k in r}
+    return best
+
+
+class Watch:
+    """Finds the agent among the launcher's children and samples it until the flight ends."""
+
+    def __init__(self):
+        self.agent = self.server = None
+        self.agent_start_boot_s = None
+        self.first_status_boot_s = None
+        self.agent_hwm = self.server_hwm = 0.0
+        self.marks: dict[str, tuple[float, float, float]] = {}  # phase -> (wall, agent cpu, server cpu)
+        self._session = None
+
+    def progress(self, text: str) -> None:
+        print(f"  {text}", flush=True)
+        for phase in ("start", "land"):
+            if f"command {phase}" in text and phase not in self.marks and self.agent:
+                self.marks[phase] = (time.monotonic(), cpu_s(self.agent), cpu_s(self.server) if self.server else 0.0)
+
+    def _find(self) -> None:
+        for pid in children(os.getpid()):
+            argv = cmdline(pid)
+            if "agent" in argv and "--copter-id" in argv:
+                self.agent, self.agent_start_boot_s = pid, started_boot_s(pid)
+                hub = argv[argv.index("--zenoh-connect") + 1]
+                self._subscribe(hub, argv[argv.index("--fleet") + 1])
+                return
+
+    def _subscribe(self, hub: str, fleet: str) -> None:
+        import zenoh
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", f'["{hub}"]')
+        self._session = zenoh.open(conf)
+
+        def on_status(_sample):
+            if self.first_status_boot_s is None:
+                self.first_status_boot_s = time.clock_gettime(time.CLOCK_BOOTTIME)
+
+        self._sub = self._session.declare_subscriber(f"spoc/{fleet}/copter/0/status", on_status)
+
+    async def run(self) -> None:
+        while True:
+            try:
+                if self.agent is None:
+                    self._find()
+                else:
+                    self.agent_hwm = max(self.agent_hwm, hwm_mb(self.agent))
+                    if self.server is None:
+                        kids = [c for c in children(self.agent) if "mavsdk_server" in " ".join(cmdline(c))]
+                        self.server = kids[0] if kids else None
+                    if self.server:
+                        self.server_hwm = max(self.server_hwm, hwm_mb(self.server))
+            except (OSError, IndexError, ValueError):
+                pass  # a process that just ended
+            await asyncio.sleep(0.05 if self.first_status_boot_s is None else 0.25)
+
+    def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
+
+
+async def fly(args, watch: Watch) -> None:
+    from spoc_fleet.fly.launcher import SimFlight, fly_sim
+    from spoc_fleet.genome import reference_genome
+    from spoc_fleet.mission import load_mission
+
+    m = load_mission().with_changes(scenario={"swarm_size": 1})
+    g = reference_genome("III")
+    tmp = Path(tempfile.mkdtemp(prefix="bench-agent-"))
+    (tmp / "g.json").write_text(g.to_json())
+    (tmp / "m.toml").write_text(m.to_toml())
+    cfg = SimFlight(genome=g, genome_path=tmp / "g.json", mission=m, mission_path=tmp / "m.toml", copters=1,
+                    duration_s=args.duration)
+    if args.agent_python:
+        cfg.agent_command = (args.agent_python, "-m", "spoc_fleet")
+    sampler = asyncio.create_task(watch.run())
+    try:
+        await fly_sim(cfg, progress=watch.progress)
+    finally:
+        sampler.cancel()
+        await asyncio.gather(sampler, return_exceptions=True)
+    return m.simulator.control_rate_hz
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="swarm phase, s (speed 1)")
+    ap.add_argument("--agent-python", default=None, help="interpreter the agent runs with (default: this one)")
+    args = ap.parse_args()
+    y0 = yardstick_evals_per_s()
+    bare = bare_baseline()
+    watch = Watch()
+    try:
+        rate_hz = asyncio.run(fly(args, watch))
+    finally:
+        watch.close()
+    y1 = yardstick_evals_per_s()
+    if watch.agent is None or watch.first_status_boot_s is None or not {"start", "land"} <= watch.marks.keys():
+        raise SystemExit(f"the agent was not observed through the flight (marks {sorted(watch.marks)})")
+    startup = watch.first_status_boot_s - watch.agent_start_boot_s
+    (w0, a0, s0), (w1, a1, s1) = watch.marks["start"], watch.marks["land"]
+    ticks = (w1 - w0) * rate_hz
+    a_ms, s_ms = (a1 - a0) / ticks * 1e3, (s1 - s0) / ticks * 1e3
+    bare_ms = bare["cpu_s"] * 1e3
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"load average {os.getloadavg()[0]:.2f}; agent interpreter {args.agent_python or sys.executable}")
+    print(f"baseline: python -c 'import mavsdk, zenoh': {bare['wall_s']:.3f} s, {bare['rss_mb']:.1f} MB RSS, "
+          f"{bare_ms:.0f} ms CPU (best of 5)")
+    print(f"agent_startup_s={startup:.3f} s  ratio_to_bare={startup / bare['wall_s']:.2f}  "
+          "(process start -> first status on Zenoh)")
+    print(f"agent_rss_mb={watch.agent_hwm:.1f} MB  ratio_to_bare={watch.agent_hwm / bare['rss_mb']:.2f}  "
+          f"(peak VmHWM of the agent's process; target <= 70 MB)"
+          + (f"  mavsdk_server child {watch.server_hwm:.1f} MB" if watch.server else
+             "  (MAVSDK runs in the agent's process: no mavsdk_server child)"))
+    print(f"agent_cpu_per_tick_ms={a_ms:.3f} ms  ratio_to_bare={a_ms / bare_ms:.4f}  "
+          f"({(a1 - a0) / (w1 - w0) * 100:.1f} % of one core over {w1 - w0:.1f} s, {ticks:.0f} ticks at "
+          f"{rate_hz:g} Hz)" + (f"  mavsdk_server {s_ms:.3f} ms/tick ({(s1 - s0) / (w1 - w0) * 100:.1f} %)"
+                                 if watch.server else ""))
+    print(ratio_line(y0, y1, 1.0 / bare["wall_s"], "bare mavsdk+zenoh start-ups per s"))
+
+
+if __name__ == "__main__":
+    main()
