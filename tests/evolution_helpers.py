@@ -1,6 +1,29 @@
-"""Shared by the evolution tests: small campaign files on a short mission."""
+"""Shared by the evolution tests: the CLI, small experiments and campaign files on a short mission."""
 
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
+
+from spoc_fleet.evolution.experiment import Experiment
+
+
+def cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "spoc_fleet", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture
+def short_mission_file(tmp_path, short_mission):
+    """The short mission with 4 copters, as a file."""
+    p = tmp_path / "short.toml"
+    p.write_text(short_mission.with_changes(scenario={"swarm_size": 4}).to_toml())
+    return p
+
+
+def small_experiment(mission_file, **evo):
+    return Experiment(mission=str(mission_file)).with_evolution(**{"swarm_size": 4, "generations": 4, **evo})
 
 
 def campaign_file(folder: Path, mission, evolution: str, grid: str, name: str = "tiny") -> Path:

@@ -2,8 +2,6 @@
 
 import json
 import sqlite3
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,24 +10,8 @@ from spoc_fleet.errors import SpocInputError
 from spoc_fleet.evolution.archive import Archive, archive_path, content_digest
 from spoc_fleet.evolution.distributed import Evaluator
 from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
-from spoc_fleet.evolution.experiment import Experiment
 from spoc_fleet.evolution.selection import select_nsga2, select_nsga2_full
-
-
-def cli(*args, timeout=180):
-    return subprocess.run([sys.executable, "-m", "spoc_fleet", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
-
-
-@pytest.fixture
-def short_mission_file(tmp_path, short_mission):
-    p = tmp_path / "short.toml"
-    p.write_text(short_mission.with_changes(scenario={"swarm_size": 4}).to_toml())
-    return p
-
-
-def small_experiment(mission_file, **evo):
-    return Experiment(mission=str(mission_file)).with_evolution(**{"swarm_size": 4, "generations": 4, **evo})
+from evolution_helpers import cli, short_mission_file, small_experiment  # noqa: F401  (a fixture)
 
 
 def feed(run, values_of):

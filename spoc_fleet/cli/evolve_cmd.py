@@ -118,6 +118,7 @@ def register(app: typer.Typer) -> None:
     """evolve, campaign, compare (here), explore and report (below)."""
     register_explore(app)
     register_report(app)
+    register_baseline(app)
 
     @app.command("evolve")
     @guarded
@@ -384,3 +385,107 @@ def register_report(app: typer.Typer) -> None:
         with console.status("drawing figures"):
             out = report(folder, repeats=repeats, seed=seed)
         console.print(f"wrote {out / 'index.html'} and {len(list(out.glob('*.png')))} PNG figures in {out}/")
+
+
+def register_baseline(app: typer.Typer) -> None:
+    """`baseline random | nsga2 | study`: SPOC's competitors at its evaluation budget (docs/evolution.md)."""
+    group = typer.Typer(help="Baselines at SPOC's evaluation budget: random search, plain NSGA-II, a seed study.",
+                        no_args_is_help=True)
+    app.add_typer(group, name="baseline")
+
+    def run_baseline(method, like, out, budget, seed, resume, workers, scheduler):
+        from spoc_fleet.evolution import baselines
+        from spoc_fleet.evolution.distributed import Evaluator
+        from spoc_fleet.evolution.ea import run_lockstep
+
+        if workers < 0:
+            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        if budget is not None and budget < 1:
+            raise SpocInputError("--budget", f"must be at least 1 evaluation (got {budget})")
+        templates = baselines.like(like)
+        for t in templates:  # every budget checked before the first file
+            baselines.baseline_experiment(t, method, budget, seed)
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+            runs = baselines.open_baseline(templates, method, out, budget, seed, resume)
+            total = sum(r.evo.generations for r in runs)
+            evals = sum(r.evo.evaluations for r in runs)
+            console.print(f"[bold]{method}[/] like {like}: {len(runs)} experiment(s), {evals} evaluations "
+                          f"(the SPOC budget, re-evaluations included), evaluating on {ev.where}")
+            rate = _Rate()
+            with _progress() as prog:
+                task = prog.add_task(method, total=total, completed=sum(r.generation for r in runs), info="")
+
+                def step(r, s):
+                    prog.advance(task)
+                    prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
+
+                run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
+        for r in runs:
+            _, front = r.write_front()
+            c = r.archive.counts()
+            console.print(f"{r.experiment.label}: {c['evaluations']} evaluations, {c['evaluated']} individuals, "
+                          f"front {len(front)}, {r.out_dir / 'archive.sqlite'}")
+            r.archive.close()
+
+    like_help = "a SPOC evolve run folder, a campaign folder, or an experiment/campaign file to copy"
+
+    def add_method(method: str, doc: str) -> None:
+        @group.command(method, help=doc)
+        @guarded
+        @resumable
+        def method_cmd(
+            like: Path = typer.Option(..., "--like", help=like_help),
+            out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/1) per experiment"),
+            budget: Optional[int] = typer.Option(None, "--budget", help="evaluations (default: exactly the SPOC run's)"),
+            seed: Optional[int] = typer.Option(None, "--seed", help="seed (default: the SPOC run's)"),
+            resume: bool = typer.Option(False, "--resume", help="continue the baseline stored in --out"),
+            workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+            scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+        ):
+            run_baseline(method, like, out, budget, seed, resume, workers, scheduler)
+
+    add_method("random", "Random search: fresh random genomes (the initial population's distribution) at SPOC's budget.")
+    add_method("nsga2", "Plain NSGA-II (mu + lambda, DEAP selNSGA2): SPOC's operators without archive, age or "
+                        "re-evaluation, at SPOC's budget.")
+
+    @group.command("study")
+    @guarded
+    @resumable
+    def study_cmd(
+        file: Path = typer.Argument(..., help="campaign file, e.g. missions/experiments/thesis-main.toml"),
+        out: Path = typer.Option(..., "--out", "-o", help="new study folder (study.json, one archive per run)"),
+        seeds: int = typer.Option(10, "--seeds", help="independent runs per method and experiment"),
+        methods: str = typer.Option("spoc,random,nsga2", "--methods", help="comma-separated: spoc and baselines"),
+        generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
+        resume: bool = typer.Option(False, "--resume", help="continue the study stored in --out"),
+        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    ):
+        """SPOC and its baselines, --seeds independent runs each, every experiment, in lockstep at equal budget."""
+        from spoc_fleet.evolution.baselines import open_study
+        from spoc_fleet.evolution.distributed import Evaluator
+        from spoc_fleet.evolution.ea import run_lockstep
+
+        if workers < 0:
+            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        names = tuple(m.strip() for m in methods.split(",") if m.strip())
+        t0 = time.perf_counter()
+        with Evaluator(workers=workers, scheduler=scheduler) as ev:
+            runs = open_study(file, out, seeds, names, generations, resume)
+            total = sum(r.evo.generations for r in runs)
+            console.print(f"study of {file}: {len(runs)} runs ({', '.join(names)} x {seeds} seeds), "
+                          f"{sum(r.evo.evaluations for r in runs)} evaluations, evaluating on {ev.where}")
+            rate = _Rate()
+            with _progress() as prog:
+                task = prog.add_task("study", total=total, completed=sum(r.generation for r in runs), info="")
+
+                def step(r, s):
+                    prog.advance(task)
+                    prog.update(task, info=f"{rate.per_s:.0f} eval/s")
+
+                run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
+        for r in runs:
+            r.write_front()
+            r.archive.close()
+        console.print(f"study folder: {out} ({time.perf_counter() - t0:.0f} s this session); next: "
+                      f"spoc-fleet compare {out} && spoc-fleet report {out}")

@@ -259,6 +259,11 @@ class Archive:
             h["cohesion"].append(c)
         return out
 
+    def parents(self, generation: int) -> list[int]:
+        """Ids selected when `generation` closed (SPOC's parents, plain NSGA-II's survivors); [] before gen 0."""
+        row = self.con.execute("SELECT parents FROM generations WHERE generation = ?", (generation,)).fetchone()
+        return json.loads(row[0]) if row else []
+
     def genome_json(self, iid: int) -> str:
         return self.con.execute("SELECT genome FROM individuals WHERE id = ?", (iid,)).fetchone()[0]
 

@@ -94,8 +94,10 @@ class EvolutionRun:
 
     # ---- opening ---------------------------------------------------------------------------
     @classmethod
-    def start(cls, out_dir: Path, experiment: Experiment | None, resume: bool = False) -> "EvolutionRun":
-        """A new run in `out_dir`, or (resume) the run stored there; its experiment must match."""
+    def start(cls, out_dir: Path, experiment: Experiment | None, resume: bool = False,
+              mission: Mission | None = None) -> "EvolutionRun":
+        """A new run in `out_dir`, or (resume) the run stored there; its experiment must match.
+        `mission`: use this one instead of loading the experiment's (a baseline takes its SPOC run's stored mission)."""
         out_dir = Path(out_dir)
         path = archive_path(out_dir)
         if resume and path.exists():
@@ -114,10 +116,11 @@ class EvolutionRun:
             if path.exists():
                 raise SpocInputError("--out", f"{out_dir} already holds an archive; add --resume to continue it")
             out_dir.mkdir(parents=True, exist_ok=True)
-            mission = experiment.load_mission()
+            mission = mission if mission is not None else experiment.load_mission()
             rng = np.random.default_rng(experiment.evolution.seed)
             e = experiment.evolution
-            genomes = [random_genome(rng, mission.sensors, e.ar_function, e.init_range) for _ in range(e.population)]
+            genomes = [random_genome(rng, mission.sensors, e.ar_function, e.init_range)
+                       for _ in range(e.generation_size(0))]
             meta = {"experiment": json.loads(experiment.model_dump_json(by_alias=True)),
                     "mission": mission.to_toml(), "seed": e.seed, "label": experiment.label,
                     "rng_initial": rng.bit_generator.state}
@@ -178,24 +181,22 @@ class EvolutionRun:
             table = np.array([r[1:] for r in rows], dtype=float)  # age, aggregation, motion, cohesion
             objs = self.evo.objectives
             values = np.column_stack([table[:, OBJ_COLUMNS[o] - 1] for o in objs])
-            parents = self._select(ids, values, table[:, 0])
+            parents = self._select(g, ids, values, table[:, 0])
             next_pop, children = self._breed(g, parents)
-            for slot, (role, iid) in enumerate(next_pop[: len(parents)]):
+            for slot, (role, iid) in enumerate(next_pop):
                 con.execute("INSERT INTO population (generation, slot, individual_id, role) VALUES (?, ?, ?, ?)",
                             (g + 1, slot, iid, role))
             phase = self.evo.phase(g)
-            for k, (chrom, p1, p2) in enumerate(children):
-                op = ("cxTwoPoint(sensors)" if phase == "sensor" else "cxOnePoint(ar)") + (
-                    "+mutGaussian" if chrom.mutated else "")
-                genome = chrom.to_genome()
+            for k, (genome, p1, p2, born, op) in enumerate(children):
                 same = con.execute("SELECT id FROM individuals WHERE genome_sha256 = ? ORDER BY id LIMIT 1",
                                    (genome.sha256(),)).fetchone()
                 if same:  # an unchanged individual: it is the same one, evaluated once more (its age grows)
                     iid, role = same[0], "clone"
                 else:
-                    iid, role = _insert_individual(con, genome, p1, p2, g + 1, phase, op), "offspring"
+                    iid = _insert_individual(con, genome, p1, p2, g + 1, born, op)
+                    role = "initial" if op == "random" else "offspring"
                 con.execute("INSERT INTO population (generation, slot, individual_id, role) VALUES (?, ?, ?, ?)",
-                            (g + 1, len(parents) + k, iid, role))
+                            (g + 1, len(next_pop) + k, iid, role))
             stats = self._stats(g, phase, values, parents)
             con.execute("INSERT INTO generations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         (g, phase, stats.archive_size, stats.front_size, stats.hypervolume,
@@ -205,9 +206,18 @@ class EvolutionRun:
         self._t0 = time.perf_counter()
         return stats
 
-    def _select(self, ids: list[int], values: np.ndarray, age: np.ndarray) -> list[int]:
+    def _select(self, g: int, ids: list[int], values: np.ndarray, age: np.ndarray) -> list[int]:
+        """SPOC: M parents from the whole archive on (objectives, age). Baselines: random search selects
+        nothing; plain NSGA-II keeps N survivors of (last survivors + this generation) on the objectives alone."""
         m = self.evo.parents
         objs = self.evo.objectives
+        if self.evo.algorithm == "random":
+            return []
+        if self.evo.algorithm == "nsga2":
+            pool = {iid for _, iid, _ in self.archive.population(g)} | set(self.archive.parents(g - 1))
+            idx = [k for k, iid in enumerate(ids) if iid in pool]
+            keep = select_nsga2(values[idx], min(self.evo.population, len(idx)), objs)
+            return [ids[idx[i]] for i in keep]
         if self.evo.selection == "mann-whitney":
             hist = self.archive.histories(ids)
             idx = select_mann_whitney([hist[i] for i in ids], values, m, objs)
@@ -216,11 +226,23 @@ class EvolutionRun:
         return [ids[i] for i in idx]
 
     def _breed(self, g: int, parents: list[int]):
-        """Offspring of randomly paired parents until the population is N again (fill_to_n drops o2)."""
+        """The next population: (members carried over as (role, id), children as (genome, p1, p2, phase, op)).
+
+        SPOC: the parents (re-evaluated) + offspring of randomly paired parents until N (fill_to_n drops o2).
+        nsga2: N offspring of randomly paired survivors, same operators, nobody re-evaluated.
+        random: fresh random genomes, drawn like the initial population."""
         rng = _rng(self.archive.rng_state(g))
         phase = self.evo.phase(g)
+        size = self.evo.generation_size(g + 1)
+        if self.evo.algorithm == "random":
+            cat, e = self.mission.sensors, self.evo
+            children = [(random_genome(rng, cat, e.ar_function, e.init_range), None, None, "init", "random")
+                        for _ in range(size)]
+            self._rng_after = rng.bit_generator.state
+            return [], children
+        carried = [("parent", p) for p in parents] if self.evo.algorithm == "spoc" else []
         chrom = {p: Chromosome.from_genome(parse_genome(json.loads(self.archive.genome_json(p)))) for p in parents}
-        n_children = self.evo.population - len(parents)
+        n_children = size - len(carried)
         children = []
         with python_random(int(rng.integers(2**63))):
             while len(children) < n_children:
@@ -234,7 +256,9 @@ class EvolutionRun:
                 if len(children) < n_children:
                     children.append((o2, p2, p1))
         self._rng_after = rng.bit_generator.state
-        return [("parent", p) for p in parents], children
+        op = "cxTwoPoint(sensors)" if phase == "sensor" else "cxOnePoint(ar)"
+        return carried, [(c.to_genome(), p1, p2, phase, op + ("+mutGaussian" if c.mutated else ""))
+                         for c, p1, p2 in children]
 
     def _stats(self, g, phase, values, parents) -> GenerationStats:
         objs = self.evo.objectives

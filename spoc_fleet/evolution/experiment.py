@@ -23,6 +23,7 @@ EXPERIMENT_SCHEMA = "spoc.experiment/1"
 CAMPAIGN_SCHEMA = "spoc.campaign/1"
 EXPLORE_SCHEMA = "spoc.explore/1"
 OBJECTIVES = ("aggregation", "motion", "cohesion")
+ALGORITHMS = ("spoc", "random", "nsga2")  # SPOC's EA and the two baselines (docs/evolution.md, "Baselines")
 
 
 def _fraction(v) -> str:
@@ -56,6 +57,10 @@ class Evolution(BaseModel):
     hypervolume_ref: tuple[float, float] = Field(
         (10000.0, 0.0), description="reference point (aggregation m^2, motion) of the per-generation hypervolume"
     )
+    algorithm: Literal["spoc", "random", "nsga2"] = Field(
+        "spoc", description="spoc (Algorithm 2) or a baseline: random search, plain NSGA-II (no archive, no age)")
+    budget: int | None = Field(None, ge=1, description="baselines: evaluations in all (default population x "
+                                                       "generations); the last generation may be smaller")
 
     @field_validator("ar_function", mode="before")
     @classmethod
@@ -75,7 +80,29 @@ class Evolution(BaseModel):
                 f"reevaluation_rate {self.reevaluation_rate} with population {self.population} gives "
                 f"M = {m} parents; need 1 <= M < population"
             )
+        if self.algorithm != "spoc" and self.selection != "nsga2":
+            raise ValueError(f"selection {self.selection!r} is SPOC's option; the {self.algorithm} baseline has "
+                             "its own (use selection = \"nsga2\")")
+        if self.budget is not None:
+            if self.algorithm == "spoc":
+                raise ValueError("budget: SPOC evaluates population x generations; set generations instead")
+            need = math.ceil(self.budget / self.population)
+            if self.generations != need:
+                raise ValueError(f"budget {self.budget} with population {self.population} needs generations = "
+                                 f"{need} (got {self.generations})")
         return self
+
+    @property
+    def evaluations(self) -> int:
+        """Evaluations of the whole run (its budget): population x generations unless `budget` says fewer."""
+        return self.budget if self.budget is not None else self.population * self.generations
+
+    def generation_size(self, generation: int) -> int:
+        """Members (= evaluations) of a generation: N, except a budget's last generation; N again beyond the
+        last (the bred-but-unevaluated population a run could be extended with)."""
+        if self.budget is None or generation >= self.generations:
+            return self.population
+        return max(0, min(self.population, self.budget - generation * self.population))
 
     @property
     def parents(self) -> int:
@@ -105,7 +132,14 @@ class Experiment(BaseModel):
     def label(self) -> str:
         """Thesis shorthand, e.g. `ARIII 7 10`."""
         e = self.evolution
-        return self.name or f"AR{e.ar_function} {e.swarm_size} {e.init_range:g}"
+        method = "" if e.algorithm == "spoc" else f" {e.algorithm}"
+        return self.name or f"AR{e.ar_function} {e.swarm_size} {e.init_range:g}{method}"
+
+    @property
+    def configuration(self) -> str:
+        """The thesis shorthand of the problem alone (`ARIII 7 10`), whichever method runs it."""
+        e = self.evolution
+        return f"AR{e.ar_function} {e.swarm_size} {e.init_range:g}"
 
     @property
     def slug(self) -> str:
