@@ -49,6 +49,9 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
     from .jsbsim.params import load_params
     from .jsbsim.xmlgen import SONAR_SLOTS
 
+    for key, value in mission.simulator.model_switches.items():  # docs/fidelity.md: batch-only ablation switches
+        raise SpocInputError(f"simulator.{key}", f"the jsbsim backend flies only the thesis model "
+                                                 f"(cones, acceleration control, Gazi-Passino AR III; got {value!r})")
     c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
     if not 1 <= c <= MAX_SWARM:
         raise SpocInputError("swarm_size", f"the jsbsim backend flies 1 to {MAX_SWARM} copters (got {c})")

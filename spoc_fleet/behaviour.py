@@ -27,18 +27,36 @@ def ar_force(ar_id, r_m, pa, pb, pc):
     return np.where(ar_id == AR_I, f_i, np.where(ar_id == AR_II, f_ii, f_iii))
 
 
+def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):
+    """Distance of AR III's strongest repulsion inside (0, comfort): (B,) arrays -> (B,) metres.
+
+    The Gazi-Passino force r (Pa - Pb exp(-r^2/Pc)) is zero at r = 0 and at the comfort distance and most
+    negative in between; below that peak the repulsion fades, so copters that come close push apart less.
+    """
+    frac = np.linspace(0.0, 1.0, 1025)[1:-1]
+    r = np.asarray(comfort_m, float)[..., None] * frac
+    f = ar_force(AR_III, r, np.asarray(pa, float)[..., None], np.asarray(pb, float)[..., None],
+                 np.asarray(pc, float)[..., None])
+    r = np.broadcast_to(r, f.shape)
+    return np.take_along_axis(r, np.argmin(f, axis=-1)[..., None], axis=-1)[..., 0]
+
+
 def world_bearing(copter_yaw_rad, sensor_yaw_rad):
     """World bearing of each sensor axis, (B, C) + (B, S) -> (B, C, S), radians clockwise from north."""
     return np.asarray(copter_yaw_rad)[..., :, None] + np.asarray(sensor_yaw_rad)[..., None, :]
 
 
-def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None, axes=None):
+def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None, axes=None,
+                min_reading_m=None):
     """Algorithm 1: sum of F(reading) along each detecting sensor's world bearing, plus the leader's force.
 
     ar_id, pa, pb, pc: (B,); readings_m, detected, bearing_rad: (B, C, S); leader_force_ne: (B, C, 2) or None
-    (zero for followers); axes: (cos, sin) of bearing_rad if already known. Returns (B, C, 2) force north/east in N.
+    (zero for followers); axes: (cos, sin) of bearing_rad if already known; min_reading_m: (B,) or None, readings
+    below it count as it (the ablation's "held-at-peak" AR III). Returns (B, C, 2) force north/east in N.
     """
     shape = (-1,) + (1,) * (np.ndim(readings_m) - 1)
+    if min_reading_m is not None:
+        readings_m = np.maximum(readings_m, np.reshape(min_reading_m, shape))
     f = ar_force(
         np.reshape(ar_id, shape), readings_m, np.reshape(pa, shape), np.reshape(pb, shape), np.reshape(pc, shape)
     )
@@ -48,6 +66,26 @@ def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_for
     if leader_force_ne is not None:
         force = force + leader_force_ne
     return force
+
+
+def mirrored_forces(force_n, detected, index, axes):
+    """Reciprocal sensing: copter j also feels -F along the axis of every sensor of copter i that detects it,
+    unless j itself detects i. force_n, detected, index (B, C, S) (index from cone_ranges_axes); axes (cos, sin)
+    of the sensor bearings. Returns (B, C, 2) extra force north/east, the reactions of the unseen detections.
+    """
+    b, c, s = np.shape(force_n)
+    cos_b, sin_b = (np.broadcast_to(a, (b, c, s)) for a in axes)
+    sees = np.zeros((b, c, c), dtype=bool)
+    bi, ci, si = np.nonzero(detected)
+    sees[bi, ci, index[bi, ci, si]] = True
+    mirror = ~sees[bi, index[bi, ci, si], ci]  # j does not detect i: the reading acts on j through i only
+    bi, ci, si = bi[mirror], ci[mirror], si[mirror]
+    target = index[bi, ci, si]
+    out = np.zeros((b, c, 2))
+    f = force_n[bi, ci, si]
+    np.add.at(out, (bi, target, 0), -f * cos_b[bi, ci, si])
+    np.add.at(out, (bi, target, 1), -f * sin_b[bi, ci, si])
+    return out
 
 
 def limit_norm(vec, max_norm):

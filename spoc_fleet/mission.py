@@ -118,6 +118,18 @@ class Simulator(_Section):
     drag_per_s: float = Field(0.25, ge=0)
     gust_accel_sd_mps2: float = Field(0.15, ge=0)
     gust_time_constant_s: float = Field(2.0, gt=0)
+    # Model switches of the batch simulator (docs/fidelity.md's ablation); the defaults are the model above.
+    sensing: Literal["cones", "true-neighbours"] = "cones"
+    reciprocal_sensing: bool = False
+    control: Literal["acceleration", "velocity"] = "acceleration"
+    velocity_gain_mps_per_n: float = Field(1.0, gt=0)
+    velocity_time_constant_s: float = Field(0.5, gt=0)
+    ar3_short_range: Literal["gazi-passino", "held-at-peak"] = "gazi-passino"
+
+    @property
+    def model_switches(self) -> dict:
+        """The switches that differ from the default model (empty for the model every backend flies)."""
+        return {k: getattr(self, k) for k in MODEL_SWITCH_DEFAULTS if getattr(self, k) != MODEL_SWITCH_DEFAULTS[k]}
 
     @model_validator(mode="after")
     def _rates(self):
@@ -132,6 +144,10 @@ class Simulator(_Section):
     @property
     def substeps(self) -> int:
         return int(round(self.physics_rate_hz / self.control_rate_hz))
+
+
+MODEL_SWITCH_DEFAULTS = {"sensing": "cones", "reciprocal_sensing": False, "control": "acceleration",
+                         "ar3_short_range": "gazi-passino"}
 
 
 class Safety(_Section):

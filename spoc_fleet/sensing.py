@@ -33,8 +33,12 @@ def sensor_axes(bearing_rad):
     return np.cos(bearing_rad), np.sin(bearing_rad)
 
 
-def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_radius_m, min_reading_m=0.0):
-    """`cone_ranges` with the bearings given as `sensor_axes(bearing_rad)` (the simulators' hot path)."""
+def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_radius_m, min_reading_m=0.0,
+                     return_index=False):
+    """`cone_ranges` with the bearings given as `sensor_axes(bearing_rad)` (the simulators' hot path).
+
+    With return_index, also the index of the copter each sensor detects (-1 for none), for reciprocal sensing.
+    """
     cos_b, sin_b = axes
     shape = np.shape(cos_b)
     lead, (c, s) = shape[:-2], shape[-2:]
@@ -45,13 +49,16 @@ def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_
 
     readings = np.empty(pos.shape[:1] + (c, s))
     detected = np.empty(pos.shape[:1] + (c, s), dtype=np.bool_)
+    index = np.empty(pos.shape[:1] + (c, s), dtype=np.int64)
     _cone_kernel(pos, flat(cos_b), flat(sin_b), flat(np.cos(half_fov_rad) ** 2), flat(range_m),
-                 flat(enabled, np.bool_), float(frame_radius_m), float(min_reading_m), readings, detected)
+                 flat(enabled, np.bool_), float(frame_radius_m), float(min_reading_m), readings, detected, index)
+    if return_index:
+        return readings.reshape(shape), detected.reshape(shape), index.reshape(shape)
     return readings.reshape(shape), detected.reshape(shape)
 
 
 @numba.njit(cache=True, fastmath=False)
-def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_reading, out_r, out_d):
+def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_reading, out_r, out_d, out_j):
     """Algorithm 3 as loops, compiled (42x the numpy broadcast version, bench/batch_throughput.py).
 
     For sensor s of copter i and another copter j: rel = p_j - p_i; along the axis from the mounting point
@@ -60,10 +67,12 @@ def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_re
     """
     nb, nc, ns = cos_b.shape
     best = np.empty(ns)
+    who = np.empty(ns, dtype=np.int64)
     for b in range(nb):
         for i in range(nc):
             for s in range(ns):
                 best[s] = range_m[b, i, s] * range_m[b, i, s]
+                who[s] = -1
             for j in range(nc):
                 if j == i:
                     continue
@@ -77,11 +86,13 @@ def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_re
                     d2 = rel2 - 2.0 * r_frame * proj + r_frame * r_frame
                     if along > 0.0 and along * along > cos2_half[b, i, s] * d2 and d2 < best[s]:
                         best[s] = d2
+                        who[s] = j
             for s in range(ns):
                 rmax = range_m[b, i, s]
                 hit = enabled[b, i, s] and best[s] < rmax * rmax
                 out_d[b, i, s] = hit
                 out_r[b, i, s] = max(np.sqrt(best[s]), min_reading) if hit else rmax
+                out_j[b, i, s] = who[s] if hit else -1
 
 
 def sonar_noise(readings_m, detected, range_m, catalogue, normal, uniform):

@@ -142,3 +142,88 @@ def test_sensor_count_changes_behaviour(short_mission, ref3):
     r = simulate([blind], calm(short_mission).with_changes(scenario={"leader_force_n": 0.0}), [0])
     # nobody senses anything and nobody is pushed: the swarm hovers in place
     np.testing.assert_allclose(r.positions_ned[0, -1], r.positions_ned[0, 0], atol=1e-12)
+
+
+# --- model switches (docs/fidelity.md's ablation) ---------------------------------------------------------------
+
+def test_default_switches_are_the_thesis_model(mission):
+    assert mission.simulator.model_switches == {}
+    m = mission.with_changes(simulator={"sensing": "true-neighbours", "control": "velocity"})
+    assert m.simulator.model_switches == {"sensing": "true-neighbours", "control": "velocity"}
+
+
+def test_velocity_control_flies_at_force_times_gain(mission, ref3):
+    m = calm(mission, control="velocity", velocity_gain_mps_per_n=0.8).with_changes(
+        scenario={"swarm_size": 1, "swarm_phase_s": 10.0})
+    v = np.diff(simulate([ref3], m, [0]).positions_ned[0, :, 0, :2], axis=0) * 10
+    # a velocity loop settles where setpoint - v = drag v tau / 1: v = g F / (1 + drag tau)
+    expected = 0.8 * m.scenario.leader_force_n / (1 + m.simulator.drag_per_s * m.simulator.velocity_time_constant_s)
+    assert np.linalg.norm(v[-1]) == pytest.approx(expected, rel=1e-3)
+    acc = simulate([ref3], calm(mission).with_changes(scenario={"swarm_size": 1, "swarm_phase_s": 10.0}), [0])
+    assert np.linalg.norm(np.diff(acc.positions_ned[0, -2:, 0, :2], axis=0)) * 10 > 2 * expected
+
+
+def test_true_neighbour_sensing_sees_inside_the_blind_strips(mission):
+    """Two copters 0.3 m apart on a line between two cone axes: cones miss them, true neighbours do not."""
+    s = tuple(Sensor(yaw_rad=k * math.pi / 8, fov_deg=22.5, range_m=7.0) for k in range(16))
+    g = Genome(ar_function="I", pa=0.0, pb=1.0, sensors=s)  # pure repulsion
+    m = calm(mission, latency_s=0.0).with_changes(scenario={"swarm_size": 2, "leader_force_n": 0.0,
+                                                            "swarm_phase_s": 3.0}, vehicle={"collision_distance_m": 0.0})
+    b = math.pi / 16  # halfway between the axes at 0 and 22.5 deg: the 7 cm strip no cone covers
+    init = np.array([[0.0, 0.0, -5.0], [0.3 * math.cos(b), 0.3 * math.sin(b), -5.0]])
+    cones = simulate([g], m, [0], initial_positions_ned=init).positions_ned[0]
+    true = simulate([g], m.with_changes(simulator={"sensing": "true-neighbours"}), [0],
+                    initial_positions_ned=init).positions_ned[0]
+    np.testing.assert_array_equal(cones[-1], init)  # nobody sensed anybody
+    assert np.linalg.norm(true[-1, 0] - true[-1, 1]) > 0.6
+
+
+def test_reciprocal_sensing_gives_the_unseeing_copter_the_reaction(mission):
+    """Copter 0 looks east at copter 1, which looks away: only reciprocal sensing moves copter 1."""
+    g = Genome(ar_function="I", pa=1.0, pb=0.0, sensors=(Sensor(yaw_rad=math.pi / 2, fov_deg=30, range_m=7.0),))
+    m = calm(mission, latency_s=0.0).with_changes(scenario={"swarm_size": 2, "leader_force_n": 0.0,
+                                                            "swarm_phase_s": 1.5, "objective_window": 3})
+    init = np.array([[0.0, 0.0, -5.0], [0.0, 3.0, -5.0]])
+    one = simulate([g], m, [0], initial_positions_ned=init).positions_ned[0, -1]
+    both = simulate([g], m.with_changes(simulator={"reciprocal_sensing": True}), [0],
+                    initial_positions_ned=init).positions_ned[0, -1]
+    np.testing.assert_array_equal(one[1], init[1])  # copter 1 sensed nothing
+    assert one[0, 1] > 0.5 and both[1, 1] < 2.5
+    assert (both[0, 1] + both[1, 1]) / 2 == pytest.approx(1.5)  # action = reaction: the pair's centre holds
+
+
+def test_reciprocal_sensing_adds_nothing_when_both_see_each_other(mission):
+    from spoc_fleet.behaviour import mirrored_forces
+
+    f = np.array([[[2.0], [2.0]]])
+    det = np.array([[[True], [True]]])
+    axes = (np.array([[[0.0], [0.0]]]), np.array([[[1.0], [-1.0]]]))
+    np.testing.assert_array_equal(mirrored_forces(f, det, np.array([[[1], [0]]]), axes), 0.0)
+    det[0, 1, 0] = False
+    np.testing.assert_allclose(mirrored_forces(f, det, np.array([[[1], [-1]]]), axes)[0, 1], [0.0, -2.0])
+
+
+def test_held_ar3_repulsion_stays_at_its_peak_below_it():
+    from spoc_fleet.behaviour import AR_III, ar3_repulsion_peak_m, ar_force, swarm_force
+
+    g = reference_genome("III")
+    pc = 3.5**2 / math.log(g.pb / g.pa)
+    r_peak = ar3_repulsion_peak_m(np.array([g.pa]), np.array([g.pb]), np.array([pc]), 3.5)[0]
+    grid = np.linspace(0.01, 3.5, 3000)
+    assert r_peak == pytest.approx(grid[np.argmin(ar_force(AR_III, grid, g.pa, g.pb, pc))], abs=0.01)
+    args = (np.array([AR_III]), np.array([g.pa]), np.array([g.pb]), np.array([pc]))
+    close = np.array([[[0.2]]])
+    fade = swarm_force(*args, close, np.array([[[True]]]), np.zeros((1, 1, 1)))[0, 0, 0]
+    held = swarm_force(*args, close, np.array([[[True]]]), np.zeros((1, 1, 1)), min_reading_m=[r_peak])[0, 0, 0]
+    assert held == pytest.approx(ar_force(AR_III, r_peak, g.pa, g.pb, pc)) and held < 5 * fade < 0
+
+
+def test_the_reference_swarm_stops_colliding_only_when_damped_and_sensing_truly(mission, ref3):
+    """docs/fidelity.md in one test: the same 7 reference AR III copters, 10 s, 4 seeds."""
+    m = mission.with_changes(scenario={"swarm_phase_s": 10.0})
+    clean = calm(m, sensing="true-neighbours", control="velocity", latency_s=0.0, response_lag_s=0.0)
+    seeds = [0, 1, 2, 3]
+    assert simulate([ref3] * 4, m, seeds).collided.all()
+    assert not simulate([ref3] * 4, clean, seeds).collided.any()
+    assert simulate([ref3] * 4, clean.with_changes(simulator={"sensing": "cones"}), seeds).collided.all()
+    assert simulate([ref3] * 4, clean.with_changes(simulator={"control": "acceleration"}), seeds).collided.all()

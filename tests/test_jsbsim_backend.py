@@ -99,6 +99,14 @@ def test_validate_rejects_swarm_sizes(tiny, ref3, change, field):
     assert e.value.field == field
 
 
+@pytest.mark.parametrize("switch", [{"sensing": "true-neighbours"}, {"control": "velocity"},
+                                    {"reciprocal_sensing": True}, {"ar3_short_range": "held-at-peak"}])
+def test_validate_rejects_the_batch_only_model_switches(tiny, ref3, switch):
+    with pytest.raises(SpocInputError) as e:
+        BACKENDS["jsbsim"].validate([ref3], tiny.with_changes(simulator=switch))
+    assert e.value.field == f"simulator.{next(iter(switch))}"
+
+
 def test_validate_rejects_a_genome_too_heavy_to_fly(mission, ref3):
     heavy = mission.with_changes(sensors={"sensor_kg": 0.2})  # 16 sonars of 200 g: 3.7 kg on a 1.6 kg-lift frame
     with pytest.raises(SpocInputError, match="cannot fly"):

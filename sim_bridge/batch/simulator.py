@@ -17,7 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.behaviour import acceleration_command, swarm_force, world_bearing
+from spoc_fleet.behaviour import (AR_III, acceleration_command, ar3_repulsion_peak_m, ar_force, limit_norm,
+                                  mirrored_forces, swarm_force, world_bearing)
 from spoc_fleet.genome import Genome, GenomeArrays, genome_arrays
 from spoc_fleet.mission import Mission
 from spoc_fleet.objectives import Objectives, score
@@ -129,6 +130,11 @@ def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: 
     gust_kick = sim.gust_accel_sd_mps2 * math.sqrt(2.0 * dt / sim.gust_time_constant_s)
     delay_steps = int(round(sim.latency_s * sim.physics_rate_hz))
     commands: list[np.ndarray] = []
+    # model switches (docs/fidelity.md): velocity control, held AR III repulsion
+    vel_tau = sim.velocity_time_constant_s if sim.control == "velocity" else 0.0
+    hold_m = (np.where(genes.ar_id == AR_III, ar3_repulsion_peak_m(genes.pa, genes.pb, genes.pc,
+                                                                    mission.behaviour.comfort_distance_m), 0.0)
+              if sim.ar3_short_range == "held-at-peak" else None)
     hover = np.zeros((b, c, 2))
 
     n_rec = ticks // record_every + 1
@@ -151,18 +157,50 @@ def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: 
                 pos[..., :2] += vel * dt
                 _check_collisions(pos, coll2, off_diag, collided, first_collision, (k * substeps + sub + 1) * dt)
             continue
-        readings, det = cone_ranges_axes(pos, axes, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
-                                         cat.min_reading_m)
-        readings, det = sonar_noise(readings, det, range_m, cat, normal[:, k], uniform[:, k])
-        force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, bearing, leader, axes)
-        commands.append(acceleration_command(force, genes.mass_kg, sim.max_accel_mps2))
+        force = _sensed_force(genes, mission, pos, yaw, axes, half_fov, range_m, enabled, leader, hold_m,
+                              normal[:, k], uniform[:, k])
+        commands.append(_command(force, genes, sim))
         srcs = [k * substeps + sub - delay_steps for sub in range(substeps)]
         applied = np.stack([commands[src // substeps] if src >= 0 else hover for src in srcs])
         physics_substeps(pos, vel, acc, gust, applied, gust_n, k * substeps, dt, alpha, sim.drag_per_s, gust_decay,
-                         gust_kick, sim.max_speed_mps, coll2, collided, first_collision)
+                         gust_kick, sim.max_speed_mps, coll2, collided, first_collision, vel_tau, sim.max_accel_mps2)
     rec[:, -1] = pos
     times = np.arange(n_rec) / sc.record_rate_hz
     return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))
+
+
+def _sensed_force(genes, mission, pos, yaw, axes, half_fov, range_m, enabled, leader, hold_m, normal, uniform):
+    """One control tick's swarm force (B, C, 2) under the mission's sensing switches.
+
+    "cones" (thesis Alg. 3, sonar noise) or "true-neighbours" (every copter within the genome's longest enabled
+    range, true distance and bearing, no noise); reciprocal_sensing adds the reaction of every one-sided detection.
+    """
+    sim, cat = mission.simulator, mission.sensors
+    if sim.sensing == "true-neighbours":
+        dist, det, syaw = true_neighbours(pos, yaw)
+        reach = np.where(enabled, range_m, 0.0).max(axis=-1)  # (B, 1)
+        det = det & (dist < reach[..., None])
+        return swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader,
+                           min_reading_m=hold_m)
+    readings, det, index = cone_ranges_axes(pos, axes, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
+                                            cat.min_reading_m, return_index=True)
+    readings, det = sonar_noise(readings, det, range_m, cat, normal, uniform)
+    force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, None, leader, axes,
+                        min_reading_m=hold_m)
+    if sim.reciprocal_sensing:
+        shape = (-1, 1, 1)
+        r = readings if hold_m is None else np.maximum(readings, np.reshape(hold_m, shape))
+        f = np.where(det, ar_force(np.reshape(genes.ar_id, shape), r, np.reshape(genes.pa, shape),
+                                   np.reshape(genes.pb, shape), np.reshape(genes.pc, shape)), 0.0)
+        force = force + mirrored_forces(f, det, index, axes)
+    return force
+
+
+def _command(force, genes, sim):
+    """The setpoint sent to the flight controller: an acceleration (thesis) or, switched, a velocity."""
+    if sim.control == "velocity":
+        return limit_norm(force * sim.velocity_gain_mps_per_n, sim.max_speed_mps)
+    return acceleration_command(force, genes.mass_kg, sim.max_accel_mps2)
 
 
 def _check_collisions(pos, coll2, off_diag, collided, first_collision, t_s):
