@@ -18,9 +18,11 @@ from .genome import Genome
 from .mission import Mission
 
 
-def run_seed(seed: int, repeat: int) -> int:
-    """The seed of repeat `repeat` of an evaluation seeded with `seed`."""
-    return int(np.random.SeedSequence([int(seed), int(repeat)]).generate_state(1, np.uint64)[0] >> 1)
+def run_seed(seed: int, repeat: int, unit: int | None = None) -> int:
+    """The seed of repeat `repeat` of an evaluation seeded with `seed`; shared by every genome (common random
+    numbers) unless `unit` names the genome, which then meets seeds of its own (compare's independent scheme)."""
+    entropy = [int(seed), int(repeat)] if unit is None else [int(seed), int(repeat), int(unit) + 1, 0x1D]
+    return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
 
 
 def _batch_backend(genomes, mission, seeds, swarm_size=None):

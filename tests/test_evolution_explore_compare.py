@@ -82,6 +82,34 @@ def test_mann_whitney_on_constructed_samples():
     assert not mw_dominates(good, {"aggregation": high, "motion": high}, objs, rule="all")
 
 
+def test_paired_test_sees_a_small_shift_that_the_seed_noise_hides_from_mann_whitney():
+    """Common random numbers: x[k] = y[k] - 0.3 under a seed effect of sd 3. Paired, the shift is plain;
+    unpaired, it is lost in the spread. And the other way round the paired test finds nothing."""
+    from spoc_fleet.evolution.selection import significantly_better
+
+    rng = np.random.default_rng(2)
+    seed_effect = rng.normal(0, 3, 31)
+    y = seed_effect + rng.normal(0, 0.1, 31)
+    x = y - 0.3
+    assert significantly_better(x, y, -1, paired=True) and not significantly_better(x, y, -1, paired=False)
+    assert not significantly_better(y, x, -1, paired=True)
+    assert not significantly_better(x, x, -1, paired=True)  # all differences zero: no evidence
+    with pytest.raises(ValueError, match="equal lengths"):
+        significantly_better(x, y[:5], -1, paired=True)
+    a, b = {"aggregation": x, "motion": -x}, {"aggregation": y, "motion": -y}
+    assert mw_dominates(a, b, ("aggregation", "motion"), paired=True)
+    assert not mw_dominates(a, b, ("aggregation", "motion"), paired=False)
+
+
+def test_independent_seeds_differ_per_entry_and_common_seeds_do_not():
+    from spoc_fleet.evaluation import run_seed
+
+    common = {run_seed(0, k) for k in range(31)}
+    own = [{run_seed(0, k, unit=i) for k in range(31)} for i in range(5)]
+    assert len(common) == 31 and all(len(o) == 31 for o in own)
+    assert all(not (o & common) for o in own) and all(not (own[i] & own[j]) for i in range(5) for j in range(i))
+
+
 def test_mann_whitney_selection_prefers_significantly_better_histories():
     rng = np.random.default_rng(1)
     motion = rng.normal(0.5, 0.01, 12)  # the same in all: only aggregation decides
@@ -120,6 +148,19 @@ def test_compare_in_process(tmp_path, short_mission):
     (rs,) = evaluate([reference_genome("I")], short_mission.with_changes(scenario={"swarm_size": 3}), repeats=4,
                      seed=0, workers=1)
     assert np.allclose(refs[0]["runs"]["aggregation"], rs.aggregation)
+    assert (res["seed_scheme"], res["test_id"]) == ("common", "wilcoxon-signed-rank")
+    for e in evolved:  # the stored claim is the paired test on the stored samples
+        n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion"), paired=True) for x in refs)
+        assert len(e["dominates_all"]) == n
+    with Evaluator(workers=1) as ev:
+        ind = compare(tmp_path / "c", ev, repeats=4, seeds="independent")
+    assert (ind["seed_scheme"], ind["test_id"]) == ("independent", "mann-whitney-u")
+    ind_refs = [e for e in ind["entries"] if e["kind"] == "reference"]
+    assert not np.allclose(ind_refs[0]["runs"]["aggregation"], rs.aggregation)  # its own seeds
+    assert len({tuple(e["runs"]["aggregation"]) for e in ind_refs}) == 3
+    for bad, needle in ((["--seeds", "sometimes"], "--seeds"), (["--repeats", "4"], "--repeats")):
+        r = cli("compare", tmp_path / "c", *bad)
+        assert r.returncode == 2 and needle in r.stderr and not (tmp_path / "c" / "compare.json").exists()
 
 
 @pytest.mark.slow
@@ -149,8 +190,9 @@ def test_campaign_resume_and_compare_and_report(tmp_path, short_mission):
     assert evolved and all(len(e["runs"]["aggregation"]) == 5 for e in res["entries"])
     for e in evolved:  # the table's claim agrees with the stored samples
         refs = [x for x in res["entries"] if x["kind"] == "reference"]
-        n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion")) for x in refs)
+        n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion"), paired=True) for x in refs)
         assert len(e["dominates_all"]) == n
+    assert res["test_id"] == "wilcoxon-signed-rank" and res["seed_scheme"] == "common"
     r = cli("report", out)
     assert r.returncode == 0, r.stderr
     html = (out / "report" / "index.html").read_text()

@@ -13,7 +13,7 @@ from rich.text import Text
 
 from spoc_fleet.errors import SpocInputError
 
-from .common import console, guarded
+from .common import console, guarded, option_choice
 
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
@@ -244,8 +244,10 @@ def register(app: typer.Typer) -> None:
     def compare_cmd(
         folder: Path = typer.Argument(..., help="campaign folder (or one evolve run folder)"),
         repeats: int = typer.Option(31, "--repeats", "-n", help="evaluations per individual (thesis: 31)"),
-        seed: int = typer.Option(0, "--seed", help="seed of the repeats (shared by all individuals)"),
-        alpha: float = typer.Option(0.05, "--alpha", help="significance level of the Mann-Whitney U tests"),
+        seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
+        seeds: str = typer.Option("common", "--seeds", help="seed scheme: common (every individual the same seeds; "
+                                  "paired Wilcoxon signed-rank test) or independent (own seeds; Mann-Whitney U)"),
+        alpha: float = typer.Option(0.05, "--alpha", help="significance level of the one-sided tests"),
         cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
         workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
@@ -256,8 +258,11 @@ def register(app: typer.Typer) -> None:
         from spoc_fleet.evolution.distributed import Evaluator
         from spoc_fleet.fileio import check_writable, write_json_atomic
 
-        if repeats < 3:
-            raise SpocInputError("--repeats", f"must be at least 3 for a Mann-Whitney test (got {repeats})")
+        from spoc_fleet.evolution.compare import SEED_SCHEMES
+
+        option_choice(seeds, "--seeds", tuple(SEED_SCHEMES))
+        if repeats < 5:  # with 4 pairs the smallest one-sided Wilcoxon p is 1/2^4 = 0.0625
+            raise SpocInputError("--repeats", f"must be at least 5 for the significance tests (got {repeats})")
         if not 0 < alpha < 1:
             raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
         if not folder.is_dir():
@@ -268,7 +273,7 @@ def register(app: typer.Typer) -> None:
         with Evaluator(workers=workers, scheduler=scheduler) as ev:
             with console.status(f"evaluating the Pareto-optimal individuals and the references {repeats} times "
                                 f"on {ev.where}"):
-                res = compare(folder, ev, repeats, seed, alpha, objs)
+                res = compare(folder, ev, repeats, seed, alpha, objs, seeds)
         write_json_atomic(out, res)
         console.print(compare_table(res))
         n = res["candidates"]
@@ -289,7 +294,8 @@ def _campaign_table(camp, rows, t0) -> Table:
 
 
 def compare_table(res: dict, limit: int = 40) -> Table:
-    t = Table(title=f"RQ4: {res['repeats']} runs each, one-sided Mann-Whitney U, p < {res['alpha']}")
+    t = Table(title=f"RQ4: {res['repeats']} runs each ({res.get('seed_scheme', 'common')} seeds), "
+                    f"one-sided {res.get('test_id', 'mann-whitney-u')}, p < {res['alpha']}")
     for col in ("individual", "agg ↓", "motion ↑", "coh [m]", "collided", "beats own ref", "beats all refs",
                 "refs beaten"):
         t.add_column(col, justify="left" if col == "individual" else "right")

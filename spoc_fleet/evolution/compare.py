@@ -2,9 +2,12 @@
 
 The Pareto-optimal individuals of all experiments together (effective fitness over every
 generation) and the reference individual for each AR function and swarm size are each
-evaluated `repeats` (31) times with common seeds; evolved individual E dominates reference R
-when one-sided Mann-Whitney U tests say E is better at p < alpha — in every objective
-(rule "all", DESIGN.md) or in one and worse in none (rule "pareto").
+evaluated `repeats` (31) times; evolved individual E dominates reference R when one-sided tests
+say E is better at p < alpha — in every objective (rule "all", DESIGN.md) or in one and worse in
+none (rule "pareto"). The seed scheme decides the test (docs/evolution.md, "Paired or independent"):
+"common" (default) gives every entry the same seeds, so the samples are paired by seed and the test
+is Wilcoxon signed-rank; "independent" gives every entry its own seeds (the thesis's separate
+simulations) and the test is Mann-Whitney U.
 """
 
 from __future__ import annotations
@@ -63,19 +66,32 @@ def pareto_candidates(campaign_dir: Path, objectives=("aggregation", "motion")) 
     return front, missions
 
 
+SEED_SCHEMES = {
+    "common": ("wilcoxon-signed-rank", "every entry meets the same seeds run_seed(seed, k), k < repeats (common "
+               "random numbers): run k of two entries is a pair",
+               "one-sided Wilcoxon signed-rank per objective on the per-seed differences (less for minimised, "
+               "greater for maximised)"),
+    "independent": ("mann-whitney-u", "entry i meets its own seeds run_seed(seed, k, unit=i): independent samples",
+                    "one-sided Mann-Whitney U per objective (less for minimised, greater for maximised)"),
+}
+
+
 def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alpha: float = 0.05,
-            objectives=("aggregation", "motion")) -> dict:
+            objectives=("aggregation", "motion"), seeds: str = "common") -> dict:
+    if seeds not in SEED_SCHEMES:
+        raise ValueError(f"seed scheme must be one of {', '.join(SEED_SCHEMES)} (got {seeds!r})")
+    test_id, scheme_text, test_text = SEED_SCHEMES[seeds]
+    paired = seeds == "common"
     front, missions = pareto_candidates(campaign_dir, objectives)
     ars = sorted({r["ar_function"] for r in front} | {"I", "II", "III"})
     refs = [{"label": f"reference AR{ar} {c}", "ar_function": ar, "swarm_size": c,
              "genome": reference_genome(ar).to_json()} for c in sorted(missions) for ar in ars]
     entries = [dict(r, kind="evolved") for r in front] + [dict(r, kind="reference") for r in refs]
-    seeds = [run_seed(seed, k) for k in range(repeats)]
     jobs = []
     for i, e in enumerate(entries):
         m, backend = missions[e["swarm_size"]]
         g = parse_genome(json.loads(e["genome"]))
-        jobs += [Job(i, g, m, s, backend) for s in seeds]
+        jobs += [Job(i, g, m, run_seed(seed, k, unit=None if paired else i), backend) for k in range(repeats)]
     samples = {i: {o: np.zeros(repeats) for o in ("aggregation", "motion", "cohesion", "collided")}
                for i in range(len(entries))}
     pos = {}
@@ -98,7 +114,7 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
         d["mean"] = {o: float(np.mean(s[o])) for o in ("aggregation", "motion", "cohesion", "collided")}
         if e["kind"] == "evolved":
             for rule in ("all", "pareto"):
-                dom = [entries[j]["label"] for j in ref_idx if mw_dominates(s, samples[j], objectives, alpha, rule)]
+                dom = [entries[j]["label"] for j in ref_idx if mw_dominates(s, samples[j], objectives, alpha, rule, paired)]
                 same = [j for j in ref_idx if entries[j]["swarm_size"] == e["swarm_size"]
                         and entries[j]["ar_function"] == e["ar_function"]]
                 d[f"dominates_{rule}"] = dom
@@ -109,7 +125,7 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
     return {
         "schema": COMPARE_SCHEMA, "version": spoc_fleet.__version__, "campaign": str(campaign_dir),
         "repeats": repeats, "seed": seed, "alpha": alpha, "objectives": list(objectives),
-        "test": "one-sided Mann-Whitney U per objective (less for minimised, greater for maximised)",
+        "test": test_text, "test_id": test_id, "seed_scheme": seeds, "seed_scheme_description": scheme_text,
         "candidates": len(evolved), "archive_size": front[0]["archive_size"] if front else 0,
         "references": len(ref_idx),
         "dominating_all_references": {rule: sum(d[f"dominates_all_references_{rule}"] for d in evolved)

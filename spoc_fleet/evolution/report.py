@@ -229,8 +229,8 @@ def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0) -> Pat
         res = json.loads(cmp_path.read_text())
         fig_compare(res, out / "fig6_6_compare.png")
         figs.append(("fig6_6_compare.png", "Each large marker is one individual's mean over its runs (small markers). "
-                     "Dark green: dominates every reference by one-sided Mann-Whitney U tests (p < "
-                     f"{res['alpha']})."))
+                     f"Dark green: dominates every reference by {res['test']} (p < {res['alpha']}, "
+                     f"{res.get('seed_scheme', 'common')} seeds)."))
     from spoc_fleet.evaluation import evaluate
 
     for r, iid in chosen_individuals(runs, res):

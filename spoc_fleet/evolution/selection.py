@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from deap import base, tools
-from scipy.stats import mannwhitneyu
+from scipy.stats import mannwhitneyu, wilcoxon
 
 GOALS = {"aggregation": -1.0, "motion": 1.0, "cohesion": -1.0, "age": 1.0}
 
@@ -86,22 +86,40 @@ def select_nsga2_full(values: np.ndarray, k: int, objectives: tuple[str, ...]) -
 
 
 # ---- Mann-Whitney dominance (thesis 6.4 and its proposal in 7.2) --------------------------
-def mw_better(x, y, goal: float, alpha: float = 0.05) -> bool:
-    """One-sided Mann-Whitney U: is sample x better than y (less when minimised, greater when maximised)?"""
+def significantly_better(x, y, goal: float, alpha: float = 0.05, paired: bool = False) -> bool:
+    """Is sample x better than y (less when minimised, greater when maximised) at p < alpha?
+
+    Independent samples: one-sided Mann-Whitney U. Paired samples (x[k] and y[k] from the same seed, common random
+    numbers): one-sided Wilcoxon signed-rank test on the differences x - y (zero differences dropped).
+    """
     x, y = np.asarray(x, float), np.asarray(y, float)
     if len(x) == 0 or len(y) == 0:
         return False
     alt = "less" if goal < 0 else "greater"
-    return bool(mannwhitneyu(x, y, alternative=alt).pvalue < alpha)
+    if not paired:
+        return bool(mannwhitneyu(x, y, alternative=alt).pvalue < alpha)
+    if len(x) != len(y):
+        raise ValueError(f"paired samples need equal lengths (got {len(x)} and {len(y)})")
+    d = x - y
+    if not np.any(d != 0):
+        return False
+    return bool(wilcoxon(d, alternative=alt).pvalue < alpha)
 
 
-def mw_dominates(a: dict, b: dict, objectives: tuple[str, ...], alpha: float = 0.05, rule: str = "all") -> bool:
+def mw_better(x, y, goal: float, alpha: float = 0.05) -> bool:
+    """One-sided Mann-Whitney U: is sample x better than y (less when minimised, greater when maximised)?"""
+    return significantly_better(x, y, goal, alpha, paired=False)
+
+
+def mw_dominates(a: dict, b: dict, objectives: tuple[str, ...], alpha: float = 0.05, rule: str = "all",
+                 paired: bool = False) -> bool:
     """a, b: objective -> sample. rule "all": a is significantly better in every objective (DESIGN.md 6.4);
-    rule "pareto": a is significantly better in at least one and significantly worse in none."""
-    better = [mw_better(a[o], b[o], GOALS[o], alpha) for o in objectives]
+    rule "pareto": a is significantly better in at least one and significantly worse in none. With paired=True
+    the samples are paired by seed and the per-objective test is Wilcoxon signed-rank instead of Mann-Whitney U."""
+    better = [significantly_better(a[o], b[o], GOALS[o], alpha, paired) for o in objectives]
     if rule == "all":
         return all(better)
-    worse = [mw_better(b[o], a[o], GOALS[o], alpha) for o in objectives]
+    worse = [significantly_better(b[o], a[o], GOALS[o], alpha, paired) for o in objectives]
     return any(better) and not any(worse)
 
 
