@@ -5,9 +5,17 @@ user/password and access control, and per copter its id, MAVLink connection and 
 bundle` turns one copter of it into that copter's `agent.toml`, which `spoc-fleet agent --config FILE`
 loads with `load_agent_config`. Validation lives here only; paths in a file are relative to its folder.
 
-Access control (enforced by issue 5's router/agents; this module only defines and renders it):
+Access control (enforced by the router, `spoc-fleet router` or `zenohd -c` with `fleet router-config`):
 only the coordinator publishes commands (`coordinator_publish`), each copter publishes only its own
-keys (`copter_publish`, `{id}` = its copter id); everyone may subscribe to the fleet's keys.
+keys (`copter_publish`, `{id}` = its copter id); everyone may subscribe to the fleet's keys. With mutual
+TLS a participant's user name must also be its certificate's common name.
+
+Secure by default: `security_gaps` names what a fleet lacks of TLS (mutual), authentication and the ACL;
+`fly --fleet` and `agent` refuse such a bus unless `--insecure`. `spoc-fleet fleet init` writes a fleet
+whose `[zenoh.tls]`/`[zenoh.auth]` paths are per copter (`{id}`), with `[coordinator]` and `[router]`
+holding the ground side's credentials. Zenoh config keys: eclipse-zenoh DEFAULT_CONFIG.json5
+(`transport.link.tls.*`, `transport.auth.usrpwd.*`, `access_control`; github.com/eclipse-zenoh/zenoh
+commit 98fc881, the behaviour tested against eclipse-zenoh 1.10.2 in tests/test_fleet_security.py).
 """
 
 from __future__ import annotations
@@ -93,10 +101,11 @@ class Zenoh(_Model):
             raise ValueError("tls/ or quic/ endpoints need a [zenoh.tls] section")
         return self
 
-    def config_dict(self, auth_password: str | None = None) -> dict:
+    def config_dict(self, auth_password: str | None = None, base: str | Path | None = None) -> dict:
         """The zenoh 1.x configuration as a dict (for `zenoh.Config.from_json5(json.dumps(...))`).
 
-        `auth_password` overrides the password (e.g. read from `password_file` by the caller).
+        `auth_password` overrides the password (e.g. read from `password_file` by the caller); relative
+        file paths are taken relative to `base` (the folder of the file they came from).
         """
         cfg: dict = {
             "mode": self.mode,
@@ -106,17 +115,59 @@ class Zenoh(_Model):
         }
         transport: dict = {}
         if self.tls is not None:
-            transport["link"] = {"tls": self.tls.model_dump(exclude_none=True)}
+            transport["link"] = {"tls": {k: (str(_under(base, v)) if isinstance(v, str) else v)
+                                         for k, v in self.tls.model_dump(exclude_none=True).items()}}
         if self.auth is not None:
             pw = auth_password if auth_password is not None else self.auth.password
             if pw is None:
-                pw = Path(self.auth.password_file).read_text(encoding="utf-8").strip()
+                pw = read_secret(_under(base, self.auth.password_file), "zenoh.auth.password_file")
             transport["auth"] = {"usrpwd": {"user": self.auth.user, "password": pw}}
             if self.auth.dictionary_file is not None:
                 transport["auth"]["usrpwd"]["dictionary_file"] = self.auth.dictionary_file
         if transport:
             cfg["transport"] = transport
         return cfg
+
+
+def _under(base: str | Path | None, rel: str) -> Path:
+    p = Path(rel)
+    return p if p.is_absolute() or base is None else Path(base) / p
+
+
+def read_secret(path: Path, field: str) -> str:
+    """A password file's one line; a missing or empty file is named."""
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        raise SpocInputError(field, f"{path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpocInputError(field, f"cannot read {path}: {exc}") from None
+    if not text:
+        raise SpocInputError(field, f"{path} is empty")
+    return text
+
+
+class Coordinator(_Model):
+    """The ground station's own credentials (`fly --fleet`): its Zenoh user, password and certificate."""
+
+    user: str = "coordinator"
+    password_file: str
+    certificate: str | None = None
+    private_key: str | None = None
+
+
+class Router(_Model):
+    """The ground router (`spoc-fleet router`, or `zenohd` with `fleet router-config`)."""
+
+    listen: list[str] = Field(default_factory=lambda: ["tls/0.0.0.0:7447"])
+    certificate: str | None = None
+    private_key: str | None = None
+    users_file: str | None = Field(None, description="user:password lines the router accepts (0600)")
+
+    @field_validator("listen")
+    @classmethod
+    def _l(cls, v):
+        return _endpoints(v, "listen")
 
 
 class Acl(_Model):
@@ -137,8 +188,10 @@ class Acl(_Model):
         tmpl = self.coordinator_publish if copter_id is None else self.copter_publish
         return [t.format(fleet=fleet, id=copter_id) for t in tmpl]
 
-    def access_control(self, fleet: str, copter_ids: list[int]) -> dict:
-        """zenoh 1.x `access_control` section: deny by default, allow the publications above."""
+    def access_control(self, fleet: str, copter_ids: list[int], bind_certificates: bool = False) -> dict:
+        """zenoh 1.x `access_control` section: deny by default, allow the publications above.
+
+        `bind_certificates` (mutual TLS): a subject is its user name AND a certificate of that common name."""
         pub = ["put", "delete"]
         sub = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
         everyone = [self.coordinator_user] + [self.user(c) for c in copter_ids]
@@ -148,13 +201,16 @@ class Acl(_Model):
                   "key_exprs": [t.format(fleet=fleet, id="*") for t in self.subscribe]},
                  {"id": "coordinator-publish", "messages": pub, "flows": ["ingress"], "permission": "allow",
                   "key_exprs": self.publish_keys(fleet, None)}]
-        subjects = [{"id": "everyone", "usernames": everyone}, {"id": "coordinator", "usernames": [self.coordinator_user]}]
+        def subject(sid: str, users: list[str]) -> dict:
+            return {"id": sid, "usernames": users, **({"cert_common_names": users} if bind_certificates else {})}
+
+        subjects = [subject("everyone", everyone), subject("coordinator", [self.coordinator_user])]
         policies = [{"rules": ["subscribe", "deliver"], "subjects": ["everyone"]},
                     {"rules": ["coordinator-publish"], "subjects": ["coordinator"]}]
         for c in copter_ids:
             rules.append({"id": f"copter-{c}-publish", "messages": pub, "flows": ["ingress"], "permission": "allow",
                           "key_exprs": self.publish_keys(fleet, c)})
-            subjects.append({"id": f"copter-{c}", "usernames": [self.user(c)]})
+            subjects.append(subject(f"copter-{c}", [self.user(c)]))
             policies.append({"rules": [f"copter-{c}-publish"], "subjects": [f"copter-{c}"]})
         return {"enabled": self.enabled, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
@@ -188,6 +244,8 @@ class Fleet(_Model):
     mission: str | None = Field(None, description="mission file relative to the fleet file; None = thesis mission")
     genome: str | None = Field(None, description="default genome for copters that name none")
     zenoh: Zenoh
+    coordinator: Coordinator | None = None
+    router: Router | None = None
     acl: Acl | None = None
     copter: tuple[Copter, ...] = Field(min_length=1)
 
@@ -208,12 +266,94 @@ class Fleet(_Model):
             raise ValueError("an enabled [acl] needs [zenoh.auth]: access control is by user name")
         return self
 
+    def copter_zenoh(self, copter_id: int) -> Zenoh:
+        """The [zenoh] section as copter `copter_id` uses it: `{id}` in user and file names filled in."""
+        z = self.zenoh
+        fill = {"id": copter_id}
+        tls = z.tls
+        if tls is not None:
+            tls = tls.model_copy(update={k: v.format(**fill) for k, v in tls.model_dump(exclude_none=True).items()
+                                         if isinstance(v, str)})
+        auth = z.auth
+        if auth is not None:
+            auth = auth.model_copy(update={"user": auth.user.format(**fill), "password_file":
+                                           auth.password_file.format(**fill) if auth.password_file else None})
+        return z.model_copy(update={"tls": tls, "auth": auth})
+
+    def coordinator_zenoh(self) -> tuple[Zenoh, str | None]:
+        """The [zenoh] section as the coordinator uses it (its [coordinator] credentials) and its password file."""
+        z, c = self.zenoh, self.coordinator
+        if c is None:  # an older file: the [zenoh] section is the coordinator's own
+            return z, z.auth.password_file if z.auth is not None else None
+        tls = z.tls
+        if tls is not None:
+            tls = tls.model_copy(update={"connect_certificate": c.certificate, "connect_private_key": c.private_key})
+        auth = ZenohAuth(user=c.user, password_file=c.password_file)
+        return z.model_copy(update={"tls": tls, "auth": auth}), c.password_file
+
     def copter_by_id(self, copter_id: int) -> Copter:
         for c in self.copter:
             if c.id == copter_id:
                 return c
         raise SpocInputError("--copter-id", f"fleet {self.name!r} has no copter {copter_id} "
                              f"(ids: {', '.join(str(c.id) for c in self.copter)})")
+
+
+def security_gaps(zenoh: Zenoh, acl_enabled: bool | None = None) -> list[str]:
+    """What a bus lacks of being secure: mutual TLS on every endpoint, user/password auth, the ACL.
+
+    `acl_enabled` None = not known here (an agent's file: the ACL lives in the router)."""
+    gaps = []
+    endpoints = zenoh.connect + zenoh.listen
+    if zenoh.multicast_scouting:
+        gaps.append("multicast scouting is on (anyone on the network finds the fleet)")
+    if not endpoints or not all(e.startswith(("tls/", "quic/")) for e in endpoints):
+        gaps.append("TLS (every endpoint tls/...)")
+    elif zenoh.tls is None or not zenoh.tls.enable_mtls:
+        gaps.append("mutual TLS ([zenoh.tls] enable_mtls = true with a certificate)")
+    elif zenoh.mode != "peer" and not (zenoh.tls.connect_certificate and zenoh.tls.connect_private_key):
+        gaps.append("a client certificate ([zenoh.tls] connect_certificate and connect_private_key)")
+    if zenoh.auth is None:
+        gaps.append("authentication ([zenoh.auth] user and password_file)")
+    if acl_enabled is False:
+        gaps.append("the ACL ([acl] enabled = true)")
+    return gaps
+
+
+def fleet_security_gaps(fleet: Fleet) -> list[str]:
+    return security_gaps(fleet.coordinator_zenoh()[0], bool(fleet.acl and fleet.acl.enabled))
+
+
+def router_config(fleet: Fleet, base: str | Path, listen: list[str] | None = None,
+                  users_file: str | Path | None = None) -> dict:
+    """The ground router's zenoh config (`spoc-fleet router` opens it in-process; `fleet router-config` writes
+    it for `zenohd -c`): endpoints, the TLS listener (mutual when the fleet's is), the user dictionary, the ACL.
+    """
+    r = fleet.router or Router(listen=listen or ["tcp/0.0.0.0:7447"])
+    listen = list(listen or r.listen)
+    cfg: dict = {"mode": "router", "listen": {"endpoints": listen},
+                 "scouting": {"multicast": {"enabled": fleet.zenoh.multicast_scouting}}}
+    tls = fleet.zenoh.tls
+    if any(e.startswith(("tls/", "quic/")) for e in listen):
+        if tls is None or not (r.certificate and r.private_key):
+            raise SpocInputError("router", "tls/ endpoints need [zenoh.tls] root_ca_certificate and [router] "
+                                           "certificate and private_key (spoc-fleet fleet init writes them)")
+        cfg["transport"] = {"link": {"tls": {
+            "root_ca_certificate": str(_under(base, tls.root_ca_certificate).resolve()),
+            "listen_certificate": str(_under(base, r.certificate).resolve()),
+            "listen_private_key": str(_under(base, r.private_key).resolve()),
+            "enable_mtls": tls.enable_mtls}}}
+    users = users_file if users_file is not None else (_under(base, r.users_file) if r.users_file else None)
+    if fleet.acl is not None and fleet.acl.enabled:
+        if users is None:
+            raise SpocInputError("--users", "the fleet's [acl] identifies users: give the router's user:password "
+                                            "file ([router] users_file)")
+        if not Path(users).exists():
+            raise SpocInputError("--users", f"{users} does not exist")
+        cfg.setdefault("transport", {})["auth"] = {"usrpwd": {"dictionary_file": str(Path(users).resolve())}}
+        cfg["access_control"] = fleet.acl.access_control(fleet.name, [c.id for c in fleet.copter],
+                                                         bind_certificates=bool(tls and tls.enable_mtls))
+    return cfg
 
 
 class AgentConfig(_Model):

@@ -23,7 +23,8 @@ from . import evolve_cmd; evolve_cmd.register(app)  # noqa: E402,E702  (evolve, 
 from . import sim_cmd; app.add_typer(sim_cmd.app, name="sim")  # noqa: E402,E702  (the standalone world)
 from . import calibrate_cmd; calibrate_cmd.register(app)  # noqa: E402,E702  (calibrate, reality gap)
 from . import fly_cmd; fly_cmd.register(app)  # noqa: E402,E702  (fly and agent)
-from . import fleet_cmd; app.add_typer(fleet_cmd.app, name="fleet")  # noqa: E402,E702  (fleet check, router-config)
+from . import fleet_cmd; app.add_typer(fleet_cmd.app, name="fleet")  # noqa: E402,E702  (fleet init, check, router-config)
+fleet_cmd.register(app)  # spoc-fleet router
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -15,7 +15,9 @@ err_console = Console(stderr=True)
 
 
 def fail(exc: SpocInputError) -> None:
-    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     raise SystemExit(2)
 
 

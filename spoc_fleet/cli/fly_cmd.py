@@ -82,6 +82,8 @@ def register(app: typer.Typer) -> None:
         rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
                                    "display; the run folder's run.rrd is written either way)"),
         logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
+        insecure: bool = typer.Option(False, "--insecure", help="--fleet: fly a fleet whose bus lacks mutual TLS, "
+                                      "authentication or the ACL (refused otherwise)"),
     ):
         """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
         from spoc_fleet.fly.launcher import SimFlight, fly_sim, parse_fault
@@ -97,7 +99,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
         if fleet_file is not None:
-            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out)
+            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure)
         n = m.scenario.swarm_size if copters is None else copters
         if not 1 <= n <= 50:
             raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
@@ -182,6 +184,8 @@ def register(app: typer.Typer) -> None:
         speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
         publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="log to stderr"),
+        insecure: bool = typer.Option(False, "--insecure", help="use a bus without mutual TLS and authentication "
+                                      "(refused otherwise, unless every endpoint is loopback)"),
     ):
         """The companion-computer app: fly one copter of the swarm under the coordinator."""
         from spoc_fleet.fleet import load_agent_config
@@ -194,17 +198,20 @@ def register(app: typer.Typer) -> None:
         if config is not None:
             if connection or copter_id is not None or genome:
                 raise SpocInputError("--config", "give either --config or --connection/--copter-id/--genome")
+            from spoc_fleet.fleet import read_secret, security_gaps
+
+            from .fleet_cmd import warn_insecure
+
             cfg = load_agent_config(config)
+            warn_insecure(security_gaps(cfg.zenoh), insecure, "agent")
             m = load_mission(cfg.resolve(config, cfg.mission))
             g = load_genome(cfg.resolve(config, cfg.genome), m.sensors)
             pw = None
             if cfg.zenoh.auth is not None and cfg.zenoh.auth.password_file:
-                pw_path = cfg.resolve(config, cfg.zenoh.auth.password_file)
-                if not pw_path.exists():
-                    raise SpocInputError("zenoh.auth.password_file", f"{pw_path} does not exist")
-                pw = pw_path.read_text().strip()
+                pw = read_secret(cfg.resolve(config, cfg.zenoh.auth.password_file), "zenoh.auth.password_file")
             settings = AgentSettings(copter_id=cfg.copter_id, connection=cfg.connection, genome=g, mission=m,
                                      fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
+                                     zenoh_base=str(config.resolve().parent),
                                      ranges_source=ranges or cfg.ranges_source, speed=speed,
                                      publish_pose=True)
         else:
@@ -225,6 +232,11 @@ def register(app: typer.Typer) -> None:
                 check_endpoint(e, "--zenoh-connect")
             for e in zenoh_listen:
                 check_endpoint(e, "--zenoh-listen")
+            from .fleet_cmd import warn_insecure
+
+            if not all(_loopback(e) for e in list(zenoh_connect) + list(zenoh_listen)):
+                warn_insecure(["TLS and authentication (--zenoh-connect/--zenoh-listen endpoints leave this machine; "
+                               "use --config with a bundle's agent.toml)"], insecure, "agent")
             m = load_mission(mission)
             g = load_genome(genome, m.sensors)
             settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
@@ -264,7 +276,24 @@ def _run_async(coro, first_signal=None):
     return asyncio.run(main())
 
 
-def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path]) -> None:
+def _loopback(endpoint: str) -> bool:
+    """A Zenoh locator on this machine only (tcp/127.0.0.1:7447, tcp/localhost:..., unixsock-stream/...)."""
+    import ipaddress
+
+    proto, _, rest = endpoint.partition("/")
+    if proto == "unixsock-stream":
+        return True
+    host = rest.rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path],
+               insecure: bool = False) -> None:
     """The real coordinator: connect to the fleet's Zenoh, preflight every copter, fly, write the folder."""
     from genome_export.params import genome_parameters
     from spoc_fleet.fleet import load_fleet
@@ -272,7 +301,12 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
     from spoc_fleet.fly.coordinator import Coordinator
     from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
 
+    from spoc_fleet.fleet import fleet_security_gaps, read_secret
+
+    from .fleet_cmd import warn_insecure
+
     fl = load_fleet(fleet_file)
+    warn_insecure(fleet_security_gaps(fl), insecure, "fleet")
     base = fleet_file.resolve().parent
     if fl.mission and mission_path is None:
         m = load_mission(base / fl.mission)
@@ -286,10 +320,9 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
     if out.parent == Path("runs") and not out.parent.exists():
         out.parent.mkdir()
     check_out_dir(out)
-    pw = None
-    if fl.zenoh.auth is not None and fl.zenoh.auth.password_file:
-        pw = (base / fl.zenoh.auth.password_file).read_text().strip()
-    session = open_bus(fl.zenoh, password=pw)
+    zenoh_settings, pw_file = fl.coordinator_zenoh()
+    pw = read_secret(base / pw_file, "coordinator.password_file") if pw_file else None
+    session = open_bus(zenoh_settings, password=pw, base=base)
     try:
         coord = Coordinator(session, fl.name, ids, g, m, speed=1.0, duration_s=duration or None, leader_id=ids[0],
                             expected_params=genome_parameters(g, m, "spoc-fork"),

@@ -51,6 +51,7 @@ class AgentSettings:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh_password: str | None = None
+    zenoh_base: str | None = None  # folder the [zenoh] section's relative file names are in (the agent.toml's)
     ranges_source: str = "zenoh"  # or "mavlink" (DISTANCE_SENSOR from the flight controller)
     speed: float = 1.0
     publish_pose: bool = False  # real fleets: the agent publishes its pose (the sim world does it in simulation)
@@ -235,7 +236,8 @@ class Agent:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         loop = asyncio.get_running_loop()
-        self.session = open_bus(self.s.zenoh, self.s.zenoh_listen, self.s.zenoh_connect, self.s.zenoh_password)
+        self.session = open_bus(self.s.zenoh, self.s.zenoh_listen, self.s.zenoh_connect, self.s.zenoh_password,
+                                self.s.zenoh_base)
         self.pub = Publisher(self.session)
         self.inbox = Inbox(self.session, self.s.fleet, loop)
         if self.s.ranges_source == "zenoh":

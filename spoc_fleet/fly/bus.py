@@ -20,14 +20,15 @@ from spoc_fleet.messages import BusDecoder
 log = logging.getLogger("spoc_fleet.fly.bus")
 
 
-def open_bus(zenoh_settings: Zenoh | None = None, listen=(), connect=(), password: str | None = None) -> zenoh.Session:
-    """A session from a fleet/agent file's [zenoh] section, or from endpoints (simulation: a client of the
-    coordinator's router when it only connects)."""
+def open_bus(zenoh_settings: Zenoh | None = None, listen=(), connect=(), password: str | None = None,
+             base=None) -> zenoh.Session:
+    """A session from a fleet/agent file's [zenoh] section (its relative paths under `base`), or from endpoints
+    (simulation: a client of the coordinator's router when it only connects)."""
     if zenoh_settings is None:
         from sim_bridge.zenoh_bus import open_session
 
         return open_session(tuple(listen), tuple(connect))
-    cfg = zenoh_settings.config_dict(password)
+    cfg = zenoh_settings.config_dict(password, base)
     try:
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
     except zenoh.ZError as exc:
