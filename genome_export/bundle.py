@@ -17,8 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import spoc_fleet
+from spoc_fleet.core.credentials import write_secret
 from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fleet import AgentConfig, Fleet, ZenohAuth
+from spoc_fleet.fleet import AgentConfig, Fleet
 from spoc_fleet.genome import Genome
 from spoc_fleet.mission import Mission
 
@@ -70,19 +71,38 @@ WantedBy=multi-user.target
 """
 
 
-def _copter_auth(auth: ZenohAuth | None, copter_id: int) -> ZenohAuth | None:
-    if auth is None:
-        return None
-    fmt = {"id": copter_id}
-    return auth.model_copy(update={
-        "user": auth.user.format(**fmt),
-        "password_file": auth.password_file.format(**fmt) if auth.password_file else None,
-    })
+# the copter's own credentials in its bundle: bundle name -> (the [zenoh] field that names it, secret?)
+CREDENTIALS = {"ca.pem": ("tls.root_ca_certificate", False), "copter.pem": ("tls.connect_certificate", False),
+               "copter.key": ("tls.connect_private_key", True), "zenoh.password": ("auth.password_file", True)}
 
 
-def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str) -> AgentConfig:
+def copter_credentials(fleet: Fleet, copter_id: int, fleet_base: Path | None) -> dict[str, Path]:
+    """Bundle name -> the fleet's file for this copter: exactly its own certificate, key and password, and the CA
+    certificate (never the CA key, the router's or another copter's files). Missing files are named."""
+    z = fleet.copter_zenoh(copter_id)
+    out = {}
+    for name, (field, _secret) in CREDENTIALS.items():
+        section, attr = field.split(".")
+        obj = getattr(z, section)
+        rel = getattr(obj, attr) if obj is not None else None
+        if rel is None:
+            continue
+        src = Path(rel) if Path(rel).is_absolute() or fleet_base is None else Path(fleet_base) / rel
+        if not src.is_file():
+            raise SpocInputError(f"zenoh.{field}", f"copter {copter_id}'s file {src} does not exist "
+                                               "(spoc-fleet fleet init writes it)")
+        out[name] = src
+    return out
+
+
+def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carried: dict | None = None) -> AgentConfig:
+    """The copter's agent.toml; the credential files it names are the bundle's own copies (`carried`)."""
     copter = fleet.copter_by_id(copter_id)
-    zenoh = fleet.zenoh.model_copy(update={"auth": _copter_auth(fleet.zenoh.auth, copter_id)})
+    zenoh = fleet.copter_zenoh(copter_id)
+    for name in carried or {}:
+        section, attr = CREDENTIALS[name][0].split(".")
+        part = getattr(zenoh, section).model_copy(update={attr: name})
+        zenoh = zenoh.model_copy(update={section: part})
     return AgentConfig(
         copter_id=copter.id, fleet=fleet.name, connection=copter.connection, genome=FILES["genome"],
         mission=FILES["mission"], ranges_source=copter.ranges_source, params=FILES["params"], zenoh=zenoh,
@@ -111,15 +131,24 @@ def check_bundle_target(out_dir: Path) -> Path:
 
 def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,
                  date: str, install_dir: str = DEFAULT_INSTALL_DIR,
-                 spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN) -> BundleResult:
+                 spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None) -> BundleResult:
+    """`fleet_base`: the fleet file's folder (its credential paths are relative to it)."""
+    from spoc_fleet.fleet import security_gaps
+
     from .sheet import write_sheet
 
     out_dir = check_bundle_target(out_dir)
-    cfg = agent_config(genome, fleet, copter_id, date)  # raises on an unknown copter before any work
+    fleet.copter_by_id(copter_id)  # raises on an unknown copter before any work
+    carried = copter_credentials(fleet, copter_id, fleet_base)
+    cfg = agent_config(genome, fleet, copter_id, date, carried)
     fork = build_parameters(genome, mission, "spoc-fork")
     stock = build_parameters(genome, mission, "ardupilot")
     notes = list(stock.notes)
     copter = fleet.copter_by_id(copter_id)
+    gaps = security_gaps(cfg.zenoh, bool(fleet.acl and fleet.acl.enabled))
+    if gaps:
+        notes.append(f"fleet {fleet.name}'s bus is not secure (missing {'; '.join(gaps)}): the agent refuses it "
+                     "unless started with --insecure; `spoc-fleet fleet init` makes a secure fleet")
     if copter.genome is not None:
         notes.append(f"fleet file names genome {copter.genome!r} for copter {copter_id}; the bundle carries {source}")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
@@ -134,7 +163,12 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
         (tmp / FILES["genome"]).write_text(genome.to_json())
         (tmp / FILES["mission"]).write_text(mission.to_toml())
         write_sheet(genome, mission, tmp / FILES["sheet"], source=source, date=date)
-        files = {name: sha256_file(tmp / name) for name in sorted(FILES.values())}
+        for name, src in carried.items():
+            if CREDENTIALS[name][1]:
+                write_secret(tmp / name, src.read_bytes())
+            else:
+                (tmp / name).write_bytes(src.read_bytes())
+        files = {name: sha256_file(tmp / name) for name in sorted([*FILES.values(), *carried])}
         manifest = {
             "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "genome_sha256": genome.sha256(),
             "source": source, "mission": mission.name, "tool": f"spoc-export {spoc_fleet.__version__}", "date": date,
@@ -158,8 +192,9 @@ class Verification:
     checked: int
 
 
-def verify_bundle(bundle_dir: Path) -> Verification:
-    """Check every file against MANIFEST.json. Raises SpocInputError when there is no readable manifest."""
+def verify_bundle(bundle_dir: Path, fleet_ca: Path | None = None) -> Verification:
+    """Check every file against MANIFEST.json, and the copter's credentials against the fleet's CA.
+    Raises SpocInputError when there is no readable manifest."""
     bundle_dir = Path(bundle_dir)
     if not bundle_dir.is_dir():
         raise SpocInputError("DIR", f"{bundle_dir} is not a folder")
@@ -187,4 +222,31 @@ def verify_bundle(bundle_dir: Path) -> Verification:
             problems.append(f"{name}: changed (sha256 {got[:16]}..., manifest {want[:16]}...)")
     listed = set(expected) | {MANIFEST}
     warnings = [f"{p.name}: not in the manifest" for p in sorted(bundle_dir.iterdir()) if p.name not in listed]
+    if not problems:
+        problems += credential_problems(bundle_dir, manifest, fleet_ca)
     return Verification(not problems, tuple(problems), tuple(warnings), len(expected))
+
+
+def credential_problems(bundle_dir: Path, manifest: dict, fleet_ca: Path | None = None) -> list[str]:
+    """The copter's certificate must be signed by the fleet's CA (`fleet_ca`, else the CA certificate the
+    bundle carries), valid now, name this copter, match its key; keys and passwords must be mode 0600."""
+    from spoc_fleet.core.credentials import check_certificate
+
+    problems = []
+    files = manifest.get("files", {})
+    for name, (_field, secret) in CREDENTIALS.items():
+        p = bundle_dir / name
+        if secret and name in files and p.is_file() and p.stat().st_mode & 0o077:
+            problems.append(f"{name}: readable by others (mode {p.stat().st_mode & 0o777:o}; chmod 600)")
+    if "copter.pem" not in files:
+        return problems
+    ca = Path(fleet_ca) if fleet_ca is not None else bundle_dir / "ca.pem"
+    if fleet_ca is not None and (bundle_dir / "ca.pem").is_file() and \
+            (bundle_dir / "ca.pem").read_bytes().strip() != Path(fleet_ca).read_bytes().strip():
+        problems.append(f"ca.pem: not the fleet's CA certificate {fleet_ca}")
+    try:
+        check_certificate(bundle_dir / "copter.pem", ca, bundle_dir / "copter.key",
+                          f"copter-{manifest.get('copter_id')}", field="copter.pem")
+    except SpocInputError as exc:
+        problems.append(f"copter.pem: {exc.problem}")
+    return problems

@@ -177,18 +177,29 @@ def bundle_cmd(
     m = _bundle_mission(mission, fleet_path, f)
     g = load_genome(genome, m.sensors)
     res = write_bundle(g, m, f, copter_id, output, source=str(genome), date=now_utc(), install_dir=install_dir,
-                       spoc_fleet_bin=spoc_fleet_bin)
+                       spoc_fleet_bin=spoc_fleet_bin, fleet_base=fleet_path.resolve().parent)
     console.print(f"wrote bundle {res.path} for copter {copter_id} of fleet {f.name}: {len(res.files)} files + MANIFEST.json")
     _notes(res.notes)
 
 
 @app.command("verify")
 @guarded
-def verify_cmd(bundle: Path = typer.Argument(..., metavar="DIR", help="bundle folder")):
-    """Check a bundle against its MANIFEST.json: exit 1 when a file changed or is missing."""
+def verify_cmd(bundle: Path = typer.Argument(..., metavar="DIR", help="bundle folder"),
+               fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file: check the copter's certificate "
+                                                    "against this fleet's CA (default: the CA the bundle carries)")):
+    """Check a bundle against its MANIFEST.json and its credentials against the fleet's CA: exit 1 when a file
+    changed or is missing, or the certificate is not the fleet's, not valid now, or not this copter's."""
     from .bundle import verify_bundle
 
-    v = verify_bundle(bundle)
+    fleet_ca = None
+    if fleet is not None:
+        from spoc_fleet.fleet import load_fleet
+
+        fl = load_fleet(fleet)
+        if fl.zenoh.tls is None:
+            raise SpocInputError("--fleet", f"fleet {fl.name!r} has no [zenoh.tls] root_ca_certificate to check against")
+        fleet_ca = fleet.resolve().parent / fl.zenoh.tls.root_ca_certificate
+    v = verify_bundle(bundle, fleet_ca)
     for w in v.warnings:
         err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
     if not v.ok:
@@ -196,7 +207,9 @@ def verify_cmd(bundle: Path = typer.Argument(..., metavar="DIR", help="bundle fo
             err_console.print(f"[bold red]FAIL:[/] {p}", highlight=False, soft_wrap=True)
         err_console.print(f"bundle {bundle} does not match its manifest ({len(v.problems)} of {v.checked} files)")
         raise typer.Exit(1)
-    console.print(f"bundle {bundle} OK: {v.checked} files match MANIFEST.json")
+    creds = " and its certificate is the copter's own, signed by the fleet's CA" if (bundle / "copter.pem").exists() \
+        else ""
+    console.print(f"bundle {bundle} OK: {v.checked} files match MANIFEST.json{creds}")
 
 
 def main(argv: list[str] | None = None) -> None:

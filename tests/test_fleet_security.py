@@ -234,3 +234,57 @@ def test_router_refuses_every_intruder_and_its_log_names_them(fleet_dir, router,
                    "may not put on spoc/lab/copter/1/ranges", "may not put on spoc/lab/copter/3/pose",
                    "ACL refused: user 'copter-2' (certificate 'copter-1') may not put on spoc/lab/copter/1/ranges"):
         assert needle in text, f"{needle!r} not in the router's log:\n{text[-3000:]}"
+
+
+# ---- bundles carry exactly the copter's own credentials ------------------------------------------------------
+def export(*args):
+    return subprocess.run([sys.executable, "-m", "genome_export.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_bundle_carries_exactly_the_copters_credentials_and_verify_checks_them(fleet_dir, tmp_path):
+    b = tmp_path / "b2"
+    r = export("bundle", GENOME, "--fleet", fleet_dir / "fleet.toml", "--copter-id", 2, "-o", b)
+    assert r.returncode == 0, r.stderr
+    assert "not secure" not in r.stderr
+    for name, src in (("ca.pem", "ca/ca.pem"), ("copter.pem", "copters/2/copter.pem"),
+                      ("copter.key", "copters/2/copter.key"), ("zenoh.password", "copters/2/zenoh.password")):
+        assert (b / name).read_bytes() == (fleet_dir / src).read_bytes()
+    assert (b / "copter.key").stat().st_mode & 0o777 == 0o600 and (b / "zenoh.password").stat().st_mode & 0o777 == 0o600
+    # nothing of the CA key, the router, the coordinator or another copter
+    others = [p.read_bytes() for p in fleet_dir.rglob("*") if p.is_file() and "copters/2/" not in str(p)
+              and p.name != "ca.pem"]
+    assert not any(f.read_bytes() in others for f in b.iterdir())
+    manifest = json.loads((b / "MANIFEST.json").read_text())
+    assert {"ca.pem", "copter.pem", "copter.key", "zenoh.password"} <= set(manifest["files"])
+    agent = (b / "agent.toml").read_text()
+    assert 'user = "copter-2"' in agent and 'connect_private_key = "copter.key"' in agent
+
+    ok = export("verify", b, "--fleet", fleet_dir / "fleet.toml")
+    assert ok.returncode == 0 and "signed by the fleet's CA" in " ".join(ok.stdout.split()), ok.stderr
+    other = tmp_path / "other"
+    assert spoc("fleet", "init", "--name", "lab", "--copters", 3, "-o", other).returncode == 0
+    foreign = export("verify", b, "--fleet", other / "fleet.toml")  # another fleet's CA: not ours
+    assert foreign.returncode == 1 and "not the fleet's CA certificate" in foreign.stderr
+    os.chmod(b / "copter.key", 0o644)
+    loose = export("verify", b)
+    assert loose.returncode == 1 and "readable by others" in loose.stderr
+    os.chmod(b / "copter.key", 0o600)
+    # a certificate of another CA slipped in with a matching manifest is still caught
+    for name in ("ca.pem", "copter.pem", "copter.key"):
+        src = other / {"ca.pem": "ca/ca.pem", "copter.pem": "copters/2/copter.pem",
+                       "copter.key": "copters/2/copter.key"}[name]
+        (b / name).write_bytes(src.read_bytes())
+    from genome_export.bundle import sha256_file
+
+    for name in ("ca.pem", "copter.pem", "copter.key"):
+        manifest["files"][name]["sha256"] = sha256_file(b / name)
+    (b / "MANIFEST.json").write_text(json.dumps(manifest))
+    swapped = export("verify", b, "--fleet", fleet_dir / "fleet.toml")
+    assert swapped.returncode == 1 and "not signed by the fleet's CA" in swapped.stderr
+
+
+def test_bundle_of_an_insecure_fleet_says_the_agent_will_refuse_it(tmp_path):
+    r = export("bundle", GENOME, "--copter-id", 1, "-o", tmp_path / "b")
+    assert r.returncode == 0 and "not secure" in r.stderr
+    assert not {"copter.key", "zenoh.password"} & {p.name for p in (tmp_path / "b").iterdir()}
