@@ -132,7 +132,7 @@ def test_compare_in_process(tmp_path, short_mission):
         runs = open_campaign(camp, tmp_path / "c", resume=False)
         rows = run_campaign(runs, ev)
         assert [r["label"] for r in rows] == ["ARI 3 10", "ARII 3 10"]
-        res = compare(tmp_path / "c", ev, repeats=4)
+        res = compare(tmp_path / "c", ev, repeats=4, seeds="common")
     refs = [e for e in res["entries"] if e["kind"] == "reference"]
     assert [e["label"] for e in refs] == ["reference ARI 3", "reference ARII 3", "reference ARIII 3"]
     evolved = [e for e in res["entries"] if e["kind"] == "evolved"]
@@ -153,11 +153,14 @@ def test_compare_in_process(tmp_path, short_mission):
         n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion"), paired=True) for x in refs)
         assert len(e["dominates_all"]) == n
     with Evaluator(workers=1) as ev:
-        ind = compare(tmp_path / "c", ev, repeats=4, seeds="independent")
+        ind = compare(tmp_path / "c", ev, repeats=4)  # the default: independent seeds
     assert (ind["seed_scheme"], ind["test_id"]) == ("independent", "mann-whitney-u")
     ind_refs = [e for e in ind["entries"] if e["kind"] == "reference"]
     assert not np.allclose(ind_refs[0]["runs"]["aggregation"], rs.aggregation)  # its own seeds
     assert len({tuple(e["runs"]["aggregation"]) for e in ind_refs}) == 3
+    for e in [x for x in ind["entries"] if x["kind"] == "evolved"]:  # the claim is Mann-Whitney on the samples
+        assert len(e["dominates_all"]) == sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion"))
+                                              for x in ind_refs)
     for bad, needle in ((["--seeds", "sometimes"], "--seeds"), (["--repeats", "4"], "--repeats")):
         r = cli("compare", tmp_path / "c", *bad)
         assert r.returncode == 2 and needle in r.stderr and not (tmp_path / "c" / "compare.json").exists()
@@ -190,9 +193,9 @@ def test_campaign_resume_and_compare_and_report(tmp_path, short_mission):
     assert evolved and all(len(e["runs"]["aggregation"]) == 5 for e in res["entries"])
     for e in evolved:  # the table's claim agrees with the stored samples
         refs = [x for x in res["entries"] if x["kind"] == "reference"]
-        n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion"), paired=True) for x in refs)
+        n = sum(mw_dominates(e["runs"], x["runs"], ("aggregation", "motion")) for x in refs)
         assert len(e["dominates_all"]) == n
-    assert res["test_id"] == "wilcoxon-signed-rank" and res["seed_scheme"] == "common"
+    assert res["test_id"] == "mann-whitney-u" and res["seed_scheme"] == "independent"
     r = cli("report", out)
     assert r.returncode == 0, r.stderr
     html = (out / "report" / "index.html").read_text()

@@ -245,8 +245,9 @@ def register(app: typer.Typer) -> None:
         folder: Path = typer.Argument(..., help="campaign folder (or one evolve run folder)"),
         repeats: int = typer.Option(31, "--repeats", "-n", help="evaluations per individual (thesis: 31)"),
         seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
-        seeds: str = typer.Option("common", "--seeds", help="seed scheme: common (every individual the same seeds; "
-                                  "paired Wilcoxon signed-rank test) or independent (own seeds; Mann-Whitney U)"),
+        seeds: str = typer.Option("independent", "--seeds", help="seed scheme: independent (own seeds per "
+                                  "individual; Mann-Whitney U, as the thesis) or common (the same seeds; paired "
+                                  "Wilcoxon signed-rank test)"),
         alpha: float = typer.Option(0.05, "--alpha", help="significance level of the one-sided tests"),
         cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),

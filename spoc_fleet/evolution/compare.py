@@ -5,9 +5,9 @@ generation) and the reference individual for each AR function and swarm size are
 evaluated `repeats` (31) times; evolved individual E dominates reference R when one-sided tests
 say E is better at p < alpha — in every objective (rule "all", DESIGN.md) or in one and worse in
 none (rule "pareto"). The seed scheme decides the test (docs/evolution.md, "Paired or independent"):
-"common" (default) gives every entry the same seeds, so the samples are paired by seed and the test
-is Wilcoxon signed-rank; "independent" gives every entry its own seeds (the thesis's separate
-simulations) and the test is Mann-Whitney U.
+"independent" (default) gives every entry its own seeds (the thesis's separate simulations) and the
+test is Mann-Whitney U; "common" gives every entry the same seeds, so the samples are paired by seed
+and the test is Wilcoxon signed-rank.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ SEED_SCHEMES = {
 
 
 def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alpha: float = 0.05,
-            objectives=("aggregation", "motion"), seeds: str = "common") -> dict:
+            objectives=("aggregation", "motion"), seeds: str = "independent") -> dict:
     if seeds not in SEED_SCHEMES:
         raise ValueError(f"seed scheme must be one of {', '.join(SEED_SCHEMES)} (got {seeds!r})")
     test_id, scheme_text, test_text = SEED_SCHEMES[seeds]
