@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spoc_fleet.core.rangefinders import (ALTITUDE_INSTANCE, ORIENT_NAMES, STOCK_INSTANCES, instance_suffix,
+                                          orientation, rangefinder_instances, stock_selection)
 from spoc_fleet.errors import SpocInputError
 from spoc_fleet.genome import AR_FUNCTIONS, Genome
 from spoc_fleet.mission import Mission
@@ -44,10 +46,7 @@ ARDUPILOT_VERSIONS = ("4.5", "4.6")
 REAL32, INT32, INT16, INT8 = 9, 6, 4, 2
 INTEGER_TYPES = (INT8, INT16, INT32)
 
-ALTITUDE_INSTANCE = 1  # RNGFND1 measures altitude; proximity sensors start at instance 2
-STOCK_INSTANCES = 10  # RNGFND1..RNGFNDA in stock ArduPilot
 PRX_TYPE_RANGEFINDER = 4  # PRX1_TYPE: proximity from the rangefinders
-ORIENT_NAMES = ("forward", "forward-right", "right", "back-right", "back", "back-left", "left", "forward-left")
 
 
 @dataclass(frozen=True)
@@ -84,21 +83,13 @@ class ParamSet:
 
 
 # ---- naming -------------------------------------------------------------------------------
-def instance_suffix(instance: int) -> str:
-    """ArduPilot's instance name: 1-9, then A (10), B (11), ... Z (35)."""
-    if not 1 <= instance <= 35:
-        raise ValueError(f"instance {instance} has no single-character name")
-    return str(instance) if instance <= 9 else chr(ord("A") + instance - 10)
-
-
 def suffix_instance(suffix: str) -> int:
     return int(suffix) if suffix.isdigit() else ord(suffix.upper()) - ord("A") + 10
 
 
 def sensor_instances(genome: Genome) -> dict[int, str]:
-    """Genome sensor index -> rangefinder instance suffix, for the enabled sensors only."""
-    enabled = [i for i, s in enumerate(genome.sensors) if s.enabled]
-    return {gene: instance_suffix(ALTITUDE_INSTANCE + 1 + k) for k, gene in enumerate(enabled)}
+    """Genome sensor index -> rangefinder instance suffix, for the enabled sensors only (spoc-fork firmware)."""
+    return {r.gene: r.suffix for r in rangefinder_instances(genome, "spoc-fork") if r.gene is not None}
 
 
 # ---- numbers as the firmware stores them --------------------------------------------------
@@ -115,17 +106,6 @@ def format_value(p: Param) -> str:
     if p.mav_type in INTEGER_TYPES:
         return str(int(round(p.value)))
     return np.format_float_positional(np.float32(p.value), unique=True, trim="-")
-
-
-def orientation(yaw_rad: float) -> tuple[int, float, float]:
-    """Nearest of the 8 stock yaw orientations (0 forward, 1 forward-right, ... 7 forward-left).
-
-    A yaw exactly between two steps goes to the clockwise one. Returns (orient, orient_deg, error_deg).
-    """
-    yaw_deg = math.degrees(yaw_rad) % 360.0
-    orient = int(math.floor((yaw_deg + 22.5) / 45.0)) % 8
-    err = (yaw_deg - 45.0 * orient + 180.0) % 360.0 - 180.0
-    return orient, 45.0 * orient, err
 
 
 # ---- building -----------------------------------------------------------------------------
@@ -164,7 +144,7 @@ def build_parameters(
         return ParamSet(flavour, ardupilot_version, tuple(params), instances, notes=tuple(notes))
 
     # stock ArduPilot
-    held = {g: instance_suffix(ALTITUDE_INSTANCE + 1 + k) for k, g in enumerate(stock_selection(genome))}
+    held = {r.gene: r.suffix for r in rangefinder_instances(genome, "ardupilot") if r.gene is not None}
     not_held = tuple(g for g in instances if g not in held)
     params: list[Param] = []
     quant: list[Quantisation] = []
@@ -185,6 +165,7 @@ def build_parameters(
             params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
     if held:
         params.append(Param("PRX1_TYPE", PRX_TYPE_RANGEFINDER, INT8, "proximity sensor built from the rangefinders"))
+    params += companion_params()
     seen: dict[int, int] = {}
     for q in quant:
         if q.orient in seen:
@@ -201,28 +182,6 @@ def build_parameters(
     notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
                  "companion agent from the genome file named in its config (agent.toml in the bundle)")
     return ParamSet(flavour, ardupilot_version, tuple(params), held, tuple(quant), not_held, tuple(notes))
-
-
-def stock_selection(genome: Genome) -> list[int]:
-    """The enabled sensors stock firmware holds (9 instances after the altitude one), in genome order.
-
-    With more, keep one sensor per 45 deg orientation first (the one nearest its orientation), then the
-    rest by smallest quantisation error, so the kept sensors look all round rather than to one side.
-    """
-    enabled = [i for i, s in enumerate(genome.sensors) if s.enabled]
-    room = STOCK_INSTANCES - ALTITUDE_INSTANCE
-    if len(enabled) <= room:
-        return enabled
-    err = {g: abs(orientation(genome.sensors[g].yaw_rad)[2]) for g in enabled}
-    best: dict[int, int] = {}
-    for g in sorted(enabled, key=lambda g: (err[g], g)):
-        best.setdefault(orientation(genome.sensors[g].yaw_rad)[0], g)
-    chosen = set(best.values())
-    for g in sorted(enabled, key=lambda g: (err[g], g)):
-        if len(chosen) >= room:
-            break
-        chosen.add(g)
-    return sorted(chosen)
 
 
 def gene_note(genome: Genome, gene: int, suffix: str) -> str:
@@ -251,7 +210,18 @@ def _fork_params(genome, mission, instances, rtype, sensor_comment) -> list[Para
         params.append(Param(pre + "YAW", s.yaw_rad, REAL32, sensor_comment(gene)))
         params.append(Param(pre + "TYPE", rtype(gene), INT8))
         params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
-    return params
+    return params + companion_params()
+
+
+def companion_params() -> list[Param]:
+    """What flying by a companion's acceleration setpoints needs from the firmware (both flavours).
+
+    WP_YAW_BEHAVIOR = 0: MAVSDK's set_acceleration_ned carries no yaw (type_mask 3135), and with the default 2
+    ArduPilot turns the copter along its velocity (ArduCopter/autoyaw.cpp default_mode); 0 holds the heading the
+    genome was evolved at. GUID_TIMEOUT = 1 s: without a setpoint for 1 s GUIDED stops the copter
+    (mode_guided.cpp get_timeout_ms; default 3 s); the agent streams at >= 10 Hz."""
+    return [Param("WP_YAW_BEHAVIOR", 0, INT8, "hold the heading: the agent's setpoints carry no yaw"),
+            Param("GUID_TIMEOUT", 1.0, REAL32, "stop 1 s after the last setpoint (agent streams at >= 10 Hz)")]
 
 
 def genome_parameters(
