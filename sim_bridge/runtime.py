@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spoc_fleet.core.rangefinders import rangefinder_instances
 from spoc_fleet.errors import SpocInputError
 from spoc_fleet.genome import Genome
 from spoc_fleet.messages import PoseMessage, check_fleet_name
@@ -26,6 +27,7 @@ from spoc_fleet.mission import Mission
 
 from .batch.simulator import formation
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
+from .mavlink.ardupilot import firmware_params
 from .mavlink.params import genome_params, identity_params
 from .ranges import RangeService
 
@@ -82,13 +84,16 @@ class SimRuntime:
         sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
                    for i, s in enumerate(genome.sensors) if s.enabled]
         fork = genome_params(genome, mission)
+        # ArduPilot's own defaults first, so the exported parameters (and the identity's) override them
+        firmware = firmware_params() if identity.name == "ardupilot" else []
+        instances = rangefinder_instances(genome, "spoc-fork")
         alt = mission.scenario.takeoff_altitude_m
         self.vehicles: list[MavlinkVehicle] = []
         self.session = None
         self.bus = None
         try:
             for i, sv in enumerate(self.world.vehicles):
-                params = ParamTable(fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
+                params = ParamTable(firmware + fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
                 for cid, name, value in config.param_overrides:
                     if cid == i:
                         if params.get(name) is None:
@@ -98,7 +103,7 @@ class SimRuntime:
                     i, sv, identity, params, base_port=config.base_port, target_host=config.target_host,
                     bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
                     sensors=sensors, sonar_interval_s=self.ranges.interval_s,
-                    min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt))
+                    min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances))
             if config.zenoh:
                 from .zenoh_bus import FleetPublisher, open_session
 

@@ -24,3 +24,10 @@ def rng():
 @pytest.fixture(scope="session")
 def ref3():
     return reference_genome("III")
+
+
+@pytest.fixture(scope="session")
+def noiseless(mission):
+    """The thesis mission with exact sonars, so readings can be compared with the sensing implementation."""
+    return mission.with_changes(sensors={"noise_sd_m": 0.0, "noise_sd_fraction": 0.0, "dropout_probability": 0.0,
+                                         "resolution_m": 0.0})

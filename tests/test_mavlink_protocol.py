@@ -8,12 +8,10 @@ import time
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from genome_export.params import compare_parameters, genome_parameters
-from sim_bridge.runtime import SimConfig, SimRuntime
-from sim_helpers import free_udp_base, world_factory
+from sim_helpers import command, recv, vehicles
 from spoc_fleet.behaviour import world_bearing
 from spoc_fleet.genome import genome_arrays
 from spoc_fleet.sensing import cone_ranges
@@ -22,42 +20,9 @@ GCS = 245
 
 
 @pytest.fixture
-def noiseless(mission):
-    """The thesis mission with exact sonars, so readings can be compared with the sensing implementation."""
-    return mission.with_changes(sensors={"noise_sd_m": 0.0, "noise_sd_fraction": 0.0, "dropout_probability": 0.0,
-                                         "resolution_m": 0.0})
-
-
-@pytest.fixture
 def sim(ref3, mission):
-    made = []
-
-    def make(autopilot="ardupilot", n=2, speed=1.0, mission_=None, genome=None):
-        base = free_udp_base(n)
-        rt = SimRuntime(genome or ref3, mission_ or mission,
-                        SimConfig(n_copters=n, autopilot=autopilot, base_port=base, speed=speed, zenoh=False),
-                        world_factory=world_factory())
-        made.append(rt)
-        conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{base + i}", source_system=GCS, dialect="ardupilotmega")
-                 for i in range(n)]
-        made.extend(conns)
-        rt.start()
-        for c in conns:
-            assert c.wait_heartbeat(timeout=5) is not None
-        return rt, conns
-
-    yield make
-    for x in made:
-        x.close()
-
-
-def recv(conn, types, timeout=3.0, cond=lambda m: True):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(type=types, blocking=True, timeout=max(0.01, end - time.monotonic()))
-        if m is not None and cond(m):
-            return m
-    raise AssertionError(f"no {types} within {timeout} s")
+    with vehicles(ref3, mission, GCS) as make:
+        yield make
 
 
 def read_all_params(conn, sysid):
@@ -73,19 +38,6 @@ def read_all_params(conn, sysid):
     return got
 
 
-def command(conn, sysid, cmd, *params, timeout=3.0):
-    """Send a COMMAND_LONG and return the ACK's result; STATUSTEXTs seen meanwhile land in `conn.texts`."""
-    p = list(params) + [0.0] * (7 - len(params))
-    conn.mav.command_long_send(sysid, 1, cmd, 0, *p)
-    if not hasattr(conn, "texts"):
-        conn.texts = []
-
-    def is_ack(m):
-        if m.get_type() == "STATUSTEXT":
-            conn.texts.append(m.text)
-            return False
-        return m.command == cmd
-    return recv(conn, ["COMMAND_ACK", "STATUSTEXT"], timeout, is_ack).result
 
 
 def test_params_match_the_genome_spoc_fork_set(sim, ref3, mission):
@@ -121,8 +73,10 @@ def test_px4_identity_encodes_integer_params_bytewise(sim, ref3, mission):
 
 
 def test_distance_sensors_match_the_sensing_implementation(sim, ref3, noiseless):
+    """PX4 identity: one DISTANCE_SENSOR per enabled genome sensor, custom orientation with a quaternion (the
+    ArduPilot identity's instance table is tested in test_firmware_semantics.py)."""
     n = 5
-    rt, conns = sim("ardupilot", n=n, mission_=noiseless)
+    rt, conns = sim("px4", n=n, mission_=noiseless)
     enabled = [i for i, s in enumerate(ref3.sensors) if s.enabled]
     readings = {}
     end = time.monotonic() + 5.0
@@ -188,12 +142,16 @@ def test_arm_is_refused_with_a_reason_when_the_copter_is_flying(sim):
 
 
 def test_setpoint_timeout_brakes_and_holds(sim):
-    """Acceleration setpoints (type_mask 3135) steer the copter; when they stop for 0.5 s it brakes and holds."""
-    rt, (c0,) = sim("ardupilot", n=1, speed=4.0)
-    assert command(c0, 1, mav.MAV_CMD_DO_SET_MODE, 1, 4) == mav.MAV_RESULT_ACCEPTED
+    """PX4 identity: acceleration setpoints (type_mask 3135) steer the copter in OFFBOARD; when they stop for 0.5 s
+    it brakes and holds in AUTO.LOITER (ArduPilot's GUID_TIMEOUT is in test_firmware_semantics.py)."""
+    rt, (c0,) = sim("px4", n=1, speed=4.0)
     assert command(c0, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-    assert command(c0, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == mav.MAV_RESULT_ACCEPTED
-    up = recv(c0, "LOCAL_POSITION_NED", 20.0, lambda m: abs(m.z + 2.0) < 0.15 and abs(m.vz) < 0.2)
+    assert command(c0, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.nan) == mav.MAV_RESULT_ACCEPTED
+    up = recv(c0, "LOCAL_POSITION_NED", 30.0, lambda m: m.z < -1.0 and abs(m.vz) < 0.2)
+    for _ in range(3):
+        c0.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0,
+                                                  0.0, 0.0, 0.0, 0, 0)
+    assert command(c0, 1, mav.MAV_CMD_DO_SET_MODE, 1, 6) == mav.MAV_RESULT_ACCEPTED  # OFFBOARD
     t_end = time.monotonic() + 0.5  # 2 s of sim time at 1 m/s^2 east
     while time.monotonic() < t_end:
         c0.mav.set_position_target_local_ned_send(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0,
@@ -206,15 +164,16 @@ def test_setpoint_timeout_brakes_and_holds(sim):
     later = recv(c0, "LOCAL_POSITION_NED", 3.0, lambda m: m.time_boot_ms >= stopped.time_boot_ms + 2000)
     assert math.hypot(later.x - stopped.x, later.y - stopped.y) < 0.3
     assert rt.vehicles[0].stats["setpoint_timeouts"] == 1
-    assert recv(c0, "HEARTBEAT").custom_mode == 4  # ArduPilot brakes in GUIDED
+    assert recv(c0, "HEARTBEAT").custom_mode == 50593792  # AUTO.LOITER
 
 
 def _frame(msg, sysid=GCS):
     return msg.pack(mav.MAVLink(None, srcSystem=sysid, srcComponent=190))
 
 
-def test_garbage_never_crashes_the_vehicle_and_is_counted(sim):
-    rt, (c0,) = sim("ardupilot", n=1)
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_garbage_never_crashes_the_vehicle_and_is_counted(sim, autopilot):
+    rt, (c0,) = sim(autopilot, n=1)
     v = rt.vehicles[0]
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     addr = ("127.0.0.1", v.port)
@@ -248,8 +207,11 @@ def test_garbage_never_crashes_the_vehicle_and_is_counted(sim):
     assert rt.error is None and rt._thread.is_alive()
     st = v.stats
     assert st["bad_frames"] > 0 and st["truncated_frames"] > 0 and st["unknown_messages"] >= 1
-    assert st["unsupported_commands"] >= 1 and st["setpoints_not_finite"] == 1
-    assert st["setpoints_unsupported_frame"] == 1
+    assert st["unsupported_commands"] >= 1
+    if autopilot == "ardupilot":  # on the ground, not in GUIDED, ArduPilot ignores every setpoint unread
+        assert st["setpoints_outside_guided"] == 2
+    else:
+        assert st["setpoints_not_finite"] == 1 and st["setpoints_unsupported_frame"] == 1
     assert rt.world.vehicles[0].state().armed is False  # no truncated arm command got through
     # and it still works (after the ACKs of the weird commands above)
     while c0.recv_match(blocking=False) is not None:

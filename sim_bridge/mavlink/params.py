@@ -57,7 +57,8 @@ class ParamTable:
         for e in entries:
             if len(e.name) > 16:
                 raise ValueError(f"parameter name {e.name!r} is longer than 16 characters")
-            seen[e.name] = e  # a later entry (identity) wins over an earlier one of the same name
+            seen[e.name] = ParamEntry(e.name, e.value, e.mav_type)  # own copy: a PARAM_SET is this vehicle's only
+            # (a later entry wins over an earlier one of the same name: export over firmware default, identity last)
         self.entries = list(seen.values())
         self.index = {e.name: i for i, e in enumerate(self.entries)}
         self.bytewise = bytewise

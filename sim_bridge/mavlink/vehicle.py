@@ -18,12 +18,14 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from . import ardupilot as ap
 from .identity import BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
 from .params import ParamTable
 
 log = logging.getLogger("sim_bridge.mavlink")
 
-SETPOINT_TIMEOUT_S = 0.5  # no setpoint for this long while following them -> brake and hold
+SETPOINT_TIMEOUT_S = 0.5  # PX4 identity: no setpoint for this long while following them -> hold (ArduPilot: GUID_TIMEOUT)
+ALTITUDE_SONAR_MAX_M = 7.0  # chosen: the downward MaxBotix I2CXL (MB1242) reads to about 7 m
 PEER_TIMEOUT_S = 10.0
 FORCE_DISARM_MAGIC = 21196
 EARTH_RADIUS_M = 6_378_137.0
@@ -48,6 +50,10 @@ DEFAULT_INTERVALS_S = {
     mav.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
     mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: None,  # the sonar update rate, set by the vehicle
 }
+# messages only the ArduPilot identity sends (MAVSDK asks ArduPilot for EKF_STATUS_REPORT with set_rate_health)
+ON_REQUEST_ONLY = (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT)
+EKF_HEALTHY = (mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT | mav.EKF_POS_HORIZ_REL
+               | mav.EKF_POS_HORIZ_ABS | mav.EKF_POS_VERT_ABS | mav.EKF_PRED_POS_HORIZ_REL | mav.EKF_PRED_POS_HORIZ_ABS)
 MIN_INTERVAL_S = 0.002  # streams faster than 500 Hz are clamped
 MASK_POS = 0b111
 MASK_VEL = 0b111 << 3
@@ -87,7 +93,7 @@ class MavlinkVehicle:
                  base_port: int = 14540, target_host: str = "127.0.0.1", bind_host: str = "0.0.0.0",
                  sysid: int | None = None, home_ned=(0.0, 0.0, 0.0), origin_lla=DEFAULT_ORIGIN_LLA,
                  sensors=(), sonar_interval_s: float = 0.1, min_distance_m: float = 0.0,
-                 takeoff_alt_m: float = 5.0):
+                 takeoff_alt_m: float = 5.0, instances=()):
         self.copter_id = copter_id
         self.vehicle = sim_vehicle
         self.identity = identity
@@ -96,6 +102,9 @@ class MavlinkVehicle:
         self.home_ned = np.asarray(home_ned, float)
         self.origin_lla = origin_lla
         self.sensors = tuple(sensors)  # (genome index, yaw_rad, fov_rad, range_m) of each enabled sensor
+        # ArduPilot: the flight controller's rangefinder instances (spoc_fleet.core.rangefinders), altitude sonar first
+        self.instances = tuple(instances)
+        self.ardupilot = identity.name == "ardupilot"
         self.min_distance_m = min_distance_m
         self.ranges_m: np.ndarray | None = None  # latest readings per genome sensor, set by the runtime
         self.default_takeoff_alt_m = takeoff_alt_m
@@ -115,12 +124,16 @@ class MavlinkVehicle:
         self._following = False  # following setpoints (so their loss triggers the failsafe)
         self._last_setpoint_s = -math.inf
         self._pending_setpoint = None  # (kind, ned, yaw) last received, applied when the mode allows it
-        self._intervals = dict(DEFAULT_INTERVALS_S)
         self._sonar_interval_s = sonar_interval_s
-        self._intervals[mav.MAVLINK_MSG_ID_DISTANCE_SENSOR] = sonar_interval_s if self.sensors else None
-        self._next_due = {m: 0.0 for m in self._intervals}
+        self._interval_override: dict[int, float | None] = {}  # SET_MESSAGE_INTERVAL, per message id
+        self._next_due = {m: 0.0 for m in (*DEFAULT_INTERVALS_S, *ON_REQUEST_ONLY)}
+        self._refresh_intervals()
         self._closed = False
         self._was_armed = False
+        self._gcs_heartbeat_s: float | None = None  # last HEARTBEAT from SYSID_MYGCS (GCS failsafe)
+        self._gcs_failsafe = False
+        self._proximity_ever_valid: set[int] = set()
+        self._accel_target = np.zeros(3)  # what GUIDED is applying now (POSITION_TARGET_LOCAL_NED)
 
     # ---- plumbing --------------------------------------------------------------------------
     @property
@@ -212,7 +225,8 @@ class MavlinkVehicle:
         return True
 
     def _on_heartbeat(self, m) -> None:
-        pass
+        if self.ardupilot and m.get_srcSystem() == int(self.params.get("SYSID_MYGCS") or 255):
+            self._gcs_heartbeat_s = self.time_s  # GCS::sysid_myggcs_seen (only SYSID_MYGCS counts)
 
     def _on_command_long(self, m) -> None:
         if getattr(m, "target_component", 0) not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
@@ -251,10 +265,20 @@ class MavlinkVehicle:
                                                m.get_srcComponent()))
 
     def _on_set_position_target_local_ned(self, m) -> None:
+        if self.ardupilot and self.mode not in (GUIDED, TAKEOFF):
+            # GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned: "exit if vehicle is not in Guided mode"
+            self.stats["setpoints_outside_guided"] += 1
+            return
         if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
             self.stats["setpoints_unsupported_frame"] += 1
+            if self.ardupilot:
+                self._guided_stop()  # same handler: unsupported frame -> mode_guided.init(true): stop at once
             return
         mask = int(m.type_mask)
+        if self.ardupilot and mask & MASK_FORCE and not mask & MASK_ACC:
+            self.stats["setpoints_unsupported_mask"] += 1
+            self._guided_stop()  # force-set acceleration is not supported: input not valid -> stop
+            return
         yaw = None if mask & MASK_YAW else float(m.yaw)
         if not mask & MASK_POS:
             kind, ned = "position", np.array([m.x, m.y, m.z], float) + self.home_ned
@@ -266,6 +290,7 @@ class MavlinkVehicle:
             self.stats["setpoints_unsupported_mask"] += 1
             return
         if not (np.all(np.isfinite(ned)) and (yaw is None or math.isfinite(yaw))):
+            # ArduPilot does not filter NaN here (it would fly it); the sim counts and drops it (docs say so)
             self.stats["setpoints_not_finite"] += 1
             return
         self.stats["setpoints"] += 1
@@ -293,6 +318,8 @@ class MavlinkVehicle:
             self.stats["params_unknown"] += 1
             return
         self.stats["params_set"] += 1
+        if name.startswith(ap.STREAM_PREFIX):
+            self._refresh_intervals()
         self._send_param(self.params.index[name])
 
     def _on_mission_request_list(self, m) -> None:
@@ -308,7 +335,20 @@ class MavlinkVehicle:
         if m.tc1 == 0:
             self._send(self.mav.timesync_encode(int(self.time_s * 1e9), m.ts1))
 
+    def _on_request_data_stream(self, m) -> None:
+        """GCS_MAVLINK::handle_request_data_stream: set a stream group's rate (all groups for id 0); stop = 0 Hz."""
+        if not self.ardupilot:
+            self.stats["unhandled_messages"] += 1
+            return
+        rate = int(m.req_message_rate) if m.start_stop else 0
+        groups = ap.STREAM_GROUPS if m.req_stream_id == mav.MAV_DATA_STREAM_ALL else \
+            [g for g in (ap.DATA_STREAM_GROUPS.get(m.req_stream_id),) if g]
+        for g in groups:
+            self.params.set(ap.STREAM_PREFIX + g, float(rate), mav.MAV_PARAM_TYPE_INT16)
+        self._refresh_intervals()
+
     _handlers = {
+        mav.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: _on_request_data_stream,
         mav.MAVLINK_MSG_ID_HEARTBEAT: _on_heartbeat,
         mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command_long,
         mav.MAVLINK_MSG_ID_COMMAND_INT: _on_command_int,
@@ -376,20 +416,43 @@ class MavlinkVehicle:
         return mav.MAV_RESULT_ACCEPTED if self._set_mode(wanted) else mav.MAV_RESULT_DENIED
 
     def _cmd_set_message_interval(self, p) -> int:
+        """GCS_MAVLINK::handle_command_set_message_interval: interval in us, 0 = the default, -1 = off."""
         mid, interval_us = _int(p[0], -1), p[1]
         if not math.isfinite(interval_us):
             return mav.MAV_RESULT_DENIED
-        if mid not in self._intervals or (mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors):
+        if mid not in self._next_due or (mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors) or \
+                (mid in ON_REQUEST_ONLY and not self.ardupilot):
             return mav.MAV_RESULT_UNSUPPORTED
         if interval_us < 0:
-            self._intervals[mid] = None
+            self._interval_override[mid] = None
         elif interval_us == 0:
-            default = DEFAULT_INTERVALS_S[mid]
-            self._intervals[mid] = default if default is not None else self._sonar_interval_s
+            self._interval_override.pop(mid, None)
         else:
-            self._intervals[mid] = max(interval_us * 1e-6, MIN_INTERVAL_S)
+            self._interval_override[mid] = max(interval_us * 1e-6, MIN_INTERVAL_S)
+        self._refresh_intervals()
         self._next_due[mid] = self.time_s
         return mav.MAV_RESULT_ACCEPTED
+
+    def _default_interval(self, mid: int) -> float | None:
+        if mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors:
+            return None
+        if not self.ardupilot:  # PX4 streams its default set on every link
+            if mid in ON_REQUEST_ONLY:
+                return None
+            d = DEFAULT_INTERVALS_S[mid]
+            return d if d is not None else self._sonar_interval_s
+        if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            return 1.0  # GCS_MAVLINK::update_send: HEARTBEAT at 1 Hz on every link, whatever the stream rates
+        # ArduPilot: the message's stream group rate SR2_<group> in Hz (0 = not streamed, the default)
+        for group, ids in ap.STREAM_GROUPS.items():
+            if mid in ids:
+                rate = self.params.get(ap.STREAM_PREFIX + group) or 0.0
+                return 1.0 / rate if rate > 0 else None
+        return None  # in no stream group: only when SET_MESSAGE_INTERVAL asks
+
+    def _refresh_intervals(self) -> None:
+        self._intervals = {mid: (self._interval_override[mid] if mid in self._interval_override
+                                 else self._default_interval(mid)) for mid in self._next_due}
 
     def _cmd_request_message(self, p) -> int:
         builder = self._builders.get(_int(p[0], -1))
@@ -443,6 +506,8 @@ class MavlinkVehicle:
         elif wanted == TAKEOFF:  # PX4 AUTO.TAKEOFF asked as a mode
             return self._takeoff(self.takeoff_alt_m) == mav.MAV_RESULT_ACCEPTED
         elif wanted == GUIDED:
+            if self.ardupilot:
+                self._pending_setpoint = None  # ModeGuided::init: zero velocity and acceleration targets
             if self.identity.name == "px4" and self.time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
                 self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Offboard: no setpoints"))
                 return False
@@ -463,16 +528,39 @@ class MavlinkVehicle:
         self._following = False
         return True
 
+    @property
+    def setpoint_timeout_s(self) -> float:
+        """How long a velocity/acceleration target is kept without a new one: GUID_TIMEOUT (ArduPilot) or 0.5 s."""
+        return ap.guided_timeout_s(self.params) if self.ardupilot else SETPOINT_TIMEOUT_S
+
+    def _guided_stop(self) -> None:
+        """ModeGuided::init(true): zero the targets; the copter stops and holds, still in GUIDED."""
+        self._pending_setpoint = None
+        self._accel_target = np.zeros(3)
+        if self._following or self.mode == GUIDED:
+            self.vehicle.hold()
+        self._following = False
+
+    def _auto_yaw(self, yaw):
+        """ArduPilot's heading when the setpoint ignores yaw (ardupilot.auto_yaw_target); None holds it."""
+        if yaw is not None or not self.ardupilot:
+            return yaw
+        st = self._st()
+        return ap.auto_yaw_target(int(self.params.get("WP_YAW_BEHAVIOR") or 0), st.velocity_ned,
+                                  float(self.params.get("WPNAV_SPEED") or 1000.0), float(st.attitude_rpy_rad[2]))
+
     def _apply_setpoint(self) -> None:
         """Follow the latest setpoint when the mode lets setpoints steer the copter."""
         if self._pending_setpoint is None or self.mode != GUIDED:
             return
-        if self.time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
+        if self.time_s - self._last_setpoint_s > self.setpoint_timeout_s:
             return
         st = self.vehicle.state()
         if not st.armed or st.mode == "takeoff":
             return  # ArduPilot ignores guided targets until its take-off completes
         kind, ned, yaw = self._pending_setpoint
+        yaw = self._auto_yaw(yaw)
+        self._accel_target = ned.copy() if kind == "acceleration" else np.zeros(3)
         if kind == "position":
             self.vehicle.set_position_target(ned, yaw)
         elif kind == "velocity":
@@ -493,13 +581,22 @@ class MavlinkVehicle:
         self._was_armed = st.armed
         if self.mode == TAKEOFF and st.mode != "takeoff":
             self.mode = GUIDED if self.identity.name == "ardupilot" else HOLD
-        if self._following and time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
-            self._following = False
+        if self._following and time_s - self._last_setpoint_s > self.setpoint_timeout_s:
             self.stats["setpoint_timeouts"] += 1
-            self.vehicle.hold()
-            if self.identity.name == "px4":  # PX4 leaves offboard for hold; ArduPilot brakes in GUIDED
+            if self.ardupilot:
+                # ModeGuided::accel_control_run: after get_timeout_ms() the velocity and acceleration targets are
+                # zeroed: the copter stops and stays in GUIDED, silently
+                self._guided_stop()
+            else:  # PX4 leaves offboard for hold
+                self._following = False
+                self.vehicle.hold()
                 self.mode = HOLD
-            self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Setpoint timeout: holding"))
+                self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Setpoint timeout: holding"))
+        elif self._following and self.ardupilot and self._pending_setpoint is not None \
+                and self._pending_setpoint[2] is None:
+            self._apply_setpoint()  # the auto-yaw target follows the velocity (WP_YAW_BEHAVIOR)
+        if self.ardupilot:
+            self._gcs_failsafe_check(st)
         for mid, interval in self._intervals.items():
             if interval is None or time_s + 1e-9 < self._next_due[mid]:
                 continue
@@ -507,6 +604,37 @@ class MavlinkVehicle:
                 self._send(msg)
             nxt = self._next_due[mid] + interval
             self._next_due[mid] = nxt if nxt > time_s else time_s + interval
+
+    def _gcs_failsafe_check(self, st) -> None:
+        """ArduCopter/events.cpp failsafe_gcs_check: with FS_GCS_ENABLE set, once a HEARTBEAT from SYSID_MYGCS has
+        been seen, none for FS_GCS_TIMEOUT s while armed and flying -> the failsafe action. 5 = LAND; the others
+        (RTL, SmartRTL, brake) are not modelled here and land too."""
+        enable = int(self.params.get("FS_GCS_ENABLE") or 0)
+        if not enable or self._gcs_heartbeat_s is None:
+            return
+        lost = self.time_s - self._gcs_heartbeat_s > float(self.params.get("FS_GCS_TIMEOUT") or 5.0)
+        if lost and not self._gcs_failsafe and st.armed and not st.on_ground and self.mode != LAND:
+            self._gcs_failsafe = True
+            self.stats["gcs_failsafes"] += 1
+            self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_CRITICAL, b"GCS Failsafe"))
+            self._set_mode(LAND)
+        elif not lost:
+            self._gcs_failsafe = False
+
+    def _position_target_local_ned(self):
+        """GCS_MAVLINK_Copter::send_position_target_local_ned in GUIDED acceleration control: the target applied."""
+        if not self.ardupilot or self.mode != GUIDED:
+            return []
+        ax, ay, az = (float(a) for a in self._accel_target)
+        mask = MASK_POS | MASK_VEL | MASK_YAW | (1 << 11)
+        return [self.mav.position_target_local_ned_encode(self._boot_ms(), mav.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0,
+                                                          0, 0, 0, ax, ay, az, 0, 0)]
+
+    def _ekf_status_report(self):
+        """AP_NavEKF3 send_status_report: the EKF's solution flags; the sim's estimate is its truth, always good."""
+        if not self.ardupilot:
+            return []
+        return [self.mav.ekf_status_report_encode(EKF_HEALTHY, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)]
 
     def _boot_ms(self) -> int:
         return int(self.time_s * 1000.0) & 0xFFFFFFFF
@@ -586,6 +714,8 @@ class MavlinkVehicle:
     def _distance_sensors(self):
         if self.ranges_m is None:
             return []
+        if self.ardupilot and self.instances:
+            return self._ardupilot_distance_sensors()
         out = []
         boot = self._boot_ms()
         min_cm = int(round(self.min_distance_m * 100.0))
@@ -596,6 +726,43 @@ class MavlinkVehicle:
             out.append(self.mav.distance_sensor_encode(boot, min_cm, max_cm, cur_cm,
                                                        mav.MAV_DISTANCE_SENSOR_ULTRASOUND, idx,
                                                        mav.MAV_SENSOR_ROTATION_CUSTOM, 255, fov, fov, q, 0))
+        return out
+
+    def _ardupilot_distance_sensors(self):
+        """GCS_MAVLINK::send_distance_sensor (GCS_Common.cpp): one DISTANCE_SENSOR per rangefinder instance with
+        id = instance - 1, orientation = RNGFNDn_ORIENT, FOV 0, no quaternion. With PRX1_TYPE = 4 (proximity from
+        rangefinders) the horizontal ones (ORIENT 0-7) and the upward one are left out and send_proximity() sends
+        one message per 45 deg sector instead: id 10 + sector, orientation = sector, type LASER, only for sectors
+        that have had a valid reading."""
+        boot = self._boot_ms()
+        min_cm = int(round(self.min_distance_m * 100.0))
+        by_gene = {idx: range_m for idx, _yaw, _fov, range_m in self.sensors}
+        proximity = int(self.params.get("PRX1_TYPE") or 0) == ap.PRX_TYPE_RANGEFINDER
+        out, horizontal = [], []
+        for row in self.instances:
+            if row.gene is None:
+                max_m = ALTITUDE_SONAR_MAX_M
+                dist_m = min(max(float(self.home_ned[2] - self._st().position_ned[2]), 0.0), max_m)
+            else:
+                max_m = by_gene[row.gene]
+                dist_m = min(float(self.ranges_m[row.gene]), max_m)
+                horizontal.append((row.orient, dist_m, max_m))
+            if proximity and (row.orient <= 7 or row.orient == 24):
+                continue
+            max_cm = min(int(round(max_m * 100.0)), 65534)
+            out.append(self.mav.distance_sensor_encode(boot, min_cm, max_cm, int(round(dist_m * 100.0)),
+                                                       mav.MAV_DISTANCE_SENSOR_ULTRASOUND, row.mavlink_id,
+                                                       row.orient, 0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0], 0))
+        if proximity and horizontal:
+            sectors = ap.proximity_sectors(horizontal)
+            self._proximity_ever_valid.update(sectors)
+            dmin = min_cm
+            dmax = min(int(round(max(m for _o, _d, m in horizontal) * 100.0)), 65534)
+            for sector in sorted(self._proximity_ever_valid):
+                dist_cm = int(round(sectors[sector] * 100.0)) if sector in sectors else dmax
+                out.append(self.mav.distance_sensor_encode(boot, dmin, dmax, dist_cm, mav.MAV_DISTANCE_SENSOR_LASER,
+                                                           ap.PROXIMITY_SENSOR_ID_START + sector, sector, 0, 0.0,
+                                                           0.0, [0.0, 0.0, 0.0, 0.0], 0))
         return out
 
     def _send_param(self, i: int) -> None:
@@ -613,6 +780,8 @@ class MavlinkVehicle:
         mav.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
         mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
         mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensors,
+        mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _position_target_local_ned,
+        mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: _ekf_status_report,
     }
 
 
