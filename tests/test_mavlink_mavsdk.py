@@ -13,6 +13,7 @@ import pytest
 
 from sim_bridge.runtime import SimConfig, SimRuntime
 from sim_helpers import free_udp_base, world_factory
+from spoc_fleet.fly.firmware import request_message_rates
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -46,6 +47,8 @@ async def connect(port: int):
     await call(m.add_any_connection(f"udpin://0.0.0.0:{port}"), 5.0)
     system = await call(m.first_autopilot(timeout_s=10.0), 12.0)
     assert system is not None, "no autopilot discovered"
+    # ArduPilot streams nothing to a companion until asked: what the agent asks for (MAVSDK SET_MESSAGE_INTERVAL)
+    await request_message_rates(TelemetryAsync(system), distance_sensor=False)
     return m, system
 
 

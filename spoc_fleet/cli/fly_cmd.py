@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import os
 import shutil
 import signal
@@ -183,6 +184,11 @@ def register(app: typer.Typer) -> None:
         ranges: str = typer.Option("", "--ranges", help="where ranges come from: zenoh (default) or mavlink"),
         speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
         publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
+        firmware: str = typer.Option("spoc-fork", "--firmware", help="the flight controller's parameter flavour "
+                                     "(rangefinder instance table): spoc-fork or ardupilot"),
+        watchdog: float = typer.Option(1.0, "--watchdog", help="s without a control-loop tick before the agent holds"),
+        test_faults: bool = typer.Option(False, "--test-faults", hidden=True,
+                                         help="simulation: SIGUSR1 freezes the control loop (fault freeze-agent)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="log to stderr"),
         insecure: bool = typer.Option(False, "--insecure", help="use a bus without mutual TLS and authentication "
                                       "(refused otherwise, unless every endpoint is loopback)"),
@@ -195,6 +201,13 @@ def register(app: typer.Typer) -> None:
         logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                             format="%(asctime)s %(name)s %(levelname)s %(message)s")
         _check_speed(speed)
+        from spoc_fleet.core.rangefinders import FIRMWARES
+
+        if firmware not in FIRMWARES:
+            raise SpocInputError("--firmware", f"must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
+        if not (math.isfinite(watchdog) and 0.1 <= watchdog <= 60.0):
+            raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
+        extra = dict(firmware=firmware, watchdog_s=watchdog, test_faults=test_faults)
         if config is not None:
             if connection or copter_id is not None or genome:
                 raise SpocInputError("--config", "give either --config or --connection/--copter-id/--genome")
@@ -213,7 +226,7 @@ def register(app: typer.Typer) -> None:
                                      fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
                                      zenoh_base=str(config.resolve().parent),
                                      ranges_source=ranges or cfg.ranges_source, speed=speed,
-                                     publish_pose=True)
+                                     publish_pose=True, **extra)
         else:
             if not connection or copter_id is None or genome is None:
                 raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
@@ -241,7 +254,8 @@ def register(app: typer.Typer) -> None:
             g = load_genome(genome, m.sensors)
             settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
                                      zenoh_connect=tuple(zenoh_connect), zenoh_listen=tuple(zenoh_listen),
-                                     ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose)
+                                     ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose,
+                                     **extra)
         if settings.ranges_source not in ("zenoh", "mavlink"):
             raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
         agent_app = Agent(settings)

@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 import math
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -31,13 +32,17 @@ from spoc_fleet.mission import Mission
 
 from .bus import Inbox, Publisher, open_bus
 from .control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
+from .firmware import DistanceSensorMap, request_message_rates
 from .safety import Inputs, SafetyLayer, event_level
+from .watchdog import ControlWatchdog
 
 log = logging.getLogger("spoc_fleet.agent")
 
 VEHICLE_TIMEOUT_S = 5.0  # any single MAVSDK call
 STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
+WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
+TEST_FREEZE_WALL_S = 4.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
 
 
 @dataclass
@@ -59,6 +64,9 @@ class AgentSettings:
     health_timeout_s: float = 60.0
     takeoff_timeout_s: float = 60.0  # mission time
     command_timeout_s: float = 300.0  # wall: how long to wait in preflight for the coordinator
+    firmware: str = "spoc-fork"  # which rangefinder instance table the flight controller holds (the export's flavour)
+    watchdog_s: float = 1.0  # mission time without a control-loop tick (while offboard) before the agent holds
+    test_faults: bool = False  # simulation only: SIGUSR1 freezes the control loop (fault `freeze-agent`)
 
 
 @dataclass
@@ -95,6 +103,9 @@ class Agent:
         self._params: dict[str, float] | None = None
         self._tasks: list[asyncio.Task] = []
         self._last_ranges_rx = 0.0
+        self._watchdog: ControlWatchdog | None = None
+        self._status_texts: list[str] = []  # the flight controller's recent STATUSTEXTs (why it refused something)
+        self.setpoints_filtered = 0
 
     # ---- clocks ------------------------------------------------------------------------------
     def mission_age_s(self, wall_s: float) -> float:
@@ -212,23 +223,33 @@ class Agent:
             await asyncio.sleep(POSE_PERIOD_S / self.s.speed)
 
     async def _distance_sensor_task(self, system) -> None:
-        """`--ranges mavlink`: the flight controller's DISTANCE_SENSOR messages, one per sonar (id = genome index)."""
+        """`--ranges mavlink`: the flight controller's DISTANCE_SENSOR messages, mapped to genome sensors through
+        the rangefinder instance table (ArduPilot: id = instance - 1; never the altitude sonar)."""
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 
         direct = MavlinkDirectAsync(system)
+        sensor_map = DistanceSensorMap(self.s.genome, self.s.firmware)
         readings = self.genes.range_m[0].copy()
         async for m in direct.subscribe_message("DISTANCE_SENSOR"):
             try:
                 f = json.loads(m.fields_json)
-                i, cur, mx = int(f["id"]), float(f["current_distance"]) / 100.0, float(f["max_distance"]) / 100.0
+                i, orient = int(f["id"]), int(f["orientation"])
+                cur, mx = float(f["current_distance"]) / 100.0, float(f["max_distance"]) / 100.0
             except (ValueError, KeyError, TypeError):
                 continue
-            if 0 <= i < readings.shape[0] and self.genes.enabled[0, i]:
-                readings[i] = min(cur, mx, self.genes.range_m[0, i])
-                det = readings < self.genes.range_m[0]
-                self.latest.readings, self.latest.detected = readings.copy(), det & self.genes.enabled[0]
-                self.latest.ranges_wall_s = time.monotonic()
-                self._ranges_event.set()
+            genes = [g for g in sensor_map.genes(i, orient) if self.genes.enabled[0, g]]
+            if not genes:
+                continue
+            for g in genes:
+                readings[g] = min(cur, mx, self.genes.range_m[0, g])
+            det = readings < self.genes.range_m[0]
+            self.latest.readings, self.latest.detected = readings.copy(), det & self.genes.enabled[0]
+            self.latest.ranges_wall_s = time.monotonic()
+            self._ranges_event.set()
+
+    async def _status_text_task(self, tel) -> None:
+        async for st in tel.subscribe_status_text():
+            self._status_texts = (self._status_texts + [str(st.text)])[-5:]
 
     # ---- the flight --------------------------------------------------------------------------
     async def run(self) -> int:
@@ -245,6 +266,8 @@ class Agent:
         self.inbox.subscribe(heartbeat_key(self.s.fleet), self._on_heartbeat)
         self.inbox.subscribe(command_key(self.s.fleet), self._on_command)
         self._tasks.append(asyncio.create_task(self._status_task()))
+        if self.s.test_faults:
+            signal.signal(signal.SIGUSR1, lambda *_: time.sleep(TEST_FREEZE_WALL_S))  # blocks the event loop
         mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         try:
             return await self._fly(mavsdk)
@@ -256,6 +279,8 @@ class Agent:
             return 1
         finally:
             self._stop.set()
+            if self._watchdog is not None:
+                self._watchdog.close()
             for t in self._tasks:
                 t.cancel()
             await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -289,12 +314,14 @@ class Agent:
         self._event(f"connected to the flight controller on {s.connection}")
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         for task in (self._position_task(tel), self._attitude_task(tel), self._armed_task(tel),
-                     self._in_air_task(tel), self._link_task(system)):
+                     self._in_air_task(tel), self._link_task(system), self._status_text_task(tel)):
             self._tasks.append(asyncio.create_task(task))
         if s.ranges_source == "mavlink":
             self._tasks.append(asyncio.create_task(self._distance_sensor_task(system)))
         if s.publish_pose:
             self._tasks.append(asyncio.create_task(self._pose_task()))
+        asked = await request_message_rates(tel, s.ranges_source == "mavlink")
+        self._event("asked the flight controller for " + ", ".join(asked))
 
         end = time.monotonic() + s.health_timeout_s
         while not await self._call(tel.health_all_ok(), "read health"):
@@ -320,8 +347,8 @@ class Agent:
         alt = s.mission.scenario.takeoff_altitude_m
         self.phase = "takeoff"
         await self._call(act.set_takeoff_altitude(alt), "set take-off altitude")
-        await self._call(act.arm(), "arm")
-        await self._call(act.takeoff(), "take off")
+        await self._vehicle_action(act.arm(), "arm")
+        await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
         end = time.monotonic() + s.takeoff_timeout_s / s.speed
         while True:
@@ -334,7 +361,10 @@ class Agent:
         # hold in offboard acceleration mode from now on, so the start needs no mode change
         self.safety = SafetyLayer(s.mission, home_ne=(0.0, 0.0))
         await self._send(off, self._hold_setpoint(np.asarray(self.latest.position_ned[:2])))
-        await self._call(off.start(), "start offboard")
+        self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
+                                         lambda age: self._on_stall(act, off, age))
+        await self._vehicle_action(off.start(), "start offboard")
+        self._watchdog.arm()
         self.phase = "ready"
         self._event("ready: hovering in offboard mode, waiting for the start")
         return await self._control_loop(act, off)
@@ -359,16 +389,60 @@ class Agent:
                                  self.s.mission)
         return setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), self.s.mission)
 
+    async def _vehicle_action(self, coro, what: str):
+        """A vehicle command that the flight controller may refuse: a refusal is one clear error event (with the
+        flight controller's own STATUSTEXT, e.g. 'PreArm: ...') and stops the agent."""
+        from mavsdk.exceptions import MavsdkError
+
+        self._status_texts = []
+        try:
+            return await self._call(coro, what)
+        except MavsdkError as exc:
+            await asyncio.sleep(0.2)  # the STATUSTEXT with the reason comes with or just after the refusal
+            result = getattr(getattr(exc, "result", None), "name", None) or str(exc)
+            why = f" ({'; '.join(self._status_texts)})" if self._status_texts else ""
+            text = f"{what} refused by the flight controller: {result}{why}"
+            self._event(text, "error")
+            raise RuntimeError(text) from None
+
     async def _send(self, off, accel_ned) -> None:
         from mavsdk.asyncio.plugins.offboard import AccelerationNed
 
-        await self._call(off.set_acceleration_ned(AccelerationNed(*accel_ned)), "send a setpoint", 1.0)
+        a = np.asarray(accel_ned, float)
+        if not np.all(np.isfinite(a)):
+            # ArduPilot would fly a NaN acceleration (it does not filter it): never send one, hold instead
+            self.setpoints_filtered += 1
+            if self.setpoints_filtered == 1:
+                self._event(f"non-finite setpoint {a.tolist()} filtered: holding", "error")
+            la = self.latest
+            a = np.asarray(self._hold_setpoint(np.asarray(la.position_ned[:2])), float)
+            if not np.all(np.isfinite(a)):
+                a = np.zeros(3)
+        await self._call(off.set_acceleration_ned(AccelerationNed(*a.tolist())), "send a setpoint", 1.0)
         self.setpoints += 1
+
+    def _on_stall(self, act, off, age_s: float) -> None:
+        """Watchdog thread: the control loop has not run for `age_s` (wall) while MAVSDK still resends the last
+        setpoint. Stop offboard (MAVSDK: hold = LOITER on ArduPilot, AUTO.LOITER on PX4; MAVSDK stops resending);
+        if the flight controller refuses, land. Runs without the event loop (the sync MAVSDK plugins)."""
+        self._event(f"watchdog: control loop stalled for {age_s:.1f} s while MAVSDK kept streaming its last "
+                    f"setpoint: stopping offboard (hold)", "error")
+        try:
+            off._plugin.stop()
+            self._event("watchdog: offboard stopped, the flight controller holds position", "warning")
+        except Exception as exc:
+            self._event(f"watchdog: hold refused ({exc}): landing", "error")
+            act._plugin.land()
 
     async def _control_loop(self, act, off) -> int:
         s, la = self.s, self.latest
         period_wall = 1.0 / (s.mission.simulator.control_rate_hz * s.speed)
         while True:
+            if self._watchdog is not None:
+                self._watchdog.tick()
+                if self._watchdog.fired.is_set():  # the loop stalled and the watchdog took over: land now
+                    self._event("control loop resumed after the watchdog held the copter: landing", "warning")
+                    return await self._land(act, off)
             # a tick on new ranges (lowest latency) or at the control period, whichever comes first; the event
             # is cleared on waking, not before waiting, so ranges that arrive while a tick runs are not missed
             if not self._ranges_event.is_set():
@@ -418,6 +492,8 @@ class Agent:
 
     async def _land(self, act, off) -> int:
         self.phase = "landing"
+        if self._watchdog is not None:
+            self._watchdog.disarm()
         try:
             await asyncio.wait_for(off.stop(), VEHICLE_TIMEOUT_S)
         except Exception as exc:  # landing matters more than a clean offboard exit

@@ -168,15 +168,21 @@ class Coordinator:
         """Every copter healthy, flying this genome, with its flight controller's parameters as exported."""
         from genome_export.params import compare_parameters
 
+        from .firmware import HEADING_PARAM, heading_problem
+
         problems = []
         for i, tr in self.tracks.items():
             st = tr.status
             if st.genome_sha256 != self.genome.sha256():
                 problems.append(f"copter {i}: carries genome {st.genome_sha256[:12]}, the fleet flies "
                                 f"{self.genome.sha256()[:12]}")
+            heading = heading_problem(st.params)
+            if heading is not None:  # the firmware would not hold the heading the genome was evolved at
+                problems.append(f"copter {i}: {heading}")
             if self.expected_params is not None:
                 for m in compare_parameters(self.expected_params, st.params or {}):
-                    problems.append(f"copter {i}: {m}")
+                    if heading is None or not m.startswith(HEADING_PARAM + ":"):
+                        problems.append(f"copter {i}: {m}")
         if problems:
             raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
         self._log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")

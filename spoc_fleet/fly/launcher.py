@@ -30,7 +30,7 @@ from .coordinator import Coordinator
 
 log = logging.getLogger("spoc_fleet.fly")
 _PR_SET_PDEATHSIG = 1
-FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage):(\d+)@([0-9.]+)$")
+FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
 GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
            b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
 
@@ -40,6 +40,7 @@ class Fault:
     """Something that goes wrong on purpose, `at_s` mission seconds after the start of the swarm phase."""
 
     kind: str  # kill-agent | mute-ranges | garbage (malformed messages on the copter's and the command keys)
+    #          | freeze-agent (the agent's control loop blocks for a few seconds; its MAVSDK threads live on)
     copter_id: int
     at_s: float
 
@@ -47,7 +48,8 @@ class Fault:
 def parse_fault(text: str, n_copters: int) -> Fault:
     m = FAULT_RE.match(text)
     if not m:
-        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5 or garbage:0@1 "
+        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5, garbage:0@1 or "
+                                        f"freeze-agent:1@5 "
                                         f"(got {text!r})")
     f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
     if not 0 <= f.copter_id < n_copters:
@@ -203,7 +205,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
         for i in range(n):
             args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
                     cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", cfg.speed,
-                    "--ranges", cfg.ranges_source]
+                    "--ranges", cfg.ranges_source, "--test-faults"]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
@@ -244,6 +246,10 @@ async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight) -> None:
             coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
             if f.kind == "kill-agent":
                 kids.kill(f"agent-{f.copter_id}")
+            elif f.kind == "freeze-agent":
+                proc = kids.procs.get(f"agent-{f.copter_id}")
+                if proc is not None and proc.poll() is None:
+                    proc.send_signal(signal.SIGUSR1)  # the agent's handler blocks its event loop
             elif f.kind == "garbage":
                 from spoc_fleet.messages import command_key, heartbeat_key, ranges_key, status_key
 
