@@ -1,7 +1,9 @@
 """CPU the standalone world needs per copter at speed 1, with every MAVLink stream and Zenoh ranges running.
 
-Starts `spoc-fleet sim --copters 7` as its own process, listens on all seven MAVLink ports (so the
-frames are delivered, as to seven agents) and subscribes to the fleet's Zenoh keys, then reads the
+Starts `spoc-fleet sim --copters 7` as its own process, listens on all seven MAVLink ports and asks each
+vehicle for what an agent asks for (the simulated ArduPilot streams nothing unasked; SET_MESSAGE_INTERVAL at
+the agent's rates, `spoc_fleet.fly.firmware`, + DISTANCE_SENSOR), so the frames are delivered as to seven
+agents, and subscribes to the fleet's Zenoh keys, then reads the
 sim process's CPU time (/proc/<pid>/stat) over a wall window after a warm-up. Baseline in the same
 run: the bare lockstep world (JSBSim + flight controller, no protocols) stepped in this process for
 the same sim time, so the protocol layer's share is visible and machine load cancels out of the ratio.
@@ -58,14 +60,29 @@ def main() -> None:
         s.settimeout(0.2)
         socks.append(s)
 
-    def drain(s):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    # what the agent's request_message_rates asks for (MAVSDK set_rate_* -> these message ids), Hz
+    wanted = {mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20, mav.MAVLINK_MSG_ID_ATTITUDE: 20,
+              mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5, mav.MAVLINK_MSG_ID_SYS_STATUS: 2,
+              mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5,
+              mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10}
+
+    def drain(s, sysid):
+        enc = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+        asked = False
         while not stop.is_set():
             try:
-                s.recv(65535)
+                _data, addr = s.recvfrom(65535)
             except OSError:
-                pass
+                continue
+            if not asked:
+                for mid, hz in wanted.items():
+                    s.sendto(enc.command_long_encode(sysid, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / hz,
+                                                     0, 0, 0, 0, 0).pack(enc), addr)
+                asked = True
 
-    threads = [threading.Thread(target=drain, args=(s,), daemon=True) for s in socks]
+    threads = [threading.Thread(target=drain, args=(s, i + 1), daemon=True) for i, s in enumerate(socks)]
     for t in threads:
         t.start()
     proc = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "sim", "--copters", str(n), "--genome",

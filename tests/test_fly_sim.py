@@ -70,6 +70,10 @@ def test_short_flight_writes_a_complete_run_folder(tmp_path):
     assert any("preflight passed" in t for t in texts) and any(t.startswith("command start") for t in texts)
     assert sum("wait -> swarm" in t for t in texts) == 3  # every copter started
     assert sum(t == "landed" for t in texts) == 3  # and landed
+    # the faithful ArduPilot streams nothing unasked: every agent asked for its messages, and the exported
+    # WP_YAW_BEHAVIOR = 0 held every heading (body-fixed sonars keep their bearings)
+    assert sum(t.startswith("asked the flight controller for") for t in texts) == 3
+    assert max(s["heading_drift_deg"].values()) < 3.0, s["heading_drift_deg"]
     assert s["latency"]["p50_ms"] is not None and s["latency"]["p50_ms"] < 50
     assert all(st["setpoints"] > 10 for st in s["copter_status"].values())
     assert s["versions"]["mavsdk"] and len(s["genome_sha256"]) == 64
@@ -99,10 +103,15 @@ def test_bad_input_exits_2_and_flies_nothing(tmp_path):
 
 
 @pytest.mark.slow
-def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path):
-    r, out = fly(tmp_path, "--copters", 3, "--duration", 3, "--speed", 2, "--param-override", "1:SWARM_AP_PRM_A=9.5")
+@pytest.mark.parametrize("override", ["1:SWARM_AP_PRM_A=9.5", "1:WP_YAW_BEHAVIOR=2"])
+def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path, override):
+    """A genome parameter that differs, or ArduPilot's default WP_YAW_BEHAVIOR = 2 (the copter would yaw along
+    its velocity): preflight refuses to take off and names the parameter."""
+    r, out = fly(tmp_path, "--copters", 3, "--duration", 3, "--speed", 2, "--param-override", override)
     assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "copter 1" in r.stderr and "SWARM_AP_PRM_A" in r.stderr
+    name = override.split(":")[1].split("=")[0]
+    assert f"copter 1: {name}" in r.stderr, r.stderr[-2000:]
+    assert "copter 0" not in r.stderr and "copter 2" not in r.stderr
     assert not out.exists()
     assert leftovers(tmp_path) == []
 
@@ -204,4 +213,36 @@ def test_ranges_from_the_flight_controllers_distance_sensor_messages(tmp_path):
     assert sum("wait -> swarm" in t for t in texts) == 3
     assert not any("stale" in t for t in texts)  # ranges kept coming, over MAVLink
     assert all(st["latency_ms"] is not None for st in s["copter_status"].values())
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_frozen_control_loop_while_mavsdk_streams_ends_in_hold(tmp_path):
+    """The leader's agent freezes mid-flight (its event loop blocks; MAVSDK's threads keep resending the last
+    acceleration every 50 ms, so no GUID_TIMEOUT fires): its watchdog stops offboard within its time (1 s) and
+    the flight controller holds (LOITER); when the loop wakes up the agent lands."""
+    freeze_at_s = 3.0
+    r, out = fly(tmp_path, "--copters", 2, "--duration", 12, "--speed", 1, "--fault", f"freeze-agent:0@{freeze_at_s}",
+                 timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = summary_of(out)
+    ev = [(e["source"], e["text"]) for e in s["events"] if e["source"] == "copter 0"]
+    stalls = [t for _src, t in ev if t.startswith("watchdog: control loop stalled")]
+    assert len(stalls) == 1, ev
+    stalled_s = float(stalls[0].split("stalled for ")[1].split(" s")[0])
+    assert 1.0 <= stalled_s < 3.0, stalls  # the watchdog time (1 s) plus its polling and a busy machine
+    texts = [t for _src, t in ev]
+    i = texts.index(stalls[0])
+    assert texts[i + 1] == "watchdog: offboard stopped, the flight controller holds position", texts[i:]
+    assert "control loop resumed after the watchdog held the copter: landing" in texts[i + 1:]
+    assert "landed" in texts[i + 1:]
+    # in the record: the leader, pushed at 1.8 m/s^2 before the freeze, stands still in the air while frozen
+    rows = [r_ for r_ in csv.DictReader((out / "trajectory.csv").open()) if r_["copter"] == "0"]
+    t = [float(x["t_s"]) for x in rows]
+    ne = [(float(x["north_m"]), float(x["east_m"])) for x in rows]
+    speeds = [(k, ((ne[k + 1][0] - ne[k][0]) ** 2 + (ne[k + 1][1] - ne[k][1]) ** 2) ** 0.5 / (t[k + 1] - t[k]))
+              for k in range(len(t) - 1)]
+    before = max(v for k, v in speeds if freeze_at_s - 1.0 <= t[k] <= freeze_at_s)
+    held = max(v for k, v in speeds if freeze_at_s + 4.5 <= t[k] <= freeze_at_s + 6.0)
+    assert before > 1.0 and held < 0.3, (before, held)
     assert leftovers(tmp_path) == []

@@ -74,8 +74,9 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
-        fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T or "
-                                        "mute-ranges:ID@T, T in s after the start (repeatable)"),
+        fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
+                                        "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
+                                        "loop hangs 6 s), T in s after the start (repeatable)"),
         param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
                                                  "flight controller another value, ID:NAME=VALUE (repeatable)"),
         ranges: str = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "

@@ -42,7 +42,7 @@ VEHICLE_TIMEOUT_S = 5.0  # any single MAVSDK call
 STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
 WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
-TEST_FREEZE_WALL_S = 4.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
+TEST_FREEZE_WALL_S = 6.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
 
 
 @dataclass
@@ -233,11 +233,11 @@ class Agent:
         async for m in direct.subscribe_message("DISTANCE_SENSOR"):
             try:
                 f = json.loads(m.fields_json)
-                i, orient = int(f["id"]), int(f["orientation"])
+                i, orient, kind = int(f["id"]), int(f["orientation"]), int(f["type"])
                 cur, mx = float(f["current_distance"]) / 100.0, float(f["max_distance"]) / 100.0
             except (ValueError, KeyError, TypeError):
                 continue
-            genes = [g for g in sensor_map.genes(i, orient) if self.genes.enabled[0, g]]
+            genes = [g for g in sensor_map.genes(i, orient, kind) if self.genes.enabled[0, g]]
             if not genes:
                 continue
             for g in genes:

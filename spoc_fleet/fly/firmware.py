@@ -28,6 +28,7 @@ MESSAGE_RATES_HZ = (("position_velocity_ned", 20.0), ("attitude_euler", 20.0), (
 DISTANCE_SENSOR_RATE_HZ = 10.0
 PROXIMITY_SENSOR_ID_START, PROXIMITY_MAX_DIRECTION = 10, 8  # libraries/AP_Proximity/AP_Proximity.h
 ORIENT_CUSTOM = 100  # MAV_SENSOR_ROTATION_CUSTOM: the simulated PX4's per-gene DISTANCE_SENSOR (id = gene)
+TYPE_LASER = 0  # MAV_DISTANCE_SENSOR_LASER: what send_proximity() always says; the FINken's sonars are ULTRASOUND
 HEADING_PARAM = "WP_YAW_BEHAVIOR"
 HEADING_HOLD = 0
 
@@ -64,12 +65,16 @@ class DistanceSensorMap:
                 self.by_sector.setdefault(r.orient, []).append(r.gene)
         self.n_genes = len(genome.sensors)
 
-    def genes(self, msg_id: int, orientation: int) -> list[int]:
-        """The genome sensors a DISTANCE_SENSOR reads; [] for the altitude sonar and for unknown ids."""
+    def genes(self, msg_id: int, orientation: int, sensor_type: int | None = None) -> list[int]:
+        """The genome sensors a DISTANCE_SENSOR reads; [] for the altitude sonar and for unknown ids.
+
+        Ids 10-17 are proximity sectors when the message says LASER (send_proximity) or the table has no such
+        instance; the spoc-fork firmware's 11th and later rangefinders (ULTRASOUND) use those ids too."""
         if orientation == ORIENT_CUSTOM:  # simulated PX4: id is the gene index
             return [msg_id] if 0 <= msg_id < self.n_genes else []
-        if PROXIMITY_SENSOR_ID_START <= msg_id < PROXIMITY_SENSOR_ID_START + PROXIMITY_MAX_DIRECTION:
-            return list(self.by_sector.get(msg_id - PROXIMITY_SENSOR_ID_START, ()))  # a proximity sector
+        sector = msg_id - PROXIMITY_SENSOR_ID_START
+        if 0 <= sector < PROXIMITY_MAX_DIRECTION and (sensor_type == TYPE_LASER or msg_id not in self.by_id):
+            return list(self.by_sector.get(sector, ())) if sector == orientation else []
         gene = self.by_id.get(msg_id)
         return [] if gene is None else [gene]
 

@@ -62,6 +62,14 @@ def latency_summary(statuses: dict) -> dict:
             "p99_ms": float(max(v[1] for v in per.values()))}
 
 
+def heading_drift_deg(record) -> dict:
+    """Per copter, the largest heading change over the swarm phase (deg): the genome's sonars are body-fixed, so a
+    flight controller that yaws the copter (ArduPilot's WP_YAW_BEHAVIOR != 0) turns every sensor with it."""
+    yaw = np.asarray(record.yaws_rad, float)
+    drift = np.degrees(np.max(np.abs(yaw - yaw[:1]), axis=0)) if yaw.size else np.zeros(0)
+    return {str(i): float(d) for i, d in zip(record.statuses, drift)}
+
+
 def write_run_folder(out: Path, record, genome: Genome, mission: Mission, *, genome_path: str | None,
                      mission_path: str | None, extra: dict | None = None, rerun: bool = True) -> dict:
     """Write the folder; returns the summary."""
@@ -81,6 +89,7 @@ def write_run_folder(out: Path, record, genome: Genome, mission: Mission, *, gen
         "start_sim_time_s": record.start_sim_s,
         "samples": int(record.times_s.shape[0]),
         "latency": latency_summary(record.statuses),
+        "heading_drift_deg": heading_drift_deg(record),
         "events": record.events,
         "copter_status": record.statuses,
         "dropped_messages": record.dropped,
