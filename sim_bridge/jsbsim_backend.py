@@ -22,13 +22,14 @@ import numpy as np
 from spoc_fleet.behaviour import world_bearing
 from spoc_fleet.errors import SpocInputError
 from spoc_fleet.evaluation import register_backend
-from spoc_fleet.fly.control import setpoint, swarm_acceleration
+from spoc_fleet.fly.control import hold_acceleration, setpoint, swarm_acceleration
 from spoc_fleet.genome import Genome, genome_arrays
 from spoc_fleet.mission import Mission
 from spoc_fleet.objectives import score
 from spoc_fleet.sensing import cone_ranges, sonar_noise
 
 from .batch.simulator import BatchResult
+from .collision import collided_now
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
 MAX_SWARM = 50  # chosen: 50 JSBSim FINkens run at about real time here; evolution belongs to the batch backend
@@ -118,49 +119,87 @@ def take_off(world, mission: Mission) -> float:
     raise RuntimeError(f"the copters were not all at {alt:g} m after {READY_TIMEOUT_S:g} s of take-off")
 
 
+def quantise(accel_ned) -> np.ndarray:
+    """A setpoint as the MAVLink wire carries it (SET_POSITION_TARGET_LOCAL_NED: float32)."""
+    return np.asarray(accel_ned, np.float32).astype(float)
+
+
 def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None):
-    """One run: take-off, ready barrier, swarm phase. Returns (positions (T, C, 3), collided, first_collision_s)."""
+    """One run on the fleet's timeline, tick by tick, as `fly --sim` flies it in lockstep (docs/fly.md).
+
+    t = 0: every copter arms and takes off. At each control tick (sensing drawn at every tick from t = 0):
+    a copter within 0.25 m and 0.25 m/s of the altitude switches to offboard acceleration with a hold
+    setpoint (the flight controller brakes out of its take-off) and is ready; it then holds the position of
+    its next tick until the start. The start is decided at the first tick that sees every copter ready at the
+    previous one and acts one tick later. Swarm phase: the agent's control law, setpoints quantised to
+    float32. Returns (positions (T, C, 3), collided, first_collision_s from the start of the swarm phase).
+    """
     from .world import World  # late: keeps jsbsim out of importing this module's names
 
     sc, sim, cat, veh = mission.scenario, mission.simulator, mission.sensors, mission.vehicle
     c = int(sc.swarm_size if swarm_size is None else swarm_size)
     rng = np.random.default_rng(int(seed))  # the run's generator: the world's gust seed, then the sonar noise
     world = World(genome, mission, n_copters=c, seed=int(rng.integers(2**63)), physics_rate_hz=physics_rate_hz(mission))
-    take_off(world, mission)
+    alt = sc.takeoff_altitude_m
+    for i, v in enumerate(world.vehicles):
+        for action in (v.arm, lambda: v.takeoff(alt)):
+            ok, why = action()
+            if not ok:
+                raise RuntimeError(f"copter {i} could not take off: {why}")
 
     genes = genome_arrays([genome], mission)
     s = genes.yaw_rad.shape[1]
     half_fov, range_m, enabled = (np.broadcast_to(x[:, None, :], (1, c, s)) for x in
                                   (genes.half_fov_rad, genes.range_m, genes.enabled))
-    yaw_hold = math.radians(sc.initial_yaw_deg)
     ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
-    per_tick = int(round(world.physics_rate_hz / sim.control_rate_hz))
+    per_tick = int(round(world.physics_rate_hz / cat.update_rate_hz))
     record_every = int(round(sim.control_rate_hz / sc.record_rate_hz))
     rec = np.empty((ticks // record_every + 1, c, 3))
-    coll2, floor_d = veh.collision_distance_m ** 2, -sc.collision_min_altitude_m
-    iu = np.triu_indices(c, 1)
     collided, first = False, math.nan
-
-    for k in range(ticks):
+    phase = ["takeoff"] * c
+    anchor = [None] * c
+    all_ready_before = False  # every copter was ready after the previous tick (what the coordinator sees)
+    start_tick = None  # the tick at which the swarm phase starts (one after the start command)
+    k = 0
+    while True:
         pos, vel, yaw = world.positions_ned(), world.velocities_ned(), world.yaws_rad()
-        if k % record_every == 0:
-            rec[k // record_every] = pos
         bearing = world_bearing(yaw[None], genes.yaw_rad)  # (1, C, S) from the true headings
         readings, det = cone_ranges(pos[None], bearing, half_fov, range_m, enabled, veh.frame_radius_m,
                                     cat.min_reading_m)
         readings, det = sonar_noise(readings, det, range_m, cat, rng.standard_normal((1, c, s)),
                                     rng.random((1, c, s)))
+        if start_tick is None and all_ready_before:
+            start_tick = k + 1  # the coordinator sends the start now; the agents act on it at the next tick
+        swarming = start_tick is not None and k >= start_tick
+        if swarming:
+            j = k - start_tick
+            if j % record_every == 0:
+                rec[j // record_every] = pos
+            if j == ticks:
+                break
         for i, v in enumerate(world.vehicles):
-            a_ne = swarm_acceleration(genes, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
-            v.set_acceleration_target(setpoint(a_ne, float(pos[i, 2]), vel[i], mission), yaw_hold)
-        for j in range(per_tick):
+            if phase[i] == "takeoff":
+                if abs(-pos[i, 2] - alt) < 0.25 and abs(vel[i, 2]) < 0.25:
+                    a_ne = hold_acceleration(pos[i, :2], vel[i, :2], pos[i, :2], mission)
+                    v.hold()  # offboard start: GUIDED without a target brakes out of the take-off
+                    v.set_acceleration_target(quantise(setpoint(a_ne, float(pos[i, 2]), vel[i], mission)))
+                    phase[i] = "ready"
+                continue
+            if swarming:
+                a_ne = swarm_acceleration(genes, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
+            else:
+                if anchor[i] is None:
+                    anchor[i] = pos[i, :2].copy()
+                a_ne = hold_acceleration(pos[i, :2], vel[i, :2], anchor[i], mission)
+            v.set_acceleration_target(quantise(setpoint(a_ne, float(pos[i, 2]), vel[i], mission)))
+        all_ready_before = all(p == "ready" for p in phase)
+        if start_tick is None and world.time_s > READY_TIMEOUT_S:
+            raise RuntimeError(f"the copters were not all at {alt:g} m after {READY_TIMEOUT_S:g} s of take-off")
+        for step in range(per_tick):
             world.step(1)
-            if not collided:
-                p = world.positions_ned()
-                d = p[:, None, :2] - p[None, :, :2]
-                if np.any((d * d).sum(-1)[iu] < coll2) or np.any(p[:, 2] > floor_d):
-                    collided, first = True, (k * per_tick + j + 1) * world.dt_s
-    rec[-1] = world.positions_ned()
+            if swarming and not collided and collided_now(world.positions_ned(), mission):
+                collided, first = True, ((k - start_tick) * per_tick + step + 1) * world.dt_s
+        k += 1
     return rec, collided, first
 
 

@@ -26,6 +26,7 @@ from spoc_fleet.messages import PoseMessage, check_fleet_name
 from spoc_fleet.mission import Mission
 
 from .batch.simulator import formation
+from .collision import collided_now
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
 from .mavlink.ardupilot import firmware_params
 from .mavlink.params import genome_params, identity_params
@@ -55,6 +56,9 @@ class SimConfig:
     bind_host: str = "0.0.0.0"
     initial_positions_ned: tuple = field(default=None)  # (C, 3); None: the mission's formation on the ground
     param_overrides: tuple[tuple[int, str, float], ...] = ()  # (copter, name, value): a misconfigured FC, for tests
+    lockstep: bool = False  # stand at every control tick until the agents (and the coordinator) answered it
+    lockstep_coordinator: bool = True  # the coordinator is a participant too
+    lockstep_grace_s: float = 10.0  # wall seconds a participant may take to answer one tick
 
 
 def default_world_factory():
@@ -75,11 +79,12 @@ class SimRuntime:
         n = config.n_copters
         init = (np.asarray(config.initial_positions_ned, float) if config.initial_positions_ned is not None
                 else _ground_formation(n, mission))
-        seeds = np.random.SeedSequence(config.seed)
+        # one generator per run, drawn as the jsbsim backend draws it: the world's gust seed, then the sonar noise
+        rng = np.random.default_rng(int(config.seed))
         world_cls = world_factory or default_world_factory()
-        self.world = world_cls(genome, mission, n_copters=n, seed=config.seed,
+        self.world = world_cls(genome, mission, n_copters=n, seed=int(rng.integers(2**63)),
                                physics_rate_hz=config.physics_rate_hz, initial_positions_ned=init)
-        self.ranges = RangeService(genome, mission, n, np.random.default_rng(seeds.spawn(1)[0]), self.source)
+        self.ranges = RangeService(genome, mission, n, rng, self.source)
         identity = IDENTITIES[config.autopilot]
         sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
                    for i, s in enumerate(genome.sensors) if s.enabled]
@@ -91,6 +96,9 @@ class SimRuntime:
         self.vehicles: list[MavlinkVehicle] = []
         self.session = None
         self.bus = None
+        self.gate = None
+        if config.lockstep:
+            _warm_up(world_cls, genome, mission, config.physics_rate_hz)
         try:
             for i, sv in enumerate(self.world.vehicles):
                 params = ParamTable(firmware + fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
@@ -109,12 +117,24 @@ class SimRuntime:
 
                 self.session = open_session(config.zenoh_listen, config.zenoh_connect)
                 self.bus = FleetPublisher(self.session, config.fleet, n, self.source)
+            self.gate = None
+            if config.lockstep:
+                if self.session is None:
+                    raise SpocInputError("--lockstep", "needs Zenoh (the agents answer the ticks over the bus)")
+                from .lockstep import LockstepGate
+
+                self.gate = LockstepGate(self.session, config.fleet, n, self.source, config.lockstep_grace_s,
+                                         coordinator=config.lockstep_coordinator)
+                for v in self.vehicles:
+                    v.lockstep = True
         except BaseException:
             self.close()
             raise
         self.pose_interval_s = 1.0 / config.pose_rate_hz
         self._next_pose_s = 0.0
         self.steps = 0
+        self.ticks = 0
+        self._collision_s = None  # lockstep: first step since the last tick where the collision rule held
         self.overruns = 0
         self.muted: set[int] = set()  # copters whose ranges are not published (an injected sonar fault)
         self._stop = threading.Event()
@@ -142,15 +162,81 @@ class SimRuntime:
         if self.bus is not None and t + 1e-9 >= self._next_pose_s:
             self._next_pose_s += self.pose_interval_s * max(1, math.floor((t - self._next_pose_s) /
                                                                            self.pose_interval_s) + 1)
-            for v in self.vehicles:
-                st = v.vehicle.state()
-                self.bus.publish_pose(PoseMessage(
-                    copter_id=v.copter_id, time_s=t, source=self.source,
-                    position_ned_m=tuple(float(x) for x in st.position_ned),
-                    velocity_ned_mps=tuple(float(x) for x in st.velocity_ned),
-                    attitude_rpy_rad=tuple(float(x) for x in st.attitude_rpy_rad)))
+            self._publish_poses(t)
         for v in self.vehicles:
             v.update(t)
+
+    def _publish_poses(self, t: float) -> None:
+        for v in self.vehicles:
+            st = v.vehicle.state()
+            self.bus.publish_pose(PoseMessage(
+                copter_id=v.copter_id, time_s=t, source=self.source,
+                position_ned_m=tuple(float(x) for x in st.position_ned),
+                velocity_ned_mps=tuple(float(x) for x in st.velocity_ned),
+                attitude_rpy_rad=tuple(float(x) for x in st.attitude_rpy_rad)))
+
+    # ---- lockstep ----------------------------------------------------------------------------
+    def _tick(self) -> None:
+        """One control tick at the current sim time: ranges, poses, then stand until every live participant answered."""
+        w, bus, gate = self.world, self.bus, self.gate
+        t = w.time_s
+        readings = self.ranges.sample(t, w.positions_ned(), w.yaws_rad())
+        for v in self.vehicles:
+            v.ranges_m = readings[v.copter_id]
+            v.begin_tick()
+        for ctl in bus.take_control():
+            self.muted.update(ctl.mute_ranges)
+            log.warning("sim control: ranges of copters %s muted", sorted(self.muted))
+        for i in range(len(self.vehicles)):
+            if i not in self.muted:
+                bus.publish_ranges(self.ranges.message(i))
+        self._publish_poses(t)
+        answers = gate.wait(self.ticks, t, self.vehicles, self.muted, self._stop, self._collision_s)
+        self._collision_s = None
+        for who, a in answers.items():
+            if a.setpoint_ned is not None and who.startswith("copter-"):
+                self.vehicles[int(who.split("-", 1)[1])].answered(a.setpoint_ned)
+        self.ticks += 1
+
+    def run_lockstep(self, duration_s: float | None = None) -> None:
+        """Lockstep: physics steps between control ticks; at each tick the clock stands until it is answered.
+
+        `speed` k > 0 paces the steps at k x wall time (never faster; a slow answer makes the run slower,
+        not different); 0 runs as fast as the answers come. When every participant has left the clock stops.
+        """
+        w = self.world
+        per_tick = max(1, int(round(w.physics_rate_hz * self.ranges.interval_s)))
+        speed = self.config.speed
+        end = None if duration_s is None else w.time_s + duration_s
+        for v in self.vehicles:
+            v.update(w.time_s)
+        wall0, sim0 = None, w.time_s
+        while not self._stop.is_set():
+            if not self.gate.active:  # everyone left: nothing to answer, hold the clock
+                self._receive(0.2)
+                continue
+            if self.steps % per_tick == 0:
+                self._tick()
+                if wall0 is None:  # pace from the first answered tick (joining takes wall time, not sim time)
+                    wall0, sim0 = time.monotonic(), w.time_s
+            if end is not None and w.time_s + 1e-9 >= end:
+                break
+            if speed > 0:
+                deadline = wall0 + (w.time_s + w.dt_s - sim0) / speed
+                wait = deadline - time.monotonic()
+                if wait < -LATE_RESYNC_S:
+                    self.overruns += 1
+                    wall0 -= wait
+                while wait > 0 and not self._stop.is_set():
+                    self._receive(wait)
+                    wait = deadline - time.monotonic()
+            self._receive(0.0)
+            w.step(1)
+            self.steps += 1
+            if self._collision_s is None and collided_now(w.positions_ned(), self.mission):
+                self._collision_s = w.time_s
+            for v in self.vehicles:
+                v.update(w.time_s)
 
     def _receive(self, timeout_s: float) -> None:
         try:
@@ -163,6 +249,8 @@ class SimRuntime:
     # ---- the loop ----------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> None:
         """Run until stop() (or a signal handler calls it), or for `duration_s` of sim time."""
+        if self.gate is not None:
+            return self.run_lockstep(duration_s)
         speed = self.config.speed
         dt = self.world.dt_s
         end = None if duration_s is None else self.world.time_s + duration_s
@@ -220,6 +308,8 @@ class SimRuntime:
             self._closed = True
             for v in self.vehicles:
                 v.close()
+            if self.gate is not None:
+                self.gate.close()
             if self.bus is not None:
                 self.bus.close()
             if self.session is not None:
@@ -241,10 +331,26 @@ class SimRuntime:
             total.update(v.stats)
         out = {"sim_time_s": self.world.time_s, "steps": self.steps, "overruns": self.overruns,
                "mavlink": dict(total)}
+        if self.gate is not None:
+            out["lockstep"] = {"ticks": self.ticks, "dropped": list(self.gate.dropped),
+                               "waited_wall_s": round(self.gate.waited_wall_s, 3)}
         if self.bus is not None:
             out["zenoh_published"] = self.bus.published
             out["zenoh_dropped"] = self.bus.dropped
         return out
+
+
+def _warm_up(world_cls, genome: Genome, mission: Mission, physics_rate_hz: float) -> None:
+    """Compile the physics and sensing kernels before any link exists: a ground station must not see the
+    first tick's seconds of compile time as a silent vehicle (MAVSDK drops a link after 3 s)."""
+    from .ranges import true_and_noisy_ranges
+
+    w = world_cls(genome, mission, n_copters=2, seed=0, physics_rate_hz=physics_rate_hz)
+    w.step(2)
+    from spoc_fleet.genome import genome_arrays
+
+    s = genome_arrays([genome], mission).range_m.shape[1]
+    true_and_noisy_ranges(w.positions_ned(), w.yaws_rad(), genome, mission, np.zeros((2, s)), np.ones((2, s)))
 
 
 def _ground_formation(n: int, mission: Mission) -> np.ndarray:

@@ -296,3 +296,70 @@ class BusDecoder:
     @property
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
+
+
+# ---- lockstep (simulation only): the world's clock ticks and the participants' answers ---------------------------
+TICK_SCHEMA = "spoc.tick/1"
+ANSWER_SCHEMA = "spoc.answer/1"
+
+
+def tick_key(fleet: str) -> str:
+    """spoc/<fleet>/sim/tick: the simulated world's control ticks (lockstep, never on a real fleet)."""
+    return f"{KEY_ROOT}/{fleet}/sim/tick"
+
+
+def answer_key(fleet: str, who: str) -> str:
+    """spoc/<fleet>/sim/answer/<who>: a lockstep participant's answer to a tick (`copter-3`, `coordinator`)."""
+    return f"{KEY_ROOT}/{fleet}/sim/answer/{who}"
+
+
+def copter_participant(copter_id: int) -> str:
+    return f"copter-{int(copter_id)}"
+
+
+class TickMessage(BaseModel):
+    """The world stands at sim time `time_s` (tick `tick`) until every live participant answered this tick.
+
+    Published after this tick's ranges and poses. `phases` are the participants' phases from their answers
+    to the previous tick (what the coordinator decides on), `muted` the copters whose ranges were withheld,
+    `dropped` the participants that missed the wall-clock grace (out of lockstep for good).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+    schema_: Literal["spoc.tick/1"] = Field(TICK_SCHEMA, alias="schema")
+    tick: int = Field(ge=0)
+    time_s: float = Field(ge=0)
+    source: str = Field("", max_length=64)
+    phases: dict[str, str] = Field(default_factory=dict, max_length=1000)
+    muted: tuple[int, ...] = Field((), max_length=1000)
+    dropped: tuple[str, ...] = Field((), max_length=1000)
+    collision_s: float | None = Field(None, ge=0, description="first physics step since the previous tick at "
+                                      "which the collision rule held (thesis 6.1), checked by the world")
+
+    def to_bytes(self) -> bytes:
+        return self.model_dump_json(by_alias=True).encode()
+
+
+class AnswerMessage(BaseModel):
+    """A participant is done with tick `tick`; a copter names the one setpoint it sent through MAVSDK for it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+    schema_: Literal["spoc.answer/1"] = Field(ANSWER_SCHEMA, alias="schema")
+    who: str = Field(pattern=r"^(coordinator|copter-\d{1,5})$")
+    tick: int = Field(ge=0)
+    time_s: float = Field(ge=0)
+    phase: str = Field("", max_length=32)
+    setpoint_ned: tuple[float, float, float] | None = None
+    leaving: bool = False
+
+    def to_bytes(self) -> bytes:
+        return self.model_dump_json(by_alias=True).encode()
+
+
+def decode_lockstep(model, payload: bytes):
+    """A TickMessage / AnswerMessage from a payload, or None when it is not one (dropped, never raised)."""
+    try:
+        return model.model_validate_json(bytes(payload))
+    except (ValidationError, ValueError, TypeError) as exc:
+        log.debug("dropped lockstep message: %s", exc)
+        return None

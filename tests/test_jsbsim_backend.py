@@ -40,8 +40,9 @@ def test_trajectory_has_the_batch_shape_and_starts_at_the_formation(tiny, tiny_r
     assert tiny_runs.times_s[0] == 0.0 and tiny_runs.times_s[-1] == pytest.approx(3.0)
     start = tiny_runs.positions_ned[:, 0]  # (B, C, 3) at the start of the swarm phase
     want = formation(7, tiny)
-    # ready barrier: within 5 cm of the altitude; gusts during the 9 s take-off move them a few cm sideways
-    assert np.abs(start[..., 2] - want[:, 2]).max() < 0.05
+    # the fleet's ready barrier (the agent's take-off check): within 0.25 m and 0.25 m/s of the altitude, then
+    # held in offboard mode until the start; gusts during the take-off move them a few cm sideways
+    assert np.abs(start[..., 2] - want[:, 2]).max() < 0.25
     assert np.linalg.norm(start[..., :2] - want[:, :2], axis=-1).max() < 0.15
     assert np.all(np.isfinite(tiny_runs.positions_ned))
 

@@ -134,6 +134,9 @@ class MavlinkVehicle:
         self._gcs_failsafe = False
         self._proximity_ever_valid: set[int] = set()
         self._accel_target = np.zeros(3)  # what GUIDED is applying now (POSITION_TARGET_LOCAL_NED)
+        self.lockstep = False  # set by the runtime: setpoints act only as a tick's answer (see answered())
+        self.lockstep_out = False  # this copter's agent missed a tick: its setpoints are ignored, so it holds
+        self._tick_setpoints: list = []
 
     # ---- plumbing --------------------------------------------------------------------------
     @property
@@ -294,6 +297,9 @@ class MavlinkVehicle:
             self.stats["setpoints_not_finite"] += 1
             return
         self.stats["setpoints"] += 1
+        if self.lockstep:
+            self._lockstep_received(kind, ned, yaw)
+            return
         self._last_setpoint_s = self.time_s
         self._pending_setpoint = (kind, ned, yaw)
         self._apply_setpoint()
@@ -568,6 +574,47 @@ class MavlinkVehicle:
         else:
             self.vehicle.set_acceleration_target(ned, yaw)
         self._following = True
+
+    # ---- lockstep ------------------------------------------------------------------------
+    def _lockstep_received(self, kind, ned, yaw) -> None:
+        """Lockstep: a setpoint is only recorded; the runtime applies the one the agent answered the tick with.
+
+        So MAVSDK's own resends (every 50 ms of wall time, possibly of the previous value) never steer the copter.
+        """
+        if self.lockstep_out:
+            self.stats["setpoints_out_of_lockstep"] += 1
+            return
+        self._last_setpoint_s = self.time_s
+        self._pending_setpoint = (kind, ned, yaw)
+        self._tick_setpoints.append((kind, ned, yaw))
+
+    def begin_tick(self) -> None:
+        """A new control tick: forget the setpoints received for the previous one."""
+        self._tick_setpoints = []
+
+    def has_setpoint(self, accel_ned) -> bool:
+        """Has this tick brought, over MAVLink, the acceleration setpoint `accel_ned` (compared as float32)?"""
+        want = np.asarray(accel_ned, np.float32)
+        return any(k == "acceleration" and np.array_equal(np.asarray(n, np.float32), want)
+                   for k, n, _ in self._tick_setpoints)
+
+    def answered(self, accel_ned) -> bool:
+        """Apply the agent's answer to this tick: the acceleration setpoint it sent (as received over MAVLink)."""
+        want = np.asarray(accel_ned, np.float32)
+        for kind, ned, yaw in reversed(self._tick_setpoints):
+            if kind == "acceleration" and np.array_equal(np.asarray(ned, np.float32), want):
+                self._last_setpoint_s = self.time_s
+                self._pending_setpoint = (kind, ned, yaw)
+                self._apply_setpoint()
+                return True
+        return False
+
+    def keepalive(self) -> None:
+        """While the lockstep clock stands still: send every enabled stream now (the link stays alive in wall time)."""
+        for mid, interval in self._intervals.items():
+            if interval is not None and mid != mav.MAVLINK_MSG_ID_DISTANCE_SENSOR:
+                for msg in self._builders[mid](self):
+                    self._send(msg)
 
     # ---- outgoing --------------------------------------------------------------------------
     def update(self, time_s: float) -> None:

@@ -27,9 +27,10 @@ from .common import console, err_console, guarded
 EXIT_PREFLIGHT = 3
 
 
-def _check_speed(speed: float) -> float:
-    if not 0 < speed <= 20:
-        raise SpocInputError("--speed", f"must lie in (0, 20] (got {speed})")
+def _check_speed(speed: float, sim: bool = False) -> float:
+    """(0, 20]; a simulated flight also takes 0 (as fast as lockstep allows)."""
+    if not (0 <= speed <= 20 if sim else 0 < speed <= 20):
+        raise SpocInputError("--speed", f"must lie in {'[0, 20]' if sim else '(0, 20]'} (got {speed})")
     return speed
 
 
@@ -70,8 +71,10 @@ def register(app: typer.Typer) -> None:
         ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
         copters: Optional[int] = typer.Option(None, "--copters", "-n", help="swarm size (default: the mission's)"),
         duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
-        speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (simulation only)"),
-        seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
+        speed: float = typer.Option(1.0, "--speed", help="simulation: pace sim time at k x wall time for watching; "
+                                    "0 = as fast as lockstep allows (the flight is the same at any speed)"),
+        seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
+                                 "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
         fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
@@ -96,7 +99,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--genome/--reference", "give one of them")
         if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
-        _check_speed(speed)
+        _check_speed(speed, sim)
         if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
@@ -137,8 +140,10 @@ def register(app: typer.Typer) -> None:
             log_dir = tmp / "logs" if logs else None
             if log_dir:
                 log_dir.mkdir()
+            from spoc_fleet.evaluation import run_seed
+
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
-                            duration_s=duration or None, speed=speed, seed=seed, autopilot=autopilot,
+                            duration_s=duration or None, speed=speed, seed=run_seed(seed, 0), autopilot=autopilot,
                             faults=faults, param_overrides=list(param_override), ranges_source=ranges)
             live = None
             if rerun:
@@ -190,6 +195,8 @@ def register(app: typer.Typer) -> None:
         watchdog: float = typer.Option(1.0, "--watchdog", help="s without a control-loop tick before the agent holds"),
         test_faults: bool = typer.Option(False, "--test-faults", hidden=True,
                                          help="simulation: SIGUSR1 freezes the control loop (fault freeze-agent)"),
+        lockstep: bool = typer.Option(False, "--lockstep", help="simulation: sim time from the world's ticks, one "
+                                      "answer per tick (fly --sim starts agents so)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="log to stderr"),
         insecure: bool = typer.Option(False, "--insecure", help="use a bus without mutual TLS and authentication "
                                       "(refused otherwise, unless every endpoint is loopback)"),
@@ -210,8 +217,9 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
         extra = dict(firmware=firmware, watchdog_s=watchdog, test_faults=test_faults)
         if config is not None:
-            if connection or copter_id is not None or genome:
-                raise SpocInputError("--config", "give either --config or --connection/--copter-id/--genome")
+            if connection or copter_id is not None or genome or lockstep:
+                raise SpocInputError("--config", "give either --config (a real copter) or --connection/--copter-id/"
+                                     "--genome [--lockstep]")
             from spoc_fleet.fleet import read_secret, security_gaps
 
             from .fleet_cmd import warn_insecure
@@ -256,7 +264,7 @@ def register(app: typer.Typer) -> None:
             settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
                                      zenoh_connect=tuple(zenoh_connect), zenoh_listen=tuple(zenoh_listen),
                                      ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose,
-                                     **extra)
+                                     **extra, lockstep=lockstep)
         if settings.ranges_source not in ("zenoh", "mavlink"):
             raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
         agent_app = Agent(settings)

@@ -41,6 +41,12 @@ def sim(
                                    "signal)"),
     param_override: list[str] = typer.Option([], "--param-override", help="give copter ID's flight controller "
                                              "another parameter value, ID:NAME=VALUE (to test preflight checks)"),
+    lockstep: bool = typer.Option(False, "--lockstep", help="stand at every control tick until every agent and the "
+                                  "coordinator answered it over Zenoh (fly --sim does this)"),
+    lockstep_grace: float = typer.Option(10.0, "--lockstep-grace", help="wall seconds a lockstep participant may "
+                                         "take to answer a tick before it is left out (a fault)"),
+    lockstep_no_coordinator: bool = typer.Option(False, "--lockstep-no-coordinator", help="lockstep with the "
+                                                 "agents only"),
     backend: str = typer.Option("mavlink", "--backend", help="mavlink (the world above) or ardupilot-json (FINken "
                                 "physics for a real `arducopter --model JSON`)"),
     instance: int = typer.Option(0, "--instance", help="ardupilot-json: ArduPilot instance, UDP 9002 + 10 x I"),
@@ -70,6 +76,10 @@ def sim(
     if not duration >= 0:
         raise SpocInputError("--duration", f"must be >= 0 (got {duration})")
     check_fleet_name(fleet)
+    if not 0 < lockstep_grace <= 3600:
+        raise SpocInputError("--lockstep-grace", f"must lie in (0, 3600] s (got {lockstep_grace})")
+    if lockstep and no_zenoh:
+        raise SpocInputError("--lockstep", "needs Zenoh: cannot be combined with --no-zenoh")
     if no_zenoh and (zenoh_listen or zenoh_connect):
         raise SpocInputError("--no-zenoh", "cannot be combined with --zenoh-listen / --zenoh-connect")
     m = load_mission(mission)
@@ -87,7 +97,8 @@ def sim(
     cfg = SimConfig(n_copters=copters, param_overrides=tuple(overrides), autopilot=autopilot, base_port=base_port,
                     speed=speed, fleet=fleet,
                     zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
-                    seed=seed)
+                    seed=seed, lockstep=lockstep, lockstep_grace_s=lockstep_grace,
+                    lockstep_coordinator=not lockstep_no_coordinator)
     rt = SimRuntime(g, m, cfg)
     stopping = []
 

@@ -7,8 +7,11 @@ implementation, batch of one) -> acceleration / mass -> limits + altitude hold -
 The safety layer (`safety.py`) decides every tick what it may do. One asyncio task per concern, and
 every await that talks to the vehicle has an explicit timeout.
 
-Clocks: the agent's mission clock is wall time x `speed` (1 on hardware, k in a sped-up simulation),
-so the safety timeouts (stale ranges, coordinator heartbeat, hold before land) are in mission seconds.
+Clocks: on hardware the agent's mission clock is wall time (x `speed`), so the safety timeouts (stale
+ranges, coordinator heartbeat, hold before land) are in mission seconds. In lockstep (`fly --sim`,
+`lockstep=True`) sim time is the only clock: the world's ticks (`lockstep.py`); the agent answers each
+tick after its take-off with exactly one setpoint, reads its state from the world's pose of that tick
+(MAVSDK telemetry carries no sim-time stamp), and measures every age from the messages' sim-time stamps.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ class AgentSettings:
     firmware: str = "spoc-fork"  # which rangefinder instance table the flight controller holds (the export's flavour)
     watchdog_s: float = 1.0  # mission time without a control-loop tick (while offboard) before the agent holds
     test_faults: bool = False  # simulation only: SIGUSR1 freezes the control loop (fault `freeze-agent`)
+    lockstep: bool = False  # simulation: sim time from the world's ticks, one answer per tick (fly --sim)
 
 
 @dataclass
@@ -84,8 +88,12 @@ class _Latest:
     detected: np.ndarray | None = None
     ranges_wall_s: float = -math.inf
     heartbeat_wall_s: float = -math.inf
-    commands: list = field(default_factory=list)
+    commands: list = field(default_factory=list)  # (sim time stamp, command); local ones stamped -inf
     leader_id: int | None = None
+    ranges_time_s: float = -math.inf  # sim-time stamps (lockstep)
+    heartbeat_time_s: float = -math.inf
+    pose_time_s: float = -math.inf
+    command_seq: int = 0  # the highest command seq seen (lockstep: every command of the last tick is here)
 
 
 class Agent:
@@ -106,12 +114,15 @@ class Agent:
         self._watchdog: ControlWatchdog | None = None
         self._status_texts: list[str] = []  # the flight controller's recent STATUSTEXTs (why it refused something)
         self.setpoints_filtered = 0
+        self.clock = None  # LockstepClock in lockstep
 
     # ---- clocks ------------------------------------------------------------------------------
     def mission_age_s(self, wall_s: float) -> float:
         return (time.monotonic() - wall_s) * self.s.speed
 
     def mission_now_s(self) -> float:
+        if self.clock is not None:
+            return self.clock.now_s
         return time.monotonic() * self.s.speed
 
     # ---- bus ---------------------------------------------------------------------------------
@@ -152,18 +163,31 @@ class Agent:
             return
         self.latest.readings, self.latest.detected = readings_vector(self.genes, msg.sensor_index, msg.ranges_m)
         self.latest.ranges_wall_s = time.monotonic()
+        self.latest.ranges_time_s = msg.time_s
         self._ranges_event.set()
 
     def _on_heartbeat(self, msg: HeartbeatMessage) -> None:
         self.latest.heartbeat_wall_s = time.monotonic()
+        self.latest.heartbeat_time_s = max(self.latest.heartbeat_time_s, msg.time_s)
 
     def _on_command(self, msg: CommandMessage) -> None:
+        self.latest.command_seq = max(self.latest.command_seq, msg.seq)
         if msg.addresses(self.s.copter_id):
             if msg.command == "start":
                 self.latest.leader_id = msg.leader_id
-            self.latest.commands.append(msg.command)
+            self.latest.commands.append((msg.time_s, msg.command))
             self.latest.heartbeat_wall_s = time.monotonic()  # a command is a sign of life too
+            self.latest.heartbeat_time_s = max(self.latest.heartbeat_time_s, msg.time_s)
             self._ranges_event.set()  # wake the control loop
+
+    def _on_world_pose(self, msg: PoseMessage) -> None:
+        """Lockstep: the world's pose of this copter at a tick stands in for the flight controller's telemetry."""
+        if msg.copter_id != self.s.copter_id or msg.time_s < self.latest.pose_time_s:
+            return
+        la = self.latest
+        la.position_ned, la.velocity_ned = msg.position_ned_m, msg.velocity_ned_mps
+        la.yaw_rad, la.pose_time_s = msg.attitude_rpy_rad[2], msg.time_s
+        la.telemetry_wall_s = time.monotonic()
 
     def request_land(self) -> bool:
         """SIGTERM (systemctl stop): if the copter may be flying, land it as if the coordinator said so (True);
@@ -171,23 +195,30 @@ class Agent:
         if self.phase in ("connecting", "preflight", "landed", "error"):
             return False
         self._event("asked to stop: landing first", "warning")
-        self.latest.commands.append("land")
+        self.latest.commands.append((-math.inf, "land"))
         self._ranges_event.set()
         return True
 
     def _take_command(self) -> str | None:
+        """The next command to act on; in lockstep only those stamped before this tick (a command sent during
+        tick k acts at tick k+1 whenever it arrives, so the flight does not depend on delivery times)."""
         cmds = self.latest.commands
-        if not cmds:
+        now = self.clock.now_s - 1e-9 if self.clock is not None and self.clock.current is not None else math.inf
+        due = [c for ts, c in cmds if ts < now]
+        if not due:
             return None
         for urgent in ("kill", "abort", "land"):
-            if urgent in cmds:
+            if urgent in due:
                 cmds.clear()
                 return urgent
-        return cmds.pop(0)
+        k = next(k for k, (ts, _) in enumerate(cmds) if ts < now)
+        return cmds.pop(k)[1]
 
     # ---- vehicle tasks -----------------------------------------------------------------------
     async def _position_task(self, tel) -> None:
         async for pv in tel.subscribe_position_velocity_ned():
+            if self.s.lockstep:  # the world's stamped pose is the state in lockstep
+                continue
             p, v = pv.position, pv.velocity
             self.latest.position_ned = (p.north_m, p.east_m, p.down_m)
             self.latest.velocity_ned = (v.north_m_s, v.east_m_s, v.down_m_s)
@@ -195,6 +226,8 @@ class Agent:
 
     async def _attitude_task(self, tel) -> None:
         async for att in tel.subscribe_attitude_euler():
+            if self.s.lockstep:
+                continue
             self.latest.yaw_rad = math.radians(att.yaw_deg)
 
     async def _armed_task(self, tel) -> None:
@@ -245,6 +278,7 @@ class Agent:
             det = readings < self.genes.range_m[0]
             self.latest.readings, self.latest.detected = readings.copy(), det & self.genes.enabled[0]
             self.latest.ranges_wall_s = time.monotonic()
+            self.latest.ranges_time_s = float(f.get("time_boot_ms", 0)) / 1000.0  # the vehicle's sim time
             self._ranges_event.set()
 
     async def _status_text_task(self, tel) -> None:
@@ -265,6 +299,14 @@ class Agent:
             self.inbox.subscribe(ranges_key(self.s.fleet, self.s.copter_id), self._on_ranges)
         self.inbox.subscribe(heartbeat_key(self.s.fleet), self._on_heartbeat)
         self.inbox.subscribe(command_key(self.s.fleet), self._on_command)
+        if self.s.lockstep:
+            from spoc_fleet.messages import copter_participant
+
+            from .lockstep import LockstepClock
+
+            self.inbox.subscribe(pose_key(self.s.fleet, self.s.copter_id), self._on_world_pose)
+            self.clock = LockstepClock(self.session, self.s.fleet, copter_participant(self.s.copter_id), loop,
+                                       phase=lambda: self.phase)
         self._tasks.append(asyncio.create_task(self._status_task()))
         if self.s.test_faults:
             signal.signal(signal.SIGUSR1, lambda *_: time.sleep(TEST_FREEZE_WALL_S))  # blocks the event loop
@@ -288,6 +330,8 @@ class Agent:
                 self.pub.put(status_key(self.s.fleet, self.s.copter_id), self._status())
             except Exception:
                 pass
+            if self.clock is not None:
+                self.clock.close()
             mavsdk.destroy()
             self.inbox.close()
             self.pub.close()
@@ -351,20 +395,26 @@ class Agent:
         await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
         end = time.monotonic() + s.takeoff_timeout_s / s.speed
+        t_end = self.mission_now_s() + s.takeoff_timeout_s
         while True:
+            if self.clock is not None:
+                await self._next_tick()  # the first tick answered is the join
             n, e, d = self.latest.position_ned
             if abs(-d - alt) < 0.25 and abs(self.latest.velocity_ned[2]) < 0.25:
                 break
-            if time.monotonic() > end:
+            if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
                 raise TimeoutError(f"not at {alt} m after {s.takeoff_timeout_s:.0f} s")
-            await asyncio.sleep(0.05)
+            if self.clock is None:
+                await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
         self.safety = SafetyLayer(s.mission, home_ne=(0.0, 0.0))
         await self._send(off, self._hold_setpoint(np.asarray(self.latest.position_ned[:2])))
-        self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
-                                         lambda age: self._on_stall(act, off, age))
+        if self.clock is None:  # lockstep: a stalled agent stalls the world, which leaves it out (and it holds)
+            self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
+                                             lambda age: self._on_stall(act, off, age))
         await self._vehicle_action(off.start(), "start offboard")
-        self._watchdog.arm()
+        if self._watchdog is not None:
+            self._watchdog.arm()
         self.phase = "ready"
         self._event("ready: hovering in offboard mode, waiting for the start")
         return await self._control_loop(act, off)
@@ -420,6 +470,41 @@ class Agent:
                 a = np.zeros(3)
         await self._call(off.set_acceleration_ned(AccelerationNed(*a.tolist())), "send a setpoint", 1.0)
         self.setpoints += 1
+        if self.clock is not None:  # the tick's answer names it; one per tick
+            self.clock.setpoint_ned = tuple(float(x) for x in accel_ned)
+
+    async def _next_tick(self):
+        """Lockstep: answer the tick, wait for the next; its pose and (unless muted) ranges came before it."""
+        t = await self.clock.tick()
+        la = self.latest
+        need_ranges = self.s.ranges_source == "zenoh" and self.s.copter_id not in t.muted
+        coord = t.phases.get("coordinator", "")
+        seq = int(coord.split()[1]) if coord.startswith("seq ") and coord.split()[1].isdigit() else 0
+        end = time.monotonic() + 2.0  # Zenoh delivers them before the tick; allow the callbacks to catch up
+        while (la.pose_time_s < t.time_s - 1e-9 or (need_ranges and la.ranges_time_s < t.time_s - 1e-9)
+               or la.command_seq < seq) and time.monotonic() < end:
+            await asyncio.sleep(0.001)
+        return t
+
+    async def _wake(self, period_wall: float) -> Inputs:
+        """Wait for the next control tick; what the safety layer sees then (ages in mission seconds)."""
+        la = self.latest
+        if self.clock is not None:
+            t = (await self._next_tick()).time_s
+            return Inputs(now_s=t, position_ned=la.position_ned, ranges_age_s=t - la.ranges_time_s,
+                          coordinator_age_s=t - la.heartbeat_time_s, link_ok=la.link_ok, command=self._take_command())
+        # a tick on new ranges (lowest latency) or at the control period, whichever comes first; the event
+        # is cleared on waking, not before waiting, so ranges that arrive while a tick runs are not missed
+        if not self._ranges_event.is_set():
+            try:
+                await asyncio.wait_for(self._ranges_event.wait(), period_wall)
+            except asyncio.TimeoutError:
+                pass
+        self._ranges_event.clear()
+        return Inputs(now_s=self.mission_now_s(), position_ned=la.position_ned,
+                      ranges_age_s=self.mission_age_s(la.ranges_wall_s),
+                      coordinator_age_s=self.mission_age_s(la.heartbeat_wall_s), link_ok=la.link_ok,
+                      command=self._take_command())
 
     def _on_stall(self, act, off, age_s: float) -> None:
         """Watchdog thread: the control loop has not run for `age_s` (wall) while MAVSDK still resends the last
@@ -436,29 +521,18 @@ class Agent:
 
     async def _control_loop(self, act, off) -> int:
         s, la = self.s, self.latest
-        period_wall = 1.0 / (s.mission.simulator.control_rate_hz * s.speed)
+        period_wall = 1.0 / (s.mission.simulator.control_rate_hz * (s.speed or 1.0))
         while True:
             if self._watchdog is not None:
                 self._watchdog.tick()
                 if self._watchdog.fired.is_set():  # the loop stalled and the watchdog took over: land now
                     self._event("control loop resumed after the watchdog held the copter: landing", "warning")
                     return await self._land(act, off)
-            # a tick on new ranges (lowest latency) or at the control period, whichever comes first; the event
-            # is cleared on waking, not before waiting, so ranges that arrive while a tick runs are not missed
-            if not self._ranges_event.is_set():
-                try:
-                    await asyncio.wait_for(self._ranges_event.wait(), period_wall)
-                except asyncio.TimeoutError:
-                    pass
-            self._ranges_event.clear()
+            inputs = await self._wake(period_wall)
             rx_wall = la.ranges_wall_s
             fresh = rx_wall > self._last_ranges_rx  # ranges that arrived since the last tick
             self._last_ranges_rx = rx_wall
-            cmd = self._take_command()
-            d = self.safety.step(Inputs(
-                now_s=self.mission_now_s(), position_ned=la.position_ned,
-                ranges_age_s=self.mission_age_s(la.ranges_wall_s), coordinator_age_s=self.mission_age_s(
-                    la.heartbeat_wall_s), link_ok=la.link_ok, command=cmd))
+            d = self.safety.step(inputs)
             for text in d.events:
                 self._event(text, event_level(text))
             if d.mode == "swarm" and self.phase == "ready":
@@ -504,12 +578,16 @@ class Agent:
 
     async def _wait_landed(self, act) -> int:
         end = time.monotonic() + 60.0 / self.s.speed
+        t_end = self.mission_now_s() + 60.0
         while self.latest.in_air or self.latest.position_ned[2] < -0.3:
-            if time.monotonic() > end:
+            if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
                 raise TimeoutError("still in the air 60 s after the land command")
             if not self.latest.link_ok:
                 raise ConnectionError("MAVLink link lost while landing")
-            await asyncio.sleep(0.1)
+            if self.clock is not None:
+                await self._next_tick()
+            else:
+                await asyncio.sleep(0.1)
         self.phase = "landed"
         self._event("landed")
         if self.latest.armed:

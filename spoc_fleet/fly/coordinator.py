@@ -3,6 +3,12 @@ recording of exactly the swarm phase, land-all, and the run folder.
 
 It talks to the agents only over Zenoh: their status/event messages in, heartbeat and commands
 out. Poses come from the world (simulation) or the agents (real fleets) on the copters' pose keys.
+
+In lockstep (`fly --sim`) sim time is its only clock: preflight and the take-off command happen while the
+world stands at 0; then it answers every world tick, deciding on that tick's phases (the agents' answers
+to the previous tick): the start goes out at the tick where all are ready and takes effect at the next
+one; the swarm phase is recorded from that tick for exactly `duration_s` of sim time. A real fleet
+(`fly --fleet`) runs on wall time as before.
 """
 
 from __future__ import annotations
@@ -69,7 +75,7 @@ class FlightRecord:
 class Coordinator:
     def __init__(self, session, fleet: str, copter_ids: list[int], genome: Genome, mission: Mission,
                  speed: float = 1.0, duration_s: float | None = None, leader_id: int | None = None,
-                 expected_params=None, progress=None, on_pose=None):
+                 expected_params=None, progress=None, on_pose=None, lockstep: bool = False, on_tick=None):
         self.session, self.fleet = session, fleet
         self.ids = list(copter_ids)
         self.genome, self.mission = genome, mission
@@ -84,9 +90,17 @@ class Coordinator:
         self.events: list[dict] = []
         self._seq = 0
         self._t0_wall = time.monotonic()
+        self.lockstep = lockstep
+        self.on_tick = on_tick  # lockstep: called with the coordinator at every tick (fault injection)
+        self.clock = None
+        self.tick_msg = None
+        self._window = None  # lockstep: (start, end) sim time of the swarm phase
+        self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
 
     # ---- bus ---------------------------------------------------------------------------------
     def now_s(self) -> float:
+        if self.clock is not None:
+            return self.clock.now_s
         return (time.monotonic() - self._t0_wall) * self.speed
 
     def _log_event(self, source: str, text: str, level: str = "info", time_s: float | None = None) -> None:
@@ -136,7 +150,8 @@ class Coordinator:
         while True:
             seq += 1
             self.pub.put(heartbeat_key(self.fleet), HeartbeatMessage(time_s=self.now_s(), source=self.run_id, seq=seq))
-            self._check_lost()
+            if self.clock is None:  # in lockstep the world says who is lost (out of lockstep)
+                self._check_lost()
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     def _check_lost(self) -> None:
@@ -196,6 +211,11 @@ class Coordinator:
                               ("ranges", self._on_ranges)):
             self.inbox.subscribe(copter_key(self.fleet, "*", kind), handler)
         hb = asyncio.create_task(self._heartbeat())
+        if self.lockstep:
+            from .lockstep import LockstepClock
+
+            # the answer's phase carries the last command's seq: an agent at the next tick waits until it has it
+            self.clock = LockstepClock(self.session, self.fleet, "coordinator", loop, phase=lambda: f"seq {self._seq}")
         try:
             return await self._mission(ready_timeout_s)
         except asyncio.CancelledError:  # Ctrl-C on the ground station: land everyone before going away
@@ -206,6 +226,8 @@ class Coordinator:
         finally:
             hb.cancel()
             await asyncio.gather(hb, return_exceptions=True)
+            if self.clock is not None:
+                self.clock.close()
             self.inbox.close()
             self.pub.close()
 
@@ -221,6 +243,8 @@ class Coordinator:
             await asyncio.sleep(0.5)
             raise
         self.command("takeoff")
+        if self.clock is not None:
+            return await self._mission_lockstep(ready_timeout_s)
         try:
             await self._until(lambda: all(t.status and t.status.phase == "ready" for t in tr.values()),
                               ready_timeout_s, "take-off", self._phases)
@@ -245,6 +269,75 @@ class Coordinator:
         try:
             await self._until(lambda: all(t.lost or (t.status and t.status.phase in ("landed", "error"))
                                           for t in tr.values()), 90.0 / self.speed + 10, "landing", self._phases)
+        except FleetNotReady as exc:
+            self._log_event("coordinator", str(exc), "warning")
+        return self.record(start_sim)
+
+    # ---- lockstep --------------------------------------------------------------------------
+    def _phase(self, i: int) -> str:
+        return (self.tick_msg.phases if self.tick_msg else {}).get(f"copter-{i}", "")
+
+    async def _tick(self):
+        """Answer the tick, wait for the next; note dropped participants, send the heartbeat of this instant."""
+        t = await self.clock.tick()
+        self.tick_msg = t
+        for who in t.dropped:
+            if who.startswith("copter-"):
+                tr = self.tracks.get(int(who.split("-", 1)[1]))
+                if tr is not None and not tr.lost:
+                    tr.lost = True
+                    self._log_event(f"copter {tr.copter_id}", "lost: out of lockstep (no answer to a tick)", "error",
+                                    time_s=t.time_s)
+        w = self._window
+        if t.collision_s is not None and w is not None and w[0] < t.collision_s <= w[1] + 1e-9 \
+                and self.world_collision_s is None:
+            self.world_collision_s = t.collision_s - w[0]
+        self.pub.put(heartbeat_key(self.fleet), HeartbeatMessage(time_s=t.time_s, source=self.run_id, seq=t.tick))
+        if self.on_tick is not None:
+            self.on_tick(self)
+        return t
+
+    async def _ticks_until(self, ok, budget_s: float, what: str) -> None:
+        """Answer ticks until ok() at one of them (then that tick is still ours to act on), within budget_s sim s."""
+        t0 = self.clock.now_s
+        last = None
+        while True:
+            t = await self._tick()
+            if ok():
+                return
+            if t.time_s - t0 > budget_s:
+                raise FleetNotReady(f"{what}: not done after {budget_s:.0f} s of sim time ({self._tick_phases()})")
+            text = self._tick_phases()
+            if text != last:
+                last = text
+                self.progress(f"{what} (sim time {t.time_s:.1f} s): {text}")
+
+    def _tick_phases(self) -> str:
+        return ", ".join(f"{i}:{self._phase(i) or 'unseen'}{' LOST' if t.lost else ''}" for i, t in self.tracks.items())
+
+    async def _mission_lockstep(self, ready_timeout_s: float) -> FlightRecord:
+        tr = self.tracks
+        try:
+            await self._ticks_until(lambda: all(self._phase(i) == "ready" for i in tr), ready_timeout_s, "take-off")
+        except FleetNotReady:
+            self.command("land")
+            await self._tick()
+            raise
+        self.command("start", leader_id=self.leader_id)  # stamped with this tick: the agents act at the next
+        await self._tick()
+        start_sim = self.clock.now_s
+        self._log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
+        end_sim = start_sim + self.duration_s
+        self._window = (start_sim, end_sim)
+        try:
+            await self._ticks_until(lambda: self.clock.now_s >= end_sim - 1e-6 and all(
+                t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values()), self.duration_s + 5.0,
+                "swarm phase")
+        finally:
+            self.command("land")
+        try:
+            await self._ticks_until(lambda: all(t.lost or self._phase(i) in ("landed", "error", "left")
+                                                for i, t in tr.items()), 90.0, "landing")
         except FleetNotReady as exc:
             self._log_event("coordinator", str(exc), "warning")
         return self.record(start_sim)
@@ -296,6 +389,8 @@ class Coordinator:
                 first = np.flatnonzero(ok)[0]
                 col[:first] = col[first]
         collided, first = self._collisions(times, pos)
+        if self.world_collision_s is not None:  # lockstep: the world checked every physics step
+            collided, first = True, min(self.world_collision_s, first if first is not None else math.inf)
         detected = None
         if have_ranges:
             from spoc_fleet.genome import genome_arrays

@@ -75,6 +75,8 @@ class SimFlight:
     # how an agent process starts (default: this interpreter, `-m spoc_fleet`); e.g. another venv's
     # `spoc-fleet` to fly agents from a companion (base-only) install against this machine's world
     agent_command: tuple[str, ...] = ()
+    lockstep: bool = True  # sim time is the only clock: the world waits at every tick for every answer
+    lockstep_grace_s: float = 10.0  # wall seconds an agent may take for one tick before it is a fault
 
 
 def _die_with_parent() -> None:
@@ -197,15 +199,19 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
                       "--fleet", cfg.fleet, "--zenoh-connect", hub, "--seed", cfg.seed, "--autopilot", cfg.autopilot]
         if cfg.mission_path is not None:
             world_args += ["--mission", cfg.mission_path]
+        if cfg.lockstep:
+            world_args += ["--lockstep", "--lockstep-grace", cfg.lockstep_grace_s]
         for o in cfg.param_overrides:
             world_args += ["--param-override", o]
         world = kids.start("world", _spoc(*world_args))
-        progress(f"world: {n} JSBSim FINkens, MAVLink from UDP {base}, Zenoh hub {hub}, speed {cfg.speed:g}")
+        progress(f"world: {n} JSBSim FINkens, MAVLink from UDP {base}, Zenoh hub {hub}, speed {cfg.speed:g}"
+                 + (" (lockstep)" if cfg.lockstep else ""))
         await _wait_world(world, n, 120.0)
         for i in range(n):
             args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
-                    cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", cfg.speed,
-                    "--ranges", cfg.ranges_source, "--test-faults"]
+                    cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub,
+                    "--speed", 1 if cfg.lockstep else cfg.speed,  # lockstep: the world's ticks are the clock
+                    "--ranges", cfg.ranges_source] + (["--lockstep"] if cfg.lockstep else []) + ["--test-faults"]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
@@ -214,8 +220,11 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,
                             expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
-                            progress=progress, on_pose=on_pose)
-        watcher = asyncio.create_task(_watch(kids, coord, cfg))
+                            progress=progress, on_pose=on_pose, lockstep=cfg.lockstep)
+        faults = FaultInjector(kids, cfg)
+        if cfg.lockstep:
+            coord.on_tick = faults.due  # at sim-time instants, from the coordinator's tick
+        watcher = asyncio.create_task(_watch(kids, coord, cfg, None if cfg.lockstep else faults))
         try:
             record = await coord.fly()
         finally:
@@ -228,39 +237,53 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
         kids.stop()
 
 
-async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight) -> None:
-    """Report children that exit, and inject the faults at their times."""
+class FaultInjector:
+    """The `--fault`s, each `at_s` mission seconds after the start command (sim time in lockstep)."""
+
+    def __init__(self, kids: Children, cfg: SimFlight):
+        self.kids, self.cfg = kids, cfg
+        self.pending = sorted(cfg.faults, key=lambda f: f.at_s)
+        self.start_s = None
+
+    def due(self, coord: Coordinator) -> None:
+        if self.start_s is None and any(e["text"].startswith("command start") for e in coord.events):
+            self.start_s = coord.now_s()
+        while self.pending and self.start_s is not None and coord.now_s() - self.start_s >= self.pending[0].at_s:
+            self._inject(coord, self.pending.pop(0))
+
+    def _inject(self, coord: Coordinator, f: Fault) -> None:
+        kids, cfg = self.kids, self.cfg
+        coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
+        if f.kind == "kill-agent":
+            kids.kill(f"agent-{f.copter_id}")
+        elif f.kind == "freeze-agent":
+            proc = kids.procs.get(f"agent-{f.copter_id}")
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGUSR1)  # the agent's handler blocks its event loop
+        elif f.kind == "garbage":
+            from spoc_fleet.messages import command_key, heartbeat_key, ranges_key, status_key
+
+            keys = [ranges_key(cfg.fleet, f.copter_id), status_key(cfg.fleet, f.copter_id),
+                    command_key(cfg.fleet), heartbeat_key(cfg.fleet), f"spoc/{cfg.fleet}/copter/x/ranges"]
+            for key in keys:
+                for payload in GARBAGE:
+                    coord.session.put(key, payload)
+        elif f.kind == "mute-ranges":
+            from spoc_fleet.messages import SimControlMessage, sim_control_key
+
+            coord.pub.put(sim_control_key(cfg.fleet), SimControlMessage(
+                time_s=coord.now_s(), source=coord.run_id, mute_ranges=(f.copter_id,)))
+
+
+async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight, faults: FaultInjector | None) -> None:
+    """Report children that exit; without lockstep also inject the faults (wall-clock mission time)."""
     reported: set[str] = set()
-    pending = sorted(cfg.faults, key=lambda f: f.at_s)
-    start_mission_s = None
     while True:
         for name, code in kids.exited().items():
             if name not in reported:
                 reported.add(name)
                 level = "info" if code == 0 else "error"
                 coord._log_event(name, f"process exited with status {code}", level)
-        if start_mission_s is None and any(e["text"].startswith("command start") for e in coord.events):
-            start_mission_s = coord.now_s()
-        while pending and start_mission_s is not None and coord.now_s() - start_mission_s >= pending[0].at_s:
-            f = pending.pop(0)
-            coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
-            if f.kind == "kill-agent":
-                kids.kill(f"agent-{f.copter_id}")
-            elif f.kind == "freeze-agent":
-                proc = kids.procs.get(f"agent-{f.copter_id}")
-                if proc is not None and proc.poll() is None:
-                    proc.send_signal(signal.SIGUSR1)  # the agent's handler blocks its event loop
-            elif f.kind == "garbage":
-                from spoc_fleet.messages import command_key, heartbeat_key, ranges_key, status_key
-
-                keys = [ranges_key(cfg.fleet, f.copter_id), status_key(cfg.fleet, f.copter_id),
-                        command_key(cfg.fleet), heartbeat_key(cfg.fleet), f"spoc/{cfg.fleet}/copter/x/ranges"]
-                for key in keys:
-                    for payload in GARBAGE:
-                        coord.session.put(key, payload)
-            elif f.kind == "mute-ranges":
-                from spoc_fleet.messages import SimControlMessage, sim_control_key
-
-                coord.pub.put(sim_control_key(cfg.fleet), SimControlMessage(
-                    time_s=coord.now_s(), source=coord.run_id, mute_ranges=(f.copter_id,)))
+        if faults is not None:
+            faults.due(coord)
         await asyncio.sleep(0.1)

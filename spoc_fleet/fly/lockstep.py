@@ -1,0 +1,98 @@
+"""A lockstep participant's clock (`fly --sim`): sim time is the world's tick, never the wall clock.
+
+The world publishes a `spoc.tick/1` at every control tick, after that instant's ranges and poses, and
+stands still until every live participant answered it (`sim_bridge.lockstep`). `tick()` answers the
+tick being worked on (once: with the one setpoint the agent sent for it, if any) and waits for the next;
+so everything a participant does between two `tick()` calls happens at one instant of sim time.
+The first answer (to tick 0) is the participant's join; `leave()` tells the world not to wait any more.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+
+from spoc_fleet.messages import AnswerMessage, TickMessage, answer_key, decode_lockstep, tick_key
+
+log = logging.getLogger("spoc_fleet.fly.lockstep")
+
+NO_TICK_TIMEOUT_S = 120.0  # wall: no tick from the world for this long -> the world is gone
+
+
+class LockstepClock:
+    def __init__(self, session, fleet: str, who: str, loop: asyncio.AbstractEventLoop, phase=lambda: ""):
+        self.who, self.phase = who, phase
+        self.now_s = 0.0
+        self.current: TickMessage | None = None  # the tick being worked on (not answered yet)
+        self.setpoint_ned: tuple[float, float, float] | None = None  # what the answer will name
+        self._answered = -1
+        self._latest: TickMessage | None = None
+        self._event = asyncio.Event()
+        self._loop = loop
+        self._pub = session.declare_publisher(answer_key(fleet, who))
+        self._sub = session.declare_subscriber(tick_key(fleet), self._on_sample)
+        self._left = False
+
+    def _on_sample(self, sample) -> None:  # Zenoh's thread
+        msg = decode_lockstep(TickMessage, sample.payload.to_bytes())
+        if msg is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._on_tick, msg)
+            except RuntimeError:  # loop closed: shutting down
+                pass
+
+    def _on_tick(self, msg: TickMessage) -> None:
+        if self._latest is None or msg.tick > self._latest.tick:
+            self._latest = msg
+            self._event.set()
+
+    def _put(self, tick: int, time_s: float, leaving: bool = False) -> None:
+        self._pub.put(AnswerMessage(who=self.who, tick=tick, time_s=time_s, phase=self.phase()[:32],
+                                    setpoint_ned=self.setpoint_ned, leaving=leaving).to_bytes())
+
+    def answer(self) -> None:
+        """Answer the current tick (idempotent: one answer per tick)."""
+        cur = self.current
+        if cur is not None and cur.tick > self._answered:
+            self._put(cur.tick, cur.time_s)
+            self._answered = cur.tick
+        self.current, self.setpoint_ned = None, None
+
+    async def tick(self, timeout_s: float = NO_TICK_TIMEOUT_S) -> TickMessage:
+        """Answer the current tick, then wait for the next one; returns it (its time is `now_s`)."""
+        self.answer()
+        end = time.monotonic() + timeout_s
+        while self._latest is None or self._latest.tick <= self._answered:
+            self._event.clear()
+            left = end - time.monotonic()
+            if left <= 0:
+                raise ConnectionError(f"{self.who}: no tick from the simulated world for {timeout_s:.0f} s")
+            try:
+                await asyncio.wait_for(self._event.wait(), left)
+            except asyncio.TimeoutError:
+                pass
+        self.current = self._latest
+        self.now_s = self.current.time_s
+        return self.current
+
+    def leave(self) -> None:
+        """Out of lockstep for good (landed, killed, exiting): the world stops waiting for us."""
+        if self._left:
+            return
+        self._left = True
+        cur = self.current
+        tick = cur.tick if cur is not None else max(self._answered, 0)
+        try:
+            self._put(tick, self.now_s if math.isfinite(self.now_s) else 0.0, leaving=True)
+        except Exception as exc:  # the session may be closing
+            log.warning("%s: leave not published: %s", self.who, exc)
+
+    def close(self) -> None:
+        self.leave()
+        for x in (self._sub, self._pub):
+            try:
+                x.undeclare()
+            except Exception:
+                pass
