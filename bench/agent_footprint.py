@@ -149,8 +149,8 @@ class Watch:
 
 async def fly(args, watch: Watch) -> None:
     from spoc_fleet.fly.launcher import SimFlight, fly_sim
-    from spoc_fleet.genome import reference_genome
-    from spoc_fleet.mission import load_mission
+    from spoc_fleet.core.genome import reference_genome
+    from spoc_fleet.core.mission import load_mission
 
     m = load_mission().with_changes(scenario={"swarm_size": 1})
     g = reference_genome("III")

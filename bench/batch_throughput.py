@@ -17,9 +17,9 @@ import numpy as np
 
 from sim_bridge.batch import formation, simulate
 from spoc_fleet.evaluation import evaluate_runs
-from spoc_fleet.genome import genome_arrays, random_genome
-from spoc_fleet.mission import load_mission
-from spoc_fleet.objectives import score
+from spoc_fleet.core.genome import genome_arrays, random_genome
+from spoc_fleet.core.mission import load_mission
+from spoc_fleet.core.objectives import score
 
 
 def genomes(n, mission, seed=0):

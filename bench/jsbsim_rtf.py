@@ -1,8 +1,8 @@
 """How fast the JSBSim world runs in-process: simulated seconds per wall second.
 
 The thesis scenario (section 6.1) on the JSBSim world: 7 FINkens start in the batch simulator's formation at the
-take-off altitude, and for 60 s of sim time every 0.1 s each copter senses (spoc_fleet.sensing, with the sonar
-noise), computes its AR force (spoc_fleet.behaviour) and gets that acceleration as its guided target; the world
+take-off altitude, and for 60 s of sim time every 0.1 s each copter senses (spoc_fleet.core.sensing, with the sonar
+noise), computes its AR force (spoc_fleet.core.behaviour) and gets that acceleration as its guided target; the world
 runs at 200 Hz. Prints `jsbsim_loop_rtf=<value> x` (7 copters), the same for one copter, and the batch simulator's
 figure for one run of the same scenario beside it (`batch_rtf`).
 
@@ -24,10 +24,10 @@ import numpy as np
 
 from sim_bridge.batch import formation, simulate
 from sim_bridge.world import World
-from spoc_fleet.behaviour import acceleration_command, swarm_force, world_bearing
-from spoc_fleet.genome import genome_arrays, reference_genome
-from spoc_fleet.mission import load_mission
-from spoc_fleet.sensing import cone_ranges, sonar_noise
+from spoc_fleet.core.behaviour import acceleration_command, swarm_force, world_bearing
+from spoc_fleet.core.genome import genome_arrays, reference_genome
+from spoc_fleet.core.mission import load_mission
+from spoc_fleet.core.sensing import cone_ranges, sonar_noise
 
 
 def swarm_phase(genome, mission, copters: int, seconds: float, seed: int = 0) -> tuple[float, World]:

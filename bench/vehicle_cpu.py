@@ -25,11 +25,11 @@ from pathlib import Path
 
 import zenoh
 
-from sim_bridge.zenoh_bus import zenoh_config
+from spoc_fleet.core.bus import zenoh_config
 from spoc_fleet.fly.launcher import free_tcp_port, free_udp_base
-from spoc_fleet.genome import reference_genome
-from spoc_fleet.messages import fleet_keys
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.genome import reference_genome
+from spoc_fleet.core.messages import fleet_keys
+from spoc_fleet.core.mission import load_mission
 
 
 def cpu_s(pid: int) -> float:

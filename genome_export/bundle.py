@@ -16,12 +16,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import spoc_fleet
+from spoc_fleet.core import __version__
 from spoc_fleet.core.credentials import write_secret
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fleet import AgentConfig, Fleet
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fleet import AgentConfig, Fleet
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
 from .params import build_parameters, header_lines, render
 
@@ -49,7 +49,7 @@ def sha256_file(path: Path) -> str:
 
 
 def systemd_unit(copter_id: int, fleet: str, install_dir: str, spoc_fleet_bin: str) -> str:
-    return f"""# systemd unit written by spoc-export {spoc_fleet.__version__} ({BUNDLE_SCHEMA})
+    return f"""# systemd unit written by spoc-export {__version__} ({BUNDLE_SCHEMA})
 # Install: copy the bundle to {install_dir}, then
 #   sudo cp {install_dir}/{FILES['unit']} /etc/systemd/system/ && sudo systemctl enable --now spoc-agent
 [Unit]
@@ -106,7 +106,7 @@ def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carrie
     return AgentConfig(
         copter_id=copter.id, fleet=fleet.name, connection=copter.connection, genome=FILES["genome"],
         mission=FILES["mission"], ranges_source=copter.ranges_source, params=FILES["params"], zenoh=zenoh,
-        provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {spoc_fleet.__version__}", "date": date},
+        provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {__version__}", "date": date},
     )
 
 
@@ -133,7 +133,7 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
                  date: str, install_dir: str = DEFAULT_INSTALL_DIR,
                  spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None) -> BundleResult:
     """`fleet_base`: the fleet file's folder (its credential paths are relative to it)."""
-    from spoc_fleet.fleet import security_gaps
+    from spoc_fleet.core.fleet import security_gaps
 
     from .sheet import write_sheet
 
@@ -158,7 +158,7 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
         (tmp / FILES["stock_params"]).write_text(render(stock, header_lines(genome, "ardupilot", source, date, extra)))
         (tmp / FILES["agent"]).write_text(
             f"# {cfg.schema_} for copter {copter_id} of fleet {fleet.name}, written by spoc-export "
-            f"{spoc_fleet.__version__} on {date}; paths are relative to this file\n" + cfg.to_toml())
+            f"{__version__} on {date}; paths are relative to this file\n" + cfg.to_toml())
         (tmp / FILES["unit"]).write_text(systemd_unit(copter_id, fleet.name, install_dir, spoc_fleet_bin))
         (tmp / FILES["genome"]).write_text(genome.to_json())
         (tmp / FILES["mission"]).write_text(mission.to_toml())
@@ -171,7 +171,7 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
         files = {name: sha256_file(tmp / name) for name in sorted([*FILES.values(), *carried])}
         manifest = {
             "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "genome_sha256": genome.sha256(),
-            "source": source, "mission": mission.name, "tool": f"spoc-export {spoc_fleet.__version__}", "date": date,
+            "source": source, "mission": mission.name, "tool": f"spoc-export {__version__}", "date": date,
             "files": {name: {"sha256": h, "bytes": (tmp / name).stat().st_size} for name, h in files.items()},
         }
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")

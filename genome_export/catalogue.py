@@ -17,8 +17,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from spoc_fleet.errors import SpocInputError, from_pydantic
-from spoc_fleet.genome import Sensor
+from spoc_fleet.core.errors import SpocInputError, from_pydantic
+from spoc_fleet.core.genome import Sensor
 
 CATALOGUE_SCHEMA = "spoc.sonar-catalogue/1"
 CATALOGUE_FILE = "sonar_catalogue.toml"

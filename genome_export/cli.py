@@ -15,11 +15,11 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.cli.common import console, err_console, guarded, option_choice, run_app
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import atomic_path, check_writable, write_text_atomic
-from spoc_fleet.genome import load_genome
-from spoc_fleet.mission import Mission, load_mission
+from spoc_fleet.core.cli import console, err_console, guarded, option_choice, run_app
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomic
+from spoc_fleet.core.genome import load_genome
+from spoc_fleet.core.mission import Mission, load_mission
 
 from .params import ARDUPILOT_VERSIONS, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
 from .sheet import PAPERS_MM
@@ -162,7 +162,7 @@ def bundle_cmd(
     """One copter's deployment bundle: params, agent config, systemd unit, sheet, genome, mission, MANIFEST.json."""
     from importlib import resources
 
-    from spoc_fleet.fleet import load_fleet
+    from spoc_fleet.core.fleet import load_fleet
 
     from .bundle import check_bundle_target, write_bundle
 
@@ -193,7 +193,7 @@ def verify_cmd(bundle: Path = typer.Argument(..., metavar="DIR", help="bundle fo
 
     fleet_ca = None
     if fleet is not None:
-        from spoc_fleet.fleet import load_fleet
+        from spoc_fleet.core.fleet import load_fleet
 
         fl = load_fleet(fleet)
         if fl.zenoh.tls is None:

@@ -32,9 +32,9 @@ import numpy as np
 
 from spoc_fleet.core.rangefinders import (ALTITUDE_INSTANCE, ORIENT_NAMES, STOCK_INSTANCES, instance_suffix,
                                           orientation, rangefinder_instances, stock_selection)
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import AR_FUNCTIONS, Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
+from spoc_fleet.core.mission import Mission
 
 from .catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
 
@@ -259,13 +259,13 @@ def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[
 
 # ---- files --------------------------------------------------------------------------------
 def header_lines(genome: Genome, flavour: str, source: str, date: str, extra: list[str] | None = None) -> list[str]:
-    import spoc_fleet
+    from spoc_fleet.core import __version__
 
     lines = [
         f"{PARAMS_SCHEMA} flavour={flavour}: ArduPilot parameters for one SPOC genome",
         f"genome sha256: {genome.sha256()}",
         f"source: {source}",
-        f"tool: spoc-export {spoc_fleet.__version__}",
+        f"tool: spoc-export {__version__}",
         f"date: {date}",
         f"AR {genome.ar_function}, {genome.n_enabled} enabled sensors",
     ]

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from spoc_fleet.behaviour import ar_force
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import AR_FUNCTIONS, Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.behaviour import ar_force
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
+from spoc_fleet.core.mission import Mission
 
 from .catalogue import Catalogue, suggest_part
 from .params import sensor_instances
@@ -327,10 +327,10 @@ def _plt():
 
 
 def provenance_line(genome: Genome, mission: Mission, source: str, date: str) -> str:
-    import spoc_fleet
+    from spoc_fleet.core import __version__
 
     return (f"genome sha256 {genome.sha256()}  source {Path(source).name}  mission {mission.name}  "
-            f"spoc-export {spoc_fleet.__version__}  {date}")
+            f"spoc-export {__version__}  {date}")
 
 
 def write_sheet(genome: Genome, mission: Mission, pdf_path: Path, *, paper: str = "a4", source: str = "",

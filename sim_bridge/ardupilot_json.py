@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spoc_fleet.genome import Genome, genome_arrays
-from spoc_fleet.mission import Mission
-from spoc_fleet.sensing import cone_ranges
+from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.sensing import cone_ranges
 
 log = logging.getLogger("sim_bridge.ardupilot_json")
 
@@ -217,9 +217,9 @@ def sim_command(backend: str, genome_path, mission_path, instance: int = 0, dura
                 host: str = "127.0.0.1") -> dict:
     """`spoc-fleet sim --backend ardupilot-json`: serve the FINken's physics to one ArduPilot SITL instance until
     SIGINT/SIGTERM (or `duration_s` of sim time); prints the launch line, returns the frame counts."""
-    from spoc_fleet.errors import SpocInputError
-    from spoc_fleet.genome import load_genome
-    from spoc_fleet.mission import load_mission
+    from spoc_fleet.core.errors import SpocInputError
+    from spoc_fleet.core.genome import load_genome
+    from spoc_fleet.core.mission import load_mission
 
     from .jsbsim_backend import validate
 

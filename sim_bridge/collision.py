@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.mission import Mission
 
 
 def collided_now(positions_ned, mission: Mission) -> bool:

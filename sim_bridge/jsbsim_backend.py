@@ -3,13 +3,13 @@ JSBSim FINkens with their flight controller, in one process, no sockets, determi
 
 One run: every copter stands on the ground under its formation slot (`sim_bridge.batch.formation`), arms and takes
 off to the mission altitude; when all are there and still (the ready barrier) the swarm phase of exactly
-`swarm_phase_s` sim seconds starts. Each control tick senses from the true poses (`spoc_fleet.sensing`, Algorithm 3,
+`swarm_phase_s` sim seconds starts. Each control tick senses from the true poses (`spoc_fleet.core.sensing`, Algorithm 3,
 with the sonar noise model drawn from the run's generator), turns the readings into an acceleration setpoint with
-the agent's own control law (`spoc_fleet.fly.control`: Algorithm 1 batch of one, speed limit, altitude hold) and
+the agent's own control law (`spoc_fleet.core.control`: Algorithm 1 batch of one, speed limit, altitude hold) and
 streams it with `set_acceleration_target`, as the real agent does over MAVLink. Positions are recorded at the
 record rate from the start of the swarm phase, (B, T, C, 3) like the batch backend; a collision is two centres
 closer than `vehicle.collision_distance_m` or a copter below `scenario.collision_min_altitude_m` (thesis 6.1),
-checked at every physics step; objectives by `spoc_fleet.objectives.score`.
+checked at every physics step; objectives by `spoc_fleet.core.objectives.score`.
 """
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.behaviour import world_bearing
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.behaviour import world_bearing
+from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.evaluation import register_backend
-from spoc_fleet.fly.control import hold_acceleration, setpoint, swarm_acceleration
-from spoc_fleet.genome import Genome, genome_arrays
-from spoc_fleet.mission import Mission
-from spoc_fleet.objectives import score
-from spoc_fleet.sensing import cone_ranges, sonar_noise
+from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
+from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.objectives import score
+from spoc_fleet.core.sensing import cone_ranges, sonar_noise
 
 from .batch.simulator import BatchResult
 from .collision import collided_now
@@ -82,7 +82,7 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
 
 def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
              swarm_size: int | None = None) -> BatchResult:
-    """One JSBSim run per (genome, seed) pair: the backend function `spoc_fleet.evaluation` calls."""
+    """One JSBSim run per (genome, seed) pair: the backend the evaluation's backend table calls."""
     genomes, seeds = list(genomes), [int(s) for s in seeds]
     if len(genomes) != len(seeds):
         raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
@@ -202,5 +202,3 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
         k += 1
     return rec, collided, first
 
-
-register_backend("jsbsim", simulate)

@@ -17,7 +17,7 @@ import socket
 import threading
 import time
 
-from spoc_fleet.messages import (AnswerMessage, EventMessage, TickMessage, answer_key, copter_participant,
+from spoc_fleet.core.messages import (AnswerMessage, EventMessage, TickMessage, answer_key, copter_participant,
                                  decode_lockstep, event_key, tick_key)
 
 log = logging.getLogger("sim_bridge.lockstep")

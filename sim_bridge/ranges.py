@@ -1,6 +1,6 @@
 """Proximity readings of the world's copters from their true poses (thesis Algorithm 3 + the sonar noise).
 
-The one sensing implementation (`spoc_fleet.sensing`) with a batch of one run; the same readings feed
+The one sensing implementation (`spoc_fleet.core.sensing`) with a batch of one run; the same readings feed
 the Zenoh `ranges` messages and the MAVLink DISTANCE_SENSOR stream, as on the real copter where one
 sonar reading reaches both the flight controller and the companion.
 """
@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from spoc_fleet.behaviour import world_bearing
-from spoc_fleet.genome import Genome, genome_arrays
-from spoc_fleet.messages import RangesMessage
-from spoc_fleet.mission import Mission
-from spoc_fleet.sensing import cone_ranges, sonar_noise
+from spoc_fleet.core.behaviour import world_bearing
+from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.messages import RangesMessage
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.sensing import cone_ranges, sonar_noise
 
 
 def true_and_noisy_ranges(positions_ned, yaws_rad, genome: Genome, mission: Mission, normal, uniform):

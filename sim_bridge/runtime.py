@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spoc_fleet.core.rangefinders import rangefinder_instances
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome
-from spoc_fleet.messages import PoseMessage, check_fleet_name
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.messages import PoseMessage, check_fleet_name
+from spoc_fleet.core.mission import Mission
 
 from .batch.simulator import formation
 from .collision import collided_now
@@ -113,7 +113,7 @@ class SimRuntime:
                     sensors=sensors, sonar_interval_s=self.ranges.interval_s,
                     min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances))
             if config.zenoh:
-                from .zenoh_bus import FleetPublisher, open_session
+                from spoc_fleet.core.bus import FleetPublisher, open_session
 
                 self.session = open_session(config.zenoh_listen, config.zenoh_connect)
                 self.bus = FleetPublisher(self.session, config.fleet, n, self.source)
@@ -347,7 +347,7 @@ def _warm_up(world_cls, genome: Genome, mission: Mission, physics_rate_hz: float
 
     w = world_cls(genome, mission, n_copters=2, seed=0, physics_rate_hz=physics_rate_hz)
     w.step(2)
-    from spoc_fleet.genome import genome_arrays
+    from spoc_fleet.core.genome import genome_arrays
 
     s = genome_arrays([genome], mission).range_m.shape[1]
     true_and_noisy_ranges(w.positions_ned(), w.yaws_rad(), genome, mission, np.zeros((2, s)), np.ones((2, s)))

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
 from .batch import formation
 from .control import MODES, ControllerGains, FlightController, Mixer, VehicleModel

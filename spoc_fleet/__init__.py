@@ -1,3 +1,5 @@
 """SPOC fleet: evolve sensor layouts and swarm behaviour, simulate, fly and export them."""
 
-__version__ = "0.1.0"
+from .core import __version__
+
+__all__ = ["__version__"]

@@ -9,13 +9,13 @@ from __future__ import annotations
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from .errors import SpocInputError
-from .genome import Genome
-from .mission import Mission
+from .core.errors import SpocInputError
+from .core.genome import Genome
+from .core.mission import Mission
 
 
 def run_seed(seed: int, repeat: int, unit: int | None = None) -> int:
@@ -25,10 +25,14 @@ def run_seed(seed: int, repeat: int, unit: int | None = None) -> int:
     return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
 
 
-def _batch_backend(genomes, mission, seeds, swarm_size=None):
-    from sim_bridge.batch import simulate
+class Backend(Protocol):
+    """A simulator: `backend(genomes, mission, seeds, swarm_size=None)` -> a BatchResult-like record with
+    per-run `aggregation`, `motion`, `cohesion`, `collided` (and trajectories); `validate` checks the input
+    in the calling process before any work starts."""
 
-    return simulate(genomes, mission, seeds, swarm_size=swarm_size)
+    def __call__(self, genomes, mission, seeds, swarm_size=None): ...
+
+    def validate(self, genomes, mission, swarm_size=None) -> None: ...
 
 
 class _LazyBackend:
@@ -51,12 +55,11 @@ class _LazyBackend:
             check(genomes, mission, swarm_size)
 
 
-BACKENDS: dict[str, Callable] = {"batch": _batch_backend, "jsbsim": _LazyBackend("sim_bridge.jsbsim_backend")}
-
-
-def register_backend(name: str, fn: Callable) -> None:
-    """Simulators add themselves here: fn(genomes, mission, seeds, swarm_size=None) -> BatchResult-like."""
-    BACKENDS[name] = fn
+# The backend table: the one place that names the simulators (they do not register themselves).
+BACKENDS: dict[str, Backend] = {
+    "batch": _LazyBackend("sim_bridge.batch"),
+    "jsbsim": _LazyBackend("sim_bridge.jsbsim_backend"),
+}
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .evaluation import run_seed
-from .genome import reference_genome
-from .mission import Mission, apply_settings, load_mission
+from .core.genome import reference_genome
+from .core.mission import Mission, apply_settings, load_mission
 
 SIZES = (5, 6, 7)
 ARS = ("I", "II", "III")
@@ -125,9 +125,9 @@ def pair_trace(mission: Mission, ar: str = "III", swarm_size: int = 7, seed_inde
     """The first colliding pair of one reference run: times, centre distance, and the swarm force each of the two
     copters would sense along the line to the other (noise-free readings at the recorded positions, no leader force)."""
     from sim_bridge.batch import simulate
-    from .behaviour import swarm_force, world_bearing
-    from .genome import genome_arrays
-    from .sensing import cone_ranges, true_neighbours
+    from .core.behaviour import swarm_force, world_bearing
+    from .core.genome import genome_arrays
+    from .core.sensing import cone_ranges, true_neighbours
 
     m = mission.with_changes(scenario={"swarm_size": swarm_size})
     g = reference_genome(ar)

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .behaviour import ar_force
-from .fileio import atomic_path
-from .genome import AR_FUNCTIONS, Genome
-from .mission import Mission
+from .core.behaviour import ar_force
+from .core.fileio import atomic_path
+from .core.genome import AR_FUNCTIONS, Genome
+from .core.mission import Mission
 
 
 def _plt():

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .behaviour import swarm_force, world_bearing
-from .fileio import atomic_path
-from .genome import Genome, genome_arrays
-from .mission import Mission
-from .sensing import cone_ranges
+from .core.behaviour import swarm_force, world_bearing
+from .core.fileio import atomic_path
+from .core.genome import Genome, genome_arrays
+from .core.mission import Mission
+from .core.sensing import cone_ranges
 
 TRAIL_S = 5.0
 TRAJECTORY_COLUMNS = ("t_s", "copter", "north_m", "east_m", "down_m")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from spoc_fleet.genome import reference_genome
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.genome import reference_genome
+from spoc_fleet.core.mission import load_mission
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import pytest
 from sim_bridge.ardupilot_json import (MAGIC_16, MAGIC_32, SERVO_16, SERVO_32, FinkenPhysics, JsonSitlBridge,
                                        MalformedPacket, bind_servo_socket, parse_servo_packet, quaternion_from_rpy,
                                        rotation_nb, serve)
-from spoc_fleet.genome import reference_genome
+from spoc_fleet.core.genome import reference_genome
 
 
 @pytest.fixture

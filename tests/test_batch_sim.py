@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sim_bridge.batch import formation, simulate
-from spoc_fleet.genome import Genome, Sensor, random_genome, reference_genome
+from spoc_fleet.core.genome import Genome, Sensor, random_genome, reference_genome
 
 
 def test_formation_is_the_thesis_one(mission):
@@ -193,7 +193,7 @@ def test_reciprocal_sensing_gives_the_unseeing_copter_the_reaction(mission):
 
 
 def test_reciprocal_sensing_adds_nothing_when_both_see_each_other(mission):
-    from spoc_fleet.behaviour import mirrored_forces
+    from spoc_fleet.core.behaviour import mirrored_forces
 
     f = np.array([[[2.0], [2.0]]])
     det = np.array([[[True], [True]]])
@@ -204,7 +204,7 @@ def test_reciprocal_sensing_adds_nothing_when_both_see_each_other(mission):
 
 
 def test_held_ar3_repulsion_stays_at_its_peak_below_it():
-    from spoc_fleet.behaviour import AR_III, ar3_repulsion_peak_m, ar_force, swarm_force
+    from spoc_fleet.core.behaviour import AR_III, ar3_repulsion_peak_m, ar_force, swarm_force
 
     g = reference_genome("III")
     pc = 3.5**2 / math.log(g.pb / g.pa)

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.behaviour import AR_I, AR_II, AR_III, acceleration_command, ar_force, limit_norm, swarm_force, world_bearing
-from spoc_fleet.genome import ar3_pc
+from spoc_fleet.core.behaviour import AR_I, AR_II, AR_III, acceleration_command, ar_force, limit_norm, swarm_force, world_bearing
+from spoc_fleet.core.genome import ar3_pc
 
 
 def test_ar3_is_zero_at_the_comfort_distance():

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from sim_bridge.batch import simulate as batch_simulate
-from sim_bridge.calibration import (FIT_FIELDS, batch_response, calibrate, calibrated_mission, gap_genomes, spearman,
+from spoc_fleet.calibration import (FIT_FIELDS, batch_response, calibrate, calibrated_mission, gap_genomes, spearman,
                                     step_program)
-from spoc_fleet.genome import Genome, Sensor
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.genome import Genome, Sensor
+from spoc_fleet.core.mission import load_mission
 
 
 @pytest.fixture(scope="module")

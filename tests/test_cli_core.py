@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.mission import load_mission
 
 
 def run(*args, cwd=None):

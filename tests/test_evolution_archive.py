@@ -6,7 +6,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.evolution.archive import Archive, archive_path, content_digest
 from spoc_fleet.evolution.distributed import Evaluator
 from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep

@@ -97,7 +97,7 @@ def test_plain_nsga2_keeps_n_survivors_without_archive_or_age(tmp_path, short_mi
 
 
 def test_study_plan_gives_every_method_the_same_budget():
-    from spoc_fleet.mission import default_mission_path
+    from spoc_fleet.core.mission import default_mission_path
 
     plan = study_plan(default_mission_path().parent / "experiments" / "thesis-main.toml", 3,
                       ("spoc", "random", "nsga2"), generations=7)

@@ -11,7 +11,7 @@ from evolution_helpers import campaign_file
 from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
 from spoc_fleet.evolution.explore import parameter_sets, schedule
 from spoc_fleet.evolution.selection import mw_better, mw_dominates, select_mann_whitney
-from spoc_fleet.mission import default_mission_path
+from spoc_fleet.core.mission import default_mission_path
 
 EXPERIMENTS = default_mission_path().parent / "experiments"
 
@@ -143,7 +143,7 @@ def test_compare_in_process(tmp_path, short_mission):
                        and (o["aggregation"] < e["aggregation"] or o["motion"] > e["motion"]) for o in evolved)
     # common random numbers: every entry met the same seeds, so the reference of AR I equals a fresh evaluation
     from spoc_fleet.evaluation import evaluate
-    from spoc_fleet.genome import reference_genome
+    from spoc_fleet.core.genome import reference_genome
 
     (rs,) = evaluate([reference_genome("I")], short_mission.with_changes(scenario={"swarm_size": 3}), repeats=4,
                      seed=0, workers=1)

@@ -11,8 +11,8 @@ from spoc_fleet.evolution.operators import (
     Chromosome, breed_pair, crossover_ar, crossover_sensor, make_toolbox, mutate_ar, mutate_sensor, python_random,
     repair_ar3, sensor_sigmas,
 )
-from spoc_fleet.genome import TWO_PI
-from spoc_fleet.mission import SensorCatalogue
+from spoc_fleet.core.genome import TWO_PI
+from spoc_fleet.core.mission import SensorCatalogue
 
 CAT = SensorCatalogue()
 

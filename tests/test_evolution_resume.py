@@ -15,7 +15,7 @@ from spoc_fleet.evolution.archive import archive_path, content_digest
 from spoc_fleet.evolution.distributed import Evaluator
 from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
 from spoc_fleet.evolution.experiment import Experiment
-from spoc_fleet.mission import parse_mission
+from spoc_fleet.core.mission import parse_mission
 
 GENS, POP = 3, 30
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from genome_export.cli import main
-from spoc_fleet.fleet import load_agent_config
-from spoc_fleet.genome import Genome, Sensor, load_genome
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.fleet import load_agent_config
+from spoc_fleet.core.genome import Genome, Sensor, load_genome
+from spoc_fleet.core.mission import load_mission
 
 EXPORT = str(Path(sys.executable).parent / "spoc-export")
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fleet import Acl, Zenoh, load_agent_config, load_fleet, parse_agent_config, parse_fleet
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fleet import Acl, Zenoh, load_agent_config, load_fleet, parse_agent_config, parse_fleet
 
 FINKEN = Path(str(resources.files("missions").joinpath("fleets/finken.toml")))
 

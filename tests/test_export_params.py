@@ -26,9 +26,9 @@ from genome_export.params import (
     parse_param_text,
     render,
 )
-from spoc_fleet.behaviour import ar_force
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome, Sensor, random_genome, reference_genome
+from spoc_fleet.core.behaviour import ar_force
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome, Sensor, random_genome, reference_genome
 
 F32_EPS = float(np.finfo(np.float32).eps)
 

@@ -9,7 +9,7 @@ import zlib
 import pytest
 
 from genome_export.sheet import mass_budget, table_rows, tiling, write_sheet
-from spoc_fleet.genome import Genome, Sensor
+from spoc_fleet.core.genome import Genome, Sensor
 
 PT_PER_MM = 72 / 25.4
 

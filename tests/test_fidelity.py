@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from spoc_fleet import fidelity
-from spoc_fleet.mission import apply_settings
+from spoc_fleet.core.mission import apply_settings
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 

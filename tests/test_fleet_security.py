@@ -23,9 +23,9 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
 from spoc_fleet.core import credentials
-from spoc_fleet.fleet import fleet_security_gaps, load_fleet
-from spoc_fleet.fly.bus import Inbox
-from spoc_fleet.messages import CommandMessage, PoseMessage, RangesMessage, command_key, pose_key, ranges_key
+from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
+from spoc_fleet.core.bus import Inbox
+from spoc_fleet.core.messages import CommandMessage, PoseMessage, RangesMessage, command_key, pose_key, ranges_key
 
 FINKEN = Path(__file__).resolve().parents[1] / "missions" / "fleets" / "finken.toml"
 GENOME = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"

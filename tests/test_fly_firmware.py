@@ -10,7 +10,7 @@ from genome_export.params import build_parameters
 from spoc_fleet.core.rangefinders import rangefinder_instances
 from spoc_fleet.fly.firmware import DistanceSensorMap, heading_problem
 from spoc_fleet.fly.watchdog import ControlWatchdog
-from spoc_fleet.genome import Genome
+from spoc_fleet.core.genome import Genome
 
 
 def test_distance_sensor_ids_map_through_the_instance_table(ref3):

@@ -17,7 +17,7 @@ import pytest
 
 from sim_bridge.runtime import SimConfig, SimRuntime
 from sim_helpers import free_tcp_port, free_udp_base, world_factory
-from spoc_fleet.fly.bus import open_bus, open_router
+from spoc_fleet.core.bus import open_bus, open_router
 from spoc_fleet.fly.coordinator import Coordinator
 
 SPEED = 2.0
@@ -129,10 +129,10 @@ def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
     agents = [start_agent(i, f"udpin://0.0.0.0:{base + i}", "orphan", tmp_path / f"agent{i}.log") for i in range(2)]
     script = (
         "import asyncio, sys\n"
-        "from spoc_fleet.fly.bus import open_bus\n"
+        "from spoc_fleet.core.bus import open_bus\n"
         "from spoc_fleet.fly.coordinator import Coordinator\n"
-        "from spoc_fleet.genome import load_genome\n"
-        "from spoc_fleet.mission import load_mission\n"
+        "from spoc_fleet.core.genome import load_genome\n"
+        "from spoc_fleet.core.mission import load_mission\n"
         f"s = open_bus(connect=[{ep!r}])\n"
         f"c = Coordinator(s, 'orphan', [0, 1], load_genome({str(gpath)!r}), load_mission(), speed={SPEED}, "
         "duration_s=60.0)\n"

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.fly.control import altitude_acceleration, hold_acceleration, readings_vector, setpoint, swarm_acceleration
+from spoc_fleet.core.control import altitude_acceleration, hold_acceleration, readings_vector, setpoint, swarm_acceleration
 from spoc_fleet.fly.safety import Inputs, SafetyLayer, event_level
-from spoc_fleet.genome import genome_arrays, reference_genome
+from spoc_fleet.core.genome import genome_arrays, reference_genome
 
 
 def inp(t, pos=(0.0, 0.0, -5.0), ranges_age=0.0, coord_age=0.0, link=True, cmd=None):

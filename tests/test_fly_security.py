@@ -14,9 +14,9 @@ import sys
 import pytest
 import zenoh
 
-from spoc_fleet.fleet import Acl, Zenoh
-from spoc_fleet.fly.bus import Inbox
-from spoc_fleet.messages import CommandMessage, command_key
+from spoc_fleet.core.fleet import Acl, Zenoh
+from spoc_fleet.core.bus import Inbox
+from spoc_fleet.core.messages import CommandMessage, command_key
 
 USERS = "coordinator:cpw\ncopter-1:pw1\ncopter-2:pw2\n"
 

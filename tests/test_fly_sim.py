@@ -139,7 +139,7 @@ def test_faults_one_agent_killed_one_muted_and_garbage(tmp_path):
 
 @pytest.mark.slow
 def test_geofence_breach_brakes_holds_and_lands(tmp_path):
-    from spoc_fleet.mission import load_mission
+    from spoc_fleet.core.mission import load_mission
 
     m = load_mission().with_changes(safety={"geofence_radius_m": 4.0, "hold_before_land_s": 2.0},
                                     scenario={"leader_force_n": 2.0})
@@ -157,7 +157,7 @@ def test_geofence_breach_brakes_holds_and_lands(tmp_path):
 def test_sim_in_the_loop_objectives_fall_in_the_spread_of_the_jsbsim_backend(tmp_path):
     """The same genome and mission: the flown run's objectives lie within (20 % around) the spread of the
     in-process JSBSim backend, which flies the same control law without processes, MAVLink or Zenoh."""
-    from spoc_fleet.mission import load_mission
+    from spoc_fleet.core.mission import load_mission
 
     m = load_mission().with_changes(scenario={"swarm_size": 3, "swarm_phase_s": 10.0})
     mp = tmp_path / "m3.toml"

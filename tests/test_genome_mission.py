@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import genome_arrays, load_genome, parse_genome, random_genome, reference_genome
-from spoc_fleet.mission import load_mission, parse_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import genome_arrays, load_genome, parse_genome, random_genome, reference_genome
+from spoc_fleet.core.mission import load_mission, parse_mission
 
 
 def valid(**over):
@@ -107,7 +107,7 @@ def test_shipped_mission_has_the_thesis_values(mission):
 
 
 def test_every_chosen_default_in_the_shipped_mission_is_justified():
-    from spoc_fleet.mission import default_mission_path
+    from spoc_fleet.core.mission import default_mission_path
 
     for line in default_mission_path().read_text().splitlines():
         if "=" in line and not line.lstrip().startswith("#") and not line.startswith(("schema", "name", "description")):
@@ -152,7 +152,7 @@ def test_mission_file_errors(tmp_path):
 
 
 def test_settings_change_fields_and_name_bad_keys(mission):
-    from spoc_fleet.mission import apply_settings
+    from spoc_fleet.core.mission import apply_settings
 
     m = apply_settings(mission, ["simulator.latency_s=0", "scenario.leader_force_n=0.5", "simulator.fidelity=ideal",
                                  'name="ablation"'])

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from sim_bridge.batch import formation, simulate as batch_simulate
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.evaluation import BACKENDS, evaluate
-from spoc_fleet.genome import Genome, Sensor, reference_genome
+from spoc_fleet.core.genome import Genome, Sensor, reference_genome
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from sim_bridge.ardupilot_json import BASE_PORT, MAGIC_16, MAX_INSTANCE, SERVO_16, launch_line
-from spoc_fleet.genome import reference_genome
+from spoc_fleet.core.genome import reference_genome
 
 
 def free_instance() -> int:

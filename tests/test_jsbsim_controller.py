@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.genome import reference_genome
+from spoc_fleet.core.genome import reference_genome
 from sim_bridge.control import ControllerGains
 from sim_bridge.control.stepresponse import step_metrics
 from sim_bridge.world import World

@@ -6,7 +6,7 @@ import jsbsim
 import numpy as np
 import pytest
 
-from spoc_fleet.genome import Genome, Sensor, reference_genome
+from spoc_fleet.core.genome import Genome, Sensor, reference_genome
 from sim_bridge.jsbsim import xmlgen
 from sim_bridge.jsbsim.fdm import ROOT_DIR, FinkenFDM
 from sim_bridge.jsbsim.params import GRAVITY_MPS2, load_params
@@ -170,7 +170,7 @@ def test_drag_slows_a_coasting_copter(mission):
     (lambda t: t + "\n[[[", "(file)"),
 ])
 def test_bad_finken_toml_names_the_field(tmp_path, edit, field):
-    from spoc_fleet.errors import SpocInputError
+    from spoc_fleet.core.errors import SpocInputError
     from sim_bridge.jsbsim.params import default_params_path
 
     p = tmp_path / "finken.toml"
@@ -181,7 +181,7 @@ def test_bad_finken_toml_names_the_field(tmp_path, edit, field):
 
 
 def test_a_mission_with_another_rotor_count_is_refused(mission):
-    from spoc_fleet.errors import SpocInputError
+    from spoc_fleet.core.errors import SpocInputError
 
     hexa = mission.with_changes(vehicle={"rotor_count": 6})
     with pytest.raises(SpocInputError) as exc:

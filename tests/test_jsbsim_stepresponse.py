@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from spoc_fleet.genome import reference_genome
+from spoc_fleet.core.genome import reference_genome
 from sim_bridge.control.stepresponse import run_all, step_metrics
 
 # what the tuning promises (docs/simulation-jsbsim.md); measured values are well inside

@@ -12,9 +12,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from genome_export.params import compare_parameters, genome_parameters
 from sim_helpers import command, recv, vehicles
-from spoc_fleet.behaviour import world_bearing
-from spoc_fleet.genome import genome_arrays
-from spoc_fleet.sensing import cone_ranges
+from spoc_fleet.core.behaviour import world_bearing
+from spoc_fleet.core.genome import genome_arrays
+from spoc_fleet.core.sensing import cone_ranges
 
 GCS = 245
 

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.objectives import aggregation_quality, cohesion, motion_quality, score
+from spoc_fleet.core.objectives import aggregation_quality, cohesion, motion_quality, score
 
 
 def line(n=25, c=3, step=(0.3, 0.1)):

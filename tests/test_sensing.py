@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.sensing import cone_ranges, sonar_noise, true_neighbours
+from spoc_fleet.core.sensing import cone_ranges, sonar_noise, true_neighbours
 
 R = 0.18  # frame radius
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import reference_genome
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import reference_genome
 from sim_bridge.batch import formation
 from sim_bridge.world import World
 

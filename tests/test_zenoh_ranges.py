@@ -13,13 +13,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim_bridge.runtime import SimConfig, SimRuntime
-from sim_bridge.zenoh_bus import zenoh_config
+from spoc_fleet.core.bus import zenoh_config
 from sim_helpers import free_tcp_port, free_udp_base, wait_sim_time, world_factory
-from spoc_fleet.behaviour import world_bearing
-from spoc_fleet.genome import genome_arrays
-from spoc_fleet.messages import (POSE_SCHEMA, RANGES_SCHEMA, BusDecoder, PoseMessage, RangesMessage, fleet_keys,
+from spoc_fleet.core.behaviour import world_bearing
+from spoc_fleet.core.genome import genome_arrays
+from spoc_fleet.core.messages import (POSE_SCHEMA, RANGES_SCHEMA, BusDecoder, PoseMessage, RangesMessage, fleet_keys,
                                  pose_key, ranges_key)
-from spoc_fleet.sensing import cone_ranges
+from spoc_fleet.core.sensing import cone_ranges
 
 FLEET = "zt"
 

@@ -17,12 +17,12 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.behaviour import (AR_III, acceleration_command, ar3_repulsion_peak_m, ar_force, limit_norm,
+from spoc_fleet.core.behaviour import (AR_III, acceleration_command, ar3_repulsion_peak_m, ar_force, limit_norm,
                                   mirrored_forces, swarm_force, world_bearing)
-from spoc_fleet.genome import Genome, GenomeArrays, genome_arrays
-from spoc_fleet.mission import Mission
-from spoc_fleet.objectives import Objectives, score
-from spoc_fleet.sensing import cone_ranges_axes, sensor_axes, sonar_noise, true_neighbours
+from spoc_fleet.core.genome import Genome, GenomeArrays, genome_arrays
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.objectives import Objectives, score
+from spoc_fleet.core.sensing import cone_ranges_axes, sensor_axes, sonar_noise, true_neighbours
 
 from .kernels import physics_substeps
 

@@ -54,12 +54,18 @@ def _wrap(a):
 def mix_thrusts(collective, tau_x, tau_y, tau_z, mix, max_thrust, out):
     """Rotor thrusts (into `out`, each in [0, max_thrust]) for a collective thrust and body torques.
 
-    PX4-style priorities: roll/pitch first (scaled down together if they alone exceed the motors' span), then
+    Exact when the inverse allocation fits every rotor; otherwise PX4-style priorities: roll/pitch first (scaled down together if they alone exceed the motors' span), then
     the collective (shifted so that every rotor fits), and yaw gets what is left — it never raises the
     collective. `mix` (R, 4) is the inverse allocation of `Mixer`; its collective column is 1/R for a
     symmetric layout.
     """
     n_rotors = mix.shape[0]
+    feasible = True  # the exact inverse allocation, when every rotor can give it
+    for r in range(n_rotors):
+        out[r] = mix[r, 0] * collective + mix[r, 1] * tau_x + mix[r, 2] * tau_y + mix[r, 3] * tau_z
+        feasible = feasible and 0.0 <= out[r] <= max_thrust
+    if feasible:
+        return
     rmax, rmin = -1e30, 1e30
     for r in range(n_rotors):
         d = mix[r, 1] * tau_x + mix[r, 2] * tau_y

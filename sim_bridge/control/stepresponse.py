@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
 START_ALT_M = 5.0
 SETTLE_S = 3.0

@@ -12,9 +12,9 @@ from pathlib import Path
 import jsbsim
 import numpy as np
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
 from .params import FinkenParams, load_params
 from .xmlgen import (

@@ -14,7 +14,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from spoc_fleet.errors import SpocInputError, from_pydantic
+from spoc_fleet.core.errors import SpocInputError, from_pydantic
 
 FINKEN_SCHEMA = "spoc.finken/1"
 GRAVITY_MPS2 = 9.80665

@@ -15,7 +15,7 @@ import math
 import sys
 from pathlib import Path
 
-from spoc_fleet.mission import SensorCatalogue, Vehicle
+from spoc_fleet.core.mission import SensorCatalogue, Vehicle
 
 from .params import FinkenParams, load_params
 
@@ -23,7 +23,7 @@ N_TO_LBF = 0.2248089431
 NM_TO_LBFFT = 0.7375621493
 M_TO_FT = 1.0 / 0.3048
 M2_TO_FT2 = M_TO_FT**2
-SONAR_SLOTS = 16  # the genome holds at most 16 sensors (spoc_fleet.genome.Genome)
+SONAR_SLOTS = 16  # the genome holds at most 16 sensors (spoc_fleet.core.genome.Genome)
 
 POINTMASS_CENTRE = 0
 POINTMASS_BATTERY = 1

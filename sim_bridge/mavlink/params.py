@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
 from .identity import Identity
 

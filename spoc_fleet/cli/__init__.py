@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from .common import run_app
+from ..core.cli import run_app
 
 app = typer.Typer(
     name="spoc-fleet",

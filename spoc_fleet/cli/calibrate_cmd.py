@@ -10,11 +10,11 @@ import typer
 from rich.table import Table
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import check_writable, write_json_atomic, write_text_atomic
-from spoc_fleet.mission import default_mission_path, load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import check_writable, write_json_atomic, write_text_atomic
+from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 GAP_SCHEMA = "spoc.reality-gap/1"
 MAX_GAP_GENOMES = 1000
@@ -52,7 +52,7 @@ def register(app: typer.Typer) -> None:
             if p is not None:
                 check_writable(p, name)
         m = load_mission(mission)
-        from sim_bridge.calibration import calibrate, calibrated_mission, plot_fit
+        from spoc_fleet.calibration import calibrate, calibrated_mission, plot_fit
         from sim_bridge.jsbsim_backend import validate
 
         validate([], m, 1)
@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json) -> None:
-    from sim_bridge.calibration import FIT_FIELDS, OBJECTIVES, gap_genomes, plot_gap, reality_gap
+    from spoc_fleet.calibration import FIT_FIELDS, OBJECTIVES, gap_genomes, plot_gap, reality_gap
 
     genomes = gap_genomes(n, m, seed)
     with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim and batch backends",

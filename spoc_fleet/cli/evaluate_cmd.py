@@ -11,14 +11,14 @@ import typer
 from rich.table import Table
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.evaluation import BACKENDS, evaluate
-from spoc_fleet.fileio import check_writable
+from spoc_fleet.core.fileio import check_writable
 from spoc_fleet.recording import write_trajectory_csv
-from spoc_fleet.genome import load_genome
-from spoc_fleet.mission import apply_settings, default_mission_path, load_mission
+from spoc_fleet.core.genome import load_genome
+from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 
 def register(app: typer.Typer) -> None:

@@ -11,9 +11,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
-from .common import console, guarded, option_choice
+from ..core.cli import console, guarded, option_choice
 
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
@@ -106,7 +106,7 @@ def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
     except Exception as exc:  # pydantic ValidationError
         from pydantic import ValidationError
 
-        from spoc_fleet.errors import from_pydantic
+        from spoc_fleet.core.errors import from_pydantic
 
         if isinstance(exc, ValidationError):
             raise from_pydantic(exc, "command line", prefix="--") from None
@@ -257,7 +257,7 @@ def register(app: typer.Typer) -> None:
         """Thesis 6.4 / RQ4: Pareto-optimal evolved individuals vs the hand-designed references (Mann-Whitney)."""
         from spoc_fleet.evolution.compare import compare
         from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.fileio import check_writable, write_json_atomic
+        from spoc_fleet.core.fileio import check_writable, write_json_atomic
 
         from spoc_fleet.evolution.compare import SEED_SCHEMES
 
@@ -333,7 +333,7 @@ def register_explore(app: typer.Typer) -> None:
         from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
         from spoc_fleet.evolution.explore import explore, parameter_sets, schedule
 
-        from spoc_fleet.mission import default_mission_path
+        from spoc_fleet.core.mission import default_mission_path
 
         file = file or default_mission_path().parent / "experiments" / "thesis-explore.toml"
         camp = load_campaign(file, schema=EXPLORE_SCHEMA)

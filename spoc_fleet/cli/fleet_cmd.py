@@ -10,10 +10,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import check_writable, write_text_atomic
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import check_writable, write_text_atomic
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 app = typer.Typer(help="Check a fleet file; render the ground router's Zenoh config (auth + access control).",
                   no_args_is_help=True)
@@ -34,7 +34,7 @@ def init(
 ):
     """Make a secure fleet: fleet.toml with TLS (mutual), auth and ACL on, a CA, certificates, keys, passwords."""
     from spoc_fleet.core.credentials import init_fleet
-    from spoc_fleet.fleet import _NAME, _connection
+    from spoc_fleet.core.fleet import _NAME, _connection
 
     if not _NAME.match(name):
         raise SpocInputError("--name", f"{name!r}: lower-case letters, digits, '-' and '_' (it is part of Zenoh keys)")
@@ -63,7 +63,7 @@ def init(
 @guarded
 def check(fleet_file: Path = typer.Argument(..., help="fleet file (spoc.fleet/1)")):
     """Validate a fleet file, print its copters and its security: TLS, auth, ACL, and every credential file."""
-    from spoc_fleet.fleet import fleet_security_gaps, load_fleet
+    from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
 
     fl = load_fleet(fleet_file)
     base = fleet_file.resolve().parent
@@ -133,8 +133,8 @@ def router_config(
                                          "(default: the fleet's [router] users_file)"),
 ):
     """Write the config of the ground station's `zenohd`: its endpoints, TLS, auth and the fleet's ACL."""
-    from spoc_fleet.fleet import load_fleet, router_config as make_config
-    from sim_bridge.zenoh_bus import check_endpoint
+    from spoc_fleet.core.fleet import load_fleet, router_config as make_config
+    from spoc_fleet.core.bus import check_endpoint
 
     fl = load_fleet(fleet_file)
     for e in listen:
@@ -160,9 +160,9 @@ def register(root: typer.Typer) -> None:
         import signal
         import threading
 
-        from spoc_fleet.fleet import fleet_security_gaps, load_fleet, router_config as make_config
+        from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet, router_config as make_config
         from spoc_fleet.fly.router import serve
-        from sim_bridge.zenoh_bus import check_endpoint
+        from spoc_fleet.core.bus import check_endpoint
 
         fl = load_fleet(fleet_file)
         for e in listen:
@@ -186,7 +186,7 @@ def warn_insecure(gaps: list[str], insecure: bool, what: str) -> None:
         raise SpocInputError("--fleet" if what != "agent" else "--config",
                              f"the fleet's bus is not secure: missing {'; '.join(gaps)}. Make a secure fleet with "
                              "`spoc-fleet fleet init`, or give --insecure to run anyway")
-    from .common import err_console
+    from ..core.cli import err_console
 
     err_console.print(f"[bold yellow]WARNING: INSECURE {what}:[/] missing {escape('; '.join(gaps))} (--insecure)",
                       highlight=False, soft_wrap=True)

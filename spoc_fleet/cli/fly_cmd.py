@@ -18,11 +18,11 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import load_genome, reference_genome
-from spoc_fleet.mission import default_mission_path, load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import load_genome, reference_genome
+from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from .common import console, err_console, guarded
+from ..core.cli import console, err_console, guarded
 
 EXIT_PREFLIGHT = 3
 
@@ -202,9 +202,9 @@ def register(app: typer.Typer) -> None:
                                       "(refused otherwise, unless every endpoint is loopback)"),
     ):
         """The companion-computer app: fly one copter of the swarm under the coordinator."""
-        from spoc_fleet.fleet import load_agent_config
+        from spoc_fleet.core.fleet import load_agent_config
         from spoc_fleet.fly.agent import Agent, AgentSettings
-        from spoc_fleet.messages import check_fleet_name
+        from spoc_fleet.core.messages import check_fleet_name
 
         logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                             format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -220,7 +220,7 @@ def register(app: typer.Typer) -> None:
             if connection or copter_id is not None or genome or lockstep:
                 raise SpocInputError("--config", "give either --config (a real copter) or --connection/--copter-id/"
                                      "--genome [--lockstep]")
-            from spoc_fleet.fleet import read_secret, security_gaps
+            from spoc_fleet.core.fleet import read_secret, security_gaps
 
             from .fleet_cmd import warn_insecure
 
@@ -239,7 +239,7 @@ def register(app: typer.Typer) -> None:
         else:
             if not connection or copter_id is None or genome is None:
                 raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
-            from spoc_fleet.fleet import _connection
+            from spoc_fleet.core.fleet import _connection
 
             try:
                 _connection(connection)
@@ -248,7 +248,7 @@ def register(app: typer.Typer) -> None:
             if not 0 <= copter_id <= 65535:
                 raise SpocInputError("--copter-id", f"must lie in [0, 65535] (got {copter_id})")
             check_fleet_name(fleet)
-            from sim_bridge.zenoh_bus import check_endpoint
+            from spoc_fleet.core.bus import check_endpoint
 
             for e in zenoh_connect:
                 check_endpoint(e, "--zenoh-connect")
@@ -319,12 +319,12 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
                insecure: bool = False) -> None:
     """The real coordinator: connect to the fleet's Zenoh, preflight every copter, fly, write the folder."""
     from genome_export.params import genome_parameters
-    from spoc_fleet.fleet import load_fleet
-    from spoc_fleet.fly.bus import open_bus
+    from spoc_fleet.core.fleet import load_fleet
+    from spoc_fleet.core.bus import open_bus
     from spoc_fleet.fly.coordinator import Coordinator
     from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
 
-    from spoc_fleet.fleet import fleet_security_gaps, read_secret
+    from spoc_fleet.core.fleet import fleet_security_gaps, read_secret
 
     from .fleet_cmd import warn_insecure
 

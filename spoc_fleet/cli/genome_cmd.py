@@ -10,12 +10,12 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import check_writable, write_text_atomic
-from spoc_fleet.genome import AR_FUNCTIONS, load_genome, random_genome, reference_genome
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import check_writable, write_text_atomic
+from spoc_fleet.core.genome import AR_FUNCTIONS, load_genome, random_genome, reference_genome
+from spoc_fleet.core.mission import load_mission
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 app = typer.Typer(help="Make and inspect genome files (spoc.genome/1).", no_args_is_help=True)
 

@@ -10,12 +10,12 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import load_genome
-from spoc_fleet.messages import check_fleet_name
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import load_genome
+from spoc_fleet.core.messages import check_fleet_name
+from spoc_fleet.core.mission import load_mission
 
-from .common import guarded
+from ..core.cli import guarded
 
 app = typer.Typer(invoke_without_command=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh.")

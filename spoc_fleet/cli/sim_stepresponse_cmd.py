@@ -12,12 +12,12 @@ from rich.markup import escape
 from rich.table import Table
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import atomic_path, check_writable
-from spoc_fleet.genome import load_genome, reference_genome
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import atomic_path, check_writable
+from spoc_fleet.core.genome import load_genome, reference_genome
+from spoc_fleet.core.mission import load_mission
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 

@@ -22,7 +22,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
 SECRET_MODE = 0o600
 DEFAULT_DAYS = 825  # the longest validity browsers accept for a leaf; a fleet re-runs `fleet init` before
@@ -184,7 +184,7 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
 
     import tomli_w
 
-    from spoc_fleet.fleet import parse_fleet
+    from spoc_fleet.core.fleet import parse_fleet
 
     out_dir = Path(out_dir)
     parent = out_dir.parent if str(out_dir.parent) else Path(".")

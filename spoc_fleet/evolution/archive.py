@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
 ARCHIVE_SCHEMA = "spoc.archive/1"
 ARCHIVE_FILE = "archive.sqlite"

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import write_json_atomic
-from spoc_fleet.mission import Mission, parse_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import write_json_atomic
+from spoc_fleet.core.mission import Mission, parse_mission
 
 from .archive import ARCHIVE_FILE, Archive
 from .campaign import CAMPAIGN_FILE, CAMPAIGN_RUN_SCHEMA, experiment_folders

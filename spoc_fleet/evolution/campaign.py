@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import write_json_atomic
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import write_json_atomic
 
 from .ea import EvolutionRun, run_lockstep
 from .experiment import Campaign, Experiment

@@ -21,8 +21,8 @@ import numpy as np
 
 import spoc_fleet
 from spoc_fleet.evaluation import run_seed
-from spoc_fleet.genome import Genome, parse_genome, reference_genome
-from spoc_fleet.mission import Mission, parse_mission
+from spoc_fleet.core.genome import Genome, parse_genome, reference_genome
+from spoc_fleet.core.mission import Mission, parse_mission
 
 from .archive import Archive, archive_path
 from .campaign import experiment_folders

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
 
 def evaluate_chunk(backend: str, mission, genomes, seeds) -> tuple[np.ndarray, ...]:

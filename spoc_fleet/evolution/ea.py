@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome, parse_genome, random_genome
-from spoc_fleet.mission import Mission, parse_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome, parse_genome, random_genome
+from spoc_fleet.core.mission import Mission, parse_mission
 
 from .archive import Archive, EvalRow, archive_path
 from .experiment import Experiment
@@ -289,7 +289,7 @@ class EvolutionRun:
     def write_front(self) -> tuple[Path, list[dict]]:
         """Write each non-dominated genome as a spoc.genome/1 file under out_dir/front/."""
         import spoc_fleet
-        from spoc_fleet.fileio import write_json_atomic, write_text_atomic
+        from spoc_fleet.core.fileio import write_json_atomic, write_text_atomic
 
         folder = self.out_dir / "front"
         folder.mkdir(exist_ok=True)

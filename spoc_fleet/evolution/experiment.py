@@ -16,8 +16,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from spoc_fleet.errors import SpocInputError, from_pydantic, validate_file
-from spoc_fleet.mission import Mission, default_mission_path, load_mission
+from spoc_fleet.core.errors import SpocInputError, from_pydantic, validate_file
+from spoc_fleet.core.mission import Mission, default_mission_path, load_mission
 
 EXPERIMENT_SCHEMA = "spoc.experiment/1"
 CAMPAIGN_SCHEMA = "spoc.campaign/1"

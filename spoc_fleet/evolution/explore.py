@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.fileio import write_json_atomic
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import write_json_atomic
 
 from .ea import EvolutionRun, run_lockstep
 from .experiment import Campaign, Experiment

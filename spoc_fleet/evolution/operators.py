@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 from deap import base, tools
 
-from spoc_fleet.genome import TWO_PI, Genome, Sensor
-from spoc_fleet.mission import SensorCatalogue
+from spoc_fleet.core.genome import TWO_PI, Genome, Sensor
+from spoc_fleet.core.mission import SensorCatalogue
 
 PHASES = ("sensor", "ar")
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 import spoc_fleet
-from spoc_fleet.fileio import write_text_atomic
-from spoc_fleet.genome import parse_genome
-from spoc_fleet.mission import parse_mission
+from spoc_fleet.core.fileio import write_text_atomic
+from spoc_fleet.core.genome import parse_genome
+from spoc_fleet.core.mission import parse_mission
 from spoc_fleet.plots import _plt, _save, plot_genome, plot_paths
 
 from .archive import Archive, archive_path

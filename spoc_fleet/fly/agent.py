@@ -26,15 +26,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.fleet import Zenoh
-from spoc_fleet.genome import Genome, genome_arrays
-from spoc_fleet.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
+from spoc_fleet.core.fleet import Zenoh
+from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
                                  StatusMessage, command_key, event_key, heartbeat_key, pose_key, ranges_key,
                                  status_key)
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.mission import Mission
 
-from .bus import Inbox, Publisher, open_bus
-from .control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
+from ..core.bus import Inbox, Publisher, open_bus
+from ..core.control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
 from .firmware import DistanceSensorMap, request_message_rates
 from .safety import Inputs, SafetyLayer, event_level
 from .watchdog import ControlWatchdog
@@ -300,7 +300,7 @@ class Agent:
         self.inbox.subscribe(heartbeat_key(self.s.fleet), self._on_heartbeat)
         self.inbox.subscribe(command_key(self.s.fleet), self._on_command)
         if self.s.lockstep:
-            from spoc_fleet.messages import copter_participant
+            from spoc_fleet.core.messages import copter_participant
 
             from .lockstep import LockstepClock
 

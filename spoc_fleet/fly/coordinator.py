@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.genome import Genome
-from spoc_fleet.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
                                  StatusMessage, command_key, copter_key, heartbeat_key)
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.mission import Mission
 
-from .bus import Inbox, Publisher
+from ..core.bus import Inbox, Publisher
 
 log = logging.getLogger("spoc_fleet.coordinator")
 
@@ -393,7 +393,7 @@ class Coordinator:
             collided, first = True, min(self.world_collision_s, first if first is not None else math.inf)
         detected = None
         if have_ranges:
-            from spoc_fleet.genome import genome_arrays
+            from spoc_fleet.core.genome import genome_arrays
 
             g = genome_arrays([self.genome], self.mission)
             rmax = np.broadcast_to(g.range_m[0], readings.shape)

@@ -21,11 +21,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
 
-from .bus import open_router
+from ..core.bus import open_router
 from .coordinator import Coordinator
 
 log = logging.getLogger("spoc_fleet.fly")
@@ -261,7 +261,7 @@ class FaultInjector:
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGUSR1)  # the agent's handler blocks its event loop
         elif f.kind == "garbage":
-            from spoc_fleet.messages import command_key, heartbeat_key, ranges_key, status_key
+            from spoc_fleet.core.messages import command_key, heartbeat_key, ranges_key, status_key
 
             keys = [ranges_key(cfg.fleet, f.copter_id), status_key(cfg.fleet, f.copter_id),
                     command_key(cfg.fleet), heartbeat_key(cfg.fleet), f"spoc/{cfg.fleet}/copter/x/ranges"]
@@ -269,7 +269,7 @@ class FaultInjector:
                 for payload in GARBAGE:
                     coord.session.put(key, payload)
         elif f.kind == "mute-ranges":
-            from spoc_fleet.messages import SimControlMessage, sim_control_key
+            from spoc_fleet.core.messages import SimControlMessage, sim_control_key
 
             coord.pub.put(sim_control_key(cfg.fleet), SimControlMessage(
                 time_s=coord.now_s(), source=coord.run_id, mute_ranges=(f.copter_id,)))

@@ -14,7 +14,7 @@ import logging
 import math
 import time
 
-from spoc_fleet.messages import AnswerMessage, TickMessage, answer_key, decode_lockstep, tick_key
+from spoc_fleet.core.messages import AnswerMessage, TickMessage, answer_key, decode_lockstep, tick_key
 
 log = logging.getLogger("spoc_fleet.fly.lockstep")
 

@@ -1,5 +1,5 @@
 """`spoc-fleet router`: the fleet's ground router in-process (Zenoh in router mode), so a ground station needs
-nothing beyond this package. Its config is `spoc_fleet.fleet.router_config`, the one `fleet router-config`
+nothing beyond this package. Its config is `spoc_fleet.core.fleet.router_config`, the one `fleet router-config`
 writes for `zenohd -c`.
 
 Zenoh enforces TLS, user/password and the ACL itself and reports refusals in its (Rust) log: TLS refusals
@@ -19,7 +19,7 @@ import time
 
 import zenoh
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
 # what zenoh must log for the router to name refusals (RUST_LOG syntax); everything else stays at warn
 ZENOH_LOG = ("warn,zenoh::net::routing::interceptor::access_control=trace,"

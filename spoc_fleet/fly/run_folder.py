@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 import spoc_fleet
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.genome import Genome
-from spoc_fleet.mission import Mission
-from spoc_fleet.objectives import score
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.objectives import score
 
 FLIGHT_SCHEMA = "spoc.flight/1"
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.mission import Mission
 
 # what the agent does in each mode
 ACTIONS = {

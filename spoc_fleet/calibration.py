@@ -1,7 +1,7 @@
 """Calibrate the batch simulator against the JSBSim FINken, and measure the reality gap between the two backends.
 
 Calibration: one FINken hovers in calm air and follows a program of horizontal acceleration setpoints streamed at
-the control rate through the agent's own setpoint law (`spoc_fleet.fly.control.setpoint`: speed limit and altitude
+the control rate through the agent's own setpoint law (`spoc_fleet.core.control.setpoint`: speed limit and altitude
 hold), exactly as the swarm flies it: small steps (lag, latency, drag) and a saturating step (acceleration and
 speed limits). The batch simulator's vehicle model (limit -> latency -> first-order lag -> drag -> speed limit, the
 `physics_substeps` kernel it runs) is fitted to the recorded velocities with scipy: least squares over the
@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.behaviour import limit_norm
-from spoc_fleet.genome import Genome, random_genome, reference_genome
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.behaviour import limit_norm
+from spoc_fleet.core.genome import Genome, random_genome, reference_genome
+from spoc_fleet.core.mission import Mission
 
-from .batch.kernels import physics_substeps
+from sim_bridge.batch.kernels import physics_substeps
 
 FIT_FIELDS = ("latency_s", "response_lag_s", "max_accel_mps2", "max_speed_mps", "drag_per_s")
 # bounds of the continuous fit: (lag, max accel, max speed, drag)
@@ -51,9 +51,9 @@ def step_program(mission: Mission, program=PROGRAM) -> np.ndarray:
 def jsbsim_response(mission: Mission, commands_ne: np.ndarray, genome: Genome | None = None) -> np.ndarray:
     """Fly one hovering FINken through `commands_ne` (ticks, 2); velocities (ticks, 2) north/east at the end of
     each control tick (the times `batch_response` reports, and when the swarm's next reading is taken)."""
-    from .jsbsim_backend import physics_rate_hz
-    from .world import World
-    from spoc_fleet.fly.control import setpoint
+    from sim_bridge.jsbsim_backend import physics_rate_hz
+    from sim_bridge.world import World
+    from spoc_fleet.core.control import setpoint
 
     sim, alt = mission.simulator, mission.scenario.takeoff_altitude_m
     calm = mission.with_changes(simulator={"gust_accel_sd_mps2": 0.0})

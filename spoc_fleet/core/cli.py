@@ -8,7 +8,7 @@ from typing import Callable
 import typer
 from rich.console import Console
 
-from spoc_fleet.errors import SpocInputError
+from spoc_fleet.core.errors import SpocInputError
 
 console = Console()
 err_console = Console(stderr=True)

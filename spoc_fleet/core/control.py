@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from spoc_fleet.behaviour import acceleration_command, limit_norm, swarm_force, world_bearing
-from spoc_fleet.genome import GenomeArrays
-from spoc_fleet.mission import Mission
+from spoc_fleet.core.behaviour import acceleration_command, limit_norm, swarm_force, world_bearing
+from spoc_fleet.core.genome import GenomeArrays
+from spoc_fleet.core.mission import Mission
 
 
 def readings_vector(genes: GenomeArrays, sensor_index, ranges_m) -> tuple[np.ndarray, np.ndarray]:
