@@ -21,7 +21,6 @@ import numpy as np
 
 from spoc_fleet.core.behaviour import world_bearing
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.evaluation import register_backend
 from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
