@@ -19,16 +19,14 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.core.behaviour import world_bearing
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.objectives import score
-from spoc_fleet.core.sensing import cone_ranges, sonar_noise
+from spoc_fleet.core.episode import collided_now, sense
 
 from .batch.simulator import BatchResult
-from .collision import collided_now
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
 MAX_SWARM = 50  # chosen: 50 JSBSim FINkens run at about real time here; evolution belongs to the batch backend
@@ -135,7 +133,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     """
     from .world import World  # late: keeps jsbsim out of importing this module's names
 
-    sc, sim, cat, veh = mission.scenario, mission.simulator, mission.sensors, mission.vehicle
+    sc, sim, cat = mission.scenario, mission.simulator, mission.sensors
     c = int(sc.swarm_size if swarm_size is None else swarm_size)
     rng = np.random.default_rng(int(seed))  # the run's generator: the world's gust seed, then the sonar noise
     world = World(genome, mission, n_copters=c, seed=int(rng.integers(2**63)), physics_rate_hz=physics_rate_hz(mission))
@@ -148,8 +146,6 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
 
     genes = genome_arrays([genome], mission)
     s = genes.yaw_rad.shape[1]
-    half_fov, range_m, enabled = (np.broadcast_to(x[:, None, :], (1, c, s)) for x in
-                                  (genes.half_fov_rad, genes.range_m, genes.enabled))
     ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
     per_tick = int(round(world.physics_rate_hz / cat.update_rate_hz))
     record_every = int(round(sim.control_rate_hz / sc.record_rate_hz))
@@ -162,11 +158,8 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     k = 0
     while True:
         pos, vel, yaw = world.positions_ned(), world.velocities_ned(), world.yaws_rad()
-        bearing = world_bearing(yaw[None], genes.yaw_rad)  # (1, C, S) from the true headings
-        readings, det = cone_ranges(pos[None], bearing, half_fov, range_m, enabled, veh.frame_radius_m,
-                                    cat.min_reading_m)
-        readings, det = sonar_noise(readings, det, range_m, cat, rng.standard_normal((1, c, s)),
-                                    rng.random((1, c, s)))
+        readings, det, _ = sense(pos[None], yaw[None], genes, mission,  # from the true poses and headings
+                                 rng.standard_normal((1, c, s)), rng.random((1, c, s)))
         if start_tick is None and all_ready_before:
             start_tick = k + 1  # the coordinator sends the start now; the agents act on it at the next tick
         swarming = start_tick is not None and k >= start_tick

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from spoc_fleet.core.behaviour import world_bearing
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.messages import RangesMessage
 from spoc_fleet.core.mission import Mission
-from spoc_fleet.core.sensing import cone_ranges, sonar_noise
+from spoc_fleet.core.episode import sense
 
 
 def true_and_noisy_ranges(positions_ned, yaws_rad, genome: Genome, mission: Mission, normal, uniform):
@@ -21,13 +20,8 @@ def true_and_noisy_ranges(positions_ned, yaws_rad, genome: Genome, mission: Miss
 
     Returns (readings_m, detected); a disabled sensor, or one that sees nothing, reads its range.
     """
-    genes = genome_arrays([genome], mission)
-    bearing = world_bearing(np.asarray(yaws_rad, float)[None], genes.yaw_rad)  # (1, C, S)
-    half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
-    cat = mission.sensors
-    true_m, det = cone_ranges(np.asarray(positions_ned, float)[None], bearing, half_fov, range_m, enabled,
-                              mission.vehicle.frame_radius_m, cat.min_reading_m)
-    noisy, det = sonar_noise(true_m, det, range_m, cat, np.asarray(normal)[None], np.asarray(uniform)[None])
+    noisy, det, _ = sense(np.asarray(positions_ned, float)[None], np.asarray(yaws_rad, float)[None],
+                          genome_arrays([genome], mission), mission, np.asarray(normal)[None], np.asarray(uniform)[None])
     return noisy[0], det[0]
 
 

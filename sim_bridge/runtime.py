@@ -24,9 +24,9 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import PoseMessage, check_fleet_name
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.episode import collided_now
 
 from .batch.simulator import formation
-from .collision import collided_now
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
 from .mavlink.ardupilot import firmware_params
 from .mavlink.params import genome_params, identity_params

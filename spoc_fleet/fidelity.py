@@ -125,9 +125,10 @@ def pair_trace(mission: Mission, ar: str = "III", swarm_size: int = 7, seed_inde
     """The first colliding pair of one reference run: times, centre distance, and the swarm force each of the two
     copters would sense along the line to the other (noise-free readings at the recorded positions, no leader force)."""
     from sim_bridge.batch import simulate
-    from .core.behaviour import swarm_force, world_bearing
+    from .core.behaviour import swarm_force
+    from .core.episode import sense
     from .core.genome import genome_arrays
-    from .core.sensing import cone_ranges, true_neighbours
+    from .core.sensing import true_neighbours
 
     m = mission.with_changes(scenario={"swarm_size": swarm_size})
     g = reference_genome(ar)
@@ -139,14 +140,12 @@ def pair_trace(mission: Mission, ar: str = "III", swarm_size: int = 7, seed_inde
     i, j = np.unravel_index(np.argmin(d[k]), d[k].shape)
     ga = genome_arrays([g], m)
     yaw = np.full((pos.shape[0], swarm_size), math.radians(m.scenario.initial_yaw_deg))
-    bearing = world_bearing(yaw, np.broadcast_to(ga.yaw_rad, (pos.shape[0], ga.yaw_rad.shape[1])))
     if m.simulator.sensing == "true-neighbours":  # as the batch simulator senses in that model
         rd, det, syaw = true_neighbours(pos, yaw)
         det = det & (rd < np.where(ga.enabled, ga.range_m, 0.0).max())
         bearing = yaw[..., None] + syaw
     else:
-        rd, det = cone_ranges(pos, bearing, ga.half_fov_rad, ga.range_m, ga.enabled, m.vehicle.frame_radius_m,
-                              m.sensors.min_reading_m)
+        rd, det, bearing = sense(pos, yaw, ga, m)  # noise-free, at the recorded positions
     t = pos.shape[0]
     rep = lambda x: np.repeat(x, t)  # noqa: E731 - one genome, every sample
     force = swarm_force(rep(ga.ar_id), rep(ga.pa), rep(ga.pb), rep(ga.pc), rd, det, bearing)  # (T, C, 2), no leader

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.behaviour import swarm_force, world_bearing
+from .core.behaviour import swarm_force
 from .core.fileio import atomic_path
 from .core.genome import Genome, genome_arrays
 from .core.mission import Mission
-from .core.sensing import cone_ranges
+from .core.episode import sense, sensor_bearings
 
 TRAIL_S = 5.0
 TRAJECTORY_COLUMNS = ("t_s", "copter", "north_m", "east_m", "down_m")
@@ -50,11 +50,10 @@ def write_rerun(path: Path, times_s, positions_ned, genome: Genome, mission: Mis
     genes = genome_arrays([genome], mission)
     if yaws_rad is None:
         yaws_rad = np.full((t_n, c), math.radians(mission.scenario.initial_yaw_deg))
-    bearing = world_bearing(np.asarray(yaws_rad, float), np.repeat(genes.yaw_rad, t_n, axis=0))  # (T, C, S)
-    if readings_m is None:
-        readings_m, detected = cone_ranges(pos, bearing, genes.half_fov_rad[:, None, :], genes.range_m[:, None, :],
-                                           genes.enabled[:, None, :], mission.vehicle.frame_radius_m,
-                                           mission.sensors.min_reading_m)
+    if readings_m is None:  # noise-free readings at the recorded poses
+        readings_m, detected, bearing = sense(pos, yaws_rad, genes, mission)  # (T, C, S)
+    else:
+        bearing = sensor_bearings(yaws_rad, genes)
     leader = np.zeros((t_n, c, 2))
     leader[:, 0] = mission.leader_force_ne
     rep = lambda x: np.repeat(x, t_n, axis=0)  # noqa: E731

@@ -25,6 +25,7 @@ import numpy as np
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
                                  StatusMessage, command_key, copter_key, heartbeat_key)
+from spoc_fleet.core.episode import first_collision
 from spoc_fleet.core.mission import Mission
 
 from ..core.bus import Inbox, Publisher
@@ -405,13 +406,5 @@ class Coordinator:
                             self.events, statuses, start_sim, self.inbox.dropped)
 
     def _collisions(self, times, pos) -> tuple[bool, float | None]:
-        """The thesis's rule on the record: centres closer than the collision distance, or below 4 m."""
-        sc, veh = self.mission.scenario, self.mission.vehicle
-        d = np.linalg.norm(pos[:, :, None, :2] - pos[:, None, :, :2], axis=-1)
-        c = pos.shape[1]
-        close = (d < veh.collision_distance_m) & ~np.eye(c, dtype=bool)
-        low = -pos[..., 2] < sc.collision_min_altitude_m
-        hit = close.any(axis=(1, 2)) | low.any(axis=1)
-        if not hit.any():
-            return False, None
-        return True, float(times[np.flatnonzero(hit)[0]])
+        """The thesis's rule on the record (`core.episode`): centres too close, or a copter too low."""
+        return first_collision(times, pos, self.mission)

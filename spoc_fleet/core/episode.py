@@ -1,0 +1,64 @@
+"""The episode model every simulator and the coordinator share: what a copter senses at an instant and when
+the swarm has collided.
+
+Batch first: positions (B, C, 3) NED, headings (B, C). The primitives are Algorithm 3 (`sensing`) and the
+world bearing (`behaviour`); this module is the glue between them and the genome's arrays, written once so
+that the batch simulator, the JSBSim backend, the MAVLink world, the recordings and the ablation all sense
+and judge a collision the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .behaviour import world_bearing
+from .genome import GenomeArrays
+from .mission import Mission
+from .sensing import cone_ranges, sonar_noise
+
+
+def sensor_bearings(yaws_rad, genes: GenomeArrays):
+    """World bearing of every sensor: headings (B, C), genes of one genome or of B -> (B, C, S)."""
+    yaw = np.asarray(yaws_rad, float)
+    return world_bearing(yaw, np.broadcast_to(genes.yaw_rad, (yaw.shape[0], genes.yaw_rad.shape[-1])))
+
+
+def sense(positions_ned, yaws_rad, genes: GenomeArrays, mission: Mission, normal=None, uniform=None):
+    """Sonar readings of every sensor of every copter: Algorithm 3 from the true poses, then the sonar noise
+    model when draws `normal`, `uniform` (B, C, S) are given.
+
+    positions (B, C, 3), headings (B, C); `genes` of one genome (shared by every run) or of B genomes.
+    Returns (readings_m, detected, bearing_rad), each (B, C, S); a sensor that sees nothing reads its range.
+    """
+    pos = np.asarray(positions_ned, float)
+    bearing = sensor_bearings(yaws_rad, genes)
+    half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
+    readings, det = cone_ranges(pos, bearing, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
+                                mission.sensors.min_reading_m)
+    if normal is not None:
+        readings, det = sonar_noise(readings, det, range_m, mission.sensors, np.asarray(normal), np.asarray(uniform))
+    return readings, det, bearing
+
+
+def collisions(positions_ned, mission: Mission):
+    """Thesis 6.1 at each instant of a batch: two centres closer (horizontally) than the collision distance, or
+    a copter below the minimum altitude. positions (..., C, 3) -> bool (...)."""
+    p = np.asarray(positions_ned, float)
+    d = p[..., :, None, :2] - p[..., None, :, :2]
+    c = p.shape[-2]
+    close = ((d * d).sum(-1) < mission.vehicle.collision_distance_m ** 2) & ~np.eye(c, dtype=bool)
+    low = p[..., 2] > -mission.scenario.collision_min_altitude_m
+    return close.any(axis=(-1, -2)) | low.any(axis=-1)
+
+
+def collided_now(positions_ned, mission: Mission) -> bool:
+    """The collision rule at one instant: positions (C, 3)."""
+    return bool(collisions(positions_ned, mission))
+
+
+def first_collision(times_s, positions_ned, mission: Mission) -> tuple[bool, float | None]:
+    """On a record (T, C, 3) at times (T,): whether the swarm collided, and the first time it did."""
+    hit = collisions(positions_ned, mission)
+    if not hit.any():
+        return False, None
+    return True, float(np.asarray(times_s)[np.flatnonzero(hit)[0]])
