@@ -1,13 +1,19 @@
-"""The main job's wall time: `spoc-fleet fly --sim` with the defaults (7 copters, 60 s swarm phase, speed 1).
+"""`spoc-fleet fly --sim` in lockstep: how fast speed 0 runs, and that one seed flies one flight under load.
 
-Prints `fly_sim_wall_s=<value> s`, the agents' range-to-setpoint latency p50/p99 in ms, and whether
-`--speed 4` keeps the objectives inside the spread of speed-1 runs (same seeds).
-Usage: python bench/fly_sim.py [--runs N] [--quick]   (--quick: 3 copters, 10 s)
+Prints
+  fly_sim_speed0_sim_per_wall=<x> x  sim seconds per wall second at --speed 0 (7 copters, 60 s phase; from the
+                                     first tick to the record: take-off, swarm phase, landing)
+  fly_sim_speed0_wall_s=<s> s        the whole command's wall time, process start-up included
+  fly_sim_determinism_max_m=<m> m    max position difference of two runs of one seed (3 copters, 10 s, seed 5):
+                                     speed 1 with two busy-loop processes hogging the CPU, and speed 0
+  ratio_to_yardstick=                the speed-0 ratio against the shared yardstick, run before and after
+Usage: python bench/fly_sim.py [--quick]   (--quick: 3 copters, 10 s for the speed-0 figure too)
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
@@ -17,50 +23,54 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from yardstick_ref import ratio_line, yardstick_evals_per_s  # noqa: E402
+
 
 def fly(out: Path, speed: float, seed: int, extra: list[str]) -> tuple[float, dict]:
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--speed", str(speed), "--seed", str(seed),
-                        "--out", str(out), *extra], capture_output=True, text=True, timeout=900)
+                        "--out", str(out), *extra], capture_output=True, text=True, timeout=1800)
     wall = time.monotonic() - t0
     if r.returncode != 0:
         raise SystemExit(f"fly failed ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
     return wall, json.loads((out / "summary.json").read_text())
 
 
+def positions(out: Path) -> list[tuple[float, float, float]]:
+    return [(float(r["north_m"]), float(r["east_m"]), float(r["down_m"])) for r in csv.DictReader(
+        (out / "trajectory.csv").open())]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--runs", type=int, default=3, help="runs per speed for the spread")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
-    extra = ["--copters", "3", "--duration", "10"] if args.quick else []
     tmp = Path(tempfile.mkdtemp(prefix="bench-fly-"))
-    res = {1.0: [], 4.0: []}
-    walls = {1.0: [], 4.0: []}
-    for speed in (1.0, 4.0):
-        for seed in range(args.runs):
-            wall, s = fly(tmp / f"s{speed:g}-{seed}", speed, seed, extra)
-            walls[speed].append(wall)
-            res[speed].append(s)
-    first = res[1.0][0]
-    print(f"fly_sim_wall_s={walls[1.0][0]:.1f} s  (spoc-fleet fly --sim {' '.join(extra) or 'defaults: 7 copters, 60 s'}"
-          f", speed 1; {platform.machine()}, {os.cpu_count()} cores; target <= 150 s)")
-    p50 = max(s["latency"]["p50_ms"] for s in res[1.0])
-    p99 = max(s["latency"]["p99_ms"] for s in res[1.0])
-    print(f"agent_latency_p50_ms={p50:.2f} ms  agent_latency_p99_ms={p99:.2f} ms  (worst of {args.runs} runs; "
-          f"target p99 <= 20 ms)")
-    print(f"speed_4_wall_s={walls[4.0][0]:.1f} s  ratio={walls[1.0][0] / walls[4.0][0]:.2f}x faster than speed 1")
-    for key in ("aggregation", "motion", "cohesion"):
-        one = [s["objectives"][key] for s in res[1.0]]
-        four = [s["objectives"][key] for s in res[4.0]]
-        lo, hi = min(one), max(one)
-        inside = all(lo - 1e-9 <= v <= hi + 1e-9 for v in four)
-        m4 = sum(four) / len(four)
-        print(f"  {key}: speed 1 in [{lo:.3f}, {hi:.3f}], speed 4 {[round(v, 3) for v in four]} (mean {m4:.3f}) "
-              f"{'inside' if lo <= m4 <= hi else 'OUTSIDE'} the speed-1 spread (every run inside: {inside})")
-    print(f"collisions: speed 1 {[s['objectives']['collided'] for s in res[1.0]]}, "
-          f"speed 4 {[s['objectives']['collided'] for s in res[4.0]]}; first run's folder {tmp / 's1-0'}")
-    _ = first
+    y0 = yardstick_evals_per_s()
+    big = ["--copters", "3", "--duration", "10"] if args.quick else []
+    wall0, s0 = fly(tmp / "speed0", 0.0, 0, big)
+    clock = s0["clock"]
+    y1 = yardstick_evals_per_s()
+    small = ["--copters", "3", "--duration", "10"]
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        wall_loaded, _ = fly(tmp / "loaded", 1.0, 5, small)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    wall_quiet, _ = fly(tmp / "quiet", 0.0, 5, small)
+    a, b = positions(tmp / "loaded"), positions(tmp / "quiet")
+    diff = max(max(abs(x - y) for x, y in zip(p, q)) for p, q in zip(a, b)) if len(a) == len(b) else float("inf")
+    what = " ".join(big) or "defaults: 7 copters, 60 s"
+    ctx = f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+    print(f"fly_sim_speed0_sim_per_wall={clock['sim_per_wall']:.2f} x  (fly --sim --speed 0, {what}: {clock['sim_s']:.1f} "
+          f"s of sim time in {clock['wall_s']:.1f} s wall from the first tick; {ctx})")
+    print(f"fly_sim_speed0_wall_s={wall0:.1f} s  (the whole command, process start-up included)")
+    print(f"fly_sim_determinism_max_m={diff:.3g} m  (3 copters, 10 s, seed 5: speed 1 under two busy loops "
+          f"{wall_loaded:.1f} s wall vs speed 0 {wall_quiet:.1f} s wall; {len(a)} samples; target <= 0.01 m)")
+    print(ratio_line(y0, y1, clock["sim_per_wall"], "speed-0 sim s per wall s"))
 
 
 if __name__ == "__main__":

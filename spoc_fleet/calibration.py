@@ -208,6 +208,7 @@ class Gap:
     collision_rate: dict  # backend label -> (N,)
     spearman: dict  # "before" / "after" -> objective -> rho
     ceiling: dict = field(default_factory=dict)  # objective -> rho of the last batch variant against itself, other seed
+    sitl: dict = field(default_factory=dict)  # objective -> {"spearman", "max_rel_diff"} of sitl against JSBSim
 
 
 def spearman(x, y) -> float:
@@ -219,12 +220,14 @@ def spearman(x, y) -> float:
     return float(spearmanr(x, y).statistic)
 
 
-def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, workers: int) -> Gap:
+def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, workers: int, sitl: bool = False) -> Gap:
     """Evaluate `genomes` on JSBSim (mission `truth`) and on the batch backend with each mission of `fast`
     ({"before": mission, "after": calibrated}); Spearman per objective of each batch variant against JSBSim.
 
     The ceiling is the same statistic for the last batch variant against itself with independent repeats (another
-    seed): with few repeats the per-genome means are noisy, and no backend can rank another better than that."""
+    seed): with few repeats the per-genome means are noisy, and no backend can rank another better than that.
+    With `sitl`, the same runs also fly through the whole fleet stack (`evaluate --backend sitl`): its Spearman
+    and largest relative difference of the per-genome means against JSBSim."""
     from spoc_fleet.evaluation import evaluate
 
     def means_at(backend, mission, at_seed):
@@ -243,7 +246,14 @@ def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, wo
     label = list(fast)[-1]
     retest = means_at("batch", fast[label], seed + 1)[0]
     ceiling = {o: spearman(retest[o], m[label][o]) for o in OBJECTIVES}
-    return Gap(list(genomes), m, c, rho, ceiling)
+    sitl_rho = {}
+    if sitl:
+        m["sitl"], c["sitl"] = means("sitl", truth)
+        for o in OBJECTIVES:
+            a, b = m["sitl"][o], m["jsbsim"][o]
+            rel = np.abs(a - b) / np.maximum(np.abs(b), 1e-12)
+            sitl_rho[o] = {"spearman": spearman(a, b), "max_rel_diff": float(rel.max())}
+    return Gap(list(genomes), m, c, rho, ceiling, sitl_rho)
 
 
 def plot_gap(gap: Gap, path, footer: str = "") -> None:

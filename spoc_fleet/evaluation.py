@@ -59,6 +59,8 @@ class _LazyBackend:
 BACKENDS: dict[str, Backend] = {
     "batch": _LazyBackend("sim_bridge.batch"),
     "jsbsim": _LazyBackend("sim_bridge.jsbsim_backend"),
+    # the whole fleet stack (world process + one agent process per copter + coordinator) in lockstep, speed 0
+    "sitl": _LazyBackend("spoc_fleet.fly.sitl_backend"),
 }
 
 

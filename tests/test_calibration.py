@@ -113,6 +113,7 @@ def test_calibrate_cli_writes_a_valid_mission_plot_and_reality_gap(tmp_path, mis
     (["--reality-gap", "1"], "--reality-gap"),
     (["--reality-gap", "-3"], "--reality-gap"),
     (["--figure", "x.png"], "only with --reality-gap"),
+    (["--sitl"], "only with --reality-gap"),
     (["--reality-gap", "2", "--repeats", "0"], "--repeats"),
     (["-o", "/nonexistent-dir/cal.toml"], "does not exist"),
 ])

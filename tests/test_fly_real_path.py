@@ -32,17 +32,19 @@ def fleet(ref3, mission, tmp_path):
     gpath = tmp_path / "g.json"
     gpath.write_text(ref3.to_json())
 
-    def start_world(n, name):
+    def start_world(n, name, lockstep=False):
         base = free_udp_base(n)
         rt = SimRuntime(ref3, mission, SimConfig(n_copters=n, base_port=base, speed=SPEED, fleet=name,
-                                                 zenoh_connect=(ep,)), world_factory=world_factory())
+                                                 zenoh_connect=(ep,), lockstep=lockstep, lockstep_grace_s=3.0),
+                        world_factory=world_factory())
         made["rt"] = rt.start()
         return rt, base
 
-    def start_agent(copter_id, connection, name, log):
+    def start_agent(copter_id, connection, name, log, lockstep=False):
         p = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "agent", "--connection", connection, "--copter-id",
                               str(copter_id), "--genome", str(gpath), "--fleet", name, "--zenoh-connect", ep,
-                              "--speed", str(SPEED), "-v"], stdout=subprocess.DEVNULL, stderr=open(log, "wb"))
+                              "--speed", str(SPEED), "-v"] + (["--lockstep"] if lockstep else []),
+                             stdout=subprocess.DEVNULL, stderr=open(log, "wb"))
         made["procs"].append(p)
         return p
 
@@ -123,10 +125,14 @@ def test_agent_flies_over_a_serial_link(fleet, ref3, mission, tmp_path):
 
 
 @pytest.mark.slow
-def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
+@pytest.mark.parametrize("lockstep", [False, True], ids=["wall-clock", "lockstep"])
+def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path, lockstep):
+    """Killed coordinator: the agents fail safe (hold, then land). In lockstep the world leaves the dead
+    coordinator out after its grace and the agents count the heartbeat's age in sim time."""
     ep, start_world, start_agent, gpath = fleet
-    rt, base = start_world(2, "orphan")
-    agents = [start_agent(i, f"udpin://0.0.0.0:{base + i}", "orphan", tmp_path / f"agent{i}.log") for i in range(2)]
+    rt, base = start_world(2, "orphan", lockstep)
+    agents = [start_agent(i, f"udpin://0.0.0.0:{base + i}", "orphan", tmp_path / f"agent{i}.log", lockstep)
+              for i in range(2)]
     script = (
         "import asyncio, sys\n"
         "from spoc_fleet.core.bus import open_bus\n"
@@ -135,7 +141,7 @@ def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
         "from spoc_fleet.core.mission import load_mission\n"
         f"s = open_bus(connect=[{ep!r}])\n"
         f"c = Coordinator(s, 'orphan', [0, 1], load_genome({str(gpath)!r}), load_mission(), speed={SPEED}, "
-        "duration_s=60.0)\n"
+        f"duration_s=60.0, lockstep={lockstep})\n"
         "asyncio.run(c.fly())\n")
     coord = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -161,6 +167,8 @@ def test_agents_land_when_the_coordinator_dies(fleet, mission, tmp_path):
     for v in rt.world.vehicles:
         st = v.state()
         assert st.on_ground and -st.position_ned[2] < 0.3
+    if lockstep:
+        assert rt.gate.dropped == ["coordinator"]
 
 
 @pytest.mark.slow

@@ -126,6 +126,7 @@ def test_faults_one_agent_killed_one_muted_and_garbage(tmp_path):
     # the killed agent: reported, the run goes on and writes its folder
     assert any(src == "agent-3" and "exited" in t for src, t in ev)
     assert any(src == "copter 3" and "lost" in t for src, t in ev)
+    assert any(src == "copter 3" and "out of lockstep" in t for src, t in ev)  # the world went on without it
     assert s["samples"] == 81
     # the muted copter holds: no swarm force without ranges
     assert any(src == "copter 2" and "swarm -> hold" in t and "stale" in t for src, t in ev)
@@ -222,8 +223,9 @@ def test_frozen_control_loop_while_mavsdk_streams_ends_in_hold(tmp_path):
     acceleration every 50 ms, so no GUID_TIMEOUT fires): its watchdog stops offboard within its time (1 s) and
     the flight controller holds (LOITER); when the loop wakes up the agent lands."""
     freeze_at_s = 3.0
+    # wall-clock pacing: in lockstep a frozen agent freezes the world's clock too (see the lockstep test below)
     r, out = fly(tmp_path, "--copters", 2, "--duration", 12, "--speed", 1, "--fault", f"freeze-agent:0@{freeze_at_s}",
-                 timeout=300)
+                 "--no-lockstep", timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     s = summary_of(out)
     ev = [(e["source"], e["text"]) for e in s["events"] if e["source"] == "copter 0"]

@@ -32,6 +32,8 @@ def register(app: typer.Typer) -> None:
         repeats: int = typer.Option(20, "--repeats", "-n", help="reality gap: runs per genome and backend (fewer make "
                                      "the per-genome means too noisy to rank: see the printed ceiling)"),
         seed: int = typer.Option(0, "--seed", help="reality gap: seed of the genomes and of the repeats"),
+        sitl: bool = typer.Option(False, "--sitl", help="reality gap: also fly every run through the whole fleet "
+                                  "stack (evaluate --backend sitl: world, agent processes, coordinator; slow)"),
         workers: int = typer.Option(0, "--workers", help="reality gap: processes (0 = one per core)"),
         figure: Optional[Path] = typer.Option(None, "--figure", help="reality gap: scatter batch vs JSBSim per "
                                               "objective, e.g. docs/figures/reality-gap.png"),
@@ -46,6 +48,8 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
         if workers < 0:
             raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        if not reality_gap and sitl:
+            raise SpocInputError("--sitl", "only with --reality-gap N")
         if not reality_gap and (figure is not None or gap_json is not None):
             raise SpocInputError("--figure/--gap-json", "only with --reality-gap N")
         for p, name in ((output, "--output"), (plot, "--plot"), (figure, "--figure"), (gap_json, "--gap-json")):
@@ -80,16 +84,16 @@ def register(app: typer.Typer) -> None:
             plot_fit(fit, plot, f"batch simulator fitted to JSBSim acceleration-setpoint steps ({m.name})")
             console.print(f"wrote {plot}")
         if reality_gap:
-            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json)
+            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json, sitl)
 
 
-def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json) -> None:
+def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False) -> None:
     from spoc_fleet.calibration import FIT_FIELDS, OBJECTIVES, gap_genomes, plot_gap, reality_gap
 
     genomes = gap_genomes(n, m, seed)
-    with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim and batch backends",
-                        spinner="dots"):
-        gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers)
+    with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim" + (", sitl" if sitl else "")
+                        + " and batch backends", spinner="dots"):
+        gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers, sitl)
     t = Table(title=f"reality gap: Spearman rank correlation batch vs JSBSim ({n} random genomes, {repeats} repeats, "
                     f"seed {seed})")
     t.add_column("objective")
@@ -104,6 +108,8 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json) -> None:
     for o in OBJECTIVES:
         print(f"spearman_{o}_before={gap.spearman['before'][o]:.3f} spearman_{o}_after={gap.spearman['after'][o]:.3f} "
               f"spearman_{o}_ceiling={gap.ceiling[o]:.3f}")
+    for o, v in gap.sitl.items():  # batch vs JSBSim above; the fleet stack against JSBSim here
+        print(f"sitl_{o}_spearman={v['spearman']:.3f} sitl_{o}_max_rel_diff={v['max_rel_diff']:.2e}")
     cr = {k: float(v.mean()) for k, v in gap.collision_rate.items()}
     console.print("collision rate: " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
     footer = (f"spoc-fleet {spoc_fleet.__version__} calibrate --reality-gap {n} --repeats {repeats} --seed {seed}; "
@@ -124,6 +130,7 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json) -> None:
             "calibrated_simulator": {k: getattr(cal.simulator, k) for k in FIT_FIELDS},
             "spearman": gap.spearman,
             "spearman_ceiling": gap.ceiling,
+            "sitl_vs_jsbsim": gap.sitl,
             "collision_rate": {k: v.tolist() for k, v in gap.collision_rate.items()},
             "genomes": [{"sha256": g.sha256(), "ar_function": g.ar_function,
                          **{f"{b}_{o}": float(gap.means[b][o][i]) for b in gap.means for o in OBJECTIVES}}

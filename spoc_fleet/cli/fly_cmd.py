@@ -73,6 +73,11 @@ def register(app: typer.Typer) -> None:
         duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
         speed: float = typer.Option(1.0, "--speed", help="simulation: pace sim time at k x wall time for watching; "
                                     "0 = as fast as lockstep allows (the flight is the same at any speed)"),
+        lockstep: bool = typer.Option(True, "--lockstep/--no-lockstep", help="simulation: the world stands at every "
+                                      "control tick until every agent and the coordinator answered it (sim time is the "
+                                      "only clock); --no-lockstep: wall-clock pacing, for faults about wall time"),
+        lockstep_grace: float = typer.Option(10.0, "--lockstep-grace", help="simulation: wall seconds an agent may "
+                                             "take to answer one tick before it is left out (a fault; it holds)"),
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
                                  "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
@@ -99,7 +104,9 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--genome/--reference", "give one of them")
         if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
-        _check_speed(speed, sim)
+        _check_speed(speed, sim and lockstep)
+        if not 0 < lockstep_grace <= 600:
+            raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
         if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
@@ -144,7 +151,8 @@ def register(app: typer.Typer) -> None:
 
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
                             duration_s=duration or None, speed=speed, seed=run_seed(seed, 0), autopilot=autopilot,
-                            faults=faults, param_overrides=list(param_override), ranges_source=ranges)
+                            faults=faults, param_overrides=list(param_override), ranges_source=ranges,
+                            lockstep=lockstep, lockstep_grace_s=lockstep_grace)
             live = None
             if rerun:
                 if _has_display():
@@ -166,7 +174,7 @@ def register(app: typer.Typer) -> None:
                     live.close()
             summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
                                        mission_path=str(mission or default_mission_path()),
-                                       extra={"speed": speed, "seed": seed, "autopilot": autopilot, "sim": True,
+                                       extra={"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock, "autopilot": autopilot, "sim": True,
                                               "faults": [f.__dict__ for f in faults],
                                               "wall_s": round(time.monotonic() - t0, 2)})
             if log_dir:

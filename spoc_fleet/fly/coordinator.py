@@ -71,6 +71,7 @@ class FlightRecord:
     statuses: dict[int, dict]
     start_sim_s: float
     dropped: dict[str, int]
+    clock: dict | None = None  # lockstep: sim and wall seconds from the first tick to the record
 
 
 class Coordinator:
@@ -96,6 +97,7 @@ class Coordinator:
         self.clock = None
         self.tick_msg = None
         self._window = None  # lockstep: (start, end) sim time of the swarm phase
+        self._first_tick = None  # lockstep: (sim, wall) time of the first tick
         self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
 
     # ---- bus ---------------------------------------------------------------------------------
@@ -282,6 +284,8 @@ class Coordinator:
         """Answer the tick, wait for the next; note dropped participants, send the heartbeat of this instant."""
         t = await self.clock.tick()
         self.tick_msg = t
+        if self._first_tick is None:
+            self._first_tick = (t.time_s, time.monotonic())
         for who in t.dropped:
             if who.startswith("copter-"):
                 tr = self.tracks.get(int(who.split("-", 1)[1]))
@@ -402,8 +406,13 @@ class Coordinator:
             detected = (readings < rmax) & g.enabled[0]
         statuses = {i: (t.status.model_dump(by_alias=True, exclude={"params"}) if t.status else None)
                     for i, t in self.tracks.items()}
+        clock = None
+        if self._first_tick is not None:
+            sim_s, wall_s = self.clock.now_s - self._first_tick[0], time.monotonic() - self._first_tick[1]
+            clock = {"sim_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
+                     "sim_per_wall": round(sim_s / wall_s, 3) if wall_s > 0 else None}
         return FlightRecord(times, pos, yaw, readings if have_ranges else None, detected, collided, first,
-                            self.events, statuses, start_sim, self.inbox.dropped)
+                            self.events, statuses, start_sim, self.inbox.dropped, clock)
 
     def _collisions(self, times, pos) -> tuple[bool, float | None]:
         """The thesis's rule on the record (`core.episode`): centres too close, or a copter too low."""

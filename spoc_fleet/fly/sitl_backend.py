@@ -1,0 +1,67 @@
+"""The `sitl` evaluation backend: each run is a whole `fly --sim` at speed 0 in lockstep.
+
+World process (JSBSim FINkens behind MAVLink vehicles), one agent process per copter (MAVSDK), the
+coordinator and a Zenoh router: the fleet software itself flies the scenario. Lockstep makes a run
+depend only on its seed, so a run gives the flight `fly --sim --seed S` gives for the run seed, and the
+same positions as the in-process `jsbsim` backend (it flies the same timeline; see docs/fly.md).
+Slow (a few seconds of process start-up per run, then about real time or faster): for checking, not evolving.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.objectives import score
+
+
+def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None = None) -> None:
+    """What the JSBSim FINken cannot fly (the world is the same physics)."""
+    from sim_bridge.jsbsim_backend import validate as jsbsim_validate
+
+    jsbsim_validate(genomes, mission, swarm_size)
+
+
+def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None):
+    """One lockstep flight; returns (positions (T, C, 3), collided, first_collision_s)."""
+    from .launcher import SimFlight, fly_sim
+
+    c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
+    m = mission.with_changes(scenario={"swarm_size": c})
+    with tempfile.TemporaryDirectory(prefix="spoc-sitl-") as tmp:
+        gpath, mpath = Path(tmp) / "genome.json", Path(tmp) / "mission.toml"
+        gpath.write_text(genome.to_json())
+        mpath.write_text(m.to_toml())
+        cfg = SimFlight(genome=genome, genome_path=gpath, mission=m, mission_path=mpath, copters=c, speed=0.0,
+                        seed=int(seed), lockstep=True)
+        record = asyncio.run(fly_sim(cfg, progress=lambda text: None))
+    if np.isnan(record.positions_ned).any():
+        raise RuntimeError("sitl run: a copter's poses are missing from the record")
+    first = np.nan if record.first_collision_s is None else float(record.first_collision_s)
+    return record.positions_ned, bool(record.collided), first
+
+
+def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int], swarm_size: int | None = None):
+    """One lockstep flight per (genome, seed) pair: the backend function `spoc_fleet.evaluation` calls."""
+    from sim_bridge.batch.simulator import BatchResult
+
+    genomes, seeds = list(genomes), [int(s) for s in seeds]
+    if len(genomes) != len(seeds):
+        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
+    validate(genomes, mission, swarm_size)
+    runs = [fly_run(g, mission, s, swarm_size) for g, s in zip(genomes, seeds)]
+    pos = np.stack([r[0] for r in runs])
+    collided = np.array([r[1] for r in runs], dtype=bool)
+    first = np.array([r[2] for r in runs], dtype=float)
+    sc = mission.scenario
+    times = np.arange(pos.shape[1]) / sc.record_rate_hz
+    return BatchResult(times, pos, collided, first, score(pos, collided, sc))
+
+
+simulate.validate = validate

@@ -1,0 +1,106 @@
+"""Lockstep sim-in-the-loop (`fly --sim`): sim time is the only clock, so one seed flies one flight on a loaded
+machine, at any speed, and the same run as the in-process JSBSim backend. Real processes throughout."""
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_fly_sim import REFERENCE, fly, leftovers, summary_of
+
+
+def positions(out: Path) -> np.ndarray:
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    return np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in rows])
+
+
+def mission_file(tmp_path, **scenario) -> Path:
+    from spoc_fleet.core.mission import load_mission
+
+    p = tmp_path / "m.toml"
+    p.write_text(load_mission().with_changes(scenario=scenario).to_toml())
+    return p
+
+
+@pytest.mark.slow
+def test_same_seed_same_flight_loaded_at_speed_1_quiet_at_speed_0_and_as_the_jsbsim_backend(tmp_path):
+    """Done-when of issue 13: 3 copters, 10 s swarm phase, seed 5; two busy loops hog the CPU during the speed-1
+    run. Every position sample agrees within 1 cm, and the objectives with `evaluate --backend jsbsim --seed 5`
+    within 1 %."""
+    mp = mission_file(tmp_path, swarm_size=3, swarm_phase_s=10.0)
+    (tmp_path / "loaded").mkdir()
+    (tmp_path / "quiet").mkdir()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        r1, out1 = fly(tmp_path / "loaded", "--mission", mp, "--speed", 1, "--seed", 5, timeout=600)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait(10)
+    assert r1.returncode == 0, r1.stdout[-3000:] + r1.stderr[-3000:]
+    r0, out0 = fly(tmp_path / "quiet", "--mission", mp, "--speed", 0, "--seed", 5, timeout=600)
+    assert r0.returncode == 0, r0.stdout[-3000:] + r0.stderr[-3000:]
+    p1, p0 = positions(out1), positions(out0)
+    assert p1.shape == p0.shape == (101 * 3, 3)
+    assert np.abs(p1 - p0).max() <= 0.01, np.abs(p1 - p0).max()
+    s1, s0 = summary_of(out1), summary_of(out0)
+    assert s0["wall_s"] < s1["wall_s"], (s0["wall_s"], s1["wall_s"])  # speed 0 only waits for the answers
+    for s in (s0, s1):
+        texts = [e["text"] for e in s["events"]]
+        assert not any("stale" in t or "out of lockstep" in t for t in texts)  # nobody fell behind the clock
+    ev = subprocess.run([sys.executable, "-m", "spoc_fleet", "evaluate", str(REFERENCE), "--mission", str(mp),
+                         "--backend", "jsbsim", "-n", "1", "--seed", "5", "--json",
+                         "--trajectory-out", str(tmp_path / "ev.csv")], capture_output=True, text=True, timeout=600)
+    assert ev.returncode == 0, ev.stderr
+    e = json.loads(ev.stdout)
+    for key in ("aggregation", "motion", "cohesion"):
+        assert s0["objectives"][key] == pytest.approx(e[key], rel=0.01), key
+    assert s0["objectives"]["collided"] == (e["collision_rate"] == 1.0)
+    ev_pos = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])]
+                       for r in csv.DictReader((tmp_path / "ev.csv").open())])
+    assert np.abs(ev_pos - p0).max() <= 0.01  # measured: 0.0 (bit for bit)
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_an_agent_that_stops_answering_is_left_out_and_its_copter_holds(tmp_path):
+    """Copter 0's event loop freezes for 6 s of wall time; after the 2 s grace the world goes on without it
+    (an event in the run folder), its vehicle ignores its setpoints and holds, as with a dead agent; the other
+    flies on and lands."""
+    r, out = fly(tmp_path, "--copters", 2, "--duration", 12, "--speed", 0, "--lockstep-grace", 2,
+                 "--fault", "freeze-agent:0@3", timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    s = summary_of(out)
+    ev = [(e["source"], e["text"]) for e in s["events"]]
+    assert any(src == "copter 0" and "out of lockstep" in t and "holds" in t for src, t in ev), ev
+    assert any(src == "copter 0" and t.startswith("lost") for src, t in ev)
+    assert not any(src == "copter 1" and "out of lockstep" in t for src, t in ev)
+    rows = [x for x in csv.DictReader((out / "trajectory.csv").open()) if x["copter"] == "0"]
+    ne = np.array([[float(x["north_m"]), float(x["east_m"])] for x in rows])
+    speed = np.linalg.norm(np.diff(ne, axis=0), axis=1) * 10.0
+    assert speed[-20:].max() < 0.3, speed[-20:]  # held still at the end of the phase
+    assert any(src == "copter 1" and t == "landed" for src, t in ev)  # the one still in lockstep lands
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_sitl_backend_in_the_reality_gap_agrees_with_jsbsim(tmp_path):
+    """`calibrate --reality-gap 2 --sitl`: two random genomes flown through the whole fleet stack
+    (`evaluate --backend sitl`) give JSBSim's objectives (to float rounding: the same flight)."""
+    mp = mission_file(tmp_path, swarm_size=3, swarm_phase_s=3.0)
+    js = tmp_path / "gap.json"
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "calibrate", "--mission", str(mp), "-o",
+                        str(tmp_path / "cal.toml"), "--reality-gap", "2", "--repeats", "1", "--sitl", "--workers", "1",
+                        "--gap-json", str(js)], capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    gap = json.loads(js.read_text())
+    for o in ("aggregation", "motion", "cohesion"):
+        assert f"sitl_{o}_max_rel_diff=" in r.stdout
+        assert gap["sitl_vs_jsbsim"][o]["max_rel_diff"] < 0.01, gap["sitl_vs_jsbsim"]
+        for g in gap["genomes"]:
+            assert g[f"sitl_{o}"] == pytest.approx(g[f"jsbsim_{o}"], rel=0.01)
