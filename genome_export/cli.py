@@ -30,6 +30,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help, as spoc-fleet: rich's help renderer costs more than typer's import
 )
 
 MISSION_HELP = "mission file (comfort distance, frame radius, sensor bounds); default: the thesis mission"
