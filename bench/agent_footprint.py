@@ -48,11 +48,19 @@ def started_boot_s(pid: int) -> float:
     return int(_stat(pid)[19]) / TCK  # starttime, seconds since boot (CLOCK_BOOTTIME)
 
 
-def hwm_mb(pid: int) -> float:
+def mem_mb(pid: int) -> dict[str, float]:
+    """VmHWM (peak resident), VmRSS and its parts: RssAnon (the process's own memory) and RssFile (pages of
+    mapped files, mostly shared libraries: clean, shared with other processes, dropped under pressure)."""
+    out = {}
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-    return 0.0
+        key = line.split(":", 1)[0]
+        if key in ("VmHWM", "VmRSS", "RssAnon", "RssFile", "RssShmem"):
+            out[key] = int(line.split()[1]) / 1024
+    return out
+
+
+def hwm_mb(pid: int) -> float:
+    return mem_mb(pid).get("VmHWM", 0.0)
 
 
 def children(pid: int) -> list[int]:
@@ -93,6 +101,7 @@ class Watch:
         self.agent_start_boot_s = None
         self.first_status_boot_s = None
         self.agent_hwm = self.server_hwm = 0.0
+        self.agent_at_peak: dict[str, float] = {}  # the RSS parts when VmRSS was highest
         self.marks: dict[str, tuple[float, float, float]] = {}  # phase -> (wall, agent cpu, server cpu)
         self._session = None
 
@@ -132,7 +141,10 @@ class Watch:
                 if self.agent is None:
                     self._find()
                 else:
-                    self.agent_hwm = max(self.agent_hwm, hwm_mb(self.agent))
+                    mem = mem_mb(self.agent)
+                    self.agent_hwm = max(self.agent_hwm, mem.get("VmHWM", 0.0))
+                    if mem.get("VmRSS", 0.0) >= self.agent_at_peak.get("VmRSS", 0.0):
+                        self.agent_at_peak = mem
                     if self.server is None:
                         kids = [c for c in children(self.agent) if "mavsdk_server" in " ".join(cmdline(c))]
                         self.server = kids[0] if kids else None
@@ -197,7 +209,9 @@ def main() -> None:
     print(f"agent_startup_s={startup:.3f} s  ratio_to_bare={startup / bare['wall_s']:.2f}  "
           "(process start -> first status on Zenoh)")
     print(f"agent_rss_mb={watch.agent_hwm:.1f} MB  ratio_to_bare={watch.agent_hwm / bare['rss_mb']:.2f}  "
-          f"(peak VmHWM of the agent's process; target <= 70 MB)"
+          f"(peak VmHWM of the agent's process; target <= 70 MB; at the highest VmRSS sample "
+          f"{watch.agent_at_peak.get('VmRSS', 0):.1f} MB = {watch.agent_at_peak.get('RssAnon', 0):.1f} MB own "
+          f"(RssAnon) + {watch.agent_at_peak.get('RssFile', 0):.1f} MB mapped files, shared libraries (RssFile))"
           + (f"  mavsdk_server child {watch.server_hwm:.1f} MB" if watch.server else
              "  (MAVSDK runs in the agent's process: no mavsdk_server child)"))
     print(f"agent_cpu_per_tick_ms={a_ms:.3f} ms  ratio_to_bare={a_ms / bare_ms:.4f}  "

@@ -59,6 +59,19 @@ def test_agent_start_up_imports_only_the_base_set(tmp_path):
     assert not mods & HEAVY, sorted(mods & HEAVY)
 
 
+def test_the_table_names_every_command_each_module_registers():
+    import importlib
+
+    import typer
+
+    for module in {m for m, how, _ in COMMANDS.values() if how == "register"}:
+        holder = typer.Typer()
+        importlib.import_module(f"spoc_fleet.cli.{module}").register(holder)
+        group = typer.main.get_command(holder)
+        registered = set(group.commands) if hasattr(group, "commands") else {group.name}
+        assert registered == {n for n, (m, _, _) in COMMANDS.items() if m == module}, module
+
+
 def test_top_level_help_lines_are_the_commands_own():
     for name, (_, _, text) in COMMANDS.items():
         cmd = load_command(name)

@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                                           "A.1 grid."),
     "report": ("evolve_cmd", "register", "Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, "
                                          "hypervolume per generation."),
+    "baseline": ("evolve_cmd", "register", "Baselines at SPOC's evaluation budget: random search, plain NSGA-II, "
+                                           "a seed study."),
     "sim": ("sim_cmd", "app", "Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh."),
     "calibrate": ("calibrate_cmd", "register", "Fit latency, lag, acceleration/speed limits and drag to JSBSim step "
                                                "responses; print the fit error."),

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.table import Table
 
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome, reference_genome
@@ -35,6 +34,8 @@ def _check_speed(speed: float, sim: bool = False) -> float:
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    from rich.table import Table
+
     o = summary["objectives"]
     t = Table(title=f"flight: {summary['copters']} copters, {summary['swarm_phase_s']:g} s swarm phase")
     t.add_column("objective")
@@ -112,6 +113,9 @@ def register(app: typer.Typer) -> None:
         m = load_mission(mission)
         if fleet_file is not None:
             return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure)
+        from spoc_fleet.core.extras import require
+
+        require("jsbsim", "numba", "matplotlib", "rerun")  # the world, its controller, paths.png, run.rrd
         n = m.scenario.swarm_size if copters is None else copters
         if not 1 <= n <= 50:
             raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")

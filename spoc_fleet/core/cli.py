@@ -10,25 +10,38 @@ import typer
 from spoc_fleet.core.errors import SpocInputError
 
 
-def __getattr__(name: str):
-    """`console` and `err_console` (rich) are made on first use, so `spoc-fleet --help` never imports rich."""
-    if name in ("console", "err_console"):
-        from rich.console import Console
+class _LazyConsole:
+    """A rich Console made on first use: importing the CLI (and running the agent, which prints nothing) never
+    loads rich, which costs start-up time and ~3 MB of a companion's memory."""
 
-        globals().setdefault("console", Console())
-        globals().setdefault("err_console", Console(stderr=True))
-        return globals()[name]
-    raise AttributeError(name)
+    def __init__(self, **kwargs):
+        self._kwargs, self._console = kwargs, None
+
+    def real(self):
+        if self._console is None:
+            from rich.console import Console
+
+            self._console = Console(**self._kwargs)
+        return self._console
+
+    def __getattr__(self, name: str):
+        return getattr(self.real(), name)
+
+    def __enter__(self):  # rich's Live/Progress use the console as a context manager
+        return self.real().__enter__()
+
+    def __exit__(self, *exc):
+        return self.real().__exit__(*exc)
 
 
-def _stderr():
-    return globals().get("err_console") or __getattr__("err_console")
+console = _LazyConsole()
+err_console = _LazyConsole(stderr=True)
 
 
 def fail(exc: SpocInputError) -> None:
     from rich.markup import escape
 
-    _stderr().print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     raise SystemExit(2)
 
 
@@ -41,7 +54,7 @@ def fail_missing_extra(exc: ImportError) -> None:
         raise exc
     from rich.markup import escape
 
-    _stderr().print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
     raise SystemExit(2)
 
 

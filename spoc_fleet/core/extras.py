@@ -33,3 +33,13 @@ def missing_extra_message(exc: ImportError) -> str | None:
     return (f"this command needs the [{extra}] extra ({module} is not installed): "
             f"pip install 'spoc-fleet[{extra}]' (from a checkout: pip install -e '.[{extra}]'; "
             f"[all] installs every extra)")
+
+
+def require(*modules: str) -> None:
+    """Fail up front, before a command starts anything, when a module of an extra it needs is missing
+    (raises the ModuleNotFoundError the command lines turn into the one-line message, exit 2)."""
+    from importlib.util import find_spec
+
+    for mod in modules:
+        if find_spec(mod) is None:
+            raise ModuleNotFoundError(f"No module named {mod!r}", name=mod)
