@@ -69,7 +69,7 @@ def test_the_table_names_every_command_each_module_registers():
         importlib.import_module(f"spoc_fleet.cli.{module}").register(holder)
         group = typer.main.get_command(holder)
         registered = set(group.commands) if hasattr(group, "commands") else {group.name}
-        assert registered == {n for n, (m, _, _) in COMMANDS.items() if m == module}, module
+        assert registered == {n for n, (m, how, _) in COMMANDS.items() if m == module and how == "register"}, module
 
 
 def test_top_level_help_lines_are_the_commands_own():
