@@ -6,6 +6,8 @@ Prints
   fly_sim_speed0_wall_s=<s> s        the whole command's wall time, process start-up included
   fly_sim_determinism_max_m=<m> m    max position difference of two runs of one seed (3 copters, 10 s, seed 5):
                                      speed 1 with two busy-loop processes hogging the CPU, and speed 0
+  fly_sim_wall_s=<s> s               the main job (`fly --sim` defaults: 7 copters, 60 s, speed 1), with the
+                                     agents' range-to-setpoint latency p50/p99
   ratio_to_yardstick=                the speed-0 ratio against the shared yardstick, run before and after
 Usage: python bench/fly_sim.py [--quick]   (--quick: 3 copters, 10 s for the speed-0 figure too)
 """
@@ -52,6 +54,7 @@ def main():
     wall0, s0 = fly(tmp / "speed0", 0.0, 0, big)
     clock = s0["clock"]
     y1 = yardstick_evals_per_s()
+    wall1, s1 = fly(tmp / "speed1", 1.0, 0, big)
     small = ["--copters", "3", "--duration", "10"]
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
@@ -68,6 +71,9 @@ def main():
     print(f"fly_sim_speed0_sim_per_wall={clock['sim_per_wall']:.2f} x  (fly --sim --speed 0, {what}: {clock['sim_s']:.1f} "
           f"s of sim time in {clock['wall_s']:.1f} s wall from the first tick; {ctx})")
     print(f"fly_sim_speed0_wall_s={wall0:.1f} s  (the whole command, process start-up included)")
+    lat = s1["latency"]
+    print(f"fly_sim_wall_s={wall1:.1f} s  (fly --sim {what}, speed 1; target <= 150 s)  agent_latency_p50_ms="
+          f"{lat['p50_ms']:.2f} ms  agent_latency_p99_ms={lat['p99_ms']:.2f} ms")
     print(f"fly_sim_determinism_max_m={diff:.3g} m  (3 copters, 10 s, seed 5: speed 1 under two busy loops "
           f"{wall_loaded:.1f} s wall vs speed 0 {wall_quiet:.1f} s wall; {len(a)} samples; target <= 0.01 m)")
     print(ratio_line(y0, y1, clock["sim_per_wall"], "speed-0 sim s per wall s"))

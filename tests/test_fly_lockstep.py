@@ -30,11 +30,12 @@ def mission_file(tmp_path, **scenario) -> Path:
 @pytest.mark.slow
 def test_same_seed_same_flight_loaded_at_speed_1_quiet_at_speed_0_and_as_the_jsbsim_backend(tmp_path):
     """Done-when of issue 13: 3 copters, 10 s swarm phase, seed 5; two busy loops hog the CPU during the speed-1
-    run. Every position sample agrees within 1 cm, and the objectives with `evaluate --backend jsbsim --seed 5`
-    within 1 %."""
+    run. Every position sample agrees within 1 cm (speed 1 loaded, speed 4, speed 0), and the objectives with
+    `evaluate --backend jsbsim --seed 5` within 1 %."""
     mp = mission_file(tmp_path, swarm_size=3, swarm_phase_s=10.0)
     (tmp_path / "loaded").mkdir()
     (tmp_path / "quiet").mkdir()
+    (tmp_path / "four").mkdir()
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         r1, out1 = fly(tmp_path / "loaded", "--mission", mp, "--speed", 1, "--seed", 5, timeout=600)
@@ -45,9 +46,12 @@ def test_same_seed_same_flight_loaded_at_speed_1_quiet_at_speed_0_and_as_the_jsb
     assert r1.returncode == 0, r1.stdout[-3000:] + r1.stderr[-3000:]
     r0, out0 = fly(tmp_path / "quiet", "--mission", mp, "--speed", 0, "--seed", 5, timeout=600)
     assert r0.returncode == 0, r0.stdout[-3000:] + r0.stderr[-3000:]
-    p1, p0 = positions(out1), positions(out0)
-    assert p1.shape == p0.shape == (101 * 3, 3)
-    assert np.abs(p1 - p0).max() <= 0.01, np.abs(p1 - p0).max()
+    r4, out4 = fly(tmp_path / "four", "--mission", mp, "--speed", 4, "--seed", 5, timeout=600)
+    assert r4.returncode == 0, r4.stdout[-3000:] + r4.stderr[-3000:]
+    p1, p0, p4 = positions(out1), positions(out0), positions(out4)
+    assert p1.shape == p0.shape == p4.shape == (101 * 3, 3)
+    assert np.abs(p1 - p0).max() <= 0.01, np.abs(p1 - p0).max()  # measured: 0.0
+    assert np.abs(p4 - p0).max() <= 0.01, np.abs(p4 - p0).max()
     s1, s0 = summary_of(out1), summary_of(out0)
     assert s0["wall_s"] < s1["wall_s"], (s0["wall_s"], s1["wall_s"])  # speed 0 only waits for the answers
     for s in (s0, s1):
