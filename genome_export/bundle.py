@@ -23,6 +23,8 @@ from spoc_fleet.core.fleet import AgentConfig, Fleet
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+
 from .params import build_parameters, header_lines, render
 
 MANIFEST = "MANIFEST.json"
@@ -30,6 +32,7 @@ BUNDLE_SCHEMA = "spoc.bundle/1"
 FILES = {
     "params": "spoc-fork.param",
     "stock_params": "ardupilot.param",
+    "stock_qgc": "ardupilot.params",
     "agent": "agent.toml",
     "unit": "spoc-agent.service",
     "sheet": "sheet.pdf",
@@ -95,7 +98,8 @@ def copter_credentials(fleet: Fleet, copter_id: int, fleet_base: Path | None) ->
     return out
 
 
-def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carried: dict | None = None) -> AgentConfig:
+def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carried: dict | None = None,
+                 firmware: str = DEFAULT_FIRMWARE) -> AgentConfig:
     """The copter's agent.toml; the credential files it names are the bundle's own copies (`carried`)."""
     copter = fleet.copter_by_id(copter_id)
     zenoh = fleet.copter_zenoh(copter_id)
@@ -106,7 +110,7 @@ def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carrie
     return AgentConfig(
         copter_id=copter.id, fleet=fleet.name, connection=copter.connection, genome=FILES["genome"],
         mission=FILES["mission"], ranges_source=copter.ranges_source, params=FILES["params"], zenoh=zenoh,
-        provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {__version__}", "date": date},
+        firmware=firmware, provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {__version__}", "date": date},
     )
 
 
@@ -131,20 +135,22 @@ def check_bundle_target(out_dir: Path) -> Path:
 
 def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,
                  date: str, install_dir: str = DEFAULT_INSTALL_DIR,
-                 spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None) -> BundleResult:
+                 spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None,
+                 firmware: str = DEFAULT_FIRMWARE) -> BundleResult:
     """`fleet_base`: the fleet file's folder (its credential paths are relative to it)."""
     from spoc_fleet.core.fleet import security_gaps
 
     from .sheet import write_sheet
 
     out_dir = check_bundle_target(out_dir)
-    fleet.copter_by_id(copter_id)  # raises on an unknown copter before any work
+    copter = fleet.copter_by_id(copter_id)  # raises on an unknown copter before any work
     carried = copter_credentials(fleet, copter_id, fleet_base)
-    cfg = agent_config(genome, fleet, copter_id, date, carried)
-    fork = build_parameters(genome, mission, "spoc-fork")
-    stock = build_parameters(genome, mission, "ardupilot")
+    cfg = agent_config(genome, fleet, copter_id, date, carried, firmware)
+    fc = fleet.flight_controller
+    fork = build_parameters(genome, mission, "spoc-fork", sysid=copter.id)
+    stock = build_parameters(genome, mission, "ardupilot", firmware, sysid=copter.id, fc=fc)
+    stock_qgc = build_parameters(genome, mission, "qgc-ardupilot", firmware, sysid=copter.id, fc=fc)
     notes = list(stock.notes)
-    copter = fleet.copter_by_id(copter_id)
     gaps = security_gaps(cfg.zenoh, bool(fleet.acl and fleet.acl.enabled))
     if gaps:
         notes.append(f"fleet {fleet.name}'s bus is not secure (missing {'; '.join(gaps)}): the agent refuses it "
@@ -154,15 +160,19 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         extra = [f"fleet {fleet.name}, copter {copter_id}"]
+        stock_extra = extra + [f"firmware {firmware}, system id {copter.id}, board {fc.board}"]
         (tmp / FILES["params"]).write_text(render(fork, header_lines(genome, "spoc-fork", source, date, extra)))
-        (tmp / FILES["stock_params"]).write_text(render(stock, header_lines(genome, "ardupilot", source, date, extra)))
+        (tmp / FILES["stock_params"]).write_text(render(stock, header_lines(genome, "ardupilot", source, date,
+                                                                            stock_extra)))
+        (tmp / FILES["stock_qgc"]).write_text(render(stock_qgc, header_lines(genome, "qgc-ardupilot", source, date,
+                                                                             stock_extra)))
         (tmp / FILES["agent"]).write_text(
             f"# {cfg.schema_} for copter {copter_id} of fleet {fleet.name}, written by spoc-export "
             f"{__version__} on {date}; paths are relative to this file\n" + cfg.to_toml())
         (tmp / FILES["unit"]).write_text(systemd_unit(copter_id, fleet.name, install_dir, spoc_fleet_bin))
         (tmp / FILES["genome"]).write_text(genome.to_json())
         (tmp / FILES["mission"]).write_text(mission.to_toml())
-        write_sheet(genome, mission, tmp / FILES["sheet"], source=source, date=date)
+        write_sheet(genome, mission, tmp / FILES["sheet"], source=source, date=date, fc=fc)
         for name, src in carried.items():
             if CREDENTIALS[name][1]:
                 write_secret(tmp / name, src.read_bytes())
@@ -170,7 +180,7 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
                 (tmp / name).write_bytes(src.read_bytes())
         files = {name: sha256_file(tmp / name) for name in sorted([*FILES.values(), *carried])}
         manifest = {
-            "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "genome_sha256": genome.sha256(),
+            "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "firmware": firmware, "genome_sha256": genome.sha256(),
             "source": source, "mission": mission.name, "tool": f"spoc-export {__version__}", "date": date,
             "files": {name: {"sha256": h, "bytes": (tmp / name).stat().st_size} for name, h in files.items()},
         }
@@ -182,6 +192,50 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return BundleResult(out_dir, files, tuple(notes))
+
+
+def load_problem(path: Path) -> str | None:
+    """Load one bundle file with the loader the agent (or the flight controller's tools) uses; None when it loads.
+
+    agent.toml -> spoc_fleet.core.fleet.load_agent_config, mission.toml -> load_mission, genome.json -> load_genome
+    (with that mission's sensor bounds when it loads), other .toml/.json -> tomllib/json, .param/.params ->
+    the parameter-file parser, .pdf -> the PDF header; other files only by hash.
+    """
+    import tomllib
+
+    from spoc_fleet.core.fleet import load_agent_config
+    from spoc_fleet.core.genome import load_genome
+    from spoc_fleet.core.mission import load_mission
+
+    from .params import parse_param_text
+
+    name = path.name
+    try:
+        if name == FILES["agent"]:
+            load_agent_config(path)
+        elif name == FILES["mission"]:
+            load_mission(path)
+        elif name == FILES["genome"]:
+            mp = path.parent / FILES["mission"]
+            try:
+                sensors = load_mission(mp).sensors if mp.exists() else None
+            except (SpocInputError, OSError):
+                sensors = None
+            load_genome(path, sensors)
+        elif path.suffix == ".toml":
+            tomllib.loads(path.read_text(encoding="utf-8"))
+        elif path.suffix == ".json":
+            json.loads(path.read_text(encoding="utf-8"))
+        elif path.suffix in (".param", ".params"):
+            parse_param_text(path.read_text(encoding="utf-8"), str(path))
+        elif path.suffix == ".pdf":
+            if not path.read_bytes()[:5] == b"%PDF-":
+                return "not a PDF"
+    except SpocInputError as exc:
+        return str(exc)
+    except (ValueError, UnicodeDecodeError, OSError) as exc:  # tomllib/json decode errors are ValueErrors
+        return f"{type(exc).__name__}: {exc}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -220,6 +274,8 @@ def verify_bundle(bundle_dir: Path, fleet_ca: Path | None = None) -> Verificatio
             problems.append(f"{name}: missing")
         elif (got := sha256_file(p)) != want:
             problems.append(f"{name}: changed (sha256 {got[:16]}..., manifest {want[:16]}...)")
+        elif (why := load_problem(p)) is not None:
+            problems.append(f"{name}: does not load: {why}")
     listed = set(expected) | {MANIFEST}
     warnings = [f"{p.name}: not in the manifest" for p in sorted(bundle_dir.iterdir()) if p.name not in listed]
     if not problems:

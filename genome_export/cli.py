@@ -21,7 +21,7 @@ from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomi
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import Mission, load_mission
 
-from .params import ARDUPILOT_VERSIONS, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
+from .params import DEFAULT_FIRMWARE, FIRMWARES, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
 from .sheet import PAPERS_MM
 
 app = typer.Typer(
@@ -71,6 +71,20 @@ def _inputs(genome: Path, mission: Optional[Path]):
     return load_genome(genome, m.sensors), m
 
 
+def _check_sysid(sysid: int) -> None:
+    if not 1 <= sysid <= 255:
+        raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
+
+
+def _fleet_fc(fleet: Optional[Path]):
+    """The fleet file's [flight_controller] (board, analog pins, companion port); None = the default board."""
+    if fleet is None:
+        return None
+    from spoc_fleet.core.fleet import load_fleet
+
+    return load_fleet(fleet).flight_controller
+
+
 def _notes(notes) -> None:
     for n in notes:
         err_console.print(f"[yellow]note:[/] {n}", highlight=False, soft_wrap=True)
@@ -82,19 +96,25 @@ def _notes(notes) -> None:
 def params_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
-    flavour: str = typer.Option("spoc-fork", "--flavour", help="spoc-fork | ardupilot | qgc"),
-    ardupilot_version: str = typer.Option("4.6", "--ardupilot-version", help="4.5 (RNGFNDn_MAX_CM) | 4.6 (RNGFNDn_MAX in m)"),
+    flavour: str = typer.Option("spoc-fork", "--flavour", help="spoc-fork | ardupilot | qgc | qgc-ardupilot"),
+    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help=f"stock firmware: {' | '.join(FIRMWARES)}"),
+    sysid: int = typer.Option(1, "--sysid", help="the copter's MAVLink system id, 1..255 (QGC VEHICLE_ID)"),
+    fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file whose [flight_controller] names the board"),
     sitl: bool = typer.Option(False, "--sitl", help="RNGFNDx_TYPE = 100 (SITL), as thesis listing 5.1"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
 ):
-    """ArduPilot parameters: the swarm fork's set (listing 5.1), stock firmware, or a QGroundControl file."""
+    """ArduPilot parameters: the swarm fork's set (listing 5.1) or the whole stock-firmware FINken file, as .param or QGC."""
     option_choice(flavour, "--flavour", FLAVOURS)
-    option_choice(ardupilot_version, "--ardupilot-version", ARDUPILOT_VERSIONS)
+    option_choice(firmware, "--firmware", FIRMWARES)
+    _check_sysid(sysid)
     if output is not None:
         check_output(output, "--output")
+    fc = _fleet_fc(fleet)
     g, m = _inputs(genome, mission)
-    pset = build_parameters(g, m, flavour, ardupilot_version, rangefinder_type=RNGFND_TYPE_SITL if sitl else None)
-    text = render(pset, header_lines(g, flavour, str(genome), now_utc()))
+    pset = build_parameters(g, m, flavour, firmware, sysid=sysid, fc=fc,
+                            rangefinder_type=RNGFND_TYPE_SITL if sitl else None)
+    extra = [f"firmware {firmware}, system id {sysid}"] if flavour in ("ardupilot", "qgc-ardupilot") else []
+    text = render(pset, header_lines(g, flavour, str(genome), now_utc(), extra))
     if output is None:
         sys.stdout.write(text)
     else:
@@ -159,6 +179,7 @@ def bundle_cmd(
     spoc_fleet_bin: str = typer.Option("/opt/spoc-fleet/venv/bin/spoc-fleet", "--spoc-fleet-bin",
                                        help="spoc-fleet executable on the companion"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP + " (or the fleet's)"),
+    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help=f"stock firmware: {' | '.join(FIRMWARES)}"),
 ):
     """One copter's deployment bundle: params, agent config, systemd unit, sheet, genome, mission, MANIFEST.json."""
     from importlib import resources
@@ -167,6 +188,7 @@ def bundle_cmd(
 
     from .bundle import check_bundle_target, write_bundle
 
+    option_choice(firmware, "--firmware", FIRMWARES)
     for value, name in ((install_dir, "--install-dir"), (spoc_fleet_bin, "--spoc-fleet-bin")):
         if not value.startswith("/") or any(c.isspace() or c in "\"'\\%$" for c in value):
             raise SpocInputError(name, f"must be an absolute path without spaces, quotes, % or $ (it goes into a "
@@ -178,7 +200,7 @@ def bundle_cmd(
     m = _bundle_mission(mission, fleet_path, f)
     g = load_genome(genome, m.sensors)
     res = write_bundle(g, m, f, copter_id, output, source=str(genome), date=now_utc(), install_dir=install_dir,
-                       spoc_fleet_bin=spoc_fleet_bin, fleet_base=fleet_path.resolve().parent)
+                       spoc_fleet_bin=spoc_fleet_bin, fleet_base=fleet_path.resolve().parent, firmware=firmware)
     console.print(f"wrote bundle {res.path} for copter {copter_id} of fleet {f.name}: {len(res.files)} files + MANIFEST.json")
     _notes(res.notes)
 

@@ -30,33 +30,26 @@ from pathlib import Path
 
 import numpy as np
 
-from spoc_fleet.core.rangefinders import (ALTITUDE_INSTANCE, ORIENT_NAMES, STOCK_INSTANCES, instance_suffix,
-                                          orientation, rangefinder_instances, stock_selection)
+from spoc_fleet.core.fc_params import (
+    DEFAULT_FIRMWARE, FIRMWARES, GUIDED_TIMEOUT_S, INT8, INT16, INT32, INTEGER_TYPES, REAL32, WP_YAW_NEVER,
+    FlightController, check_stock_firmware, stock_parameters,
+)
+from spoc_fleet.core.fc_params import FcParam as Param
+from spoc_fleet.core.rangefinders import (
+    ORIENT_NAMES, STOCK_INSTANCES, RangefinderInstance, instance_suffix, orientation, rangefinder_instances,
+    stock_selection,
+)
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.sonar_catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
 
-from .catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
+from .firmware import check_params
 
 PARAMS_SCHEMA = "spoc.params/1"
-FLAVOURS = ("spoc-fork", "ardupilot", "qgc")
-ARDUPILOT_VERSIONS = ("4.5", "4.6")
+FLAVOURS = ("spoc-fork", "ardupilot", "qgc", "qgc-ardupilot")
+STOCK_FLAVOURS = ("ardupilot", "qgc-ardupilot")
 
-# MAV_PARAM_TYPE
-REAL32, INT32, INT16, INT8 = 9, 6, 4, 2
-INTEGER_TYPES = (INT8, INT16, INT32)
-
-PRX_TYPE_RANGEFINDER = 4  # PRX1_TYPE: proximity from the rangefinders
-
-
-@dataclass(frozen=True)
-class Param:
-    """One parameter as the firmware holds it: value as float, MAV_PARAM_TYPE, optional comment line."""
-
-    name: str
-    value: float
-    mav_type: int
-    comment: str = ""
 
 
 @dataclass(frozen=True)
@@ -74,12 +67,14 @@ class Quantisation:
 @dataclass(frozen=True)
 class ParamSet:
     flavour: str
-    ardupilot_version: str
+    firmware: str
     params: tuple[Param, ...]
     instances: dict  # genome sensor index -> instance suffix ("2".."9","A",...) for the sensors written
     quantisation: tuple[Quantisation, ...] = ()
     not_held: tuple[int, ...] = ()  # enabled genome sensors stock firmware has no instance for
     notes: tuple[str, ...] = field(default_factory=tuple)
+    sysid: int = 1  # the copter's MAVLink system id (QGC files carry it as VEHICLE_ID)
+    table: tuple[RangefinderInstance, ...] = ()  # stock flavours: the rangefinder instance table
 
 
 # ---- naming -------------------------------------------------------------------------------
@@ -118,70 +113,67 @@ def build_parameters(
     genome: Genome,
     mission: Mission,
     flavour: str = "spoc-fork",
-    ardupilot_version: str = "4.6",
+    firmware: str = DEFAULT_FIRMWARE,
     *,
+    sysid: int = 1,
+    fc: FlightController | None = None,
     catalogue: Catalogue | None = None,
     rangefinder_type: int | None = None,
 ) -> ParamSet:
     """All parameters of one flavour plus what the builder must know (quantisation, sensors left out)."""
     _check_choice(flavour, "flavour", FLAVOURS)
-    _check_choice(ardupilot_version, "ardupilot_version", ARDUPILOT_VERSIONS)
-    instances = sensor_instances(genome)
-    parts = {gene: suggest_part(genome.sensors[gene], catalogue) for gene in instances}
-    notes = [f"{gene_note(genome, gene, instances[gene])}: {parts[gene].note}"
-             for gene in instances if not parts[gene].covers]
-
-    def rtype(gene: int) -> int:
-        return rangefinder_type if rangefinder_type is not None else parts[gene].part.rngfnd_type
-
-    def sensor_comment(gene: int) -> str:
-        s, p = genome.sensors[gene], parts[gene].part
-        return (f"sensor gene {gene} -> RNGFND{instances[gene]}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from front, "
-                f"FOV {s.fov_deg:.1f} deg (not a firmware parameter), range {s.range_m:.2f} m, part {p.part} {p.name}")
-
+    check_stock_firmware(firmware, "firmware")
+    if not 1 <= int(sysid) <= 255:
+        raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
     if flavour in ("spoc-fork", "qgc"):
-        params = _fork_params(genome, mission, instances, rtype, sensor_comment)
-        return ParamSet(flavour, ardupilot_version, tuple(params), instances, notes=tuple(notes))
+        instances = sensor_instances(genome)
+        parts = {gene: suggest_part(genome.sensors[gene], catalogue) for gene in instances}
+        notes = [f"{gene_note(genome, gene, instances[gene])}: {parts[gene].note}"
+                 for gene in instances if not parts[gene].covers]
 
-    # stock ArduPilot
-    held = {r.gene: r.suffix for r in rangefinder_instances(genome, "ardupilot") if r.gene is not None}
-    not_held = tuple(g for g in instances if g not in held)
-    params: list[Param] = []
-    quant: list[Quantisation] = []
+        def rtype(gene: int) -> int:
+            return rangefinder_type if rangefinder_type is not None else parts[gene].part.rngfnd_type
+
+        def sensor_comment(gene: int) -> str:
+            s, p = genome.sensors[gene], parts[gene].part
+            return (f"sensor gene {gene} -> RNGFND{instances[gene]}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from "
+                    f"front, FOV {s.fov_deg:.1f} deg (not a firmware parameter), range {s.range_m:.2f} m, "
+                    f"part {p.part} {p.name}")
+
+        params = _fork_params(genome, mission, instances, rtype, sensor_comment)
+        return ParamSet(flavour, firmware, tuple(params), instances, notes=tuple(notes), sysid=int(sysid))
+
+    # stock ArduPilot: the whole FINken file from the one mapping in spoc_fleet.core.fc_params
+    stock = stock_parameters(genome, mission, firmware, sysid=sysid, fc=fc, catalogue=catalogue)
+    problems = check_params(stock.params, firmware)
+    if problems:
+        raise SpocInputError(problems[0][0], problems[0][1] + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    held = {r.gene: r.suffix for r in stock.instances if r.gene is not None}
+    notes = []
     for gene, sfx in held.items():
-        s = genome.sensors[gene]
-        orient, orient_deg, err = orientation(s.yaw_rad)
-        quant.append(Quantisation(gene, sfx, math.degrees(s.yaw_rad), orient, orient_deg, err))
-        pre = f"RNGFND{sfx}_"
-        params.append(Param(pre + "TYPE", rtype(gene), INT8,
-                            sensor_comment(gene) + f"; ORIENT {orient} ({ORIENT_NAMES[orient]}) is {err:+.1f} deg off"))
-        params.append(Param(pre + "ORIENT", orient, INT8))
-        min_m = parts[gene].part.min_range_m
-        if ardupilot_version == "4.6":
-            params.append(Param(pre + "MIN", min_m, REAL32))
-            params.append(Param(pre + "MAX", s.range_m, REAL32))
-        else:
-            params.append(Param(pre + "MIN_CM", round(min_m * 100), INT16))
-            params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
-    if held:
-        params.append(Param("PRX1_TYPE", PRX_TYPE_RANGEFINDER, INT8, "proximity sensor built from the rangefinders"))
-    params += companion_params()
-    seen: dict[int, int] = {}
+        sug = suggest_part(genome.sensors[gene], catalogue)
+        if not sug.covers:
+            notes.append(f"{gene_note(genome, gene, sfx)}: {sug.note}")
+    quant = tuple(Quantisation(r.gene, r.suffix, math.degrees(genome.sensors[r.gene].yaw_rad), r.orient,
+                               45.0 * r.orient, r.yaw_error_deg) for r in stock.instances if r.gene is not None)
+    seen: dict[int, str] = {}
     for q in quant:
         if q.orient in seen:
-            notes.append(f"RNGFND{q.instance} and RNGFND{held[seen[q.orient]]} share ORIENT {q.orient} "
+            notes.append(f"RNGFND{q.instance} and RNGFND{seen[q.orient]} share ORIENT {q.orient} "
                          f"({ORIENT_NAMES[q.orient]}): stock proximity keeps one reading per direction")
         else:
-            seen[q.orient] = q.gene
-    if not_held:
-        names = ", ".join(f"sensor gene {g} (yaw {math.degrees(genome.sensors[g].yaw_rad):.1f} deg)" for g in not_held)
+            seen[q.orient] = q.instance
+    if stock.not_held:
+        names = ", ".join(f"sensor gene {g} (yaw {math.degrees(genome.sensors[g].yaw_rad):.1f} deg)"
+                          for g in stock.not_held)
         notes.append(f"stock ArduPilot has {STOCK_INSTANCES} rangefinder instances (RNGFND1 is altitude), so "
-                     f"{len(not_held)} sensor(s) cannot be held: {names}; the spoc-fork firmware or the agent's "
+                     f"{len(stock.not_held)} sensor(s) cannot be held: {names}; the spoc-fork firmware or the agent's "
                      f"own ranges (ranges_source = \"zenoh\") must serve them. Kept: one sensor per orientation "
                      f"first; instance numbers here differ from the spoc-fork file (see the comments)")
     notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
                  "companion agent from the genome file named in its config (agent.toml in the bundle)")
-    return ParamSet(flavour, ardupilot_version, tuple(params), held, tuple(quant), not_held, tuple(notes))
+    return ParamSet(flavour, firmware, stock.params, held, quant, stock.not_held, tuple(notes), int(sysid),
+                    stock.instances)
 
 
 def gene_note(genome: Genome, gene: int, suffix: str) -> str:
@@ -214,21 +206,22 @@ def _fork_params(genome, mission, instances, rtype, sensor_comment) -> list[Para
 
 
 def companion_params() -> list[Param]:
-    """What flying by a companion's acceleration setpoints needs from the firmware (both flavours).
+    """What flying by a companion's acceleration setpoints needs from the firmware (the fork's file; the stock
+    file has the same two lines from spoc_fleet.core.fc_params).
 
     WP_YAW_BEHAVIOR = 0: MAVSDK's set_acceleration_ned carries no yaw (type_mask 3135), and with the default 2
     ArduPilot turns the copter along its velocity (ArduCopter/autoyaw.cpp default_mode); 0 holds the heading the
     genome was evolved at. GUID_TIMEOUT = 1 s: without a setpoint for 1 s GUIDED stops the copter
     (mode_guided.cpp get_timeout_ms; default 3 s); the agent streams at >= 10 Hz."""
-    return [Param("WP_YAW_BEHAVIOR", 0, INT8, "hold the heading: the agent's setpoints carry no yaw"),
-            Param("GUID_TIMEOUT", 1.0, REAL32, "stop 1 s after the last setpoint (agent streams at >= 10 Hz)")]
+    return [Param("WP_YAW_BEHAVIOR", WP_YAW_NEVER, INT8, "hold the heading: the agent's setpoints carry no yaw"),
+            Param("GUID_TIMEOUT", GUIDED_TIMEOUT_S, REAL32,
+                  f"stop {GUIDED_TIMEOUT_S:g} s after the last setpoint (agent streams at >= 10 Hz)")]
 
 
-def genome_parameters(
-    genome: Genome, mission: Mission, flavour: str = "spoc-fork", ardupilot_version: str = "4.6"
-) -> list[Param]:
+def genome_parameters(genome: Genome, mission: Mission, flavour: str = "spoc-fork", firmware: str = DEFAULT_FIRMWARE,
+                      *, sysid: int = 1, fc: FlightController | None = None) -> list[Param]:
     """The parameters of one flavour for a genome (the contract the sim vehicle and the fly coordinator use)."""
-    return list(build_parameters(genome, mission, flavour, ardupilot_version).params)
+    return list(build_parameters(genome, mission, flavour, firmware, sysid=sysid, fc=fc).params)
 
 
 def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[str]:
@@ -284,18 +277,18 @@ def render_param_file(pset: ParamSet, header: list[str]) -> str:
     return "\n".join(out) + "\n"
 
 
-def render_qgc(pset: ParamSet, header: list[str], vehicle_id: int = 1, component_id: int = 1) -> str:
+def render_qgc(pset: ParamSet, header: list[str], component_id: int = 1) -> str:
     """QGroundControl `.params`: `#` header, then VEHICLE_ID, COMP_ID, NAME, VALUE, TYPE separated by tabs."""
     out = [f"# {h}" for h in header]
     out += [f"# NOTE: {n}" for n in pset.notes]
     out += ["#", "# Vehicle-Id Component-Id Name Value Type"]
     for p in pset.params:
-        out.append(f"{vehicle_id}\t{component_id}\t{p.name}\t{format_value(p)}\t{p.mav_type}")
+        out.append(f"{pset.sysid}\t{component_id}\t{p.name}\t{format_value(p)}\t{p.mav_type}")
     return "\n".join(out) + "\n"
 
 
 def render(pset: ParamSet, header: list[str]) -> str:
-    return render_qgc(pset, header) if pset.flavour == "qgc" else render_param_file(pset, header)
+    return render_qgc(pset, header) if pset.flavour.startswith("qgc") else render_param_file(pset, header)
 
 
 _QGC_LINE = re.compile(r"^\s*(\d+)\t(\d+)\t([A-Za-z0-9_]+)\t([^\t]+)\t(\d+)\s*$")
@@ -328,11 +321,12 @@ def read_param_file(path: str | Path) -> dict[str, float]:
 
 
 def suggested_file_name(flavour: str) -> str:
-    return {"spoc-fork": "spoc-fork.param", "ardupilot": "ardupilot.param", "qgc": "spoc-fork.params"}[flavour]
+    return {"spoc-fork": "spoc-fork.param", "ardupilot": "ardupilot.param", "qgc": "spoc-fork.params",
+            "qgc-ardupilot": "ardupilot.params"}[flavour]
 
 
 __all__ = [
-    "Param", "ParamSet", "Quantisation", "FLAVOURS", "ARDUPILOT_VERSIONS", "REAL32", "INT32", "INT16", "INT8",
+    "Param", "ParamSet", "Quantisation", "FLAVOURS", "FIRMWARES", "DEFAULT_FIRMWARE", "REAL32", "INT32", "INT16", "INT8",
     "genome_parameters", "build_parameters", "compare_parameters", "instance_suffix", "sensor_instances",
     "orientation", "format_value", "stored_value", "render", "render_param_file", "render_qgc",
     "parse_param_text", "read_param_file", "header_lines", "RNGFND_TYPE_SITL",

@@ -21,7 +21,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
 from spoc_fleet.core.mission import Mission
 
-from .catalogue import Catalogue, suggest_part
+from spoc_fleet.core.sonar_catalogue import Catalogue, suggest_part
 from .params import sensor_instances
 
 MM_PER_IN = 25.4
@@ -68,13 +68,26 @@ def marks(genome: Genome, mission: Mission) -> list[Mark]:
     return out
 
 
+def stock_wiring(genome: Genome, mission: Mission, fc=None, catalogue: Catalogue | None = None) -> dict[int, str]:
+    """Genome sensor -> where the stock-firmware file puts it ("RNGFND3 0x72", "RNGFND4 pin 13"); the sheet
+    prints it beside each sonar. Empty when the board cannot wire the genome (the params export says why)."""
+    from spoc_fleet.core.fc_params import stock_parameters
+
+    try:
+        table = stock_parameters(genome, mission, sysid=1, fc=fc, catalogue=catalogue).instances
+    except SpocInputError:
+        return {}
+    return {r.gene: f"RNGFND{r.suffix} " + (f"0x{r.address:02X}" if r.interface == "i2c" else f"pin {r.pin}")
+            for r in table if r.gene is not None}
+
+
 def template_extent_mm(mission: Mission) -> float:
     """Half-width of the square the template needs (frame, wedges, labels)."""
     return mission.vehicle.frame_radius_m * 1000.0 + WEDGE_MM + 4.0
 
 
 # ---- drawing the template in mm -------------------------------------------------------------------
-def draw_template(ax, genome: Genome, mission: Mission, grid_mm: float = 50.0) -> None:
+def draw_template(ax, genome: Genome, mission: Mission, grid_mm: float = 50.0, wiring: dict | None = None) -> None:
     """Frame outline, centre and front marks, mounting points, axes, FOV wedges, index and yaw; in mm."""
     from matplotlib.patches import Circle, Wedge
 
@@ -110,8 +123,9 @@ def draw_template(ax, genome: Genome, mission: Mission, grid_mm: float = 50.0) -
         ax.plot([m.x_mm], [m.y_mm], marker="+", color="k", ms=9, mew=1.0)
         ax.add_patch(Circle((m.x_mm, m.y_mm), 1.5, fill=False, lw=0.6, color="k"))
         lx, ly = m.x_mm - 17 * ux, m.y_mm - 17 * uy  # label inside the ring, on the axis
-        ax.text(lx, ly, f"{m.instance}\n{m.yaw_deg:.1f}°", ha="center", va="center", fontsize=7, weight="bold",
-                linespacing=0.95)
+        stock = (wiring or {}).get(m.gene)
+        ax.text(lx, ly, f"{m.instance}\n{m.yaw_deg:.1f}°" + (f"\n{stock}" if stock else ""), ha="center",
+                va="center", fontsize=7 if not stock else 5.5, weight="bold", linespacing=0.95)
 
 
 def _mm_axes(fig, page_mm, box_mm, window_mm):
@@ -177,7 +191,7 @@ def _header(fig, page_mm, lines: list[tuple[str, float, str]]):
         y -= size * 0.5 + 1.8
 
 
-def template_pages(genome: Genome, mission: Mission, page_mm, provenance: str) -> list:
+def template_pages(genome: Genome, mission: Mission, page_mm, provenance: str, wiring: dict | None = None) -> list:
     plt = _plt()
     til = tiling(mission, page_mm)
     figs = []
@@ -189,7 +203,8 @@ def template_pages(genome: Genome, mission: Mission, page_mm, provenance: str) -
             (f"SPOC sensor-mounting template, 1:1, seen from above{tile}", 11, "bold"),
             ("PRINT AT 100 % (actual size; switch off 'fit to page'). The bar at the bottom must measure 100 mm.", 8, "bold"),
             (f"Frame ring radius {mission.vehicle.frame_radius_m * 1000:.0f} mm. + = mounting point, solid line = "
-             f"sensor axis, wedge = FOV; label = rangefinder instance and yaw (deg clockwise from FRONT).", 7, "normal"),
+             f"sensor axis, wedge = FOV; label = rangefinder instance and yaw (deg clockwise from FRONT), then the "
+             f"stock-firmware RNGFND with its I2C address or analog pin.", 7, "normal"),
             ("Tiles overlap by 10 mm: stick them so the grey crosses (every 50 mm) lie on each other." if n > 1
              else "Grey crosses every 50 mm.", 7, "normal"),
         ])
@@ -197,7 +212,7 @@ def template_pages(genome: Genome, mission: Mission, page_mm, provenance: str) -
         fig.text(1 - MARGIN_MM / pw, (MARGIN_MM + 8.0) / ph, provenance.replace("  source", "\nsource", 1),
                  fontsize=5.5, ha="right", va="center", linespacing=1.3)
         ax = _mm_axes(fig, page_mm, til.box_mm, origin)
-        draw_template(ax, genome, mission)
+        draw_template(ax, genome, mission, wiring=wiring)
         from matplotlib.patches import Rectangle
 
         fig.add_artist(Rectangle((til.box_mm[0] / page_mm[0], til.box_mm[1] / page_mm[1]),
@@ -219,7 +234,7 @@ def mass_budget(genome: Genome, mission: Mission, max_thrust_n: float | None = N
             "margin_fraction": (thrust - hover_n) / thrust}
 
 
-def table_rows(genome: Genome, catalogue: Catalogue | None = None) -> list[dict]:
+def table_rows(genome: Genome, catalogue: Catalogue | None = None, wiring: dict | None = None) -> list[dict]:
     rows = []
     for gene, sfx in sensor_instances(genome).items():
         s = genome.sensors[gene]
@@ -227,19 +242,21 @@ def table_rows(genome: Genome, catalogue: Catalogue | None = None) -> list[dict]
         rows.append({"instance": sfx, "gene": gene, "yaw_deg": math.degrees(s.yaw_rad), "fov_deg": s.fov_deg,
                      "range_m": s.range_m, "part": f"{sug.part.part} {sug.part.name}",
                      "beam_deg": sug.part.beam_deg, "part_range_m": sug.part.max_range_m, "covers": sug.covers,
-                     "note": sug.note})
+                     "note": sug.note, "stock": (wiring or {}).get(gene, "not held")})
     return rows
 
 
-def table_page(genome: Genome, mission: Mission, page_mm, provenance: str, catalogue=None, max_thrust_n=None):
+def table_page(genome: Genome, mission: Mission, page_mm, provenance: str, catalogue=None, max_thrust_n=None,
+               wiring: dict | None = None):
     plt = _plt()
     fig = plt.figure(figsize=(page_mm[0] / MM_PER_IN, page_mm[1] / MM_PER_IN))
     _header(fig, page_mm, [("Sensors, parts and mass budget", 13, "bold"), (provenance.replace("  source", "\nsource", 1), 6.5, "normal")])
-    rows = table_rows(genome, catalogue)
+    rows = table_rows(genome, catalogue, wiring)
     cols = ["RNGFND", "gene", "yaw [deg cw]", "FOV [deg]", "range [m]", "suggested part", "beam [deg]",
-            "part range [m]", "covers"]
+            "part range [m]", "covers", "stock: RNGFND, I2C addr / pin"]
     cells = [[r["instance"], str(r["gene"]), f"{r['yaw_deg']:.1f}", f"{r['fov_deg']:.1f}", f"{r['range_m']:.2f}",
-              r["part"], f"{r['beam_deg']:g}", f"{r['part_range_m']:g}", "yes" if r["covers"] else "NO"] for r in rows]
+              r["part"], f"{r['beam_deg']:g}", f"{r['part_range_m']:g}", "yes" if r["covers"] else "NO",
+              r["stock"]] for r in rows]
     pw, ph = page_mm
     top = (ph - MARGIN_MM - 22) / ph
     height = min(0.6, 0.028 * (len(cells) + 1))
@@ -247,7 +264,7 @@ def table_page(genome: Genome, mission: Mission, page_mm, provenance: str, catal
     ax.set_axis_off()
     if cells:
         t = ax.table(cellText=cells, colLabels=cols, loc="upper center", cellLoc="center",
-                     colWidths=[0.07, 0.05, 0.1, 0.08, 0.08, 0.3, 0.08, 0.11, 0.07])
+                     colWidths=[0.06, 0.04, 0.08, 0.07, 0.07, 0.25, 0.07, 0.09, 0.06, 0.16])
         t.auto_set_font_size(False)
         t.set_fontsize(7)
         t.scale(1, 1.25)
@@ -335,7 +352,7 @@ def provenance_line(genome: Genome, mission: Mission, source: str, date: str) ->
 
 def write_sheet(genome: Genome, mission: Mission, pdf_path: Path, *, paper: str = "a4", source: str = "",
                 date: str = "", svg_path: Path | None = None, png_path: Path | None = None,
-                catalogue: Catalogue | None = None, max_thrust_n: float | None = None) -> int:
+                catalogue: Catalogue | None = None, max_thrust_n: float | None = None, fc=None) -> int:
     """Write the PDF (and the SVG/PNG of the whole template at 1:1); returns the PDF's page count.
 
     Paths are written by the caller's atomic context; here they are plain temporary files.
@@ -345,8 +362,9 @@ def write_sheet(genome: Genome, mission: Mission, pdf_path: Path, *, paper: str 
     plt = _plt()
     page_mm = check_paper(paper)
     prov = provenance_line(genome, mission, source, date)
-    figs = template_pages(genome, mission, page_mm, prov)
-    figs.append(table_page(genome, mission, page_mm, prov, catalogue, max_thrust_n))
+    wiring = stock_wiring(genome, mission, fc, catalogue)
+    figs = template_pages(genome, mission, page_mm, prov, wiring)
+    figs.append(table_page(genome, mission, page_mm, prov, catalogue, max_thrust_n, wiring))
     figs.append(ar_page(genome, mission, page_mm, prov))
     with PdfPages(pdf_path, metadata={"Title": "SPOC sensor-mounting sheet", "Subject": prov,
                                       "Creator": "spoc-export"}) as pdf:
@@ -354,7 +372,7 @@ def write_sheet(genome: Genome, mission: Mission, pdf_path: Path, *, paper: str 
             pdf.savefig(fig)
             plt.close(fig)
     if svg_path is not None or png_path is not None:
-        fig = whole_template_figure(genome, mission, prov)
+        fig = whole_template_figure(genome, mission, prov, wiring)
         if svg_path is not None:
             fig.savefig(svg_path, format="svg")
         if png_path is not None:
@@ -363,7 +381,7 @@ def write_sheet(genome: Genome, mission: Mission, pdf_path: Path, *, paper: str 
     return len(figs)
 
 
-def whole_template_figure(genome: Genome, mission: Mission, provenance: str):
+def whole_template_figure(genome: Genome, mission: Mission, provenance: str, wiring: dict | None = None):
     """The template on one canvas of its own size at 1:1 (for SVG: laser cutters, large-format printers)."""
     plt = _plt()
     ext = template_extent_mm(mission)
@@ -373,6 +391,6 @@ def whole_template_figure(genome: Genome, mission: Mission, provenance: str):
     fig.text(MARGIN_MM / page[0], 1 - 4 / page[1], "SPOC sensor-mounting template 1:1 (print at 100 %)  " + provenance,
              fontsize=6, va="top")
     ax = _mm_axes(fig, page, (MARGIN_MM, MARGIN_MM + FOOTER_MM, side, side), (-ext, -ext))
-    draw_template(ax, genome, mission)
+    draw_template(ax, genome, mission, wiring=wiring)
     draw_scale_bar(fig, MARGIN_MM, MARGIN_MM + 7.0)
     return fig

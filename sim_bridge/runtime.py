@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.core.rangefinders import rangefinder_instances
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.rangefinders import check_firmware, rangefinder_instances
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import PoseMessage, check_fleet_name
@@ -29,7 +30,7 @@ from spoc_fleet.core.episode import collided_now
 from .batch.simulator import formation
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
 from .mavlink.ardupilot import firmware_params
-from .mavlink.params import genome_params, identity_params
+from .mavlink.params import ardupilot_identity_params, genome_params, px4_params, stock_params
 from .ranges import RangeService
 
 log = logging.getLogger("sim_bridge.runtime")
@@ -59,6 +60,7 @@ class SimConfig:
     lockstep: bool = False  # stand at every control tick until the agents (and the coordinator) answered it
     lockstep_coordinator: bool = True  # the coordinator is a participant too
     lockstep_grace_s: float = 10.0  # wall seconds a participant may take to answer one tick
+    firmware: str = DEFAULT_FIRMWARE  # ArduPilot identity: whose stock FINken file the vehicles serve
 
 
 def default_world_factory():
@@ -88,10 +90,12 @@ class SimRuntime:
         identity = IDENTITIES[config.autopilot]
         sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
                    for i, s in enumerate(genome.sensors) if s.enabled]
-        fork = genome_params(genome, mission)
-        # ArduPilot's own defaults first, so the exported parameters (and the identity's) override them
-        firmware = firmware_params() if identity.name == "ardupilot" else []
-        instances = rangefinder_instances(genome, "spoc-fork")
+        check_firmware(config.firmware)
+        stock = identity.name == "ardupilot" and config.firmware != "spoc-fork"
+        fork = None if stock else genome_params(genome, mission)
+        # spoc-fork firmware: ArduPilot's own defaults first, so the exported parameters and the identity's override them
+        firmware = firmware_params() if identity.name == "ardupilot" and not stock else []
+        instances = rangefinder_instances(genome, config.firmware if identity.name == "ardupilot" else "spoc-fork")
         alt = mission.scenario.takeoff_altitude_m
         self.vehicles: list[MavlinkVehicle] = []
         self.session = None
@@ -101,7 +105,13 @@ class SimRuntime:
             _warm_up(world_cls, genome, mission, config.physics_rate_hz)
         try:
             for i, sv in enumerate(self.world.vehicles):
-                params = ParamTable(firmware + fork + identity_params(identity, i + 1, alt), identity.param_bytewise)
+                if stock:  # exactly the file `spoc-export params --flavour ardupilot --firmware F --sysid i+1` writes
+                    entries = stock_params(genome, mission, config.firmware, i + 1)
+                elif identity.name == "px4":
+                    entries = fork + px4_params(i + 1, alt)
+                else:
+                    entries = firmware + fork + ardupilot_identity_params(i + 1, alt)
+                params = ParamTable(entries, identity.param_bytewise)
                 for cid, name, value in config.param_overrides:
                     if cid == i:
                         if params.get(name) is None:
@@ -111,7 +121,8 @@ class SimRuntime:
                     i, sv, identity, params, base_port=config.base_port, target_host=config.target_host,
                     bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
                     sensors=sensors, sonar_interval_s=self.ranges.interval_s,
-                    min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances))
+                    min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances,
+                    firmware=config.firmware if identity.name == "ardupilot" else "spoc-fork"))
             if config.zenoh:
                 from spoc_fleet.core.bus import FleetPublisher, open_session
 

@@ -48,7 +48,7 @@ def mixed_file(tmp_path):
 def test_params_to_stdout_and_file(tmp_path, genome_file, capsys):
     code, out, _ = run(["params", genome_file], capsys)
     assert code == 0 and "SWARM_AP_PRM_A,1" in out and out.startswith("# spoc.params/1")
-    code, _, err = run(["params", genome_file, "--flavour", "ardupilot", "--ardupilot-version", "4.5",
+    code, _, err = run(["params", genome_file, "--flavour", "ardupilot", "--firmware", "copter-4.5",
                         "-o", tmp_path / "s.param"], capsys)
     assert code == 0 and "RNGFND2_MAX_CM,700" in (tmp_path / "s.param").read_text()
     assert "cannot be held" in err and "ORIENT" in err  # the 10-instance limit and quantisation, told plainly
@@ -59,8 +59,8 @@ def test_bundle_verify_and_tamper(tmp_path, mixed_file, capsys):
     code, stdout, err = run(["bundle", mixed_file, "--copter-id", 4, "-o", out], capsys)
     assert code == 0, err
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(["MANIFEST.json", "agent.toml", "ardupilot.param", "genome.json", "mission.toml",
-                            "sheet.pdf", "spoc-agent.service", "spoc-fork.param"])
+    assert names == sorted(["MANIFEST.json", "agent.toml", "ardupilot.param", "ardupilot.params", "genome.json",
+                            "mission.toml", "sheet.pdf", "spoc-agent.service", "spoc-fork.param"])
     manifest = json.loads((out / "MANIFEST.json").read_text())
     assert manifest["schema"] == "spoc.bundle/1" and manifest["copter_id"] == 4
     assert set(manifest["files"]) == set(names) - {"MANIFEST.json"}
@@ -112,7 +112,10 @@ BAD = [
                    "-o", t / "o.param"], "catalogue"),  # valid genome, outside the mission's sensor bounds
     (lambda t, g: ["params", t / "missing.json", "-o", t / "o.param"], "genome"),
     (lambda t, g: ["params", g, "--flavour", "px4", "-o", t / "o.param"], "--flavour"),
-    (lambda t, g: ["params", g, "--ardupilot-version", "4.4", "-o", t / "o.param"], "--ardupilot-version"),
+    (lambda t, g: ["params", g, "--firmware", "copter-4.4", "-o", t / "o.param"], "--firmware"),
+    (lambda t, g: ["params", g, "--flavour", "qgc", "--sysid", "0", "-o", t / "o.params"], "--sysid"),
+    (lambda t, g: ["params", g, "--flavour", "qgc-ardupilot", "--sysid", "256", "-o", t / "o.params"], "--sysid"),
+    (lambda t, g: ["bundle", g, "--copter-id", "1", "--firmware", "4.6", "-o", t / "o"], "--firmware"),
     (lambda t, g: ["params", g, "-o", t / "nodir" / "o.param"], "--output"),
     (lambda t, g: ["params", g, "-o", g / "o.param"], "--output"),  # parent is a file: unwritable even as root
     (lambda t, g: ["params", g, "--mission", t / "nomission.toml", "-o", t / "o.param"], "mission"),

@@ -44,9 +44,9 @@ def mixed_genome() -> Genome:
     ))
 
 
-def write(tmp_path, genome, mission, flavour, version="4.6", name=None):
-    pset = build_parameters(genome, mission, flavour, version)
-    path = tmp_path / (name or f"{flavour}-{version}.param")
+def write(tmp_path, genome, mission, flavour, firmware="copter-4.7", name=None, sysid=1):
+    pset = build_parameters(genome, mission, flavour, firmware, sysid=sysid)
+    path = tmp_path / (name or f"{flavour}-{firmware}.param")
     path.write_text(render(pset, header_lines(genome, flavour, "test.json", "2026-01-01T00:00:00Z")))
     return pset, path
 
@@ -113,7 +113,7 @@ def test_types_match_the_firmware(mission, ref3):
     assert types["RNGFND2_YAW"] == REAL32 and types["RNGFND2_TYPE"] == INT8 and types["RNGFND2_MAX_CM"] == INT16
 
 
-@pytest.mark.parametrize("version", ["4.5", "4.6"])
+@pytest.mark.parametrize("version", ["copter-4.5", "copter-4.6", "copter-4.7"])
 def test_stock_round_trip_and_ten_instance_limit(tmp_path, mission, ref3, version):
     pset, path = write(tmp_path, ref3, mission, "ardupilot", version)
     back = mavparm_load(path)
@@ -122,6 +122,7 @@ def test_stock_round_trip_and_ten_instance_limit(tmp_path, mission, ref3, versio
     assert any("cannot be held" in n and "7 sensor(s)" in n for n in pset.notes)
     assert any("agent" in n and "genome" in n for n in pset.notes)  # where the behaviour goes instead
     assert not any(k.startswith(("SWARM_", "RNGFNDB", "RNGFNDC")) for k in back)
+    assert back["RNGFND1_ORIENT"] == 25  # RNGFND1 is the downward altitude sonar
     assert back["PRX1_TYPE"] == 4
     # kept sensors look all round: all 8 orientations are covered
     orients = {int(back[f"RNGFND{sfx}_ORIENT"]) for sfx in pset.instances.values()}
@@ -129,7 +130,7 @@ def test_stock_round_trip_and_ten_instance_limit(tmp_path, mission, ref3, versio
     for gene, sfx in pset.instances.items():
         s = ref3.sensors[gene]
         assert back[f"RNGFND{sfx}_ORIENT"] == orientation(s.yaw_rad)[0]
-        if version == "4.6":
+        if version == "copter-4.7":
             assert f"RNGFND{sfx}_MAX_CM" not in back
             assert abs(back[f"RNGFND{sfx}_MAX"] - s.range_m) <= F32_EPS * 8
         else:
@@ -141,6 +142,7 @@ def test_stock_keeps_all_when_nine_or_fewer(mission):
     g = mixed_genome()
     pset = build_parameters(g, mission, "ardupilot")
     assert pset.not_held == () and list(pset.instances.values()) == ["2", "3", "4"]
+    assert [r.gene for r in pset.table] == [None, 0, 2, 4]
     assert [q.gene for q in pset.quantisation] == [0, 2, 4]
 
 
@@ -160,12 +162,12 @@ def test_quantisation_error_is_reported_per_sensor(mission):
     pset = build_parameters(g, mission, "ardupilot")
     (q,) = pset.quantisation
     assert (q.orient, round(q.error_deg, 6)) == (2, 10.0)
-    assert "+10.0 deg off" in pset.params[0].comment
+    assert "+10.0 deg off" in next(p for p in pset.params if p.name == "RNGFND2_TYPE").comment
 
 
 def test_qgc_round_trip(tmp_path, mission):
     g = mixed_genome()
-    pset, path = write(tmp_path, g, mission, "qgc", name="x.params")
+    pset, path = write(tmp_path, g, mission, "qgc", name="x.params", sysid=3)
     lines = [x for x in path.read_text().splitlines() if x and not x.startswith("#")]
     assert all(len(x.split("\t")) == 5 for x in lines)
     back = parse_param_text(path.read_text())
@@ -175,7 +177,7 @@ def test_qgc_round_trip(tmp_path, mission):
         value, mav_type = back[p.name]
         assert mav_type == p.mav_type
     assert compare_parameters(fork, {k: v for k, (v, _t) in back.items()}) == []
-    assert lines[0].split("\t")[:2] == ["1", "1"]
+    assert {tuple(x.split("\t")[:2]) for x in lines} == {("3", "1")}  # every row for vehicle 3
 
 
 def test_disabled_sensor_appears_in_no_flavour(tmp_path, mission):
@@ -186,6 +188,7 @@ def test_disabled_sensor_appears_in_no_flavour(tmp_path, mission):
         assert not any(abs(v - 321) < 1e-9 or abs(v - 3.21) < 1e-6 for v in values.values())
         assert not any(abs(v - (-0.5)) < 1e-6 or abs(v - 6.5) < 1e-6 for v in values.values())
         assert set(pset.instances) == {0, 2, 4}
+        assert not any(p.name.startswith("RNGFND5") for p in pset.params)
         text = path.read_text()
         assert "gene 1 " not in text and "gene 3 " not in text and "33.3" not in text
 
@@ -218,8 +221,10 @@ def test_sitl_type_and_bad_choices(mission, ref3):
     assert {p.value for p in pset.params if p.name.endswith("_TYPE")} == {100}
     with pytest.raises(SpocInputError, match="flavour"):
         genome_parameters(ref3, mission, "px4")
-    with pytest.raises(SpocInputError, match="ardupilot_version"):
-        genome_parameters(ref3, mission, "ardupilot", "4.4")
+    with pytest.raises(SpocInputError, match="firmware"):
+        genome_parameters(ref3, mission, "ardupilot", "4.6")
+    with pytest.raises(SpocInputError, match="sysid"):
+        genome_parameters(ref3, mission, "ardupilot", sysid=256)
 
 
 def test_ar3_with_equal_genes_has_no_pc(mission):
@@ -231,7 +236,7 @@ def test_ar3_with_equal_genes_has_no_pc(mission):
 def test_names_fit_mavlink_param_id(mission, ref3):
     """PARAM_VALUE.param_id holds 16 characters: every name of every flavour must fit."""
     for flavour in ("spoc-fork", "ardupilot"):
-        for version in ("4.5", "4.6"):
+        for version in ("copter-4.5", "copter-4.6", "copter-4.7"):
             assert max(len(p.name) for p in genome_parameters(ref3, mission, flavour, version)) <= 16
 
 

@@ -25,8 +25,10 @@ REAL32, INT8 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8
 
 @pytest.fixture
 def sim(ref3, mission):
+    """The ArduPilot vehicle with the spoc-fork firmware's parameters over ArduPilot's defaults (SR2_*, SYSID_MYGCS);
+    the stock copter-4.x files are tested in test_stock_firmware_companion_link_names_follow_the_firmware."""
     with vehicles(ref3, mission, GCS, streams_hz=None) as make:  # ask for nothing: what a companion port gets
-        yield make
+        yield lambda *a, **kw: make(*a, **{"firmware": "spoc-fork", **kw})
 
 
 def set_param(conn, sysid, name, value, mav_type):
@@ -259,3 +261,22 @@ def test_gcs_failsafe_lands_when_sysid_mygcs_heartbeats_stop(sim):
         assert time.monotonic() < end, "no GCS failsafe"
     assert sim_time_s(c0, 1) - t_last >= 2.0
     assert rt.vehicles[0].stats["gcs_failsafes"] == 1
+
+
+def test_stock_firmware_companion_link_names_follow_the_firmware(ref3, mission):
+    """copter-4.7 spells the companion's stream rates MAV3_* (SERIAL2 = MAVLink channel 2 = the group "3") and the
+    GCS id MAV_GCS_SYSID; the vehicle streams what the exported file asks (MAV3_POSITION 10 Hz) and its GCS
+    failsafe watches MAV_GCS_SYSID (= the copter's own id: the agent)."""
+    with vehicles(ref3, mission, 1, streams_hz=None) as make:  # pymavlink as system 1 = copter 1's agent
+        rt, (c0,) = make(n=1, firmware="copter-4.7")
+        v = rt.vehicles[0]
+        assert (v.stream_prefix, v.gcs_sysid_param) == ("MAV3_", "MAV_GCS_SYSID")
+        a = recv(c0, "LOCAL_POSITION_NED", 10.0)
+        b = recv(c0, "LOCAL_POSITION_NED", 10.0)
+        assert b.time_boot_ms - a.time_boot_ms == pytest.approx(100, abs=10)  # MAV3_POSITION = 10 Hz, exported
+        set_param(c0, 1, "MAV3_POSITION", 0, mav.MAV_PARAM_TYPE_INT16)
+        end = time.monotonic() + 30.0
+        while v._gcs_heartbeat_s is None:  # a heartbeat from MAV_GCS_SYSID counts for the failsafe
+            assert time.monotonic() < end, "the vehicle never counted the agent's heartbeat"
+            c0.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            time.sleep(0.1)

@@ -103,9 +103,9 @@ def test_bad_input_exits_2_and_flies_nothing(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("override", ["1:SWARM_AP_PRM_A=9.5", "1:WP_YAW_BEHAVIOR=2"])
+@pytest.mark.parametrize("override", ["1:GUID_TIMEOUT=3", "1:WP_YAW_BEHAVIOR=2"])
 def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path, override):
-    """A genome parameter that differs, or ArduPilot's default WP_YAW_BEHAVIOR = 2 (the copter would yaw along
+    """An exported parameter that differs, or ArduPilot's default WP_YAW_BEHAVIOR = 2 (the copter would yaw along
     its velocity): preflight refuses to take off and names the parameter."""
     r, out = fly(tmp_path, "--copters", 3, "--duration", 3, "--speed", 2, "--param-override", override)
     assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-2000:]

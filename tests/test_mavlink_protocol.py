@@ -40,18 +40,28 @@ def read_all_params(conn, sysid):
 
 
 
-def test_params_match_the_genome_spoc_fork_set(sim, ref3, mission):
-    rt, (c0, c1) = sim("ardupilot")
+@pytest.fixture
+def quiet_sim(ref3, mission):
+    with vehicles(ref3, mission, GCS, streams_hz=None) as make:  # REQUEST_DATA_STREAM would rewrite SR2_/MAV3_
+        yield make
+
+
+@pytest.mark.parametrize("firmware", ["copter-4.5", "copter-4.7"])
+def test_params_are_exactly_the_exported_stock_file(quiet_sim, ref3, mission, firmware):
+    rt, (c0, c1) = quiet_sim("ardupilot", firmware=firmware)
     for sysid, conn in ((1, c0), (2, c1)):
         got = read_all_params(conn, sysid)
-        expected = genome_parameters(ref3, mission, flavour="spoc-fork")
+        expected = genome_parameters(ref3, mission, "ardupilot", firmware, sysid=sysid)
         assert compare_parameters(expected, {k: v[0] for k, v in got.items()}) == []
-        assert got["SYSID_THISMAV"][0] == sysid
+        assert set(got) == {p.name for p in expected}  # exactly the file, nothing more
+        assert {k: v[1] for k, v in got.items()} == {p.name: p.mav_type for p in expected}
+        ids = ("MAV_SYSID", "MAV_GCS_SYSID") if firmware == "copter-4.7" else ("SYSID_THISMAV", "SYSID_MYGCS")
+        assert got[ids[0]][0] == sysid and got[ids[1]][0] == sysid
         assert sorted(v[2] for v in got.values()) == list(range(len(got)))
     # read one by name, and set one: the vehicle echoes the stored value
-    c0.mav.param_request_read_send(1, 1, b"SWARM_AP_PRM_B", -1)
-    m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == "SWARM_AP_PRM_B")
-    assert m.param_value == pytest.approx(ref3.pb)
+    c0.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
+    m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT")
+    assert m.param_value == pytest.approx(1.0)
     c0.mav.param_set_send(1, 1, b"PILOT_TKOFF_ALT", 250.0, mav.MAV_PARAM_TYPE_REAL32)
     m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == "PILOT_TKOFF_ALT")
     assert m.param_value == 250.0 and rt.vehicles[0].takeoff_alt_m == pytest.approx(2.5)
@@ -189,7 +199,7 @@ def test_garbage_never_crashes_the_vehicle_and_is_counted(sim, autopilot):
         mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0, nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
         mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, 8, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
         mav.MAVLink_param_request_read_message(1, 1, b"x", 9999),
-        mav.MAVLink_param_set_message(1, 1, b"SWARM_AP_FUNC", nan, 2),
+        mav.MAVLink_param_set_message(1, 1, b"FENCE_TYPE", nan, 2),
         mav.MAVLink_set_mode_message(1, 1, 123456),
     ]
     for _ in range(300):

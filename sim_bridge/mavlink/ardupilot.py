@@ -20,6 +20,16 @@ REAL32, INT8, INT16 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8, mav.MA
 # (ArduCopter/GCS_Mavlink.cpp, GCS_MAVLINK_Parameters::var_info: every SRn_* defaults to 0 = nothing streamed).
 STREAM_PREFIX = "SR2_"
 
+
+
+def companion_names(firmware: str) -> tuple[str, str]:
+    """(stream-rate prefix of the companion's SERIAL2 link, GCS-id parameter) as `firmware` spells them."""
+    from spoc_fleet.core.fc_params import COMPANION_SERIAL, Naming
+
+    n = Naming("copter-4.6" if firmware == "spoc-fork" else firmware)  # the fork is a 4.x-era ArduPilot
+    return n.stream_prefix(COMPANION_SERIAL), n.gcs_sysid
+
+
 # Firmware defaults the behaviour below depends on; the exported parameters (served after these) override them.
 # (name, default, type, where ArduPilot defines it)
 FIRMWARE_DEFAULTS: tuple[tuple[str, float, int, str], ...] = (

@@ -1,4 +1,5 @@
-"""The vehicle's parameter table: the genome's `spoc-fork` ArduPilot parameters plus a few identity ones.
+"""The vehicle's parameter table: with the ArduPilot identity exactly the stock FINken file of the export for the
+vehicle's firmware (`spoc_fleet.core.fc_params.stock_parameters`); with PX4 the `spoc-fork` set plus PX4 ids.
 
 A ground station reads the copter's configuration as it would from the real flight controller.
 Values travel in PARAM_VALUE's float: PX4 packs integers bit for bit, ArduPilot casts them.
@@ -39,14 +40,25 @@ def genome_params(genome: Genome, mission: Mission) -> list[ParamEntry]:
                                                                                           flavour="spoc-fork")]
 
 
-def identity_params(identity: Identity, sysid: int, takeoff_alt_m: float) -> list[ParamEntry]:
-    if identity.name == "px4":
-        return [ParamEntry("MAV_SYS_ID", sysid, mav.MAV_PARAM_TYPE_INT32),
-                ParamEntry("MAV_TYPE", mav.MAV_TYPE_QUADROTOR, mav.MAV_PARAM_TYPE_INT32),
-                ParamEntry("MIS_TAKEOFF_ALT", takeoff_alt_m, mav.MAV_PARAM_TYPE_REAL32)]
+def stock_params(genome: Genome, mission: Mission, firmware: str, sysid: int) -> list[ParamEntry]:
+    """The stock-firmware FINken file for one copter, as `spoc-export params --flavour ardupilot` writes it."""
+    from spoc_fleet.core.fc_params import stock_parameters
+
+    return [ParamEntry(p.name, float(p.value), int(p.mav_type))
+            for p in stock_parameters(genome, mission, firmware, sysid=sysid).params]
+
+
+def ardupilot_identity_params(sysid: int, takeoff_alt_m: float) -> list[ParamEntry]:
+    """ArduPilot identity with the spoc-fork firmware: the ids a 4.5/4.6-era fork holds beside the fork's file."""
     return [ParamEntry("SYSID_THISMAV", sysid, mav.MAV_PARAM_TYPE_INT16),
             ParamEntry("FRAME_CLASS", 1, mav.MAV_PARAM_TYPE_INT8),  # 1 = quad
             ParamEntry("PILOT_TKOFF_ALT", takeoff_alt_m * 100.0, mav.MAV_PARAM_TYPE_REAL32)]  # cm in ArduPilot
+
+
+def px4_params(sysid: int, takeoff_alt_m: float) -> list[ParamEntry]:
+    return [ParamEntry("MAV_SYS_ID", sysid, mav.MAV_PARAM_TYPE_INT32),
+            ParamEntry("MAV_TYPE", mav.MAV_TYPE_QUADROTOR, mav.MAV_PARAM_TYPE_INT32),
+            ParamEntry("MIS_TAKEOFF_ALT", takeoff_alt_m, mav.MAV_PARAM_TYPE_REAL32)]
 
 
 class ParamTable:

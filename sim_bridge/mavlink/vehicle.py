@@ -93,7 +93,7 @@ class MavlinkVehicle:
                  base_port: int = 14540, target_host: str = "127.0.0.1", bind_host: str = "0.0.0.0",
                  sysid: int | None = None, home_ned=(0.0, 0.0, 0.0), origin_lla=DEFAULT_ORIGIN_LLA,
                  sensors=(), sonar_interval_s: float = 0.1, min_distance_m: float = 0.0,
-                 takeoff_alt_m: float = 5.0, instances=()):
+                 takeoff_alt_m: float = 5.0, instances=(), firmware: str = "spoc-fork"):
         self.copter_id = copter_id
         self.vehicle = sim_vehicle
         self.identity = identity
@@ -105,6 +105,9 @@ class MavlinkVehicle:
         # ArduPilot: the flight controller's rangefinder instances (spoc_fleet.core.rangefinders), altitude sonar first
         self.instances = tuple(instances)
         self.ardupilot = identity.name == "ardupilot"
+        # the firmware's spelling of the companion link's stream rates and of the GCS id (SR2_/SYSID_MYGCS up
+        # to 4.6 and in the fork, MAV3_/MAV_GCS_SYSID in 4.7)
+        self.stream_prefix, self.gcs_sysid_param = ap.companion_names(firmware)
         self.min_distance_m = min_distance_m
         self.ranges_m: np.ndarray | None = None  # latest readings per genome sensor, set by the runtime
         self.default_takeoff_alt_m = takeoff_alt_m
@@ -228,8 +231,8 @@ class MavlinkVehicle:
         return True
 
     def _on_heartbeat(self, m) -> None:
-        if self.ardupilot and m.get_srcSystem() == int(self.params.get("SYSID_MYGCS") or 255):
-            self._gcs_heartbeat_s = self.time_s  # GCS::sysid_myggcs_seen (only SYSID_MYGCS counts)
+        if self.ardupilot and m.get_srcSystem() == int(self.params.get(self.gcs_sysid_param) or 255):
+            self._gcs_heartbeat_s = self.time_s  # GCS::sysid_myggcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
 
     def _on_command_long(self, m) -> None:
         if getattr(m, "target_component", 0) not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
@@ -324,7 +327,7 @@ class MavlinkVehicle:
             self.stats["params_unknown"] += 1
             return
         self.stats["params_set"] += 1
-        if name.startswith(ap.STREAM_PREFIX):
+        if name.startswith(self.stream_prefix):
             self._refresh_intervals()
         self._send_param(self.params.index[name])
 
@@ -350,7 +353,7 @@ class MavlinkVehicle:
         groups = ap.STREAM_GROUPS if m.req_stream_id == mav.MAV_DATA_STREAM_ALL else \
             [g for g in (ap.DATA_STREAM_GROUPS.get(m.req_stream_id),) if g]
         for g in groups:
-            self.params.set(ap.STREAM_PREFIX + g, float(rate), mav.MAV_PARAM_TYPE_INT16)
+            self.params.set(self.stream_prefix + g, float(rate), mav.MAV_PARAM_TYPE_INT16)
         self._refresh_intervals()
 
     _handlers = {
@@ -452,7 +455,7 @@ class MavlinkVehicle:
         # ArduPilot: the message's stream group rate SR2_<group> in Hz (0 = not streamed, the default)
         for group, ids in ap.STREAM_GROUPS.items():
             if mid in ids:
-                rate = self.params.get(ap.STREAM_PREFIX + group) or 0.0
+                rate = self.params.get(self.stream_prefix + group) or 0.0
                 return 1.0 / rate if rate > 0 else None
         return None  # in no stream group: only when SET_MESSAGE_INTERVAL asks
 

@@ -17,6 +17,8 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.rangefinders import FIRMWARES, check_firmware
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
@@ -82,6 +84,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
                                  "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
+        firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware "
+                                     f"({' | '.join(FIRMWARES)}): preflight compares every parameter of its file"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
         fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
                                         "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
@@ -108,11 +112,12 @@ def register(app: typer.Typer) -> None:
         _check_speed(speed, sim and lockstep)
         if not 0 < lockstep_grace <= 600:
             raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
+        check_firmware(firmware)
         if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
         if fleet_file is not None:
-            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure)
+            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure, firmware)
         from spoc_fleet.core.extras import require
 
         require("jsbsim", "numba", "matplotlib", "rerun")  # the world, its controller, paths.png, run.rrd
@@ -126,7 +131,7 @@ def register(app: typer.Typer) -> None:
         faults = [parse_fault(f, n) for f in fault]
         for o in param_override:
             if ":" not in o or "=" not in o:
-                raise SpocInputError("--param-override", f"must look like 2:SWARM_AP_PRM_A=3.5 (got {o!r})")
+                raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")
         if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
             raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
                                  f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
@@ -156,7 +161,8 @@ def register(app: typer.Typer) -> None:
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
                             duration_s=duration or None, speed=speed, seed=run_seed(seed, 0), autopilot=autopilot,
                             faults=faults, param_overrides=list(param_override), ranges_source=ranges,
-                            lockstep=lockstep, lockstep_grace_s=lockstep_grace)
+                            lockstep=lockstep, lockstep_grace_s=lockstep_grace,
+                            firmware=firmware)
             live = None
             if rerun:
                 if _has_display():
@@ -202,8 +208,9 @@ def register(app: typer.Typer) -> None:
         ranges: str = typer.Option("", "--ranges", help="where ranges come from: zenoh (default) or mavlink"),
         speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
         publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
-        firmware: str = typer.Option("spoc-fork", "--firmware", help="the flight controller's parameter flavour "
-                                     "(rangefinder instance table): spoc-fork or ardupilot"),
+        firmware: Optional[str] = typer.Option(None, "--firmware", help="the flight controller's firmware (its "
+                                               f"rangefinder instance table): {' | '.join(FIRMWARES)}; default "
+                                               "the --config's, else spoc-fork"),
         watchdog: float = typer.Option(1.0, "--watchdog", help="s without a control-loop tick before the agent holds"),
         test_faults: bool = typer.Option(False, "--test-faults", hidden=True,
                                          help="simulation: SIGUSR1 freezes the control loop (fault freeze-agent)"),
@@ -221,13 +228,11 @@ def register(app: typer.Typer) -> None:
         logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                             format="%(asctime)s %(name)s %(levelname)s %(message)s")
         _check_speed(speed)
-        from spoc_fleet.core.rangefinders import FIRMWARES
-
-        if firmware not in FIRMWARES:
+        if firmware is not None and firmware not in FIRMWARES:
             raise SpocInputError("--firmware", f"must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
         if not (math.isfinite(watchdog) and 0.1 <= watchdog <= 60.0):
             raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
-        extra = dict(firmware=firmware, watchdog_s=watchdog, test_faults=test_faults)
+        extra = dict(firmware=firmware or "spoc-fork", watchdog_s=watchdog, test_faults=test_faults)
         if config is not None:
             if connection or copter_id is not None or genome or lockstep:
                 raise SpocInputError("--config", "give either --config (a real copter) or --connection/--copter-id/"
@@ -237,6 +242,7 @@ def register(app: typer.Typer) -> None:
             from .fleet_cmd import warn_insecure
 
             cfg = load_agent_config(config)
+            extra["firmware"] = firmware or cfg.firmware
             warn_insecure(security_gaps(cfg.zenoh), insecure, "agent")
             m = load_mission(cfg.resolve(config, cfg.mission))
             g = load_genome(cfg.resolve(config, cfg.genome), m.sensors)
@@ -328,7 +334,7 @@ def _loopback(endpoint: str) -> bool:
 
 
 def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path],
-               insecure: bool = False) -> None:
+               insecure: bool = False, firmware: str = DEFAULT_FIRMWARE) -> None:
     """The real coordinator: connect to the fleet's Zenoh, preflight every copter, fly, write the folder."""
     from genome_export.params import genome_parameters
     from spoc_fleet.core.fleet import load_fleet
@@ -360,7 +366,9 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
     session = open_bus(zenoh_settings, password=pw, base=base)
     try:
         coord = Coordinator(session, fl.name, ids, g, m, speed=1.0, duration_s=duration or None, leader_id=ids[0],
-                            expected_params=genome_parameters(g, m, "spoc-fork"),
+                            expected_params=(genome_parameters(g, m, "spoc-fork") if firmware == "spoc-fork" else
+                                             {c.id: genome_parameters(g, m, "ardupilot", firmware, sysid=c.id,
+                                                                      fc=fl.flight_controller) for c in fl.copter}),
                             progress=lambda s: console.print(f"  {s}", highlight=False))
         record = _guard_flight(lambda: _run_async(coord.fly(ready_timeout_s=300.0)))
     finally:

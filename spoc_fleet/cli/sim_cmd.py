@@ -10,6 +10,7 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES, check_firmware
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.messages import check_fleet_name
@@ -29,6 +30,8 @@ def sim(
     genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     autopilot: str = typer.Option("ardupilot", "--autopilot", help="vehicle identity: ardupilot or px4"),
+    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="ArduPilot identity: serve the stock FINken "
+                                 f"file of {' | '.join(FIRMWARES)} (as spoc-export params --flavour ardupilot)"),
     base_port: int = typer.Option(14540, "--base-port", help="copter i sends MAVLink to UDP base-port + i"),
     speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (0 = as fast as possible)"),
     fleet: str = typer.Option("sim", "--fleet", help="fleet name in the Zenoh keys spoc/<fleet>/copter/<id>/..."),
@@ -68,6 +71,7 @@ def sim(
         raise SpocInputError("--copters", f"must lie in [1, 250] (got {copters})")
     if autopilot not in IDENTITIES:
         raise SpocInputError("--autopilot", f"must be one of {', '.join(IDENTITIES)} (got {autopilot!r})")
+    check_firmware(firmware)
     if not 1024 <= base_port <= 65535 - copters + 1:
         raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
                                             f"(got {base_port})")
@@ -91,14 +95,14 @@ def sim(
             name, value = rest.split("=", 1)
             overrides.append((int(cid), name.strip(), float(value)))
         except ValueError:
-            raise SpocInputError("--param-override", f"must look like 2:SWARM_AP_PRM_A=3.5 (got {o!r})") from None
+            raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})") from None
         if not 0 <= overrides[-1][0] < copters:
             raise SpocInputError("--param-override", f"copter {overrides[-1][0]} is not in 0..{copters - 1}")
     cfg = SimConfig(n_copters=copters, param_overrides=tuple(overrides), autopilot=autopilot, base_port=base_port,
                     speed=speed, fleet=fleet,
                     zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
                     seed=seed, lockstep=lockstep, lockstep_grace_s=lockstep_grace,
-                    lockstep_coordinator=not lockstep_no_coordinator)
+                    lockstep_coordinator=not lockstep_no_coordinator, firmware=firmware)
     rt = SimRuntime(g, m, cfg)
     stopping = []
 

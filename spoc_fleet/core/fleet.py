@@ -27,8 +27,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+import tomli_w
+
+from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
-from .mission import _toml_value
 
 FLEET_SCHEMA = "spoc.fleet/1"
 AGENT_SCHEMA = "spoc.agent/1"
@@ -247,6 +249,8 @@ class Fleet(_Model):
     coordinator: Coordinator | None = None
     router: Router | None = None
     acl: Acl | None = None
+    flight_controller: FlightController = Field(
+        default_factory=FlightController, description="the copters' board: analog pins, I2C bus, companion port")
     copter: tuple[Copter, ...] = Field(min_length=1)
 
     @field_validator("name")
@@ -367,6 +371,8 @@ class AgentConfig(_Model):
     mission: str = Field(description="mission file, relative to this file's folder")
     ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
     params: str | None = Field(None, description="expected spoc-fork parameter file (the agent may check the FC)")
+    firmware: Literal["spoc-fork", "copter-4.5", "copter-4.6", "copter-4.7"] = Field(
+        "spoc-fork", description="the flight controller's firmware: its rangefinder instance table (the bundle's)")
     zenoh: Zenoh
     provenance: dict = Field(default_factory=dict, description="genome sha256, tool version, date")
 
@@ -419,20 +425,15 @@ def load_agent_config(path: str | Path) -> AgentConfig:
     return parse_agent_config(data, src)
 
 
-# ---- writing TOML (the subset these models need) ---------------------------------------------------
-def _toml_scalar(v) -> str:
+# ---- writing TOML ------------------------------------------------------------------------------------
+def dumps_toml(data: dict) -> str:
+    """TOML text through tomli-w: every string round-trips (newlines, tabs, quotes), None fields are dropped."""
+    return tomli_w.dumps(_drop_none(data))
+
+
+def _drop_none(v):
+    if isinstance(v, dict):
+        return {k: _drop_none(x) for k, x in v.items() if x is not None}
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_scalar(x) for x in v) + "]"
-    return _toml_value(v)
-
-
-def dumps_toml(data: dict, prefix: str = "") -> str:
-    """Tables after scalars, nested tables as [a.b]; lists of tables are not needed by the agent config."""
-    scalars = {k: v for k, v in data.items() if not isinstance(v, dict)}
-    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
-    lines = [f"{k} = {_toml_scalar(v)}" for k, v in scalars.items()]
-    for k, v in tables.items():
-        name = f"{prefix}{k}"
-        lines.append(f"\n[{name}]")
-        lines.append(dumps_toml(v, name + ".").rstrip("\n"))
-    return "\n".join(line for line in lines if line != "") + "\n"
+        return [_drop_none(x) for x in v]
+    return v

@@ -220,25 +220,10 @@ class Mission(_Section):
         return parse_mission(data, source="(changed mission)")
 
     def to_toml(self) -> str:
-        """The mission as TOML text (comments are not kept)."""
-        data = self.model_dump(by_alias=True)
-        lines = [f'schema = "{data.pop("schema")}"']
-        for key in ("name", "description"):
-            lines.append(f"{key} = {_toml_value(data.pop(key))}")
-        for section, values in data.items():
-            lines.append(f"\n[{section}]")
-            for k, v in values.items():
-                lines.append(f"{k} = {_toml_value(v)}")
-        return "\n".join(lines) + "\n"
+        """The mission as TOML text through tomli-w, so any string round-trips (comments are not kept)."""
+        import tomli_w
 
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{s}"'
+        return tomli_w.dumps(self.model_dump(by_alias=True, exclude_none=True))
 
 
 def apply_settings(mission: Mission, settings: list[str], option: str = "--set") -> Mission:

@@ -1,41 +1,68 @@
 """The flight controller's rangefinder instance table for a genome: which RNGFNDn is which sonar, and where it looks.
 
-One table, used by the parameter export (which RNGFNDn_* a sensor gene becomes), by the simulated ArduPilot
-(which DISTANCE_SENSOR `id` / `orientation` it sends) and by the companion agent (which genome sensor a
-DISTANCE_SENSOR belongs to). Facts from ArduPilot (master @ 0013253, logic unchanged since 4.1):
+One table, used by the parameter export (which RNGFNDn_* a sensor gene becomes, with its I2C address or analog
+pin), by the simulated ArduPilot (which DISTANCE_SENSOR `id` / `orientation` it sends) and by the companion
+agent (which genome sensor a DISTANCE_SENSOR belongs to). Facts from ArduPilot (master @ 0013253, logic
+unchanged since 4.1):
 
 - `AP_RangeFinder`: instances RNGFND1..RNGFNDA (10 in stock firmware); `RNGFNDn_ORIENT` is a `Rotation`:
   0..7 = yaw 0, 45, ..., 315 deg (forward, forward-right, ...), 24 = up (PITCH_90), 25 = down (PITCH_270).
 - `GCS_Common.cpp`, `GCS_MAVLINK::send_distance_sensor(sensor, instance)`: DISTANCE_SENSOR `id` =
   instance index (RNGFNDn -> n - 1), `orientation` = RNGFNDn_ORIENT, FOV 0, no quaternion.
-- Instance 1 is the downward altitude sonar (the FINken's, thesis 2.1); the k-th enabled genome sensor
+- Instance 1 is the downward altitude sonar (the FINken's, thesis 2.1); the k-th held genome sensor
   (genome order) is instance k + 2. Stock firmware holds at most 9 proximity sonars (`stock_selection`).
-
-(Written by #16 as the agreed minimal version; #10 owns its shape for the export.)
+- MaxBotix I2C (`AP_RangeFinder_MaxsonarI2CXL`) probes 0x70 unless `RNGFNDn_ADDR` is set, so each sonar gets
+  its own 7-bit address; the analog driver needs `RNGFNDn_PIN` (default -1: never detected).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal, Mapping
+
+from .errors import SpocInputError
 
 ALTITUDE_INSTANCE = 1  # RNGFND1 measures altitude; proximity sensors start at instance 2
 STOCK_INSTANCES = 10  # RNGFND1..RNGFNDA in stock ArduPilot
 ORIENT_DOWN = 25  # ROTATION_PITCH_270
 ORIENT_UP = 24  # ROTATION_PITCH_90
 ORIENT_NAMES = ("forward", "forward-right", "right", "back-right", "back", "back-left", "left", "forward-left")
-FIRMWARES = ("spoc-fork", "ardupilot")
+STOCK_FIRMWARES = ("copter-4.5", "copter-4.6", "copter-4.7")
+# spoc-fork: the thesis's swarm firmware (every enabled sensor gets an instance); copter-4.x: stock ArduPilot.
+FIRMWARES = ("spoc-fork",) + STOCK_FIRMWARES
+# 7-bit I2C addresses for the MaxBotix I2CXL sonars, in instance order. 0x70 is the factory address
+# (224 8-bit); the datasheet (PD11848) refuses 8-bit 0, 80, 164, 170 (7-bit 0x00, 0x28, 0x52, 0x55).
+# Also avoided: I2C-reserved 0x00-0x07 and 0x78-0x7F, and the usual external-bus devices of Pixhawk-class
+# boards (compasses 0x0C-0x1E and 0x30, LED drivers 0x38/0x39/0x55, airspeed 0x28/0x76/0x77, baros 0x76/0x77).
+I2C_ADDRESSES = (0x70, 0x71, 0x72, 0x73, 0x74, 0x75, 0x64, 0x65, 0x66, 0x67)
+
+
+def check_firmware(firmware: str, field: str = "--firmware", allowed: tuple[str, ...] = FIRMWARES) -> str:
+    if firmware not in allowed:
+        raise SpocInputError(field, f"must be one of {', '.join(allowed)} (got {firmware!r})")
+    return firmware
 
 
 @dataclass(frozen=True)
 class RangefinderInstance:
+    """One RNGFNDn: which genome sensor it is (None = the downward altitude sonar) and how it is wired."""
+
     instance: int  # 1-based ArduPilot instance number (RNGFND<suffix>)
     gene: int | None  # genome sensor index; None for the downward altitude sonar
     orient: int  # RNGFNDn_ORIENT (Rotation enum)
+    yaw_error_deg: float = 0.0  # sensor yaw minus the ORIENT direction (0 for the altitude sonar)
+    interface: Literal["i2c", "analog"] | None = None  # None when the table was asked without wiring
+    address: int | None = None  # 7-bit I2C address (RNGFNDn_ADDR)
+    pin: int | None = None  # analog input (RNGFNDn_PIN)
 
     @property
     def suffix(self) -> str:
         return instance_suffix(self.instance)
+
+    @property
+    def prefix(self) -> str:
+        return f"RNGFND{self.suffix}_"
 
     @property
     def mavlink_id(self) -> int:
@@ -83,17 +110,44 @@ def stock_selection(genome) -> list[int]:
     return sorted(chosen)
 
 
-def rangefinder_instances(genome, firmware: str = "spoc-fork") -> tuple[RangefinderInstance, ...]:
+def rangefinder_instances(genome, firmware: str = "spoc-fork", *, interfaces: Mapping[int | None, str] | None = None,
+                          fc=None) -> tuple[RangefinderInstance, ...]:
     """Every rangefinder instance of the copter, altitude sonar first (instance 1, gene None, ORIENT 25).
 
-    `spoc-fork`: every enabled sensor (genome order) is instance 2, 3, ...; `ardupilot` (stock): the
-    sensors `stock_selection` keeps. ORIENT is the nearest 45 deg step of the sensor's yaw.
+    `spoc-fork`: every enabled sensor (genome order) is instance 2, 3, ...; stock firmware (`copter-4.x`):
+    the sensors `stock_selection` keeps. ORIENT is the nearest 45 deg step of the sensor's yaw.
+    With `interfaces` (gene or None -> "i2c" | "analog") each instance also gets its bus: distinct I2C
+    addresses from I2C_ADDRESSES, analog pins from `fc.analog_pins` (a `FlightController`) in instance order;
+    more analog sonars than pins is a SpocInputError naming both counts.
     """
     if firmware not in FIRMWARES:
         raise ValueError(f"firmware must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
     genes = ([i for i, s in enumerate(genome.sensors) if s.enabled] if firmware == "spoc-fork"
              else stock_selection(genome))
     rows = [RangefinderInstance(ALTITUDE_INSTANCE, None, ORIENT_DOWN)]
-    rows += [RangefinderInstance(ALTITUDE_INSTANCE + 1 + k, g, orientation(genome.sensors[g].yaw_rad)[0])
-             for k, g in enumerate(genes)]
-    return tuple(rows)
+    for k, g in enumerate(genes):
+        orient, _deg, err = orientation(genome.sensors[g].yaw_rad)
+        rows.append(RangefinderInstance(ALTITUDE_INSTANCE + 1 + k, g, orient, err))
+    if interfaces is None:
+        return tuple(rows)
+    analog = [r for r in rows if interfaces[r.gene] == "analog"]
+    pins_available = tuple(fc.analog_pins) if fc is not None else ()
+    if len(analog) > len(pins_available):
+        who = ", ".join("altitude sonar" if r.gene is None else f"gene {r.gene}" for r in analog)
+        board = getattr(fc, "board", "(none)")
+        raise SpocInputError("flight_controller.analog_pins",
+                             f"the genome needs {len(analog)} analog inputs ({who}) but board {board!r} names "
+                             f"{len(pins_available)} ({list(pins_available)}); add pins or use I2C sonars")
+    i2c = [r for r in rows if interfaces[r.gene] == "i2c"]
+    if len(i2c) > len(I2C_ADDRESSES):
+        raise ValueError(f"{len(i2c)} I2C sonars but only {len(I2C_ADDRESSES)} addresses are chosen")
+    pins, addresses = iter(pins_available), iter(I2C_ADDRESSES)
+    out = []
+    for r in rows:
+        kind = interfaces[r.gene]
+        if kind not in ("i2c", "analog"):
+            raise ValueError(f"interface of gene {r.gene} must be i2c or analog (got {kind!r})")
+        out.append(RangefinderInstance(r.instance, r.gene, r.orient, r.yaw_error_deg, kind,
+                                       address=next(addresses) if kind == "i2c" else None,
+                                       pin=next(pins) if kind == "analog" else None))
+    return tuple(out)

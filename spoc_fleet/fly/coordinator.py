@@ -197,8 +197,10 @@ class Coordinator:
             heading = heading_problem(st.params)
             if heading is not None:  # the firmware would not hold the heading the genome was evolved at
                 problems.append(f"copter {i}: {heading}")
-            if self.expected_params is not None:
-                for m in compare_parameters(self.expected_params, st.params or {}):
+            expected = (self.expected_params.get(i) if isinstance(self.expected_params, dict)
+                        else self.expected_params)
+            if expected is not None:
+                for m in compare_parameters(expected, st.params or {}):
                     if heading is None or not m.startswith(HEADING_PARAM + ":"):
                         problems.append(f"copter {i}: {m}")
         if problems:

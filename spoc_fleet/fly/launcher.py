@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
@@ -77,6 +78,7 @@ class SimFlight:
     agent_command: tuple[str, ...] = ()
     lockstep: bool = True  # sim time is the only clock: the world waits at every tick for every answer
     lockstep_grace_s: float = 10.0  # wall seconds an agent may take for one tick before it is a fault
+    firmware: str = DEFAULT_FIRMWARE  # ArduPilot identity: the exported file the vehicles serve and preflight checks
 
 
 def _die_with_parent() -> None:
@@ -183,9 +185,18 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
+def expected_sim_params(cfg: SimFlight):
+    """What preflight expects of each simulated copter: the whole exported file (copter i has system id i + 1)."""
+    from genome_export.params import genome_parameters
+
+    if cfg.autopilot == "px4" or cfg.firmware == "spoc-fork":
+        return genome_parameters(cfg.genome, cfg.mission, "spoc-fork")
+    return {i: genome_parameters(cfg.genome, cfg.mission, "ardupilot", cfg.firmware, sysid=i + 1)
+            for i in range(cfg.copters)}
+
+
 async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, on_pose=None):
     """Fly the scenario in simulation; returns the coordinator's FlightRecord."""
-    from genome_export.params import genome_parameters
 
     n = cfg.copters
     port = free_tcp_port()
@@ -196,7 +207,8 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
     try:
         session = open_router([hub])  # the coordinator's session is the fleet's router
         world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", base, "--speed", cfg.speed,
-                      "--fleet", cfg.fleet, "--zenoh-connect", hub, "--seed", cfg.seed, "--autopilot", cfg.autopilot]
+                      "--fleet", cfg.fleet, "--zenoh-connect", hub, "--seed", cfg.seed, "--autopilot", cfg.autopilot,
+                      "--firmware", cfg.firmware]
         if cfg.mission_path is not None:
             world_args += ["--mission", cfg.mission_path]
         if cfg.lockstep:
@@ -211,7 +223,8 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
             args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
                     cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub,
                     "--speed", 1 if cfg.lockstep else cfg.speed,  # lockstep: the world's ticks are the clock
-                    "--ranges", cfg.ranges_source] + (["--lockstep"] if cfg.lockstep else []) + ["--test-faults"]
+                    "--ranges", cfg.ranges_source] + (["--lockstep"] if cfg.lockstep else []) + ["--test-faults"] \
+                + ["--firmware", cfg.firmware if cfg.autopilot == "ardupilot" else "spoc-fork"]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
@@ -219,7 +232,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
         progress(f"agents: {n} processes (MAVSDK offboard acceleration)")
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,
-                            expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
+                            expected_params=expected_sim_params(cfg),
                             progress=progress, on_pose=on_pose, lockstep=cfg.lockstep)
         faults = FaultInjector(kids, cfg)
         if cfg.lockstep:

@@ -1,4 +1,4 @@
-"""The sonar part catalogue shipped in the package (`sonar_catalogue.toml`) and the part suggestion per sensor.
+"""The sonar part catalogue shipped with the domain (`sonar_catalogue.toml`) and the part suggestion per sensor.
 
 A part *covers* a sensor gene when its beam is at least the gene's FOV and its range at least the gene's
 range. We suggest, among the parts that cover it, an I2C part first (sixteen sonars are wired on one I2C
@@ -15,10 +15,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from spoc_fleet.core.errors import SpocInputError, from_pydantic
-from spoc_fleet.core.genome import Sensor
+from .errors import SpocInputError, from_pydantic
+from .genome import Sensor
 
 CATALOGUE_SCHEMA = "spoc.sonar-catalogue/1"
 CATALOGUE_FILE = "sonar_catalogue.toml"
@@ -41,6 +41,13 @@ class Part(BaseModel):
     rate_hz: float = Field(gt=0)
     mass_g: float = Field(gt=0)
     datasheet: str
+    analog_scaling_m_per_v: float | None = Field(None, gt=0, description="RNGFNDn_SCALING of the AN output")
+
+    @model_validator(mode="after")
+    def _analog_scaling(self):
+        if self.interface == "analog" and self.analog_scaling_m_per_v is None:
+            raise ValueError(f"{self.part}: an analog part needs analog_scaling_m_per_v (ArduPilot RNGFNDn_SCALING)")
+        return self
 
     @property
     def rngfnd_type(self) -> int:
@@ -69,7 +76,7 @@ class Suggestion:
 def load_catalogue(path: str | Path | None = None) -> Catalogue:
     """Load a catalogue file; None means the one shipped in the package."""
     if path is None:
-        text = resources.files("genome_export").joinpath(CATALOGUE_FILE).read_text(encoding="utf-8")
+        text = resources.files("spoc_fleet.core").joinpath(CATALOGUE_FILE).read_text(encoding="utf-8")
         source = CATALOGUE_FILE
     else:
         p = Path(path)

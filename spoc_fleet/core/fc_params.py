@@ -1,0 +1,256 @@
+"""Genome -> stock ArduPilot flight-controller parameters: the rangefinder instance table and the whole FINken file.
+
+One mapping for everyone: `spoc-export params --flavour ardupilot` renders it, the simulated vehicle
+(`spoc-fleet sim`, ArduPilot identity) serves it, and the coordinator's preflight compares a copter against it.
+
+Firmware facts (names, units, ranges; `genome_export/firmware/copter-4.x.json`, generated from ArduPilot's
+own metadata and source) decide the spelling per firmware:
+
+| | copter-4.5, copter-4.6 | copter-4.7 |
+| --- | --- | --- |
+| rangefinder limits | `RNGFNDn_MIN_CM` / `_MAX_CM` (cm, INT16) | `RNGFNDn_MIN` / `_MAX` (m, REAL32; PR #27886) |
+| system id, GCS id | `SYSID_THISMAV`, `SYSID_MYGCS` | `MAV_SYSID`, `MAV_GCS_SYSID` |
+| tilt limit | `ANGLE_MAX` (cdeg) | `ATC_ANGLE_MAX` (deg) |
+| companion stream rates | `SRn_*` (n = MAVLink channel) | `MAVm_*` (m = channel + 1) |
+
+Instances come from the one table, `spoc_fleet.core.rangefinders.rangefinder_instances`: RNGFND1 is the
+downward altitude sonar (gene None, ORIENT 25 = down), the held proximity sensors follow in genome order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from .errors import SpocInputError
+from .genome import Genome
+from .mission import Mission
+
+from .rangefinders import (
+    ORIENT_NAMES, STOCK_FIRMWARES, STOCK_INSTANCES, RangefinderInstance, check_firmware, instance_suffix,
+    rangefinder_instances, stock_selection,
+)
+
+# The newest stable Copter with evidence here: ArduCopter 4.7.0 (tag Copter-4.7.0), flown and logged by
+# third parties in Aug-Sep 2026 (see docs/export.md, "Firmware facts").
+DEFAULT_FIRMWARE = "copter-4.7"
+FIRMWARES = STOCK_FIRMWARES  # what the stock file can be written for
+
+# MAV_PARAM_TYPE
+REAL32, INT32, INT16, INT8 = 9, 6, 4, 2
+INTEGER_TYPES = (INT8, INT16, INT32)
+
+PRX_TYPE_RANGEFINDER = 4  # PRX1_TYPE: proximity built from the rangefinders
+RNGFND_TYPE = {"analog": 1, "i2c": 2}  # AP_RangeFinder TYPE: 1 Analog, 2 MaxbotixI2C
+ALTITUDE_PART = "MB1242"  # I2CXL-MaxSonar-EZ4: the narrowest I2C beam looks straight down
+COMPANION_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+COMPANION_SERIAL = 2  # the default FlightController.companion_serial: TELEM2 = SERIAL2
+
+
+def check_stock_firmware(firmware: str, field: str = "--firmware") -> str:
+    return check_firmware(firmware, field, STOCK_FIRMWARES)
+
+
+def agent_system_id(copter_sysid: int) -> int:
+    """The companion agent's MAVLink system id: the copter's own (component COMPANION_COMPONENT_ID).
+
+    `SYSID_MYGCS` / `MAV_GCS_SYSID` is set to it, so the GCS failsafe watches the agent's heartbeats.
+    """
+    return int(copter_sysid)
+
+
+@dataclass(frozen=True)
+class Naming:
+    """How one firmware spells the parameters the FINken file writes."""
+
+    firmware: str
+
+    @property
+    def metres(self) -> bool:
+        return self.firmware == "copter-4.7"
+
+    @property
+    def sysid(self) -> str:
+        return "MAV_SYSID" if self.metres else "SYSID_THISMAV"
+
+    @property
+    def gcs_sysid(self) -> str:
+        return "MAV_GCS_SYSID" if self.metres else "SYSID_MYGCS"
+
+    @property
+    def angle_max(self) -> str:
+        return "ATC_ANGLE_MAX" if self.metres else "ANGLE_MAX"
+
+    def angle_max_value(self, deg: float) -> tuple[float, int]:
+        return (float(deg), REAL32) if self.metres else (float(round(deg * 100)), INT16)
+
+    def stream_prefix(self, serial_port: int) -> str:
+        """Stream-rate group of SERIALn's MAVLink channel (assumes SERIAL0..n-1 all speak MAVLink, the default)."""
+        return f"MAV{serial_port + 1}_" if self.metres else f"SR{serial_port}_"
+
+    def limits(self, prefix: str, min_m: float, max_m: float) -> list[tuple[str, float, int]]:
+        if self.metres:
+            return [(prefix + "MIN", round(min_m, 2), REAL32), (prefix + "MAX", round(max_m, 2), REAL32)]
+        return [(prefix + "MIN_CM", float(round(min_m * 100)), INT16), (prefix + "MAX_CM", float(round(max_m * 100)), INT16)]
+
+
+# ---- the flight controller a fleet flies (the fleet file's [flight_controller]) ------------------
+class FlightController(BaseModel):
+    """The board the sonars are wired to: which analog inputs exist, which serial port the companion uses."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    board: str = Field("Pixhawk", min_length=1, description="board name, for the file's comments and the sheet")
+    i2c_bus: int = Field(0, ge=0, le=3, description="external I2C connector the I2C sonars share (wiring note)")
+    analog_pins: tuple[int, ...] = Field(
+        (13, 14, 15), description="ArduPilot analog pin numbers (RNGFNDn_PIN) free for sonars, in wiring order; "
+        "Pixhawk: 13 ADC4, 14 ADC3, 15 ADC6 (AP_RangeFinder PIN values)")
+    companion_serial: int = Field(COMPANION_SERIAL, ge=1, le=7, description="SERIALn the companion computer is wired to")
+
+    @field_validator("analog_pins")
+    @classmethod
+    def _pins(cls, v):
+        bad = [p for p in v if not 0 <= p <= 127]
+        if bad:
+            raise ValueError(f"analog pins must lie in 0..127 (RNGFNDn_PIN range; got {bad})")
+        if len(set(v)) != len(v):
+            raise ValueError(f"analog pins must be distinct (got {list(v)})")
+        return tuple(v)
+
+
+# ---- the whole FINken flight-controller file -----------------------------------------------------
+@dataclass(frozen=True)
+class FcParam:
+    """One parameter as the firmware holds it: value as float, MAV_PARAM_TYPE, optional comment line."""
+
+    name: str
+    value: float
+    mav_type: int
+    comment: str = ""
+
+
+@dataclass(frozen=True)
+class StockFile:
+    firmware: str
+    params: tuple[FcParam, ...]
+    instances: tuple[RangefinderInstance, ...]
+    not_held: tuple[int, ...]  # enabled genome sensors stock firmware has no instance for
+
+
+GUIDED_TIMEOUT_S = 1.0  # the agent streams a setpoint at >= 10 Hz; a second without one stops the copter
+TILT_LIMIT_DEG = 30.0  # above atan(a_max / g) of the mission's acceleration limit, with margin for wind
+FS_GCS_LAND = 5  # FS_GCS_ENABLE 5 = Land
+FENCE_TYPE_ALT_CIRCLE = 3  # bitmask: 0 max altitude + 1 circle centred on home
+FENCE_ACTION_LAND = 2  # Always Land: a swarm should not fly home on crossing paths
+WP_YAW_NEVER = 0  # WP_YAW_BEHAVIOR 0: never change yaw (the genome's sensor yaws are body-fixed)
+FRAME_CLASS_QUAD = 1
+SERIAL_PROTOCOL_MAVLINK2 = 2
+SERIAL_BAUD_921600 = 921
+# Companion link stream rates (Hz): what the agent reads, nothing it does not.
+COMPANION_STREAMS = (
+    ("RAW_SENS", 0, "raw IMU/pressure: not used by the agent"),
+    ("EXT_STAT", 2, "SYS_STATUS (health, battery) for the agent's preflight"),
+    ("RC_CHAN", 0, "RC channels: not used by the agent"),
+    ("POSITION", 10, "LOCAL_POSITION_NED + GLOBAL_POSITION_INT: the agent's pose at its 10 Hz control rate"),
+    ("EXTRA1", 10, "ATTITUDE: heading for the body-fixed sonars"),
+    ("EXTRA2", 0, "VFR_HUD: not used by the agent"),
+    ("EXTRA3", 10, "DISTANCE_SENSOR (+ SYSTEM_TIME, BATTERY_STATUS): the sonar ranges at their 10 Hz"),
+)
+
+
+def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_FIRMWARE, *, sysid: int = 1,
+                     fc: FlightController | None = None, catalogue=None) -> StockFile:
+    """The complete stock-ArduPilot file for one FINken: sonars, proximity, companion link, ids, failsafes, fence."""
+    from .sonar_catalogue import default_catalogue, suggest_part
+
+    check_stock_firmware(firmware)
+    if not 1 <= int(sysid) <= 255:
+        raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
+    fc = fc or FlightController()
+    cat = catalogue or default_catalogue()
+    names = Naming(firmware)
+    held = stock_selection(genome)
+    parts = {g: suggest_part(genome.sensors[g], cat).part for g in held}
+    alt_part = next(p for p in cat.part if p.part == ALTITUDE_PART)
+    parts[None] = alt_part
+    table = rangefinder_instances(genome, firmware, interfaces={g: p.interface for g, p in parts.items()}, fc=fc)
+    out: list[FcParam] = []
+
+    def add(name, value, mav_type, comment=""):
+        out.append(FcParam(name, float(value), mav_type, comment))
+
+    for r in table:
+        part, pre = parts[r.gene], r.prefix
+        if r.gene is None:
+            what = f"downward altitude sonar, part {part.part} {part.name}"
+            max_m = part.max_range_m
+        else:
+            s = genome.sensors[r.gene]
+            what = (f"sensor gene {r.gene}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from front -> ORIENT {r.orient} "
+                    f"({ORIENT_NAMES[r.orient]}, {r.yaw_error_deg:+.1f} deg off), FOV {s.fov_deg:.1f} deg, "
+                    f"range {s.range_m:.2f} m, part {part.part} {part.name}")
+            max_m = min(s.range_m, part.max_range_m)
+        if r.interface == "i2c":
+            bus = f"I2C bus {fc.i2c_bus} address 0x{r.address:02X} (re-address the sonar first: docs/export.md)"
+        else:
+            bus = f"analog pin {r.pin} of {fc.board}"
+        add(pre + "TYPE", RNGFND_TYPE[r.interface], INT8, f"RNGFND{r.suffix} = {what}; {bus}")
+        add(pre + "ORIENT", r.orient, INT8)
+        if r.interface == "i2c":
+            add(pre + "ADDR", r.address, INT8, "distinct per sonar: the MaxBotix I2C driver probes 0x70 when ADDR is 0")
+        else:
+            add(pre + "PIN", r.pin, INT8, "the analog driver never detects a sonar without a pin (default -1)")
+            add(pre + "SCALING", part.analog_scaling_m_per_v, REAL32,
+                "metres per volt of the AN output (datasheet, ratiometric to 5 V as RNGFNDn_RMETRIC = 1 reads it)")
+        for name, value, t in names.limits(pre, part.min_range_m, max_m):
+            add(name, value, t)
+    add("PRX1_TYPE", PRX_TYPE_RANGEFINDER, INT8, "proximity (avoidance, DISTANCE_SENSOR fan) built from the rangefinders")
+
+    port = fc.companion_serial
+    add(f"SERIAL{port}_PROTOCOL", SERIAL_PROTOCOL_MAVLINK2, INT8, f"SERIAL{port} = the companion computer: MAVLink2")
+    add(f"SERIAL{port}_BAUD", SERIAL_BAUD_921600, INT32, "921600 baud, the Pi's UART at the agent's connection string")
+    sp = names.stream_prefix(port)
+    for stream, hz, why in COMPANION_STREAMS:
+        add(sp + stream, hz, INT16, f"companion link stream rate {hz} Hz: {why}")
+    add(names.sysid, int(sysid), INT16, "this copter's MAVLink system id (the fleet file's copter id)")
+    add(names.gcs_sysid, agent_system_id(sysid), INT16,
+        "the companion agent's system id: the GCS failsafe watches heartbeats from this id only")
+    add("FS_GCS_ENABLE", FS_GCS_LAND, INT8, "land when the agent's heartbeats stop (GCS failsafe)")
+    add("GUID_TIMEOUT", GUIDED_TIMEOUT_S, REAL32,
+        f"stop in GUIDED after {GUIDED_TIMEOUT_S:g} s without a setpoint; the agent streams at >= 10 Hz")
+    add("WP_YAW_BEHAVIOR", WP_YAW_NEVER, INT8, "never turn the copter: the evolved sonar yaws are fixed to the body")
+    a_max = mission.simulator.max_accel_mps2
+    tilt_note = f"; the mission's {a_max:g} m/s^2 needs {math.degrees(math.atan(a_max / 9.80665)):.0f} deg"
+    v, t = names.angle_max_value(TILT_LIMIT_DEG)
+    add(names.angle_max, v, t, f"tilt limit {TILT_LIMIT_DEG:g} deg{tilt_note}")
+    sf = mission.safety
+    add("FENCE_ENABLE", 1, INT8, "the flight controller's own fence backs up the agent's safety layer")
+    add("FENCE_TYPE", FENCE_TYPE_ALT_CIRCLE, INT8, "max altitude + circle around home")
+    add("FENCE_ACTION", FENCE_ACTION_LAND, INT8, "always land on a breach (no return-home flights through the swarm)")
+    add("FENCE_RADIUS", sf.geofence_radius_m, REAL32, "mission [safety].geofence_radius_m")
+    add("FENCE_ALT_MAX", sf.geofence_max_altitude_m, REAL32, "mission [safety].geofence_max_altitude_m")
+    add("FRAME_CLASS", FRAME_CLASS_QUAD, INT8, "the FINken is a quad")
+    add("PILOT_TKOFF_ALT", round(mission.scenario.takeoff_altitude_m * 100.0), REAL32,
+        "take-off altitude (cm) of the mission, for a take-off that names none")
+    not_held = tuple(i for i, s in enumerate(genome.sensors) if s.enabled and i not in held)
+    return StockFile(firmware, tuple(out), tuple(table), not_held)
+
+
+def all_parameter_names(firmware: str, fc: FlightController | None = None) -> list[str]:
+    """Every name `stock_parameters` can write for a firmware (what the firmware facts must hold)."""
+    names = Naming(check_stock_firmware(firmware))
+    fc = fc or FlightController()
+    out = []
+    for i in range(1, STOCK_INSTANCES + 1):
+        pre = f"RNGFND{instance_suffix(i)}_"
+        out += [pre + k for k in ("TYPE", "ORIENT", "ADDR", "PIN", "SCALING")]
+        out += [n for n, _v, _t in names.limits(pre, 0.0, 0.0)]
+    port = fc.companion_serial
+    out += ["PRX1_TYPE", f"SERIAL{port}_PROTOCOL", f"SERIAL{port}_BAUD"]
+    out += [names.stream_prefix(port) + s for s, _hz, _w in COMPANION_STREAMS]
+    out += [names.sysid, names.gcs_sysid, "FS_GCS_ENABLE", "GUID_TIMEOUT", "WP_YAW_BEHAVIOR", names.angle_max,
+            "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS", "FENCE_ALT_MAX", "FRAME_CLASS",
+            "PILOT_TKOFF_ALT"]
+    return out
