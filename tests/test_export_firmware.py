@@ -3,17 +3,15 @@ can tell apart, the rangefinder instance table, QGC system ids, bundles whose ev
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import tomllib
-from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
-from pymavlink import mavparm
 
-from genome_export.cli import main
+from test_export_cli import run
+from test_export_params import mavparm_load
 from genome_export.firmware import load_facts
 from genome_export.params import build_parameters, header_lines, parse_param_text, render
 from spoc_fleet.core.fc_params import FIRMWARES, FlightController, all_parameter_names, stock_parameters
@@ -26,16 +24,6 @@ from spoc_fleet.core.genome import Genome, Sensor, random_genome, reference_geno
 WIDE = FlightController(board="test board", analog_pins=(13, 14, 15, 11))
 # MaxBotix I2CXL datasheet (PD11848): the sensor refuses these 8-bit addresses; ArduPilot's ADDR is 7-bit.
 I2CXL_REFUSED_7BIT = {0x00 >> 1, 0x50 >> 1, 0xA4 >> 1, 0xAA >> 1}
-
-
-def run(argv, capsys):
-    try:
-        main([str(a) for a in argv])
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def genomes(mission, n=50):
@@ -156,15 +144,6 @@ def test_flight_controller_table_is_validated(tmp_path):
             parse_fleet({**base, "flight_controller": bad})
         assert word in str(e.value)
     assert load_fleet("missions/fleets/finken.toml").flight_controller.companion_serial == 2
-
-
-def mavparm_load(path) -> dict[str, float]:
-    d = mavparm.MAVParmDict()
-    buf = io.StringIO()
-    with redirect_stdout(buf):
-        assert d.load(str(path))
-    assert "Invalid line" not in buf.getvalue(), buf.getvalue()
-    return dict(d)
 
 
 def test_46_uses_cm_names_47_the_metre_names_and_both_parse_with_mavparm(tmp_path, mission, ref3):
