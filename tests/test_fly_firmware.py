@@ -89,3 +89,49 @@ def test_watchdog_fires_once_when_ticks_stop_and_never_while_they_come():
         assert not wd.fired.wait(0) or len(fired) == 1  # once only
     finally:
         wd.close()
+
+
+def test_a_refused_take_off_is_one_clear_event_with_the_flight_controllers_reason(ref3, mission, caplog):
+    """Real MAVSDK against the simulated ArduPilot: a take-off it refuses (not armed) becomes one error naming
+    the action, MAVSDK's result and the flight controller's own STATUSTEXT."""
+    import asyncio
+    import logging
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from sim_bridge.runtime import SimConfig, SimRuntime
+    from sim_helpers import free_udp_base, world_factory
+    from spoc_fleet.fly.agent import Agent, AgentSettings
+    from spoc_fleet.fly.firmware import request_message_rates
+
+    base = free_udp_base(1)
+    rt = SimRuntime(ref3, mission, SimConfig(n_copters=1, base_port=base, zenoh=False), world_factory=world_factory())
+
+    async def scenario():
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        try:
+            await asyncio.wait_for(m.add_any_connection(f"udpin://0.0.0.0:{base}"), 10.0)
+            system = await asyncio.wait_for(m.first_autopilot(timeout_s=30.0), 35.0)
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            await request_message_rates(tel, distance_sensor=False)
+            agent = Agent(AgentSettings(copter_id=0, connection="", genome=ref3, mission=mission))
+            texts = asyncio.create_task(agent._status_text_task(tel))
+            try:
+                with pytest.raises(RuntimeError) as err:
+                    await agent._vehicle_action(act.takeoff(), "take off")
+            finally:
+                texts.cancel()
+            return str(err.value)
+        finally:
+            m.destroy()
+
+    try:
+        rt.start()
+        with caplog.at_level(logging.WARNING, logger="spoc_fleet.agent"):
+            text = asyncio.run(scenario())
+    finally:
+        rt.close()
+    assert text.startswith("take off refused by the flight controller: ") and "Takeoff: not armed" in text, text
+    assert sum("refused by the flight controller" in r.getMessage() for r in caplog.records) == 1
