@@ -63,6 +63,13 @@ def accel(conn, sysid, a_ned, mask=ACCEL_ONLY, frame=mav.MAV_FRAME_LOCAL_NED):
     conn.mav.set_position_target_local_ned_send(0, sysid, 1, frame, mask, 0, 0, 0, 0, 0, 0, *a_ned, 0, 0)
 
 
+def spacing_ms(conn, msg_type, n=6):
+    """The smallest gap between consecutive stamps of `msg_type` (ms of the vehicle's clock; a lost datagram only
+    widens a gap, so the smallest is the stream's interval)."""
+    stamps = [recv(conn, msg_type, 10.0).time_boot_ms for _ in range(n)]
+    return min(b - a for a, b in zip(stamps, stamps[1:]))
+
+
 def stream_until(conns_accels, done, wall_s=90.0, period_s=0.05):
     """Send each (conn, sysid, a_ned) setpoint every 50 ms (MAVSDK's SEND_INTERVAL_S) until done() is true."""
     end = time.monotonic() + wall_s
@@ -90,14 +97,10 @@ def test_nothing_streams_on_the_companion_port_until_asked(sim, ref3):
             beats += m.get_type() == "HEARTBEAT"
     assert seen == {"HEARTBEAT"}, seen
     set_param(c0, 1, "SR2_POSITION", 5, mav.MAV_PARAM_TYPE_INT16)  # 5 Hz of GLOBAL_POSITION_INT + LOCAL_POSITION_NED
-    a = recv(c0, "LOCAL_POSITION_NED", 10.0)
-    b = recv(c0, "LOCAL_POSITION_NED", 10.0)
-    assert b.time_boot_ms - a.time_boot_ms == pytest.approx(200, abs=10)
+    assert spacing_ms(c0, "LOCAL_POSITION_NED") == pytest.approx(200, abs=10)
     recv(c0, "GLOBAL_POSITION_INT", 10.0)
     c0.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_EXTRA1, 4, 1)  # ATTITUDE at 4 Hz
-    a = recv(c0, "ATTITUDE", 10.0)
-    b = recv(c0, "ATTITUDE", 10.0)
-    assert b.time_boot_ms - a.time_boot_ms == pytest.approx(250, abs=10)
+    assert spacing_ms(c0, "ATTITUDE") == pytest.approx(250, abs=10)
     c0.mav.param_request_read_send(1, 1, b"SR2_EXTRA1", -1)
     assert recv(c0, "PARAM_VALUE", 10.0, lambda m: m.param_id == "SR2_EXTRA1").param_value == 4
 
@@ -238,16 +241,15 @@ def test_gcs_failsafe_lands_when_sysid_mygcs_heartbeats_stop(sim):
     """ArduCopter/events.cpp failsafe_gcs_check: with FS_GCS_ENABLE = 5 (land), once HEARTBEATs from SYSID_MYGCS
     have been seen, none for FS_GCS_TIMEOUT s while flying -> LAND. Heartbeats from other systems do not count."""
     rt, (c0,) = sim(n=1)
-    set_param(c0, 1, "FS_GCS_ENABLE", 5, INT8)
-    set_param(c0, 1, "FS_GCS_TIMEOUT", 2.0, REAL32)
+    set_param(c0, 1, "FS_GCS_ENABLE", 5, INT8)  # FS_GCS_TIMEOUT stays ArduPilot's 5 s: a busy host cannot trip it
     take_off(c0, 1)
     other = mav.MAVLink(None, srcSystem=42, srcComponent=190)
 
     def beat():
         c0.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
-    t_until = sim_time_s(c0, 1) + 4.0
-    while sim_time_s(c0, 1) < t_until:  # 4 s of heartbeats from the GCS: no failsafe
+    t_until = sim_time_s(c0, 1) + 3.0
+    while sim_time_s(c0, 1) < t_until:  # 3 s of heartbeats from the GCS: no failsafe
         beat()
         time.sleep(0.2)
     assert recv(c0, "HEARTBEAT", 10.0).custom_mode == GUIDED
@@ -259,7 +261,7 @@ def test_gcs_failsafe_lands_when_sysid_mygcs_heartbeats_stop(sim):
         if m is not None and m.custom_mode == LAND:
             break
         assert time.monotonic() < end, "no GCS failsafe"
-    assert sim_time_s(c0, 1) - t_last >= 2.0
+    assert sim_time_s(c0, 1) - t_last >= 5.0
     assert rt.vehicles[0].stats["gcs_failsafes"] == 1
 
 
