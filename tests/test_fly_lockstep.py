@@ -108,3 +108,68 @@ def test_sitl_backend_in_the_reality_gap_agrees_with_jsbsim(tmp_path):
         assert gap["sitl_vs_jsbsim"][o]["max_rel_diff"] < 0.01, gap["sitl_vs_jsbsim"]
         for g in gap["genomes"]:
             assert g[f"sitl_{o}"] == pytest.approx(g[f"jsbsim_{o}"], rel=0.01)
+
+
+def test_world_stands_at_each_tick_until_answered_and_leaves_out_a_silent_participant(ref3, mission):
+    """The world's gate with two participants written here (Zenoh only): the clock stands at tick 0 until both
+    joined, stands at tick 1 until both answered, and after the grace goes on without the silent one (an event
+    on its copter's key) while the other keeps answering."""
+    import threading
+
+    from sim_bridge.runtime import SimConfig, SimRuntime
+    from sim_helpers import free_tcp_port, free_udp_base, world_factory
+    from spoc_fleet.core.bus import open_bus, open_router
+    from spoc_fleet.core.messages import AnswerMessage, TickMessage, answer_key, event_key, tick_key
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_router([ep])
+    rt = SimRuntime(ref3, mission, SimConfig(n_copters=2, base_port=free_udp_base(2), speed=0.0, fleet="gate",
+                                             zenoh_connect=(ep,), lockstep=True, lockstep_coordinator=False,
+                                             lockstep_grace_s=3.0), world_factory=world_factory())
+    session = open_bus(connect=[ep])
+    pubs = [session.declare_publisher(answer_key("gate", f"copter-{i}")) for i in range(2)]
+    ticks, events, got = [], [], threading.Event()
+
+    def answer(i, tick, time_s):
+        pubs[i].put(AnswerMessage(who=f"copter-{i}", tick=tick, time_s=time_s, phase="preflight").to_bytes())
+
+    def on_tick(sample):
+        t = TickMessage.model_validate_json(sample.payload.to_bytes())
+        ticks.append(t)
+        got.set()
+        if t.tick >= 1:  # copter 1 answers every tick from 1 on; copter 0 never again
+            answer(1, t.tick, t.time_s)
+
+    subs = [session.declare_subscriber(tick_key("gate"), on_tick),
+            session.declare_subscriber(event_key("gate", 0), lambda s: events.append(s.payload.to_bytes().decode()))]
+    try:
+        rt.start()
+        assert got.wait(30)
+        time.sleep(0.5)
+        assert rt.world.time_s == 0.0 and ticks[-1].tick == 0  # standing until everyone joins
+        answer(0, 0, 0.0)
+        time.sleep(0.3)
+        assert rt.world.time_s == 0.0  # one of two joined: still standing
+        answer(1, 0, 0.0)
+        end = time.monotonic() + 10
+        while not any(t.tick == 1 for t in ticks) and time.monotonic() < end:
+            time.sleep(0.01)
+        t1 = next(t for t in ticks if t.tick == 1)
+        assert t1.time_s == pytest.approx(0.1) and t1.phases == {"copter-0": "preflight", "copter-1": "preflight"}
+        time.sleep(0.3)
+        assert rt.world.time_s == pytest.approx(0.1)  # standing at tick 1: copter 0 has not answered
+        end = time.monotonic() + 20
+        while rt.world.time_s < 0.5 and time.monotonic() < end:  # after the grace it goes on without copter 0
+            time.sleep(0.02)
+        assert rt.world.time_s >= 0.5
+        assert rt.gate.dropped == ["copter-0"] and rt.vehicles[0].lockstep_out and not rt.vehicles[1].lockstep_out
+        assert any("out of lockstep" in e for e in events)
+        assert any(t.dropped == ("copter-0",) for t in ticks)
+    finally:
+        for s in subs:
+            s.undeclare()
+        for p in pubs:
+            p.undeclare()
+        session.close()
+        rt.close()
+        router.close()

@@ -84,7 +84,8 @@ def test_short_flight_writes_a_complete_run_folder(tmp_path):
 
 
 def test_bad_input_exits_2_and_flies_nothing(tmp_path):
-    cases = [(["--copters", 0], "--copters"), (["--speed", -1], "--speed"), (["--speed", 21], "--speed"), (["--duration", 1], "--duration"),
+    cases = [(["--copters", 0], "--copters"), (["--speed", -1], "--speed"), (["--speed", 21], "--speed"),
+             (["--speed", 0, "--no-lockstep"], "--speed"), (["--lockstep-grace", 0], "--lockstep-grace"), (["--duration", 1], "--duration"),
              (["--fault", "explode:1@2"], "--fault"), (["--fault", "kill-agent:9@2", "--copters", 3], "--fault"),
              (["--genome", tmp_path / "missing.json"], "does not exist"), (["--ar", "V"], "--ar"),
              (["--autopilot", "betaflight"], "--autopilot")]

@@ -58,6 +58,8 @@ def test_sim_prints_urls_serves_mavlink_and_stops_cleanly(genome_file, sig):
     (["--speed", "-1"], "--speed"),
     (["--fleet", "Bad/Name"], "--fleet"),
     (["--zenoh-listen", "localhost"], "--zenoh-listen"),
+    (["--lockstep-grace", "0"], "--lockstep-grace"),
+    (["--lockstep", "--no-zenoh"], "--lockstep"),
 ])
 def test_sim_bad_input_exits_2_with_the_field(genome_file, args, field):
     r = subprocess.run(SPOC + ["sim", "--genome", str(genome_file), "--duration", "0.1"] + args,
