@@ -4,7 +4,8 @@ import json
 import sqlite3
 
 import numpy as np
-from evolution_helpers import cli, short_mission_file, small_experiment  # noqa: F401  (a fixture)
+import pytest
+from evolution_helpers import campaign_file, cli, short_mission_file, small_experiment  # noqa: F401  (a fixture)
 
 from spoc_fleet.evolution.archive import Archive
 from spoc_fleet.evolution.baselines import like, open_baseline, study_plan
@@ -131,3 +132,104 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, short_mission_fi
             assert r.returncode == 2, (args, r.stdout, r.stderr)
             assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
             assert not out.exists()
+
+
+def test_hypervolume_over_evaluations_is_the_stored_one(tmp_path, short_mission_file, rng):
+    from spoc_fleet.evolution.baselines import hypervolume_curve
+
+    for method, budget in (("spoc", None), ("random", 27), ("nsga2", 23)):
+        e = experiment(short_mission_file, algorithm=method, generations=3 if budget is None else -(-budget // 10),
+                       budget=budget)
+        run = EvolutionRun.start(tmp_path / method, e)
+        while not run.done:
+            feed(run, rng)
+        x, y = hypervolume_curve(run.archive)
+        stored = [r["hypervolume"] for r in run.archive.generation_rows()]
+        assert y.tolist() == stored
+        assert x.tolist() == {"spoc": [10, 20, 30], "random": [10, 20, 27], "nsga2": [10, 20, 23]}[method]
+
+
+def test_method_statistics_names_the_winner():
+    from spoc_fleet.evolution.compare import holm, method_statistics, vargha_delaney_a12
+
+    rng = np.random.default_rng(5)
+    results = []
+    for c, shift in (("ARI 5 10", 500.0), ("ARI 6 10", 0.0)):
+        for m, mu in (("spoc", 5000 + shift), ("random", 5000.0)):
+            results += [{"configuration": c, "method": m, "final_hypervolume": float(rng.normal(mu, 50)),
+                         "archive_hypervolume": 0.0} for _ in range(10)]
+    st = method_statistics(results)
+    a, b = st["experiments"]
+    assert a["tests"]["random"]["p"] < 0.001 and a["tests"]["random"]["a12"] == 1.0
+    assert b["tests"]["random"]["p"] > 0.01
+    assert st["by_ar_function"]["I"]["random"]["spoc_better"] == 1
+    assert st["by_ar_function"]["I"]["random"]["spoc_worse"] == 0
+    assert vargha_delaney_a12([1, 2], [1, 2]) == 0.5
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+
+
+@pytest.mark.slow
+def test_study_compare_report_end_to_end(tmp_path, short_mission):
+    """baseline study -> compare (hypervolume of each method, p-values) -> report (the comparison figures)."""
+    camp = campaign_file(tmp_path, short_mission.with_changes(scenario={"swarm_size": 4}),
+                         "population = 4\ngenerations = 2\nseed = 7", 'ar_function = ["I", "III"]\nswarm_size = [4]')
+    out = tmp_path / "study"
+    r = cli("baseline", "study", camp, "--out", out, "--seeds", "3", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    study = json.loads((out / "study.json").read_text())
+    assert len(study["runs"]) == 2 * 3 * 3
+    assert {n_evaluations(out / x["folder"]) for x in study["runs"]} == {8}  # equal budgets
+    r = cli("compare", out, "--repeats", "2", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "p vs random" in r.stdout and "p vs nsga2" in r.stdout and "ARI 4 10" in r.stdout
+    res = json.loads((out / "compare-methods.json").read_text())
+    assert res["schema"] == "spoc.compare-methods/1" and res["hypervolume_ref"] == [10000.0, 0.0]
+    for e in res["experiments"]:
+        assert {m: d["runs"] for m, d in e["methods"].items()} == {"spoc": 3, "random": 3, "nsga2": 3}
+        assert all(0 <= e["tests"][b]["p"] <= 1 for b in ("random", "nsga2"))
+    r = cli("report", out)
+    assert r.returncode == 0, r.stderr
+    for f in ("methods_hypervolume.png", "methods_fronts.png", "methods_by_ar.png", "index.html"):
+        assert (out / "report" / f).stat().st_size > 0
+    # a single SPOC run beside a baseline made --like it
+    one = out / "spoc" / "ARI-4-10-s0"
+    r = cli("baseline", "random", "--like", one, "--out", tmp_path / "rnd", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    r = cli("report", one, "--baseline", tmp_path / "rnd")
+    assert r.returncode == 0, r.stderr
+    assert (one / "report" / "methods_hypervolume.png").exists()
+
+
+def test_study_bad_input(tmp_path):
+    from spoc_fleet.mission import default_mission_path
+
+    camp = default_mission_path().parent / "experiments" / "thesis-main.toml"
+    for args, words in ((("--seeds", "0"), "--seeds: must be at least 1"),
+                        (("--methods", "random"), "--methods: needs spoc"),
+                        (("--methods", "spoc,hillclimb"), "--methods: each must be one of"),
+                        (("--generations", "0"), "--generations: must be at least 1")):
+        r = cli("baseline", "study", camp, "--out", tmp_path / "s", *args)
+        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not (tmp_path / "s").exists()
+
+
+def test_a_study_stopped_mid_way_is_cut_at_the_common_generation(tmp_path, short_mission_file, rng):
+    """Runs one generation apart (a study killed while closing): every run is read after the same generation,
+    with the front and hypervolume it had then."""
+    from spoc_fleet.evolution.baselines import common_generation, run_result
+
+    runs = {m: EvolutionRun.start(tmp_path / m, experiment(short_mission_file, algorithm=m, generations=4))
+            for m in ("spoc", "random")}
+    stored = {}
+    for g in range(3):
+        for m, run in runs.items():
+            if g < 2 or m == "spoc":
+                stored[(m, g)] = feed(run, rng).hypervolume
+    assert common_generation([tmp_path / m for m in runs]) == 1
+    for m in runs:
+        r = run_result(tmp_path / m, upto=1)
+        assert r["evaluations"].tolist() == [10, 20] and r["hypervolume"][-1] == stored[(m, 1)]
+        from spoc_fleet.evolution.selection import hypervolume_2d
+
+        hv = hypervolume_2d([d["aggregation"] for d in r["front"]], [d["motion"] for d in r["front"]])
+        assert hv == pytest.approx(stored[(m, 1)])

@@ -253,8 +253,16 @@ def register(app: typer.Typer) -> None:
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
         workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
         scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+        baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
+                                                      "FOLDER (repeatable): compare hypervolumes instead of RQ4"),
     ):
-        """Thesis 6.4 / RQ4: Pareto-optimal evolved individuals vs the hand-designed references (Mann-Whitney)."""
+        """Thesis 6.4 / RQ4 (Pareto-optimal evolved individuals vs the references, Mann-Whitney); on a `baseline
+        study` folder or with --baseline: SPOC's final hypervolume against each baseline's."""
+        from spoc_fleet.evolution.baselines import is_study
+
+        if folder.is_dir() and (baseline or is_study(folder)):
+            return compare_methods_cmd(folder, baseline or [], repeats if repeats != 31 else 10, seed, alpha, out,
+                                       workers, scheduler)
         from spoc_fleet.evolution.compare import compare
         from spoc_fleet.evolution.distributed import Evaluator
         from spoc_fleet.core.fileio import check_writable, write_json_atomic
@@ -381,16 +389,22 @@ def register_report(app: typer.Typer) -> None:
         folder: Path = typer.Argument(..., help="campaign folder or one evolve run folder"),
         repeats: int = typer.Option(6, "--repeats", help="flight-path runs per chosen individual"),
         seed: int = typer.Option(0, "--seed", help="seed of those runs"),
+        baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
+                                                      "FOLDER (repeatable): SPOC beside its baselines"),
     ):
-        """Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, hypervolume per generation."""
+        """Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, hypervolume per generation; on a
+        `baseline study` folder or with --baseline: hypervolume over evaluations and final fronts per method."""
         from spoc_fleet.evolution.report import report
 
         if not folder.is_dir():
             raise SpocInputError("FOLDER", f"{folder} is not a folder")
+        for b in baseline or []:
+            if not b.is_dir():
+                raise SpocInputError("--baseline", f"{b} is not a folder")
         if repeats < 1:
             raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
         with console.status("drawing figures"):
-            out = report(folder, repeats=repeats, seed=seed)
+            out = report(folder, repeats=repeats, seed=seed, baselines=baseline)
         console.print(f"wrote {out / 'index.html'} and {len(list(out.glob('*.png')))} PNG figures in {out}/")
 
 
@@ -496,3 +510,61 @@ def register_baseline(app: typer.Typer) -> None:
             r.archive.close()
         console.print(f"study folder: {out} ({time.perf_counter() - t0:.0f} s this session); next: "
                       f"spoc-fleet compare {out} && spoc-fleet report {out}")
+
+
+def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed: int, alpha: float,
+                        out: Optional[Path], workers: int, scheduler: Optional[str]) -> None:
+    """`compare STUDY` / `compare RUN --baseline B ...`: final hypervolume per method, tests, JSON."""
+    from spoc_fleet.evolution.baselines import is_study, paired_results, study_results
+    from spoc_fleet.evolution.compare import compare_methods
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.fileio import check_writable, write_json_atomic
+
+    if repeats < 1:
+        raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+    if not 0 < alpha < 1:
+        raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
+    for b in baselines:
+        if not b.is_dir():
+            raise SpocInputError("--baseline", f"{b} is not a folder")
+    out = out or folder / "compare-methods.json"
+    check_writable(out, "--out")
+    results = study_results(folder) if is_study(folder) else paired_results(folder, baselines)
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        with console.status(f"re-evaluating {sum(len(r['front']) for r in results)} front members of "
+                            f"{len(results)} runs {repeats} times on {ev.where}"):
+            res = compare_methods(results, ev, repeats, seed, alpha, str(folder))
+    write_json_atomic(out, res)
+    console.print(methods_table(res))
+    spent = {m: sorted({n for e in res["experiments"] for n in e["methods"][m]["evaluations"]}) for m in res["methods"]}
+    console.print(f"budget: generations {res['generations']}, evaluations per run "
+                  + ", ".join(f"{m} {v}" for m, v in spent.items()))
+    for ar, per in res["by_ar_function"].items():
+        for b, d in per.items():
+            console.print(f"AR{ar}: SPOC vs {b}: better in {d['spoc_better']}, worse in {d['spoc_worse']} of "
+                          f"{d['experiments']} experiments (p < {alpha}); median hypervolume ratio "
+                          f"{d['median_ratio']:.3f}; Wilcoxon over the experiments' medians p = {d['p_wilcoxon']:.3g}")
+    console.print(f"wrote {out}")
+
+
+def methods_table(res: dict) -> Table:
+    ref = tuple(res["hypervolume_ref"])
+    runs = max((d["runs"] for e in res["experiments"] for d in e["methods"].values()), default=0)
+    t = Table(title=f"Final hypervolume, median of {runs} runs per method (front re-evaluated {res['repeats']}x, "
+                    f"ref {ref}); p: one-sided Mann-Whitney U, SPOC greater; A12: P(SPOC > baseline)")
+    t.add_column("experiment", justify="left", no_wrap=True)
+    for m in res["methods"]:
+        t.add_column(m, justify="right")
+        if m != "spoc":
+            t.add_column(f"p vs {m}", justify="right")
+            t.add_column("A12", justify="right")
+    for e in res["experiments"]:
+        cells = [e["configuration"]]
+        for m in res["methods"]:
+            d = e["methods"][m]
+            cells.append(f"{d['median']:.0f}")
+            if m != "spoc":
+                tst = e["tests"][m]
+                cells += [f"{tst['p']:.3g}", f"{tst['a12']:.2f}"]
+        t.add_row(*cells)
+    return t

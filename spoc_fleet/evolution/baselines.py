@@ -20,6 +20,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 import spoc_fleet
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import write_json_atomic
@@ -197,3 +199,80 @@ def study_runs(folder: Path) -> list[dict]:
 
 def is_study(folder: Path) -> bool:
     return (Path(folder) / STUDY_FILE).exists()
+
+
+# ---- what report and compare read of a run -----------------------------------------------
+def hypervolume_curve(archive: Archive, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(evaluations so far, hypervolume) after each closed generation (up to generation `upto`): the hypervolume
+    each generation stored (`generations.hypervolume`, the archive's front against the experiment's reference
+    point) over the budget spent, so methods that spend it differently line up."""
+    last = archive.closed_generations() - 1 if upto is None else upto
+    rows = archive.con.execute(
+        "SELECT g.generation, g.hypervolume, (SELECT COUNT(*) FROM evaluations e WHERE e.generation <= g.generation) "
+        "FROM generations g WHERE g.generation <= ? ORDER BY g.generation", (last,)).fetchall()
+    arr = np.array([(r[2], r[1]) for r in rows], float).reshape(-1, 2)
+    return arr[:, 0], arr[:, 1]
+
+
+def front_at(archive: Archive, generation: int) -> list[dict]:
+    """The non-dominated set on (aggregation, motion) when `generation` closed: every individual evaluated so far
+    with the running mean of its evaluations up to then (what `fit_*` held at that moment, and what that
+    generation's stored hypervolume measured)."""
+    from .selection import GOALS, front_ranks
+
+    rows = archive.con.execute(
+        "SELECT individual_id, COUNT(*), AVG(aggregation), AVG(motion) FROM evaluations WHERE generation <= ? "
+        "GROUP BY individual_id ORDER BY individual_id", (generation,)).fetchall()
+    if not rows:
+        return []
+    vals = np.array([r[2:] for r in rows], float)
+    rank = front_ranks(vals, [GOALS["aggregation"], GOALS["motion"]], max_needed=1)
+    return [{"id": r[0], "age": r[1], "aggregation": r[2], "motion": r[3], "genome": archive.genome_json(r[0])}
+            for r, k in zip(rows, rank) if k == 0]
+
+
+def run_result(folder: Path, label: str | None = None, upto: int | None = None) -> dict:
+    """One run's method, configuration, hypervolume curve and front (with genomes) after generation `upto`
+    (default: its last closed generation)."""
+    a = Archive.open(Path(folder) / ARCHIVE_FILE, readonly=True)
+    try:
+        meta = a.meta()
+        exp = Experiment.model_validate(meta["experiment"])
+        last = a.closed_generations() - 1 if upto is None else upto
+        evals, hv = hypervolume_curve(a, last)
+        return {"label": label or exp.label, "method": exp.evolution.algorithm, "configuration": exp.configuration,
+                "ar_function": exp.evolution.ar_function, "seed": exp.evolution.seed, "folder": str(folder),
+                "generations": last + 1, "evaluations": evals, "hypervolume": hv, "front": front_at(a, last),
+                "mission_toml": meta["mission"], "backend": exp.backend,
+                "hypervolume_ref": tuple(exp.evolution.hypervolume_ref)}
+    finally:
+        a.close()
+
+
+def common_generation(folders) -> int:
+    """The last generation every run has closed: cutting all runs there gives every method the same budget,
+    also for a study stopped early (lockstep keeps its runs within one generation of each other)."""
+    closed = []
+    for f in folders:
+        a = Archive.open(Path(f) / ARCHIVE_FILE, readonly=True)
+        closed.append(a.closed_generations())
+        a.close()
+    if not closed or min(closed) < 1:
+        raise SpocInputError("study", "a run has no closed generation yet; nothing to compare")
+    return min(closed) - 1
+
+
+def study_results(folder: Path) -> list[dict]:
+    """Every run of a study, cut at the generation all of them have closed (equal budgets)."""
+    rows = study_runs(folder)
+    upto = common_generation([r["path"] for r in rows])
+    return [dict(run_result(r["path"], upto=upto), replicate=r["replicate"]) for r in rows]
+
+
+def paired_results(spoc_folder: Path, baseline_folders: list[Path]) -> list[dict]:
+    """A SPOC run or campaign folder and baseline folders made `--like` it, as run results (one seed each)."""
+    out = []
+    for i, folder in enumerate([spoc_folder, *baseline_folders]):
+        for label, f in experiment_folders(folder):
+            out.append(dict(run_result(f, label), replicate=0, source=i))
+    return out

@@ -132,3 +132,127 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
                                       for rule in ("all", "pareto")},
         "entries": out_entries,
     }
+
+
+# ---- SPOC against its baselines: hypervolume over independent runs (docs/evolution.md, "Baselines") ----
+METHODS_SCHEMA = "spoc.compare-methods/1"
+METHODS_TEST = ("one-sided Mann-Whitney U per experiment on the re-evaluated final hypervolume (SPOC greater), "
+                "Holm-corrected over experiments; per AR function one-sided Wilcoxon signed-rank over the "
+                "experiments' medians")
+
+
+def vargha_delaney_a12(x, y) -> float:
+    """P(X > Y) + P(X = Y)/2: 0.5 = no difference, 1 = every x above every y."""
+    x, y = np.asarray(x, float)[:, None], np.asarray(y, float)[None, :]
+    return float(((x > y).sum() + 0.5 * (x == y).sum()) / (x.size * y.size)) if x.size and y.size else float("nan")
+
+
+def holm(p: list[float]) -> list[float]:
+    """Holm-Bonferroni adjusted p-values (same order)."""
+    order = np.argsort(p)
+    adj = np.empty(len(p))
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(p) - rank) * p[i]))
+        adj[i] = running
+    return adj.tolist()
+
+
+def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -> None:
+    """Evaluate each run's final front `repeats` times with common seeds; add per member the means and per run
+    `final_hypervolume` (of the means, against the run's reference point): a front judged on fresh runs, so
+    a method whose front holds one lucky evaluation per member is not favoured over one that re-evaluates."""
+    from .selection import hypervolume_2d
+
+    missions: dict[str, Mission] = {}
+    seeds = [run_seed(seed, k) for k in range(repeats)]
+    jobs, where = [], []
+    for i, r in enumerate(results):
+        m = missions.setdefault(r["mission_toml"], parse_mission(tomllib.loads(r["mission_toml"])))
+        for j, member in enumerate(r["front"]):
+            g = parse_genome(json.loads(member["genome"]))
+            jobs += [Job(len(where), g, m, s, r["backend"]) for s in seeds]
+            where.append((i, j))
+    sums = np.zeros((len(where), 4))
+
+    def store(reqs, res):
+        for k, rq in enumerate(reqs):
+            sums[rq.key] += [float(res[0][k]), float(res[1][k]), float(res[2][k]), float(res[3][k])]
+
+    evaluator.evaluate(jobs, store)
+    means = sums / max(repeats, 1)
+    for (i, j), mean in zip(where, means):
+        results[i]["front"][j]["mean"] = dict(zip(("aggregation", "motion", "cohesion", "collided"), mean.tolist()))
+    for r in results:
+        agg = [m["mean"]["aggregation"] for m in r["front"]]
+        mot = [m["mean"]["motion"] for m in r["front"]]
+        r["final_hypervolume"] = hypervolume_2d(agg, mot, r["hypervolume_ref"])
+        r["archive_hypervolume"] = float(r["hypervolume"][-1]) if len(r["hypervolume"]) else 0.0
+
+
+def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
+    """Per experiment: each method's final hypervolumes over its runs and SPOC's test against each baseline;
+    per AR function: how many experiments SPOC wins and the Wilcoxon test over their medians."""
+    from scipy.stats import mannwhitneyu, wilcoxon
+
+    configs = sorted({r["configuration"] for r in results}, key=lambda c: (len(c.split()[0]), c))
+    methods = [m for m in ("spoc", "random", "nsga2") if any(r["method"] == m for r in results)]
+    baselines = [m for m in methods if m != "spoc"]
+    exps = []
+    for c in configs:
+        hv = {m: [r["final_hypervolume"] for r in results if r["configuration"] == c and r["method"] == m]
+              for m in methods}
+        arch = {m: [r["archive_hypervolume"] for r in results if r["configuration"] == c and r["method"] == m]
+                for m in methods}
+        e = {"configuration": c, "ar_function": c.split()[0].removeprefix("AR"), "methods": {}, "tests": {}}
+        for m in methods:
+            q1, med, q3 = np.quantile(hv[m], [0.25, 0.5, 0.75]) if hv[m] else (np.nan,) * 3
+            spent = sorted({int(r["evaluations"][-1]) for r in results if r["configuration"] == c
+                            and r["method"] == m and len(r.get("evaluations", ()))})
+            e["methods"][m] = {"runs": len(hv[m]), "evaluations": spent, "final_hypervolume": hv[m], "median": float(med),
+                               "q1": float(q1), "q3": float(q3), "archive_hypervolume_median":
+                               float(np.median(arch[m])) if arch[m] else float("nan")}
+        for b in baselines:
+            x, y = hv.get("spoc", []), hv[b]
+            p = float(mannwhitneyu(x, y, alternative="greater").pvalue) if len(x) > 1 and len(y) > 1 else float("nan")
+            p_worse = float(mannwhitneyu(x, y, alternative="less").pvalue) if len(x) > 1 and len(y) > 1 else float("nan")
+            e["tests"][b] = {"p": p, "p_spoc_worse": p_worse, "a12": vargha_delaney_a12(x, y),
+                             "median_ratio": float(np.median(x) / np.median(y)) if y and np.median(y) > 0 else float("nan")}
+        exps.append(e)
+    for b in baselines:  # Holm over the experiments, per baseline
+        ps = [e["tests"][b]["p"] for e in exps]
+        if all(np.isfinite(ps)):
+            for e, ph in zip(exps, holm(ps)):
+                e["tests"][b]["p_holm"] = ph
+    by_ar = {}
+    for ar in sorted({e["ar_function"] for e in exps}, key=len):
+        group = [e for e in exps if e["ar_function"] == ar]
+        by_ar[ar] = {}
+        for b in baselines:
+            s = np.array([e["methods"]["spoc"]["median"] for e in group])
+            o = np.array([e["methods"][b]["median"] for e in group])
+            d = s - o
+            p = float(wilcoxon(d, alternative="greater").pvalue) if len(d) > 1 and np.any(d != 0) else float("nan")
+            by_ar[ar][b] = {
+                "experiments": len(group),
+                "spoc_better": sum(e["tests"][b]["p"] < alpha for e in group),
+                "spoc_worse": sum(e["tests"][b]["p_spoc_worse"] < alpha for e in group),
+                "median_ratio": float(np.median(s / np.where(o > 0, o, np.nan))),
+                "median_difference": float(np.median(d)), "p_wilcoxon": p}
+    return {"methods": methods, "experiments": exps, "by_ar_function": by_ar}
+
+
+def compare_methods(results: list[dict], evaluator, repeats: int = 10, seed: int = 0, alpha: float = 0.05,
+                    source: str = "") -> dict:
+    """SPOC vs each baseline on the hypervolume of the final front, re-evaluated `repeats` times per member."""
+    reevaluate_fronts(results, evaluator, repeats, seed)
+    stats = method_statistics(results, alpha)
+    runs = [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items() if k != "mission_toml"}
+            for r in results]
+    for r in runs:
+        for m in r["front"]:
+            m["genome"] = json.loads(m["genome"])
+    return {"schema": METHODS_SCHEMA, "version": spoc_fleet.__version__, "source": source, "repeats": repeats,
+            "generations": sorted({r.get("generations") for r in results if r.get("generations")}),
+            "seed": seed, "alpha": alpha, "hypervolume_ref": list(results[0]["hypervolume_ref"]) if results else [],
+            "objectives": ["aggregation", "motion"], "test": METHODS_TEST, **stats, "runs": runs}

@@ -202,8 +202,15 @@ def chosen_individuals(runs, res, n: int = 3) -> list[tuple[dict, int]]:
     return picks
 
 
-def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0) -> Path:
+def report(folder: Path, evaluator=None, repeats: int = 6, seed: int = 0, baselines: list[Path] | None = None) -> Path:
     folder = Path(folder)
+    from .baselines import is_study, paired_results, study_results
+
+    if is_study(folder) or baselines:  # SPOC beside its baselines
+        res_path = folder / "compare-methods.json"
+        res = json.loads(res_path.read_text()) if res_path.exists() else None
+        results = study_results(folder) if is_study(folder) else paired_results(folder, baselines)
+        return report_methods(folder, results, res)
     out = folder / "report"
     out.mkdir(exist_ok=True)
     runs = load_runs(folder)
@@ -284,3 +291,152 @@ spoc_fleet {spoc_fleet.__version__} &middot; schema spoc.report/1</p>
 <h2>Experiments</h2><table><tr><th>experiment</th><th>generations</th><th>median final aggregation</th>
 <th>median final motion</th></tr>{rows}</table>{cmp}<h2>Figures</h2>{imgs}</body></html>
 """
+
+
+# ---- SPOC beside its baselines (a `baseline study` folder, or `report RUN --baseline B`) ---------------
+METHOD_STYLE = {"spoc": ("C0", "SPOC (archive + age)"), "random": ("C3", "random search"),
+                "nsga2": ("C2", "plain NSGA-II")}
+
+
+def _config_order(results) -> list[str]:
+    def key(c):
+        ar, n, r = c.split()
+        return (len(ar), ar, int(n), float(r))
+
+    return sorted({r["configuration"] for r in results}, key=key)
+
+
+def _panels(n: int):
+    plt = _plt()
+    cols = min(6, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows + 0.6), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, axes.flat
+
+
+def _finish_panels(fig, axes, titles, path, xlabel, ylabel, title):
+    for ax, t in zip(axes, titles):
+        ax.set_title(t, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=6)
+    fig.supxlabel(xlabel, fontsize=9)
+    fig.supylabel(ylabel, fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fig_methods_hypervolume(results, path, ref):
+    """Hypervolume over evaluations per experiment: median over each method's runs, terciles shaded."""
+    configs = _config_order(results)
+    fig, axes = _panels(len(configs))
+    axes = list(axes)
+    for ax, c in zip(axes, configs):
+        for m, (colour, name) in METHOD_STYLE.items():
+            rs = [r for r in results if r["configuration"] == c and r["method"] == m and len(r["evaluations"])]
+            if not rs:
+                continue
+            n = min(len(r["evaluations"]) for r in rs)
+            x = np.asarray(rs[0]["evaluations"][:n], float)
+            y = np.array([r["hypervolume"][:n] for r in rs], float)
+            ax.plot(x, np.median(y, axis=0), color=colour, lw=1.4, label=f"{name} ({len(rs)} runs)")
+            if len(rs) > 2:
+                ax.fill_between(x, np.quantile(y, 1 / 3, axis=0), np.quantile(y, 2 / 3, axis=0), color=colour,
+                                alpha=0.2, lw=0)
+    _finish_panels(fig, axes, configs, path, "evaluations (simulator runs, re-evaluations included)",
+                   "hypervolume of the archive's front",
+                   f"Hypervolume over evaluations, (aggregation ↓, motion ↑) against the reference point "
+                   f"(aggregation {ref[0]:g} m², motion {ref[1]:g}); median, terciles shaded")
+
+
+def fig_methods_fronts(results, path):
+    """Final fronts of every run of every method in one plot per experiment (re-evaluated means when known)."""
+    configs = _config_order(results)
+    fig, axes = _panels(len(configs))
+    axes = list(axes)
+    fresh = all("mean" in m for r in results for m in r["front"])
+    for ax, c in zip(axes, configs):
+        for m, (colour, name) in METHOD_STYLE.items():
+            for k, r in enumerate(r for r in results if r["configuration"] == c and r["method"] == m):
+                pts = sorted((mm["mean"]["aggregation"], mm["mean"]["motion"]) if fresh else
+                             (mm["aggregation"], mm["motion"]) for mm in r["front"])
+                if not pts:
+                    continue
+                a, mo = np.array(pts).T
+                ax.step(a, np.maximum.accumulate(mo), where="post", color=colour, alpha=0.35, lw=0.8)
+                ax.scatter(a, mo, s=6, color=colour, alpha=0.6, label=name if k == 0 else None)
+    what = "each member's mean over fresh runs (compare)" if fresh else "effective fitness in the archive"
+    _finish_panels(fig, axes, configs, path, "aggregation quality (m², ↓)", "motion quality (↑)",
+                   f"Final fronts of every run, {what}")
+
+
+def fig_methods_by_ar(res, path):
+    """Final (re-evaluated) hypervolume per AR function and method, every run of every experiment."""
+    plt = _plt()
+    ars = list(res["by_ar_function"])
+    fig, axes = plt.subplots(1, len(ars), figsize=(4.2 * len(ars), 4), squeeze=False)
+    for ax, ar in zip(axes[0], ars):
+        data = [[h for e in res["experiments"] if e["ar_function"] == ar for h in e["methods"][m]["final_hypervolume"]]
+                for m in res["methods"]]
+        ax.boxplot(data, tick_labels=[METHOD_STYLE[m][1].split(" (")[0] for m in res["methods"]])
+        lines = [f"vs {b}: ratio {d['median_ratio']:.2f}, better/worse in {d['spoc_better']}/{d['spoc_worse']} "
+                 f"of {d['experiments']}" for b, d in res["by_ar_function"][ar].items()]
+        ax.set_title(f"AR {ar}\n" + "\n".join(lines), fontsize=8)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("final hypervolume (re-evaluated front)")
+    fig.suptitle(f"SPOC against its baselines at equal budget ({res['repeats']} fresh runs per front member)",
+                 fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def report_methods(folder: Path, results: list[dict], res: dict | None, out: Path | None = None) -> Path:
+    """Figures + index.html of SPOC beside its baselines; `res` is compare's spoc.compare-methods/1 (or None)."""
+    out = out or Path(folder) / "report"
+    out.mkdir(exist_ok=True)
+    for old in out.glob("*.png"):
+        old.unlink()
+    if res:  # the fronts as compare re-evaluated them
+        fresh = {(r["folder"], m["id"]): m["mean"] for r in res["runs"] for m in r["front"]}
+        for r in results:
+            for m in r["front"]:
+                if (r["folder"], m["id"]) in fresh:
+                    m["mean"] = fresh[(r["folder"], m["id"])]
+    ref = results[0]["hypervolume_ref"]
+    figs = [("methods_hypervolume.png", f"Hypervolume of each method's front over the evaluations it spent, "
+             f"reference point (aggregation {ref[0]:g} m², motion {ref[1]:g}); median over runs, terciles shaded."),
+            ("methods_fronts.png", "Final non-dominated sets of every run, SPOC beside random search and plain "
+             "NSGA-II.")]
+    fig_methods_hypervolume(results, out / figs[0][0], ref)
+    fig_methods_fronts(results, out / figs[1][0])
+    table = ""
+    if res:
+        fig_methods_by_ar(res, out / "methods_by_ar.png")
+        figs.append(("methods_by_ar.png", "Final hypervolume of the re-evaluated fronts per AR function."))
+        head = "".join(f"<th>{m}</th>" + (f"<th>p vs {m}</th><th>A12</th>" if m != "spoc" else "")
+                       for m in res["methods"])
+        body = ""
+        for e in res["experiments"]:
+            cells = ""
+            for m in res["methods"]:
+                d = e["methods"][m]
+                cells += f"<td>{d['median']:.0f} [{d['q1']:.0f}–{d['q3']:.0f}]</td>"
+                if m != "spoc":
+                    cells += f"<td>{e['tests'][m]['p']:.3g}</td><td>{e['tests'][m]['a12']:.2f}</td>"
+            body += f"<tr><td>{html.escape(e['configuration'])}</td>{cells}</tr>"
+        table = (f"<h2>Final hypervolume per experiment</h2><p>{html.escape(res['test'])}; fronts re-evaluated "
+                 f"{res['repeats']} times.</p><table><tr><th>experiment</th>{head}</tr>{body}</table>")
+    imgs = "".join(f'<figure><img src="{f}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}</figcaption></figure>'
+                   for f, c in figs)
+    write_text_atomic(out / "index.html", f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>SPOC vs baselines: {html.escape(str(folder))}</title>
+<style>body{{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}}img{{max-width:100%}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}</style></head><body>
+<h1>SPOC against its baselines at equal budget</h1><p>{html.escape(str(folder))} &middot; {len(results)} runs &middot;
+spoc_fleet {spoc_fleet.__version__}</p>{table}<h2>Figures</h2>{imgs}</body></html>
+""")
+    return out
