@@ -111,7 +111,7 @@ def test_study_plan_gives_every_method_the_same_budget():
     assert len(set(spoc_seeds)) == len(spoc_seeds)  # independent runs
 
 
-def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, short_mission_file):
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, short_mission_file, capsys):
     spoc = EvolutionRun.start(tmp_path / "spoc", experiment(short_mission_file, generations=1))
     spoc.archive.close()  # made, but no generation finished: a budget of 0
     (tmp_path / "plain").mkdir()
@@ -126,12 +126,28 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, short_mission_fi
         (("--like", tmp_path / "spoc", "--budget", "0"), "--budget: must be at least 1 evaluation (got 0)"),
     ]
     for method in ("random", "nsga2"):
-        for args, words in cases:
+        for args, words in cases:  # in this process: no interpreter start-up per case
             out = tmp_path / f"out-{method}"
-            r = cli("baseline", method, *args, "--out", out)
-            assert r.returncode == 2, (args, r.stdout, r.stderr)
-            assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+            code, err = run_main(capsys, "baseline", method, *args, "--out", out)
+            assert code == 2, (args, err)
+            assert words in err and len(err.strip().splitlines()) == 1, err
             assert not out.exists()
+    r = cli("baseline", "random", "--like", tmp_path / "spoc", "--out", tmp_path / "o", "--budget", "0")  # the real CLI
+    assert r.returncode == 2 and "--budget: must be at least 1" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def run_main(capsys, *args):
+    """The CLI in this process: (exit status, stderr)."""
+    from spoc_fleet.cli import main
+
+    capsys.readouterr()
+    try:
+        main([str(a) for a in args])
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
 
 
 def test_hypervolume_over_evaluations_is_the_stored_one(tmp_path, short_mission_file, rng):
@@ -200,16 +216,16 @@ def test_study_compare_report_end_to_end(tmp_path, short_mission):
     assert (one / "report" / "methods_hypervolume.png").exists()
 
 
-def test_study_bad_input(tmp_path):
-    from spoc_fleet.mission import default_mission_path
+def test_study_bad_input(tmp_path, capsys):
+    from spoc_fleet.core.mission import default_mission_path
 
     camp = default_mission_path().parent / "experiments" / "thesis-main.toml"
     for args, words in ((("--seeds", "0"), "--seeds: must be at least 1"),
                         (("--methods", "random"), "--methods: needs spoc"),
                         (("--methods", "spoc,hillclimb"), "--methods: each must be one of"),
                         (("--generations", "0"), "--generations: must be at least 1")):
-        r = cli("baseline", "study", camp, "--out", tmp_path / "s", *args)
-        assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        code, err = run_main(capsys, "baseline", "study", camp, "--out", tmp_path / "s", *args)
+        assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "s").exists()
 
 

@@ -518,7 +518,7 @@ def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed:
     from spoc_fleet.evolution.baselines import is_study, paired_results, study_results
     from spoc_fleet.evolution.compare import compare_methods
     from spoc_fleet.evolution.distributed import Evaluator
-    from spoc_fleet.fileio import check_writable, write_json_atomic
+    from spoc_fleet.core.fileio import check_writable, write_json_atomic
 
     if repeats < 1:
         raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
