@@ -110,6 +110,7 @@ def agent_config(genome: Genome, fleet: Fleet, copter_id: int, date: str, carrie
     return AgentConfig(
         copter_id=copter.id, fleet=fleet.name, connection=copter.connection, genome=FILES["genome"],
         mission=FILES["mission"], ranges_source=copter.ranges_source, params=FILES["params"], zenoh=zenoh,
+        home_ne_m=copter.home_ne_m,
         firmware=firmware, provenance={"genome_sha256": genome.sha256(), "tool": f"spoc-export {__version__}", "date": date},
     )
 

@@ -3,14 +3,9 @@ flight controller, and a coordinator that dies mid-flight. The pieces run as the
 the ground router, the world (standing in for the copters), agent processes, a coordinator."""
 
 import asyncio
-import os
-import pty
-import select
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -19,6 +14,7 @@ from sim_bridge.runtime import SimConfig, SimRuntime
 from sim_helpers import free_tcp_port, free_udp_base, world_factory
 from spoc_fleet.core.bus import open_bus, open_router
 from spoc_fleet.fly.coordinator import Coordinator
+from spoc_fleet.fly.serial_link import PtyRelay
 
 SPEED = 2.0
 
@@ -56,45 +52,6 @@ def fleet(ref3, mission, tmp_path):
     if made["rt"] is not None:
         made["rt"].close()
     router.close()
-
-
-class PtyRelay:
-    """A serial line for the agent: pty slave <-> master <-> UDP to the sim vehicle."""
-
-    def __init__(self, udp_port: int):
-        self.master, slave = pty.openpty()
-        self.slave_path = os.ttyname(slave)
-        self._slave = slave  # keep it open so the master does not see a hangup before MAVSDK opens it
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", udp_port))
-        self.vehicle = None
-        self.bytes = 0
-        self._stop = False
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while not self._stop:
-            r, _, _ = select.select([self.sock, self.master], [], [], 0.1)
-            if self.sock in r:
-                data, self.vehicle = self.sock.recvfrom(65536)
-                os.write(self.master, data)
-                self.bytes += len(data)
-            if self.master in r:
-                try:
-                    data = os.read(self.master, 65536)
-                except OSError:
-                    continue
-                if self.vehicle is not None:
-                    self.sock.sendto(data, self.vehicle)
-                self.bytes += len(data)
-
-    def close(self):
-        self._stop = True
-        self.thread.join(2)
-        self.sock.close()
-        os.close(self.master)
-        os.close(self._slave)
 
 
 @pytest.mark.slow

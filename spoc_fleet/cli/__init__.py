@@ -44,6 +44,10 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                                   "control)."),
     "router": ("fleet_cmd", "register", "Run the fleet's ground router (Zenoh router mode, TLS + auth + ACL) until "
                                         "Ctrl-C / SIGTERM."),
+    "rehearse": ("rehearse_cmd", "register", "Fly a real fleet's whole stack on this machine: its router, a simulated "
+                                             "world over serial links, one agent per copter from its own bundle (as "
+                                             "its systemd unit starts it) and the coordinator, all over mutual TLS "
+                                             "with authentication and the ACL."),
 }
 
 

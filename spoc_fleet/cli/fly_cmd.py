@@ -136,26 +136,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
                                  f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
         m = m.with_changes(scenario={"swarm_size": n})
-        out = out or Path("runs") / f"fly-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
-        from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
-
-        if out.parent and not out.parent.exists() and out.parent == Path("runs"):
-            out.parent.mkdir()
-        check_out_dir(out)
-        tmp = Path(tempfile.mkdtemp(prefix="spoc-fly-"))
-        try:
-            if genome is None:
-                g = reference_genome(ar.upper().removeprefix("AR"))
-                gpath = tmp / f"reference-AR{g.ar_function}.json"
-                gpath.write_text(g.to_json())
-            else:
-                g = load_genome(genome, m.sensors)
-                gpath = genome.resolve()
-            mpath = tmp / "mission.toml"  # the effective mission (swarm size) for every process
-            mpath.write_text(m.to_toml())
-            log_dir = tmp / "logs" if logs else None
-            if log_dir:
-                log_dir.mkdir()
+        def run(g, gpath, mpath, log_dir, on_pose):
             from spoc_fleet.evaluation import run_seed
 
             cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
@@ -163,35 +144,13 @@ def register(app: typer.Typer) -> None:
                             faults=faults, param_overrides=list(param_override), ranges_source=ranges,
                             lockstep=lockstep, lockstep_grace_s=lockstep_grace,
                             firmware=firmware)
-            live = None
-            if rerun:
-                if _has_display():
-                    from spoc_fleet.recording import LiveRecording
-
-                    live = LiveRecording(n, spawn=True)
-                else:
-                    console.print("--rerun: no display here; open the recording later with `rerun "
-                                  f"{out / 'run.rrd'}`")
-            t0 = time.monotonic()
             console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
                           f"speed {speed:g}")
-            try:
-                record = _guard_flight(lambda: _run_async(fly_sim(
-                    cfg, progress=lambda s: console.print(f"  {s}", highlight=False), log_dir=log_dir,
-                    on_pose=live.pose if live else None)))
-            finally:
-                if live is not None:
-                    live.close()
-            summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
-                                       mission_path=str(mission or default_mission_path()),
-                                       extra={"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock, "autopilot": autopilot, "sim": True,
-                                              "faults": [f.__dict__ for f in faults],
-                                              "wall_s": round(time.monotonic() - t0, 2)})
-            if log_dir:
-                shutil.copytree(log_dir, out / "logs")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        _print_summary(summary, out)
+            return fly_sim(cfg, progress=_progress, log_dir=log_dir, on_pose=on_pose)
+
+        flight_run_folder(out, "fly", genome, ar, m, mission, n, logs, rerun, run,
+                          lambda record: {"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock,
+                                          "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults]})
 
     @app.command("agent")
     @guarded
@@ -253,7 +212,7 @@ def register(app: typer.Typer) -> None:
                                      fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
                                      zenoh_base=str(config.resolve().parent),
                                      ranges_source=ranges or cfg.ranges_source, speed=speed,
-                                     publish_pose=True, **extra)
+                                     publish_pose=True, home_ne_m=cfg.home_ne_m, **extra)
         else:
             if not connection or copter_id is None or genome is None:
                 raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
@@ -288,6 +247,61 @@ def register(app: typer.Typer) -> None:
         agent_app = Agent(settings)
         code = _run_async(agent_app.run(), first_signal=agent_app.request_land)
         raise typer.Exit(code)
+
+
+def _progress(text: str) -> None:
+    console.print(f"  {text}", highlight=False)
+
+
+def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], ar: str, m, mission: Optional[Path],
+                      n: int, logs: bool, rerun: bool, run, extra) -> None:
+    """What `fly --sim` and `rehearse` share: the genome and effective mission in a temporary folder, the
+    flight (`run(genome, genome_path, mission_path, log_dir, on_pose)` -> coroutine of a FlightRecord), the
+    live viewer, then the run folder (built beside `out` and renamed into place) and the summary table.
+    `extra`: summary fields, a dict or a function of the FlightRecord."""
+    from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
+
+    out = out or Path("runs") / f"{prefix}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    if out.parent and not out.parent.exists() and out.parent == Path("runs"):
+        out.parent.mkdir()
+    check_out_dir(out)
+    tmp = Path(tempfile.mkdtemp(prefix=f"spoc-{prefix}-"))
+    try:
+        if genome is None:
+            g = reference_genome(ar.upper().removeprefix("AR"))
+            gpath = tmp / f"reference-AR{g.ar_function}.json"
+            gpath.write_text(g.to_json())
+        else:
+            g = load_genome(genome, m.sensors)
+            gpath = genome.resolve()
+        mpath = tmp / "mission.toml"  # the effective mission (swarm size) for every process
+        mpath.write_text(m.to_toml())
+        log_dir = tmp / "logs" if logs else None
+        if log_dir:
+            log_dir.mkdir()
+        live = None
+        if rerun:
+            if _has_display():
+                from spoc_fleet.recording import LiveRecording
+
+                live = LiveRecording(n, spawn=True)
+            else:
+                console.print(f"--rerun: no display here; open the recording later with `rerun {out / 'run.rrd'}`")
+        t0 = time.monotonic()
+        try:
+            record = _guard_flight(lambda: _run_async(run(g, gpath, mpath, log_dir, live.pose if live else None)))
+        finally:
+            if live is not None:
+                live.close()
+        summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
+                                   mission_path=str(mission or default_mission_path()),
+                                   extra={**(extra(record) if callable(extra) else extra),
+                                          "wall_s": round(time.monotonic() - t0, 2)})
+        if log_dir:
+            shutil.copytree(log_dir, out / "logs")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    _print_summary(summary, out)
 
 
 def _run_async(coro, first_signal=None):

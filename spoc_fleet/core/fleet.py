@@ -232,6 +232,9 @@ class Copter(_Model):
     connection: str = Field(description="MAVLink connection URL (mavsdk >= 4 form)")
     genome: str | None = Field(None, description="genome file for this copter, relative to the fleet file")
     ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
+    home_ne_m: tuple[float, float] = Field((0.0, 0.0), description="where the copter stands before take-off, "
+                                           "north/east in m of the fleet's frame (its place in the formation); the "
+                                           "agent publishes its pose in that frame")
 
     @field_validator("connection")
     @classmethod
@@ -373,6 +376,7 @@ class AgentConfig(_Model):
     params: str | None = Field(None, description="expected spoc-fork parameter file (the agent may check the FC)")
     firmware: Literal["spoc-fork", "copter-4.5", "copter-4.6", "copter-4.7"] = Field(
         "spoc-fork", description="the flight controller's firmware: its rangefinder instance table (the bundle's)")
+    home_ne_m: tuple[float, float] = Field((0.0, 0.0), description="the copter's take-off place in the fleet's frame")
     zenoh: Zenoh
     provenance: dict = Field(default_factory=dict, description="genome sha256, tool version, date")
 

@@ -63,6 +63,7 @@ class AgentSettings:
     ranges_source: str = "zenoh"  # or "mavlink" (DISTANCE_SENSOR from the flight controller)
     speed: float = 1.0
     publish_pose: bool = False  # real fleets: the agent publishes its pose (the sim world does it in simulation)
+    home_ne_m: tuple[float, float] = (0.0, 0.0)  # take-off place in the fleet's frame: published poses are in it
     connect_timeout_s: float = 30.0
     health_timeout_s: float = 60.0
     takeoff_timeout_s: float = 60.0  # mission time
@@ -145,7 +146,8 @@ class Agent:
             copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0), phase=self.phase,
             mode=self.safety.mode if self.safety else "", healthy=self.phase not in ("connecting", "error"),
             armed=la.armed, in_air=la.in_air,
-            position_ned_m=tuple(float(x) for x in la.position_ned) if la.telemetry_wall_s > -math.inf else None,
+            position_ned_m=tuple(float(x) for x in self._fleet_frame(la.position_ned))
+            if la.telemetry_wall_s > -math.inf else None,
             genome_sha256=self.s.genome.sha256(), params=self._params if self.phase == "preflight" else None,
             setpoints=self.setpoints, dropped_messages=sum(self.inbox.dropped.values()), latency_ms=lat,
             error=self.error[:500])
@@ -245,13 +247,18 @@ class Agent:
             self.latest.link_ok = bool(connected)
             self._ranges_event.set()
 
+    def _fleet_frame(self, position_ned) -> tuple[float, float, float]:
+        """The flight controller's local position (from its home) in the fleet's frame (home = `home_ne_m`)."""
+        n, e, d = position_ned
+        return (n + self.s.home_ne_m[0], e + self.s.home_ne_m[1], d)
+
     async def _pose_task(self) -> None:
         while not self._stop.is_set():
             la = self.latest
             if la.telemetry_wall_s > -math.inf:
                 self.pub.put(pose_key(self.s.fleet, self.s.copter_id), PoseMessage(
                     copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0),
-                    position_ned_m=la.position_ned, velocity_ned_mps=la.velocity_ned,
+                    position_ned_m=self._fleet_frame(la.position_ned), velocity_ned_mps=la.velocity_ned,
                     attitude_rpy_rad=(0.0, 0.0, la.yaw_rad)))
             await asyncio.sleep(POSE_PERIOD_S / self.s.speed)
 

@@ -46,14 +46,18 @@ class Fault:
     at_s: float
 
 
-def parse_fault(text: str, n_copters: int) -> Fault:
+def parse_fault(text: str, n_copters: int, ids: list[int] | None = None) -> Fault:
+    """`ids`: the fleet's copter ids (rehearsal), else copters 0..n_copters-1."""
     m = FAULT_RE.match(text)
     if not m:
         raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5, garbage:0@1 or "
                                         f"freeze-agent:1@5 "
                                         f"(got {text!r})")
     f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
-    if not 0 <= f.copter_id < n_copters:
+    if ids is not None:
+        if f.copter_id not in ids:
+            raise SpocInputError("--fault", f"copter {f.copter_id} is not in the fleet (ids: {ids})")
+    elif not 0 <= f.copter_id < n_copters:
         raise SpocInputError("--fault", f"copter {f.copter_id} is not in 0..{n_copters - 1}")
     return f
 
@@ -124,12 +128,12 @@ class Children:
         self.log_dir = log_dir
         self._logs = []
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], cwd: Path | None = None) -> subprocess.Popen:
         err = subprocess.PIPE if self.log_dir is None else open(self.log_dir / f"{name}.log", "wb")
         if err is not subprocess.PIPE:
             self._logs.append(err)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL,
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, cwd=cwd,
                              start_new_session=True, preexec_fn=_die_with_parent, env=env)
         self.procs[name] = p
         return p
@@ -300,3 +304,129 @@ async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight, faults: Fau
         if faults is not None:
             faults.due(coord)
         await asyncio.sleep(0.1)
+
+
+# ---- the dress rehearsal of a real fleet ------------------------------------------------------------------------
+@dataclass
+class Rehearsal:
+    """`spoc-fleet rehearse`: a real (secure) fleet file flown on this machine, every part as deployed."""
+
+    fleet_path: Path
+    genome: Genome
+    genome_path: Path
+    mission: Mission
+    mission_path: Path
+    duration_s: float | None = None
+    seed: int = 0
+    autopilot: str = "ardupilot"
+    faults: list[Fault] = field(default_factory=list)  # copter ids are the fleet's
+    param_overrides: list[str] = field(default_factory=list)  # "ID:NAME=VALUE", ID the fleet's copter id
+    on_router: object = None  # called with the router endpoint once it accepts connections (tests: intruders)
+
+
+def systemd_argv(unit_text: str) -> tuple[list[str], Path]:
+    """ExecStart and WorkingDirectory of a bundle's systemd unit (the way systemd would start the agent)."""
+    import shlex
+
+    exec_start = cwd = None
+    for line in unit_text.splitlines():
+        if line.startswith("ExecStart="):
+            exec_start = shlex.split(line.removeprefix("ExecStart="))
+        elif line.startswith("WorkingDirectory="):
+            cwd = Path(line.removeprefix("WorkingDirectory="))
+    if not exec_start or cwd is None:
+        raise RuntimeError("the bundle's unit has no ExecStart or WorkingDirectory")
+    return exec_start, cwd
+
+
+async def _router_ready(proc: subprocess.Popen, timeout_s: float) -> str:
+    loop = asyncio.get_running_loop()
+    line = await asyncio.wait_for(loop.run_in_executor(None, proc.stdout.readline), timeout_s)
+    text = line.decode(errors="replace").strip()
+    if not text.startswith("router listening on"):
+        err = proc.stderr.read().decode(errors="replace")[-2000:] if proc.stderr else ""
+        raise RuntimeError(f"the fleet's router did not start: {text} {err}")
+    return text
+
+
+async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, work_dir: Path | None = None,
+                   on_pose=None):
+    """The router (`spoc-fleet router`), the world (JSBSim copters) behind one pty serial link per copter, one
+    agent per copter started from its own bundle exactly as its systemd unit would, and the coordinator with
+    the fleet's [coordinator] credentials: mutual TLS, user/password and the ACL on every link. Wall time
+    (the agents run as on hardware, speed 1). Returns the coordinator's FlightRecord."""
+    import tempfile
+
+    from genome_export.bundle import DEFAULT_SPOC_FLEET_BIN, FILES, write_bundle
+    from genome_export.params import genome_parameters
+    from spoc_fleet.fleet import load_fleet, read_secret
+
+    from .bus import open_bus
+    from .serial_link import PtyRelay
+
+    fleet = load_fleet(cfg.fleet_path)
+    base_dir = cfg.fleet_path.resolve().parent
+    ids = [c.id for c in fleet.copter]
+    n = len(ids)
+    work = Path(work_dir or tempfile.mkdtemp(prefix="spoc-rehearse-"))
+    port = free_tcp_port()
+    ep = f"tls/127.0.0.1:{port}"
+    udp = free_udp_base(n)
+    kids = Children(log_dir)
+    relays: list[PtyRelay] = []
+    session = None
+    try:
+        router = kids.start("router", _spoc("router", "--fleet", cfg.fleet_path, "--listen", ep))
+        progress(await _router_ready(router, 60.0))
+        world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", udp, "--speed", 1,
+                      "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission", cfg.mission_path]
+        for o in cfg.param_overrides:  # fleet copter id -> the world's index
+            cid, rest = o.split(":", 1)
+            world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
+        world = kids.start("world", _spoc(*world_args))
+        await _wait_world(world, n, 120.0)
+        relays = [PtyRelay(udp + j) for j in range(n)]
+        progress(f"world: {n} JSBSim FINkens, each on a serial link ({', '.join(r.slave_path for r in relays)})")
+        # the fleet as deployed, but its router on loopback and each copter on its serial link
+        from sim_bridge.batch.simulator import formation
+
+        homes = formation(n, cfg.mission)[:, :2]  # where the world put each copter: its take-off place
+        local = fleet.model_copy(update={
+            "zenoh": fleet.zenoh.model_copy(update={"connect": [ep]}),
+            "copter": tuple(c.model_copy(update={"connection": r.connection, "home_ne_m": tuple(map(float, h))})
+                            for c, r, h in zip(fleet.copter, relays, homes))})
+        for cid in ids:
+            bdir = work / f"bundle-{cid}"
+            write_bundle(cfg.genome, cfg.mission, local, cid, bdir, source=str(cfg.genome_path), date="rehearsal",
+                         install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir)
+            argv, cwd = systemd_argv((bdir / FILES["unit"]).read_text())
+            kids.start(f"agent-{cid}", [*_spoc(), *argv[1:]], cwd=cwd)  # this interpreter for the unit's binary
+        progress(f"agents: {n} processes, each `spoc-fleet agent --config <its bundle>/agent.toml` (TLS, auth)")
+        if cfg.on_router is not None:
+            cfg.on_router(ep)
+        zs, pw_file = local.coordinator_zenoh()
+        session = open_bus(zs, password=read_secret(base_dir / pw_file, "coordinator.password_file")
+                           if pw_file else None, base=base_dir)
+        coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
+                            leader_id=ids[0], expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
+                            progress=progress, on_pose=on_pose)
+        watcher = asyncio.create_task(_watch(kids, coord, SimFlight(
+            genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission, mission_path=cfg.mission_path,
+            copters=n, faults=cfg.faults, fleet=fleet.name)))
+        try:
+            record = await coord.fly(ready_timeout_s=180.0)
+        finally:
+            watcher.cancel()
+            await asyncio.gather(watcher, return_exceptions=True)
+        record.serial_bytes = {cid: r.bytes for cid, r in zip(ids, relays)}
+        return record
+    finally:
+        if session is not None:
+            session.close()
+        kids.stop()
+        for r in relays:
+            r.close()
+        if work_dir is None:
+            import shutil
+
+            shutil.rmtree(work, ignore_errors=True)
