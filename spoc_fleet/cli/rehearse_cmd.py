@@ -74,6 +74,9 @@ def register(app: typer.Typer) -> None:
         if any(f.kind == "mute-ranges" for f in faults):
             raise SpocInputError("--fault", "mute-ranges needs the world on Zenoh; in a rehearsal the copters read "
                                             "their ranges from their flight controllers (use fly --sim)")
+        if any(f.kind == "freeze-agent" for f in faults):
+            raise SpocInputError("--fault", "freeze-agent needs the agents' test hook; a rehearsal starts them as "
+                                            "their systemd units do (use fly --sim)")
         for o in param_override:
             cid, _, rest = o.partition(":")
             if "=" not in rest or not cid.isdigit() or int(cid) not in ids:
