@@ -410,9 +410,9 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
                             leader_id=ids[0], expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
                             progress=progress, on_pose=on_pose)
-        watcher = asyncio.create_task(_watch(kids, coord, SimFlight(
-            genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission, mission_path=cfg.mission_path,
-            copters=n, faults=cfg.faults, fleet=fleet.name)))
+        flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
+                           mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False)
+        watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
         try:
             record = await coord.fly(ready_timeout_s=180.0)
         finally:
