@@ -66,6 +66,8 @@ WorkingDirectory={install_dir}
 ExecStart={spoc_fleet_bin} agent --config {install_dir}/{FILES['agent']}
 Restart=on-failure
 RestartSec=2s
+# exit 2 is bad input (an insecure bus, a broken agent.toml): restarting cannot mend it
+RestartPreventExitStatus=2
 # the flight controller's serial port
 SupplementaryGroups=dialout
 

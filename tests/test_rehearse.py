@@ -24,7 +24,7 @@ import zenoh
 
 from test_fleet_security import _client, _leaf, _open
 from test_fly_sim import leftovers
-from spoc_fleet.messages import CommandMessage, PoseMessage, RangesMessage, command_key, pose_key, ranges_key
+from spoc_fleet.core.messages import CommandMessage, PoseMessage, RangesMessage, command_key, pose_key, ranges_key
 
 
 def spoc(*args, **kw):

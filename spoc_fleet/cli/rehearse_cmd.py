@@ -7,10 +7,10 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.errors import SpocInputError
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.mission import load_mission
 
-from .common import console, guarded
+from ..core.cli import console, guarded
 
 
 def register(app: typer.Typer) -> None:
@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         TLS with authentication and the ACL.
 
         Same run folder as `fly --sim`; wall time (speed 1, as on hardware)."""
-        from spoc_fleet.fleet import fleet_security_gaps, load_fleet
+        from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
         from spoc_fleet.fly.launcher import Rehearsal, parse_fault, rehearse as run_rehearsal
 
         from .fly_cmd import _progress, flight_run_folder

@@ -359,9 +359,9 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
 
     from genome_export.bundle import DEFAULT_SPOC_FLEET_BIN, FILES, write_bundle
     from genome_export.params import genome_parameters
-    from spoc_fleet.fleet import load_fleet, read_secret
+    from spoc_fleet.core.fleet import load_fleet, read_secret
 
-    from .bus import open_bus
+    from spoc_fleet.core.bus import open_bus
     from .serial_link import PtyRelay
 
     fleet = load_fleet(cfg.fleet_path)
