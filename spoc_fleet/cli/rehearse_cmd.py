@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES, check_firmware
 from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import console, guarded
@@ -27,6 +28,8 @@ def register(app: typer.Typer) -> None:
         duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
         autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
+        firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the flight controllers' firmware (what the "
+                                     f"world serves and the bundles are made for): {' | '.join(FIRMWARES)}"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default runs/rehearse-<time>)"),
         fault: list[str] = typer.Option([], "--fault", help="kill-agent:ID@T or garbage:ID@T, ID the fleet's copter "
                                         "id, T in s after the start (repeatable)"),
@@ -58,6 +61,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
         if autopilot not in ("ardupilot", "px4"):
             raise SpocInputError("--autopilot", f"must be ardupilot or px4 (got {autopilot!r})")
+        check_firmware(firmware)
         base = fleet_file.resolve().parent
         if mission is None and fl.mission:
             mission = base / fl.mission
@@ -89,10 +93,12 @@ def register(app: typer.Typer) -> None:
                           f"{g.sha256()[:12]}; router, world, agents and coordinator on this machine (wall time)")
             return run_rehearsal(Rehearsal(fleet_path=fleet_file, genome=g, genome_path=gpath, mission=m,
                                            mission_path=mpath, duration_s=duration or None, seed=seed,
-                                           autopilot=autopilot, faults=faults, param_overrides=list(param_override)),
+                                           autopilot=autopilot, faults=faults, param_overrides=list(param_override),
+                                           firmware=firmware),
                                  progress=_progress, log_dir=log_dir, on_pose=on_pose)
 
         flight_run_folder(out, "rehearse", genome, ar, m, mission, len(ids), logs, rerun, run,
-                          {"speed": 1.0, "seed": seed, "autopilot": autopilot, "sim": True, "rehearsal": True,
+                          {"speed": 1.0, "seed": seed, "autopilot": autopilot, "firmware": firmware, "sim": True,
+                           "rehearsal": True,
                            "fleet": fl.name, "copter_ids": ids, "faults": [f.__dict__ for f in faults],
                            "security": "mutual TLS, user/password, ACL"})

@@ -321,6 +321,7 @@ class Rehearsal:
     autopilot: str = "ardupilot"
     faults: list[Fault] = field(default_factory=list)  # copter ids are the fleet's
     param_overrides: list[str] = field(default_factory=list)  # "ID:NAME=VALUE", ID the fleet's copter id
+    firmware: str = DEFAULT_FIRMWARE  # what the simulated flight controllers run and the bundles are made for
     on_router: object = None  # called with the router endpoint once it accepts connections (tests: intruders)
 
 
@@ -358,7 +359,6 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
     import tempfile
 
     from genome_export.bundle import DEFAULT_SPOC_FLEET_BIN, FILES, write_bundle
-    from genome_export.params import genome_parameters
     from spoc_fleet.core.fleet import load_fleet, read_secret
 
     from spoc_fleet.core.bus import open_bus
@@ -379,7 +379,8 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         router = kids.start("router", _spoc("router", "--fleet", cfg.fleet_path, "--listen", ep))
         progress(await _router_ready(router, 60.0))
         world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", udp, "--speed", 1,
-                      "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission", cfg.mission_path]
+                      "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission", cfg.mission_path,
+                      "--firmware", cfg.firmware]
         for o in cfg.param_overrides:  # fleet copter id -> the world's index
             cid, rest = o.split(":", 1)
             world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
@@ -398,7 +399,8 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         for cid in ids:
             bdir = work / f"bundle-{cid}"
             write_bundle(cfg.genome, cfg.mission, local, cid, bdir, source=str(cfg.genome_path), date="rehearsal",
-                         install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir)
+                         install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir,
+                         firmware=cfg.firmware if cfg.autopilot == "ardupilot" else "spoc-fork")
             argv, cwd = systemd_argv((bdir / FILES["unit"]).read_text())
             kids.start(f"agent-{cid}", [*_spoc(), *argv[1:]], cwd=cwd)  # this interpreter for the unit's binary
         progress(f"agents: {n} processes, each `spoc-fleet agent --config <its bundle>/agent.toml` (TLS, auth)")
@@ -407,11 +409,14 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         zs, pw_file = local.coordinator_zenoh()
         session = open_bus(zs, password=read_secret(base_dir / pw_file, "coordinator.password_file")
                            if pw_file else None, base=base_dir)
-        coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
-                            leader_id=ids[0], expected_params=genome_parameters(cfg.genome, cfg.mission, "spoc-fork"),
-                            progress=progress, on_pose=on_pose)
         flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
-                           mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False)
+                           mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False,
+                           autopilot=cfg.autopilot, firmware=cfg.firmware)
+        expected = expected_sim_params(flight)  # per world index (system id index + 1) -> per fleet copter id
+        if isinstance(expected, dict) and set(expected) == set(range(n)):
+            expected = {cid: expected[j] for j, cid in enumerate(ids)}
+        coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
+                            leader_id=ids[0], expected_params=expected, progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
         try:
             record = await coord.fly(ready_timeout_s=180.0)
