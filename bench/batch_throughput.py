@@ -1,8 +1,9 @@
 """Batch simulator throughput on the thesis scenario, against a plain per-copter Python loop.
 
 Prints `batch_evals_per_s=<value> evals/s` (7 copters, 16 sensors, 60 s swarm phase, 10 Hz sensing
-and control, 50 Hz physics, random genomes, all cores), then the baseline ratio and how the time
-per evaluation grows with the swarm size. Usage: python bench/batch_throughput.py [--quick]
+and control, 50 Hz physics, random genomes, all cores) and `ratio_to_yardstick=` against the shared
+yardstick run before and after in the same process tree, then the plain-loop baseline ratio, the time
+per evaluation at 7..200 copters and its fitted growth exponent. Usage: python bench/batch_throughput.py [--quick]
 """
 
 from __future__ import annotations
@@ -11,11 +12,15 @@ import argparse
 import math
 import os
 import platform
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from sim_bridge.batch import formation, simulate
+from sim_bridge.batch.rng import STREAM_GUST, STREAM_SONAR, gust_draws, sonar_draws, stream_key
 from spoc_fleet.evaluation import evaluate_runs
 from spoc_fleet.core.genome import genome_arrays, random_genome
 from spoc_fleet.core.mission import load_mission
@@ -35,10 +40,7 @@ def plain_loop_run(genome, mission, seed):
     ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
     sub = sim.substeps
     dt = 1.0 / sim.physics_rate_hz
-    rng = np.random.default_rng(seed)  # same draws, same order as the batch simulator
-    normal = rng.standard_normal((ticks, c, s), dtype=np.float32)
-    uniform = rng.random((ticks, c, s), dtype=np.float32)
-    gust_n = rng.standard_normal((ticks * sub, c, 2), dtype=np.float32)
+    sonar_key, gust_key = (stream_key(np.uint64(seed), st) for st in (STREAM_SONAR, STREAM_GUST))  # same draws
     pos = [list(p) for p in formation(c, mission)]
     vel = [[0.0, 0.0] for _ in range(c)]
     acc = [[0.0, 0.0] for _ in range(c)]
@@ -75,9 +77,10 @@ def plain_loop_run(genome, mission, seed):
                 if best >= g.range_m[0, j]:
                     continue
                 r = max(best, cat.min_reading_m)
-                r = max(round((r + normal[k, i, j] * (cat.noise_sd_m + cat.noise_sd_fraction * r)) / cat.resolution_m)
+                normal, uniform = sonar_draws(sonar_key, k, i, j)
+                r = max(round((r + normal * (cat.noise_sd_m + cat.noise_sd_fraction * r)) / cat.resolution_m)
                         * cat.resolution_m, cat.min_reading_m)
-                if uniform[k, i, j] < cat.dropout_probability or r >= g.range_m[0, j]:
+                if uniform < cat.dropout_probability or r >= g.range_m[0, j]:
                     continue
                 f = (pa * r - pb / r, pa - pb / r, r * (pa - pb * math.exp(-r * r / pc)))[ar]
                 fx, fy = fx + f * ax, fy + f * ay
@@ -90,9 +93,10 @@ def plain_loop_run(genome, mission, seed):
             src = step - delay
             applied = commands[src // sub] if src >= 0 else [(0.0, 0.0)] * c
             for i in range(c):
+                gust_n = gust_draws(gust_key, step, i)
                 for a in range(2):
                     acc[i][a] += (applied[i][a] - acc[i][a]) * alpha
-                    gust[i][a] += -gust[i][a] * dt / sim.gust_time_constant_s + kick * gust_n[step, i, a]
+                    gust[i][a] += -gust[i][a] * dt / sim.gust_time_constant_s + kick * gust_n[a]
                     vel[i][a] += (acc[i][a] - sim.drag_per_s * vel[i][a] + gust[i][a]) * dt
                 sp = math.hypot(*vel[i])
                 if sp > sim.max_speed_mps:
@@ -107,23 +111,38 @@ def plain_loop_run(genome, mission, seed):
     return score(np.array(rec)[None], [collided], sc)
 
 
+def timed_batch(mission, c, runs):
+    """Seconds per evaluation of the swarm phase with c copters, one process (compiled before timing)."""
+    m = mission.with_changes(scenario={"swarm_size": c})
+    g = genomes(runs, m, seed=c)
+    simulate(g[:1], m, [0])
+    t0 = time.perf_counter()
+    simulate(g, m, list(range(runs)))
+    return (time.perf_counter() - t0) / runs
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller runs (CI smoke)")
     args = ap.parse_args()
     mission = load_mission()
     workers = os.cpu_count() or 1
-    n = 64 if args.quick else 256
+    n = 256 if args.quick else 1024
     gs = genomes(n, mission)
     seeds = list(range(n))
+    ref_before = yardstick_evals_per_s()
     evaluate_runs(gs[:workers], seeds[:workers], mission, workers=workers)  # warm up (numba cache, pool)
     t0 = time.perf_counter()
     agg, mot, *_ = evaluate_runs(gs, seeds, mission, workers=workers)
     wall = time.perf_counter() - t0
     rate = n / wall
+    ref_after = yardstick_evals_per_s()
+    ref = (ref_before + ref_after) / 2
     print(f"batch_evals_per_s={rate:.1f} evals/s  ({n} runs of the thesis scenario: 7 copters, 16 sensors, 60 s, "
           f"10 Hz control, {mission.simulator.physics_rate_hz:.0f} Hz physics; {workers} processes; "
-          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores)")
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f})")
+    print(f"ratio_to_yardstick={rate / ref:.1f}  (yardstick ref_evals_per_s={ref_before:.2f} before, "
+          f"{ref_after:.2f} after, one process, plain numpy; ours {workers} processes)")
 
     nb = 2
     t0 = time.perf_counter()
@@ -132,21 +151,31 @@ def main():
     base_rate = nb / (time.perf_counter() - t0)
     # the swarm is chaotic: float summation order differs, so compare the two models over 3 s only
     short = mission.with_changes(scenario={"swarm_phase_s": 3.0})
-    ref = simulate(gs[:nb], short, seeds[:nb]).objectives.aggregation
-    agree = all(abs(plain_loop_run(gs[i], short, seeds[i]).aggregation[0] - ref[i]) <= 1e-6 * max(1.0, ref[i])
+    ref3 = simulate(gs[:nb], short, seeds[:nb]).objectives.aggregation
+    agree = all(abs(plain_loop_run(gs[i], short, seeds[i]).aggregation[0] - ref3[i]) <= 1e-6 * max(1.0, ref3[i])
                 for i in range(nb))
     print(f"baseline_plain_loop_evals_per_s={base_rate:.3f} evals/s (one process)  ratio={rate / base_rate:.0f}x  "
           f"per-core ratio={rate / workers / base_rate:.0f}x  same 3 s objectives: {agree}")
 
-    for c in (7, 20, 50, 100):
-        m = mission.with_changes(scenario={"swarm_size": c})
-        runs = 16 if c <= 20 else 4
-        g = genomes(runs, m, seed=c)
-        simulate(g[:1], m, [0])
-        t0 = time.perf_counter()
-        simulate(g, m, list(range(runs)))
-        per = (time.perf_counter() - t0) / runs
-        print(f"swarm_{c}_s_per_eval={per:.4f} s  (one process, batch of {runs})")
+    sizes = (7, 20, 50, 100, 200)
+    per = [timed_batch(mission, c, 32 if c <= 20 else 8 if c <= 100 else 4) for c in sizes]
+    for c, t in zip(sizes, per):
+        print(f"swarm_{c}_s_per_eval={t:.5f} s  (one process)")
+    slope = np.polyfit(np.log(sizes[1:]), np.log(per[1:]), 1)[0]
+    print(f"swarm_growth_exponent={slope:.2f}  (time per evaluation ~ copters^k, fitted over 20..200 copters; "
+          f"all pairs x all sensors would be 2)")
+
+
+def yardstick_evals_per_s(reps: int = 3) -> float:
+    """The shared yardstick (../shared/bench/yardstick.py from the repository, or SPOC_YARDSTICK), run now."""
+    path = os.environ.get("SPOC_YARDSTICK")
+    root = Path(__file__).resolve().parents[1]
+    candidates = [Path(path)] if path else [p / "shared" / "bench" / "yardstick.py" for p in root.parents]
+    script = next((p for p in candidates if p.exists()), None)
+    if script is None:
+        raise SystemExit("yardstick not found: put it at ../shared/bench/yardstick.py or set SPOC_YARDSTICK")
+    out = subprocess.run([sys.executable, str(script), str(reps)], capture_output=True, text=True, check=True).stdout
+    return float(out.strip().rsplit("ref_evals_per_s=", 1)[1].split()[0])
 
 
 if __name__ == "__main__":

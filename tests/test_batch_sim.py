@@ -47,14 +47,17 @@ def test_batch_equals_singles_with_mixed_ar_and_sensor_counts(short_mission):
         assert batch.objectives.aggregation[i] == single.objectives.aggregation[0]
 
 
-def test_chunked_batches_equal_one_batch(short_mission, ref3, monkeypatch):
-    import sim_bridge.batch.simulator as simmod
+def test_memory_is_the_recording_only_at_any_batch_size(short_mission, ref3):
+    """Counter-based draws: nothing drawn up front, so a batch holds little beyond its recorded positions."""
+    import tracemalloc
 
-    whole = simulate([ref3] * 3, short_mission, [1, 2, 3])
-    monkeypatch.setattr(simmod, "_MAX_DRAWS_PER_CHUNK", 1)  # one run per chunk
-    parts = simulate([ref3] * 3, short_mission, [1, 2, 3])
-    np.testing.assert_array_equal(whole.positions_ned, parts.positions_ned)
-    np.testing.assert_array_equal(whole.objectives.motion, parts.objectives.motion)
+    simulate([ref3], short_mission, [0])  # compiled before measuring
+    for n in (4, 64):
+        tracemalloc.start()
+        r = simulate([ref3] * n, short_mission, list(range(n)))
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 2 * r.positions_ned.nbytes + 2_000_000, (n, peak, r.positions_ned.nbytes)
 
 
 def calm(mission, **sim):
@@ -193,14 +196,17 @@ def test_reciprocal_sensing_gives_the_unseeing_copter_the_reaction(mission):
 
 
 def test_reciprocal_sensing_adds_nothing_when_both_see_each_other(mission):
-    from spoc_fleet.core.behaviour import mirrored_forces
-
-    f = np.array([[[2.0], [2.0]]])
-    det = np.array([[[True], [True]]])
-    axes = (np.array([[[0.0], [0.0]]]), np.array([[[1.0], [-1.0]]]))
-    np.testing.assert_array_equal(mirrored_forces(f, det, np.array([[[1], [0]]]), axes), 0.0)
-    det[0, 1, 0] = False
-    np.testing.assert_allclose(mirrored_forces(f, det, np.array([[[1], [-1]]]), axes)[0, 1], [0.0, -2.0])
+    """Two copters facing each other both detect: the reactions are already felt, nothing is mirrored."""
+    g = Genome(ar_function="I", pa=1.0, pb=0.5, sensors=(Sensor(yaw_rad=math.pi / 2, fov_deg=30, range_m=7.0),
+                                                        Sensor(yaw_rad=3 * math.pi / 2, fov_deg=30, range_m=7.0)))
+    m = calm(mission, latency_s=0.0).with_changes(scenario={"swarm_size": 2, "leader_force_n": 0.0,
+                                                            "swarm_phase_s": 1.5, "objective_window": 3})
+    init = np.array([[0.0, 0.0, -5.0], [0.0, 3.0, -5.0]])
+    one = simulate([g], m, [0], initial_positions_ned=init).positions_ned[0]
+    both = simulate([g], m.with_changes(simulator={"reciprocal_sensing": True}), [0],
+                    initial_positions_ned=init).positions_ned[0]
+    assert one[-1, 0, 1] > 0.1  # they did sense each other
+    np.testing.assert_array_equal(both, one)
 
 
 def test_held_ar3_repulsion_stays_at_its_peak_below_it():

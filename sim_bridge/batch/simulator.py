@@ -3,10 +3,12 @@
 Each control tick: cone sensing with sonar noise and dropouts -> AR behaviour -> acceleration =
 force / mass -> limit -> latency buffer. Each physics step: the delayed command is followed with
 a first-order lag, linear drag and an Ornstein-Uhlenbeck gust; speed limit; collisions by centre
-distance. `fidelity = "ideal"` is single-integrator kinematics (velocity = summed force) with every
-other copter sensed at its true distance and bearing, for analytical checks.
+distance. All of it runs in one compiled call (`episode.run_episodes`). `fidelity = "ideal"` is
+single-integrator kinematics (velocity = summed force) with every other copter sensed at its true
+distance and bearing, for analytical checks (numpy).
 
-Every run draws its randomness from its own seed, so a batch equals the same runs one by one.
+Every run's randomness is a function of its own seed and counters (`rng`), so a batch equals the
+same runs one by one and nothing is drawn up front.
 """
 
 from __future__ import annotations
@@ -17,17 +19,13 @@ from typing import Sequence
 
 import numpy as np
 
-from spoc_fleet.core.behaviour import (AR_III, acceleration_command, ar3_repulsion_peak_m, ar_force, limit_norm,
-                                  mirrored_forces, swarm_force, world_bearing)
+from spoc_fleet.core.behaviour import AR_III, ar3_repulsion_peak_m, swarm_force
 from spoc_fleet.core.genome import Genome, GenomeArrays, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.objectives import Objectives, score
-from spoc_fleet.core.sensing import cone_ranges_axes, sensor_axes, sonar_noise, true_neighbours
+from spoc_fleet.core.sensing import true_neighbours
 
-from .kernels import physics_substeps
-
-# Random draws per run are made up front; keep a chunk of runs below this many draws per array.
-_MAX_DRAWS_PER_CHUNK = 8_000_000
+from . import episode as ep
 
 
 @dataclass(frozen=True)
@@ -66,24 +64,17 @@ def simulate(
     if genes.size != len(seeds):
         raise ValueError(f"{genes.size} genomes but {len(seeds)} seeds")
     c = swarm_size or mission.scenario.swarm_size
-    per_run = _draws_per_run(mission, c)
-    chunk = max(1, _MAX_DRAWS_PER_CHUNK // max(per_run, 1))
-    parts = [
-        _simulate_chunk(genes.take(np.arange(i, min(i + chunk, len(seeds)))), mission, seeds[i : i + chunk], c,
-                        initial_positions_ned)
-        for i in range(0, len(seeds), chunk)
-    ]
-    if len(parts) == 1:
-        return parts[0]
-    return BatchResult(
-        times_s=parts[0].times_s,
-        positions_ned=np.concatenate([p.positions_ned for p in parts]),
-        collided=np.concatenate([p.collided for p in parts]),
-        first_collision_s=np.concatenate([p.first_collision_s for p in parts]),
-        objectives=Objectives(
-            *(np.concatenate([getattr(p.objectives, f) for p in parts]) for f in Objectives.__dataclass_fields__)
-        ),
-    )
+    sc = mission.scenario
+    ticks, substeps, record_every = _ticks(mission)
+    init = formation(c, mission) if initial_positions_ned is None else np.asarray(initial_positions_ned, float)
+    pos = np.array(np.broadcast_to(init, (genes.size, c, 3)), dtype=float)  # a writable copy
+    n_rec = ticks // record_every + 1
+    if mission.simulator.fidelity == "ideal":
+        rec, collided, first_collision = _ideal(genes, mission, pos, ticks, substeps, record_every)
+    else:
+        rec, collided, first_collision = _episode(genes, mission, seeds, pos, ticks, substeps, record_every, n_rec)
+    times = np.arange(n_rec) / sc.record_rate_hz
+    return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))
 
 
 def _ticks(mission: Mission) -> tuple[int, int, int]:
@@ -93,114 +84,69 @@ def _ticks(mission: Mission) -> tuple[int, int, int]:
     return ticks, sim.substeps, record_every
 
 
-def _draws_per_run(mission: Mission, c: int) -> int:
-    ticks, substeps, _ = _ticks(mission)
-    return max(ticks * c * mission.sensors.max_sensors, ticks * substeps * c * 2)
-
-
-def _simulate_chunk(genes: GenomeArrays, mission: Mission, seeds: list[int], c: int, init) -> BatchResult:
-    sim, sc, cat = mission.simulator, mission.scenario, mission.sensors
-    ideal = sim.fidelity == "ideal"
-    b, s = genes.size, genes.yaw_rad.shape[1]
-    ticks, substeps, record_every = _ticks(mission)
+def _episode(genes: GenomeArrays, mission: Mission, seeds: list[int], pos, ticks, substeps, record_every, n_rec):
+    """The realistic model and its switches (docs/fidelity.md): the compiled episode, all runs in one call."""
+    sim, cat, veh = mission.simulator, mission.sensors, mission.vehicle
+    b, c = pos.shape[:2]
     dt = 1.0 / sim.physics_rate_hz
+    rec = np.empty((b, n_rec, c, 3))
+    collided = np.zeros(b, dtype=np.bool_)
+    first_collision = np.full(b, np.nan)
+    hold_m = np.zeros(b)
+    if sim.ar3_short_range == "held-at-peak":
+        hold_m = np.where(genes.ar_id == AR_III, ar3_repulsion_peak_m(genes.pa, genes.pb, genes.pc,
+                                                                       mission.behaviour.comfort_distance_m), 0.0)
+    fp = np.zeros(19)
+    fp[[ep.F_DT, ep.F_ALPHA, ep.F_DRAG, ep.F_GUST_DECAY, ep.F_GUST_KICK, ep.F_MAX_SPEED, ep.F_MAX_ACCEL]] = (
+        dt, 1.0 - math.exp(-dt / sim.response_lag_s) if sim.response_lag_s > 0 else 1.0, sim.drag_per_s,
+        dt / sim.gust_time_constant_s, sim.gust_accel_sd_mps2 * math.sqrt(2.0 * dt / sim.gust_time_constant_s),
+        sim.max_speed_mps, sim.max_accel_mps2)
+    fp[[ep.F_COLLISION, ep.F_FRAME, ep.F_MIN_READING, ep.F_NOISE_SD, ep.F_NOISE_FRACTION, ep.F_RESOLUTION,
+        ep.F_DROPOUT]] = (veh.collision_distance_m, veh.frame_radius_m, cat.min_reading_m, cat.noise_sd_m,
+                          cat.noise_sd_fraction, cat.resolution_m, cat.dropout_probability)
+    fp[[ep.F_YAW, ep.F_LEADER_N, ep.F_LEADER_E]] = (math.radians(mission.scenario.initial_yaw_deg),
+                                                    *mission.leader_force_ne)
+    if sim.control == "velocity":
+        fp[[ep.F_VELOCITY_TAU, ep.F_VELOCITY_GAIN]] = sim.velocity_time_constant_s, sim.velocity_gain_mps_per_n
+    ip = np.zeros(6, dtype=np.int64)
+    ip[[ep.I_TICKS, ep.I_SUBSTEPS, ep.I_RECORD_EVERY, ep.I_DELAY_STEPS, ep.I_TRUE_NEIGHBOURS, ep.I_RECIPROCAL]] = (
+        ticks, substeps, record_every, int(round(sim.latency_s * sim.physics_rate_hz)),
+        sim.sensing == "true-neighbours", sim.reciprocal_sensing)
 
-    pos = np.broadcast_to(formation(c, mission) if init is None else np.asarray(init, float), (b, c, 3)).copy()
-    vel = np.zeros((b, c, 2))
-    acc = np.zeros((b, c, 2))
-    gust = np.zeros((b, c, 2))
-    yaw = np.full((b, c), math.radians(sc.initial_yaw_deg))
+    def f64(x):
+        return np.ascontiguousarray(x, dtype=np.float64)
+
+    ep.run_episodes(
+        pos, np.array([s & (2**64 - 1) for s in seeds], dtype=np.uint64), f64(genes.yaw_rad), f64(genes.half_fov_rad),
+        f64(np.cos(genes.half_fov_rad) ** 2), f64(genes.range_m), np.ascontiguousarray(genes.enabled, dtype=np.bool_),
+        np.ascontiguousarray(genes.ar_id, dtype=np.int64), f64(genes.pa), f64(genes.pb), f64(genes.pc),
+        f64(genes.mass_kg), f64(hold_m), fp, ip, rec, collided, first_collision,
+    )
+    return rec, collided, first_collision
+
+
+def _ideal(genes: GenomeArrays, mission: Mission, pos, ticks, substeps, record_every):
+    """`fidelity = "ideal"`: single-integrator kinematics on true neighbours, sensed at every physics step (numpy)."""
+    b, c = pos.shape[:2]
+    dt = 1.0 / mission.simulator.physics_rate_hz
+    yaw = np.full((b, c), math.radians(mission.scenario.initial_yaw_deg))
     leader = np.zeros((b, c, 2))
     leader[:, 0, :] = mission.leader_force_ne
-    bearing = world_bearing(yaw, genes.yaw_rad)  # fixed: copters hold their heading
-    axes = sensor_axes(bearing)
-    half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
-
-    if not ideal:  # every run's randomness from its own seed, drawn up front
-        normal = np.empty((b, ticks, c, s), dtype=np.float32)
-        uniform = np.empty((b, ticks, c, s), dtype=np.float32)
-        gust_n = np.empty((b, ticks * substeps, c, 2), dtype=np.float32)
-        for i, seed in enumerate(seeds):
-            rng = np.random.default_rng(seed)
-            normal[i] = rng.standard_normal((ticks, c, s), dtype=np.float32)
-            uniform[i] = rng.random((ticks, c, s), dtype=np.float32)
-            gust_n[i] = rng.standard_normal((ticks * substeps, c, 2), dtype=np.float32)
-    alpha = 1.0 - math.exp(-dt / sim.response_lag_s) if sim.response_lag_s > 0 else 1.0
-    gust_decay = dt / sim.gust_time_constant_s
-    gust_kick = sim.gust_accel_sd_mps2 * math.sqrt(2.0 * dt / sim.gust_time_constant_s)
-    delay_steps = int(round(sim.latency_s * sim.physics_rate_hz))
-    commands: list[np.ndarray] = []
-    # model switches (docs/fidelity.md): velocity control, held AR III repulsion
-    vel_tau = sim.velocity_time_constant_s if sim.control == "velocity" else 0.0
-    hold_m = (np.where(genes.ar_id == AR_III, ar3_repulsion_peak_m(genes.pa, genes.pb, genes.pc,
-                                                                    mission.behaviour.comfort_distance_m), 0.0)
-              if sim.ar3_short_range == "held-at-peak" else None)
-    hover = np.zeros((b, c, 2))
-
-    n_rec = ticks // record_every + 1
-    rec = np.empty((b, n_rec, c, 3))
+    rec = np.empty((b, ticks // record_every + 1, c, 3))
     collided = np.zeros(b, dtype=bool)
     first_collision = np.full(b, np.nan)
     coll2 = mission.vehicle.collision_distance_m**2
     off_diag = ~np.eye(c, dtype=bool)
-
-    def ideal_velocity(p):
-        dist, det, syaw = true_neighbours(p, yaw)
-        return swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader)
-
     for k in range(ticks):
         if k % record_every == 0:
             rec[:, k // record_every] = pos
-        if ideal:
-            for sub in range(substeps):  # sensing and behaviour at every physics step: an accurate ODE
-                vel = ideal_velocity(pos)
-                pos[..., :2] += vel * dt
-                _check_collisions(pos, coll2, off_diag, collided, first_collision, (k * substeps + sub + 1) * dt)
-            continue
-        force = _sensed_force(genes, mission, pos, yaw, axes, half_fov, range_m, enabled, leader, hold_m,
-                              normal[:, k], uniform[:, k])
-        commands.append(_command(force, genes, sim))
-        srcs = [k * substeps + sub - delay_steps for sub in range(substeps)]
-        applied = np.stack([commands[src // substeps] if src >= 0 else hover for src in srcs])
-        physics_substeps(pos, vel, acc, gust, applied, gust_n, k * substeps, dt, alpha, sim.drag_per_s, gust_decay,
-                         gust_kick, sim.max_speed_mps, coll2, collided, first_collision, vel_tau, sim.max_accel_mps2)
+        for sub in range(substeps):  # an accurate ODE
+            dist, det, syaw = true_neighbours(pos, yaw)
+            vel = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader)
+            pos[..., :2] += vel * dt
+            _check_collisions(pos, coll2, off_diag, collided, first_collision, (k * substeps + sub + 1) * dt)
     rec[:, -1] = pos
-    times = np.arange(n_rec) / sc.record_rate_hz
-    return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))
-
-
-def _sensed_force(genes, mission, pos, yaw, axes, half_fov, range_m, enabled, leader, hold_m, normal, uniform):
-    """One control tick's swarm force (B, C, 2) under the mission's sensing switches.
-
-    "cones" (thesis Alg. 3, sonar noise) or "true-neighbours" (every copter within the genome's longest enabled
-    range, true distance and bearing, no noise); reciprocal_sensing adds the reaction of every one-sided detection.
-    """
-    sim, cat = mission.simulator, mission.sensors
-    if sim.sensing == "true-neighbours":
-        dist, det, syaw = true_neighbours(pos, yaw)
-        reach = np.where(enabled, range_m, 0.0).max(axis=-1)  # (B, 1)
-        det = det & (dist < reach[..., None])
-        return swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader,
-                           min_reading_m=hold_m)
-    readings, det, index = cone_ranges_axes(pos, axes, half_fov, range_m, enabled, mission.vehicle.frame_radius_m,
-                                            cat.min_reading_m, return_index=True)
-    readings, det = sonar_noise(readings, det, range_m, cat, normal, uniform)
-    force = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, readings, det, None, leader, axes,
-                        min_reading_m=hold_m)
-    if sim.reciprocal_sensing:
-        shape = (-1, 1, 1)
-        r = readings if hold_m is None else np.maximum(readings, np.reshape(hold_m, shape))
-        f = np.where(det, ar_force(np.reshape(genes.ar_id, shape), r, np.reshape(genes.pa, shape),
-                                   np.reshape(genes.pb, shape), np.reshape(genes.pc, shape)), 0.0)
-        force = force + mirrored_forces(f, det, index, axes)
-    return force
-
-
-def _command(force, genes, sim):
-    """The setpoint sent to the flight controller: an acceleration (thesis) or, switched, a velocity."""
-    if sim.control == "velocity":
-        return limit_norm(force * sim.velocity_gain_mps_per_n, sim.max_speed_mps)
-    return acceleration_command(force, genes.mass_kg, sim.max_accel_mps2)
+    return rec, collided, first_collision
 
 
 def _check_collisions(pos, coll2, off_diag, collided, first_collision, t_s):

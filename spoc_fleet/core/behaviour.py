@@ -12,19 +12,37 @@ import numpy as np
 AR_I, AR_II, AR_III = 0, 1, 2
 
 
-def ar_force(ar_id, r_m, pa, pb, pc):
-    """AR magnitude F(r) (thesis Eqs. 4.1-4.3); all arguments broadcast together.
+def ar_i(r, pa, pb):
+    """AR I (Eq. 4.1): r (Pa - Pb/r^2)."""
+    return pa * r - pb / r
 
-    I: r (Pa - Pb/r^2); II: r (Pa/r - Pb/r^2); III (Gazi-Passino): r (Pa - Pb exp(-r^2/Pc)).
-    """
+
+def ar_ii(r, pa, pb):
+    """AR II (Eq. 4.2): r (Pa/r - Pb/r^2)."""
+    return pa - pb / r
+
+
+def ar_iii(r, pa, pb, pc):
+    """AR III, Gazi-Passino (Eq. 4.3): r (Pa - Pb exp(-r^2/Pc)); Pc = inf and Pc = 0 are its limits."""
+    return r * (pa - pb * np.exp(-(r * r) / pc))
+
+
+def ar_magnitude(ar_id, r, pa, pb, pc):
+    """AR magnitude F(r) of one reading (scalars; numba compiles it for the batch episode)."""
+    if ar_id == AR_I:
+        return ar_i(r, pa, pb)
+    if ar_id == AR_II:
+        return ar_ii(r, pa, pb)
+    return ar_iii(r, pa, pb, pc)
+
+
+def ar_force(ar_id, r_m, pa, pb, pc):
+    """AR magnitude F(r) (thesis Eqs. 4.1-4.3, `ar_i`, `ar_ii`, `ar_iii`); all arguments broadcast together."""
     r = np.asarray(r_m, dtype=float)
     ar_id = np.asarray(ar_id)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        pb_over_r = pb / r
-        f_i = pa * r - pb_over_r
-        f_ii = pa - pb_over_r
-        f_iii = r * (pa - pb * np.exp(-(r * r) / pc))
-    return np.where(ar_id == AR_I, f_i, np.where(ar_id == AR_II, f_ii, f_iii))
+        return np.where(ar_id == AR_I, ar_i(r, pa, pb), np.where(ar_id == AR_II, ar_ii(r, pa, pb),
+                                                                   ar_iii(r, pa, pb, pc)))
 
 
 def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):
@@ -68,26 +86,6 @@ def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_for
     return force
 
 
-def mirrored_forces(force_n, detected, index, axes):
-    """Reciprocal sensing: copter j also feels -F along the axis of every sensor of copter i that detects it,
-    unless j itself detects i. force_n, detected, index (B, C, S) (index from cone_ranges_axes); axes (cos, sin)
-    of the sensor bearings. Returns (B, C, 2) extra force north/east, the reactions of the unseen detections.
-    """
-    b, c, s = np.shape(force_n)
-    cos_b, sin_b = (np.broadcast_to(a, (b, c, s)) for a in axes)
-    sees = np.zeros((b, c, c), dtype=bool)
-    bi, ci, si = np.nonzero(detected)
-    sees[bi, ci, index[bi, ci, si]] = True
-    mirror = ~sees[bi, index[bi, ci, si], ci]  # j does not detect i: the reading acts on j through i only
-    bi, ci, si = bi[mirror], ci[mirror], si[mirror]
-    target = index[bi, ci, si]
-    out = np.zeros((b, c, 2))
-    f = force_n[bi, ci, si]
-    np.add.at(out, (bi, target, 0), -f * cos_b[bi, ci, si])
-    np.add.at(out, (bi, target, 1), -f * sin_b[bi, ci, si])
-    return out
-
-
 def limit_norm(vec, max_norm):
     """Scale vectors (..., D) down to at most `max_norm` in length, keeping their direction."""
     norm = np.linalg.norm(vec, axis=-1, keepdims=True)
@@ -100,3 +98,12 @@ def acceleration_command(force_ne, mass_kg, max_accel_mps2):
     """Acceleration = force / the genome's mass, limited in magnitude: (B, C, 2), (B,) -> (B, C, 2)."""
     accel = force_ne / np.reshape(mass_kg, (-1,) + (1,) * (np.ndim(force_ne) - 1))
     return limit_norm(accel, max_accel_mps2)
+
+
+def acceleration_scalar(fx, fy, mass_kg, max_accel_mps2):
+    """`acceleration_command` for one copter's force (north, east): scalars, for the compiled batch episode."""
+    ax, ay = fx / mass_kg, fy / mass_kg
+    norm = np.sqrt(ax * ax + ay * ay)
+    if norm > max_accel_mps2:
+        return ax * (max_accel_mps2 / norm), ay * (max_accel_mps2 / norm)
+    return ax, ay

@@ -6,7 +6,6 @@ implementation used by the batch simulator, the JSBSim world and the tests.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 
@@ -33,84 +32,65 @@ def sensor_axes(bearing_rad):
     return np.cos(bearing_rad), np.sin(bearing_rad)
 
 
-def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_radius_m, min_reading_m=0.0,
-                     return_index=False):
-    """`cone_ranges` with the bearings given as `sensor_axes(bearing_rad)` (the simulators' hot path).
+def cone_ranges_axes(positions_ned, axes, half_fov_rad, range_m, enabled, frame_radius_m, min_reading_m=0.0):
+    """`cone_ranges` with the bearings given as `sensor_axes(bearing_rad)`: `cone_test` over all pairs, vectorised."""
+    cos_b, sin_b = (np.asarray(a, dtype=float) for a in axes)
+    pos = np.asarray(positions_ned, dtype=float)
+    c = cos_b.shape[-2]
+    rel = pos[..., None, :, :] - pos[..., :, None, :]  # (..., C, C', 3) from copter i to copter j
+    rx, ry, rz = (rel[..., None, :, k] for k in range(3))  # (..., C, 1, C')
+    cos2_half = np.asarray(np.cos(half_fov_rad) ** 2, dtype=float)
+    d2, inside = cone_test(rx, ry, rx * rx + ry * ry + rz * rz, cos_b[..., None], sin_b[..., None],
+                           cos2_half[..., None] if cos2_half.ndim else cos2_half, float(frame_radius_m))
+    inside &= ~np.eye(c, dtype=bool)[:, None, :]  # a copter does not sense itself
+    best = np.where(inside, d2, np.inf).min(axis=-1)  # (..., C, S)
+    shape = np.broadcast_shapes(cos_b.shape, np.shape(range_m), np.shape(enabled))
+    rmax = np.broadcast_to(np.asarray(range_m, dtype=float), shape)
+    detected = np.broadcast_to(enabled, shape) & (best < rmax * rmax)
+    readings = np.where(detected, np.maximum(np.sqrt(np.where(detected, best, 1.0)), min_reading_m), rmax)
+    return readings, detected
 
-    With return_index, also the index of the copter each sensor detects (-1 for none), for reciprocal sensing.
+
+def cone_test(rx, ry, rel2, cos_b, sin_b, cos2_half, r_frame):
+    """Algorithm 3 for one sensor and one other copter: (squared distance from the sensor's mounting point to the
+    other copter's centre, whether that centre lies inside the cone).
+
+    rel = (rx, ry, rz) = p_j - p_i with rel2 = |rel|^2; the axis (cos_b, sin_b) is horizontal, its apex on the
+    frame circle of radius r_frame. Along the axis from the apex a = rel . axis - R; squared distance from the
+    apex d2 = |rel|^2 - 2 R (rel . axis) + R^2; inside when a > 0 and a^2 > cos^2(half FOV) d2. Branch-free
+    arithmetic on scalars or arrays: numpy broadcasts it (`cone_ranges`), numba compiles it (the batch episode).
     """
-    cos_b, sin_b = axes
-    shape = np.shape(cos_b)
-    lead, (c, s) = shape[:-2], shape[-2:]
-    pos = np.ascontiguousarray(np.broadcast_to(positions_ned, lead + (c, 3)), dtype=float).reshape(-1, c, 3)
-
-    def flat(x, dtype=float):
-        return np.ascontiguousarray(np.broadcast_to(x, shape), dtype=dtype).reshape(-1, c, s)
-
-    readings = np.empty(pos.shape[:1] + (c, s))
-    detected = np.empty(pos.shape[:1] + (c, s), dtype=np.bool_)
-    index = np.empty(pos.shape[:1] + (c, s), dtype=np.int64)
-    _cone_kernel(pos, flat(cos_b), flat(sin_b), flat(np.cos(half_fov_rad) ** 2), flat(range_m),
-                 flat(enabled, np.bool_), float(frame_radius_m), float(min_reading_m), readings, detected, index)
-    if return_index:
-        return readings.reshape(shape), detected.reshape(shape), index.reshape(shape)
-    return readings.reshape(shape), detected.reshape(shape)
+    proj = rx * cos_b + ry * sin_b
+    along = proj - r_frame
+    d2 = rel2 - 2.0 * r_frame * proj + r_frame * r_frame
+    return d2, (along > 0.0) & (along * along > cos2_half * d2)
 
 
-@numba.njit(cache=True, fastmath=False)
-def _cone_kernel(pos, cos_b, sin_b, cos2_half, range_m, enabled, r_frame, min_reading, out_r, out_d, out_j):
-    """Algorithm 3 as loops, compiled (42x the numpy broadcast version, bench/batch_throughput.py).
+def sonar_error(true_m, detected, range_m, normal, uniform, noise_sd_m, noise_sd_fraction, resolution_m,
+                min_reading_m, dropout_probability):
+    """The sonar noise model on one true reading (scalars or arrays): (noisy reading, still detected).
 
-    For sensor s of copter i and another copter j: rel = p_j - p_i; along the axis from the mounting point
-    a = rel . axis - R; squared distance from the mounting point d2 = |rel|^2 - 2 R (rel . axis) + R^2.
-    Inside the cone when a > 0 and a^2 > cos^2(half FOV) d2; the nearest inside and within range wins.
+    Gaussian error (sd = noise_sd_m + noise_sd_fraction * reading), quantised to the resolution, clipped at the
+    minimum reading; a dropout (uniform < dropout_probability) or a reading pushed to the range or past it
+    detects nothing. normal, uniform: the draws (standard normal, U[0, 1)). Numba compiles it for the episode.
     """
-    nb, nc, ns = cos_b.shape
-    best = np.empty(ns)
-    who = np.empty(ns, dtype=np.int64)
-    for b in range(nb):
-        for i in range(nc):
-            for s in range(ns):
-                best[s] = range_m[b, i, s] * range_m[b, i, s]
-                who[s] = -1
-            for j in range(nc):
-                if j == i:
-                    continue
-                rx = pos[b, j, 0] - pos[b, i, 0]
-                ry = pos[b, j, 1] - pos[b, i, 1]
-                rz = pos[b, j, 2] - pos[b, i, 2]
-                rel2 = rx * rx + ry * ry + rz * rz
-                for s in range(ns):
-                    proj = rx * cos_b[b, i, s] + ry * sin_b[b, i, s]
-                    along = proj - r_frame
-                    d2 = rel2 - 2.0 * r_frame * proj + r_frame * r_frame
-                    if along > 0.0 and along * along > cos2_half[b, i, s] * d2 and d2 < best[s]:
-                        best[s] = d2
-                        who[s] = j
-            for s in range(ns):
-                rmax = range_m[b, i, s]
-                hit = enabled[b, i, s] and best[s] < rmax * rmax
-                out_d[b, i, s] = hit
-                out_r[b, i, s] = max(np.sqrt(best[s]), min_reading) if hit else rmax
-                out_j[b, i, s] = who[s] if hit else -1
+    noisy = true_m + normal * (noise_sd_m + noise_sd_fraction * true_m)
+    if resolution_m > 0:
+        noisy = np.rint(noisy / resolution_m) * resolution_m
+    noisy = np.maximum(noisy, min_reading_m)
+    return noisy, detected & (uniform >= dropout_probability) & (noisy < range_m)
 
 
 def sonar_noise(readings_m, detected, range_m, catalogue, normal, uniform):
-    """Apply the catalogue's noise model to true readings, with the random draws passed in.
+    """Apply the catalogue's noise model (`sonar_error`) to true readings, with the random draws passed in.
 
-    normal, uniform: arrays shaped like readings (standard normal, U[0,1)). Gaussian error
-    (sd = noise_sd_m + noise_sd_fraction * reading), quantised to the resolution, clipped at the
-    minimum reading; a dropout (probability dropout_probability) or a reading pushed past the range
-    reads "nothing" (the range). Returns (readings_m, detected).
+    normal, uniform: arrays shaped like readings (standard normal, U[0,1)). A sensor that no longer detects
+    reads its range. Returns (readings_m, detected).
     """
-    sd = catalogue.noise_sd_m + catalogue.noise_sd_fraction * readings_m
-    noisy = readings_m + normal * sd
-    if catalogue.resolution_m > 0:
-        noisy = np.round(noisy / catalogue.resolution_m) * catalogue.resolution_m
-    noisy = np.maximum(noisy, catalogue.min_reading_m)
-    range_b = np.broadcast_to(range_m, np.shape(readings_m))
-    still = detected & (uniform >= catalogue.dropout_probability) & (noisy < range_b)
-    return np.where(still, noisy, range_b), still
+    noisy, still = sonar_error(np.asarray(readings_m, dtype=float), detected, range_m, normal, uniform,
+                               catalogue.noise_sd_m, catalogue.noise_sd_fraction, catalogue.resolution_m,
+                               catalogue.min_reading_m, catalogue.dropout_probability)
+    return np.where(still, noisy, np.broadcast_to(range_m, np.shape(noisy))), still
 
 
 def true_neighbours(positions_ned, copter_yaw_rad):

@@ -17,8 +17,8 @@ import numpy as np
 
 from sim_bridge.batch import simulate
 from spoc_fleet.evaluation import run_seed
-from spoc_fleet.genome import random_genome, reference_genome
-from spoc_fleet.mission import load_mission
+from spoc_fleet.core.genome import random_genome, reference_genome
+from spoc_fleet.core.mission import load_mission
 
 OUT = Path(__file__).with_name("batch_reference.json")
 SEEDS = 200
@@ -35,9 +35,8 @@ def reference_genomes(mission):
             "random_I": rand(12, "I", 10.0), "random_II": rand(1, "II", 25.0)}
 
 
-def calm(mission):
-    return mission.with_changes(simulator={"gust_accel_sd_mps2": 0.0}, scenario={"swarm_phase_s": 3.0},
-                                sensors={"noise_sd_m": 0.0, "noise_sd_fraction": 0.0, "dropout_probability": 0.0})
+CALM = {"simulator": {"gust_accel_sd_mps2": 0.0}, "scenario": {"swarm_phase_s": 3.0},
+        "sensors": {"noise_sd_m": 0.0, "noise_sd_fraction": 0.0, "dropout_probability": 0.0}}
 
 
 def main():
@@ -45,10 +44,10 @@ def main():
     seeds = [run_seed(REFERENCE_SEED, r) for r in range(SEEDS)]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = {"schema": "spoc.test-batch-reference/1", "commit": commit, "seed": REFERENCE_SEED, "runs": SEEDS,
-           "genomes": {}}
+           "calm_changes": CALM, "genomes": {}}
     for name, g in reference_genomes(mission).items():
         o = simulate([g] * SEEDS, mission, seeds).objectives
-        c = simulate([g], calm(mission), [0])
+        c = simulate([g], mission.with_changes(**CALM), [0])
         out["genomes"][name] = {
             "genome": json.loads(g.to_json()),
             "aggregation": o.aggregation.tolist(), "motion": o.motion.tolist(), "cohesion": o.cohesion.tolist(),
