@@ -4,7 +4,7 @@ Calibration: one FINken hovers in calm air and follows a program of horizontal a
 the control rate through the agent's own setpoint law (`spoc_fleet.core.control.setpoint`: speed limit and altitude
 hold), exactly as the swarm flies it: small steps (lag, latency, drag) and a saturating step (acceleration and
 speed limits). The batch simulator's vehicle model (limit -> latency -> first-order lag -> drag -> speed limit, the
-`physics_substeps` kernel it runs) is fitted to the recorded velocities with scipy: least squares over the
+`vehicle_response` of its compiled episode) is fitted to the recorded velocities with scipy: least squares over the
 continuous settings for each whole number of latency steps (latency is a whole number of batch physics steps).
 The fit error is the RMS velocity difference in m/s over the program.
 
@@ -23,7 +23,7 @@ from spoc_fleet.core.behaviour import limit_norm
 from spoc_fleet.core.genome import Genome, random_genome, reference_genome
 from spoc_fleet.core.mission import Mission
 
-from sim_bridge.batch.kernels import physics_substeps
+from sim_bridge.batch.episode import vehicle_response
 
 FIT_FIELDS = ("latency_s", "response_lag_s", "max_accel_mps2", "max_speed_mps", "drag_per_s")
 # bounds of the continuous fit: (lag, max accel, max speed, drag)
@@ -76,27 +76,16 @@ def jsbsim_response(mission: Mission, commands_ne: np.ndarray, genome: Genome | 
 def batch_response(commands_ne: np.ndarray, physics_rate_hz: float, substeps: int, latency_steps: int,
                    response_lag_s: float, max_accel_mps2: float, max_speed_mps: float, drag_per_s: float,
                    positions: bool = False):
-    """The batch simulator's vehicle model (its kernel, no gusts) through the same program: velocities (ticks, 2)
-    at the end of each tick (and the north/east positions (ticks, 2) with `positions`).
+    """The batch simulator's vehicle model (its compiled step, no gusts) through the same program: velocities
+    (ticks, 2) at the end of each tick (and the north/east positions (ticks, 2) with `positions`).
 
-    Mirrors `sim_bridge.batch.simulator._simulate_chunk`: the command of tick k is limited, delayed by
-    `latency_steps` physics steps (hover before), then followed with the lag, drag and speed limit.
+    The command of tick k is limited, delayed by `latency_steps` physics steps (hover before), then followed with
+    the lag, drag and speed limit, by the episode's own `vehicle_response`.
     """
     dt = 1.0 / physics_rate_hz
-    cmd = limit_norm(np.asarray(commands_ne, float), max_accel_mps2)
-    n = len(cmd) * substeps
-    src = np.arange(n) - int(latency_steps)
-    applied = np.where((src >= 0)[:, None], cmd[np.maximum(src, 0) // substeps], 0.0)[:, None, None, :]
-    applied = np.ascontiguousarray(applied)
+    cmd = np.ascontiguousarray(limit_norm(np.asarray(commands_ne, float), max_accel_mps2))
     alpha = 1.0 - math.exp(-dt / response_lag_s) if response_lag_s > 0 else 1.0
-    pos, vel, acc, gust = np.zeros((1, 1, 3)), np.zeros((1, 1, 2)), np.zeros((1, 1, 2)), np.zeros((1, 1, 2))
-    noise = np.zeros((1, n, 1, 2))
-    collided, first = np.zeros(1, dtype=bool), np.full(1, np.nan)
-    out, where = np.empty((len(cmd), 2)), np.empty((len(cmd), 2))
-    for k in range(len(cmd)):  # one kernel call per control tick, as the batch simulator makes them
-        physics_substeps(pos, vel, acc, gust, applied[k * substeps:(k + 1) * substeps], noise, k * substeps, dt,
-                         alpha, drag_per_s, 0.0, 0.0, max_speed_mps, 0.0, collided, first)
-        out[k], where[k] = vel[0, 0], pos[0, 0, :2]
+    out, where = vehicle_response(cmd, int(substeps), int(latency_steps), dt, alpha, drag_per_s, max_speed_mps)
     return (out, where) if positions else out
 
 

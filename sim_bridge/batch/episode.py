@@ -110,6 +110,53 @@ def _neighbours(i, px, py, sorted_keys, order, cx, cy, out):
 (I_TICKS, I_SUBSTEPS, I_RECORD_EVERY, I_DELAY_STEPS, I_TRUE_NEIGHBOURS, I_RECIPROCAL) = range(6)
 
 
+@numba.njit(cache=True)
+def _copter_step(i, tx, ty, g0, g1, px, py, vel, acc, gust, dt, alpha, drag, gust_decay, gust_kick, max_speed,
+                 max_accel, vel_tau):
+    """One physics step of copter i towards the delayed command (tx, ty): an acceleration, or with vel_tau > 0
+    a velocity setpoint followed by an acceleration-limited first-order loop; then lag, gust (g0, g1 the
+    step's standard normals), drag, speed limit, position."""
+    if vel_tau > 0.0:
+        tx, ty = (tx - vel[i, 0]) / vel_tau, (ty - vel[i, 1]) / vel_tau
+        norm2 = tx * tx + ty * ty
+        if norm2 > max_accel * max_accel:
+            scale = max_accel / math.sqrt(norm2)
+            tx, ty = tx * scale, ty * scale
+    acc[i, 0] += (tx - acc[i, 0]) * alpha
+    acc[i, 1] += (ty - acc[i, 1]) * alpha
+    gust[i, 0] += -gust[i, 0] * gust_decay + gust_kick * g0
+    gust[i, 1] += -gust[i, 1] * gust_decay + gust_kick * g1
+    vel[i, 0] += (acc[i, 0] - drag * vel[i, 0] + gust[i, 0]) * dt
+    vel[i, 1] += (acc[i, 1] - drag * vel[i, 1] + gust[i, 1]) * dt
+    speed2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
+    if speed2 > max_speed * max_speed:
+        scale = max_speed / math.sqrt(speed2)
+        vel[i, 0] *= scale
+        vel[i, 1] *= scale
+    px[i] += vel[i, 0] * dt
+    py[i] += vel[i, 1] * dt
+
+
+@numba.njit(cache=True)
+def vehicle_response(commands_ne, substeps, delay_steps, dt, alpha, drag, max_speed):
+    """One copter in calm air through a program of acceleration commands (ticks, 2), already limited: the
+    episode's latency and `_copter_step`. Returns velocities and north/east positions (ticks, 2) at each tick's end
+    (sim_bridge.calibration fits the vehicle model with it)."""
+    n = commands_ne.shape[0]
+    px, py = np.zeros(1), np.zeros(1)
+    vel, acc, gust = np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2))
+    out_v, out_p = np.empty((n, 2)), np.empty((n, 2))
+    for k in range(n):
+        for sub in range(substeps):
+            src = k * substeps + sub - delay_steps
+            tx = commands_ne[src // substeps, 0] if src >= 0 else 0.0
+            ty = commands_ne[src // substeps, 1] if src >= 0 else 0.0
+            _copter_step(0, tx, ty, 0.0, 0.0, px, py, vel, acc, gust, dt, alpha, drag, 0.0, 0.0, max_speed, 0.0, 0.0)
+        out_v[k, 0], out_v[k, 1] = vel[0, 0], vel[0, 1]
+        out_p[k, 0], out_p[k, 1] = px[0], py[0]
+    return out_v, out_p
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, mass, hold_m, fp, ip,
          rec, collided, first_collision):
@@ -252,26 +299,9 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
             for i in range(nc):
                 tx = cmd[(src // substeps) % nbuf, i, 0] if src >= 0 else 0.0
                 ty = cmd[(src // substeps) % nbuf, i, 1] if src >= 0 else 0.0
-                if vel_tau > 0.0:  # a first-order velocity loop, acceleration-limited
-                    tx, ty = (tx - vel[i, 0]) / vel_tau, (ty - vel[i, 1]) / vel_tau
-                    norm2 = tx * tx + ty * ty
-                    if norm2 > max_accel * max_accel:
-                        scale = max_accel / math.sqrt(norm2)
-                        tx, ty = tx * scale, ty * scale
                 g0, g1 = gust_draws(gust_key, step, i)
-                acc[i, 0] += (tx - acc[i, 0]) * alpha
-                acc[i, 1] += (ty - acc[i, 1]) * alpha
-                gust[i, 0] += -gust[i, 0] * gust_decay + gust_kick * g0
-                gust[i, 1] += -gust[i, 1] * gust_decay + gust_kick * g1
-                vel[i, 0] += (acc[i, 0] - drag * vel[i, 0] + gust[i, 0]) * dt
-                vel[i, 1] += (acc[i, 1] - drag * vel[i, 1] + gust[i, 1]) * dt
-                speed2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1]
-                if speed2 > max_speed * max_speed:
-                    scale = max_speed / math.sqrt(speed2)
-                    vel[i, 0] *= scale
-                    vel[i, 1] *= scale
-                px[i] += vel[i, 0] * dt
-                py[i] += vel[i, 1] * dt
+                _copter_step(i, tx, ty, g0, g1, px, py, vel, acc, gust, dt, alpha, drag, gust_decay, gust_kick,
+                             max_speed, max_accel, vel_tau)
             if not collided[b]:
                 for q in range(npairs):
                     i, j = pairs[q, 0], pairs[q, 1]
