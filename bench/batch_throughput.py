@@ -111,9 +111,13 @@ def plain_loop_run(genome, mission, seed):
     return score(np.array(rec)[None], [collided], sc)
 
 
-def timed_batch(mission, c, runs):
-    """Seconds per evaluation of the swarm phase with c copters, one process (compiled before timing)."""
-    m = mission.with_changes(scenario={"swarm_size": c})
+def timed_batch(mission, c, runs, spread=False):
+    """Seconds per evaluation of the swarm phase with c copters, one process (compiled before timing).
+
+    spread: the formation circle grows with the swarm so neighbours keep the 7-copter spacing (2.6 m); else the
+    thesis circle of 2.5 m, where at 50+ copters every copter is within sonar range of every other one."""
+    radius = mission.scenario.formation_radius_m * (max(c - 1, 6) / 6 if spread else 1.0)
+    m = mission.with_changes(scenario={"swarm_size": c, "formation_radius_m": radius})
     g = genomes(runs, m, seed=c)
     simulate(g[:1], m, [0])
     t0 = time.perf_counter()
@@ -158,12 +162,13 @@ def main():
           f"per-core ratio={rate / workers / base_rate:.0f}x  same 3 s objectives: {agree}")
 
     sizes = (7, 20, 50, 100, 200)
-    per = [timed_batch(mission, c, 32 if c <= 20 else 8 if c <= 100 else 4) for c in sizes]
-    for c, t in zip(sizes, per):
-        print(f"swarm_{c}_s_per_eval={t:.5f} s  (one process)")
-    slope = np.polyfit(np.log(sizes[1:]), np.log(per[1:]), 1)[0]
-    print(f"swarm_growth_exponent={slope:.2f}  (time per evaluation ~ copters^k, fitted over 20..200 copters; "
-          f"all pairs x all sensors would be 2)")
+    for spread in (False, True):
+        per = [timed_batch(mission, c, 32 if c <= 20 else 8 if c <= 100 else 4, spread) for c in sizes]
+        where = "formation spacing kept (2.6 m)" if spread else "thesis 2.5 m formation circle"
+        tag = "_spread" if spread else ""
+        print("  ".join(f"swarm{tag}_{c}_s_per_eval={t:.5f}" for c, t in zip(sizes, per)) + f"  ({where}; one process)")
+        slope = np.polyfit(np.log(sizes[1:]), np.log(per[1:]), 1)[0]
+        print(f"swarm{tag}_growth_exponent={slope:.2f}  (time per evaluation ~ copters^k fitted over 20..200; {where})")
 
 
 def yardstick_evals_per_s(reps: int = 3) -> float:

@@ -16,6 +16,7 @@ import numpy as np
 from .core.errors import SpocInputError
 from .core.genome import Genome
 from .core.mission import Mission
+from .lifecycle import die_with_parent
 
 
 def run_seed(seed: int, repeat: int, unit: int | None = None) -> int:
@@ -121,7 +122,7 @@ def evaluate_runs(
     if len(jobs) == 1:
         parts = [_run_chunk(jobs[0])]
     else:
-        with ProcessPoolExecutor(max_workers=len(jobs)) as pool:
+        with ProcessPoolExecutor(max_workers=len(jobs), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             parts = list(pool.map(_run_chunk, jobs))
     agg, mot, coh, col = (np.concatenate([p[i] for p in parts]) for i in range(4))
     pos = np.concatenate([p[5] for p in parts]) if keep_trajectories else None

@@ -88,7 +88,8 @@ class VehicleModel:
 class FlightController:
     """Controller state for C copters; `update()` maps their states to motor commands (C, R)."""
 
-    def __init__(self, model: VehicleModel, gains: ControllerGains, initial_pos_ned, initial_yaw_rad):
+    def __init__(self, model: VehicleModel, gains: ControllerGains, initial_pos_ned, initial_yaw_rad,
+                 warm_up: bool = True):
         self.model = model
         self.gains = gains
         c = len(model.mass_kg)
@@ -122,6 +123,16 @@ class FlightController:
         self._packed = pack_gains(gains)
         self._cmd = np.zeros((c, len(model.mixer.mix)))
         self._events = np.zeros(c, dtype=np.int64)
+        if warm_up:
+            self.warm_up()
+
+    def warm_up(self) -> None:
+        """Compile `update_all` (or load it from numba's cache) now, before any protocol timer starts: one update
+        of a scratch controller with the same types, so this one's state is untouched. A cold numba cache costs
+        tens of seconds here once, never inside a MAVLink or socket timeout."""
+        scratch = FlightController(self.model, self.gains, self.p_target, self.yaw_ref, warm_up=False)
+        zeros = np.zeros((self.n, 3))
+        scratch.update(self.p_target, zeros, zeros, zeros, np.ones(self.n, dtype=np.int64), 1e-3)
 
     # ---- commands (one copter each) ----------------------------------------------------
     def set_kind(self, i: int, kind_h: int, kind_v: int) -> None:

@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.lifecycle import die_with_parent
 
 
 def evaluate_chunk(backend: str, mission, genomes, seeds) -> tuple[np.ndarray, ...]:
@@ -44,7 +45,8 @@ class Evaluator:
             self._client = connect_dask(self.scheduler)
             self.workers = max(1, sum(self._client.nthreads().values()))
         elif self.workers > 1:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
         return self
 
     def __exit__(self, *exc) -> bool:

@@ -9,7 +9,6 @@ injected for tests and experiments.
 from __future__ import annotations
 
 import asyncio
-import ctypes
 import logging
 import os
 import re
@@ -25,12 +24,12 @@ from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.lifecycle import preexec_die_with_parent
 
 from ..core.bus import open_router
 from .coordinator import Coordinator
 
 log = logging.getLogger("spoc_fleet.fly")
-_PR_SET_PDEATHSIG = 1
 FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
 GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
            b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
@@ -85,13 +84,6 @@ class SimFlight:
     firmware: str = DEFAULT_FIRMWARE  # ArduPilot identity: the exported file the vehicles serve and preflight checks
 
 
-def _die_with_parent() -> None:
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except OSError:  # not Linux: the finally blocks still stop the children
-        pass
-
-
 def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -134,7 +126,7 @@ class Children:
             self._logs.append(err)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, cwd=cwd,
-                             start_new_session=True, preexec_fn=_die_with_parent, env=env)
+                             start_new_session=True, preexec_fn=preexec_die_with_parent, env=env)
         self.procs[name] = p
         return p
 

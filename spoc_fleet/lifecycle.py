@@ -1,0 +1,47 @@
+"""Every process the project starts ends when its parent dies, however the parent dies (kill -9 included).
+
+Two guards, because neither is enough alone: Linux's PR_SET_PDEATHSIG (prctl(2)) makes the kernel send SIGKILL
+the moment the parent goes, and it survives exec, so it also covers the `fly` children; but it is tied to the
+parent *thread* that forked and does not exist off Linux, so pool workers also run a watchdog thread that ends
+the process once its parent pid changes (it was reparented). Stdlib only: the companion install uses it too.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import threading
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+WATCH_PERIOD_S = 0.5
+
+
+def set_parent_death_signal(sig: int = signal.SIGKILL) -> bool:
+    """Ask the kernel to send `sig` to this process when its parent dies; False where that is not available."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):  # not Linux
+        return False
+
+
+def preexec_die_with_parent() -> None:
+    """`subprocess.Popen(preexec_fn=...)`: the child (and what it execs) gets SIGKILL when the parent dies."""
+    set_parent_death_signal()
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Pool-worker initializer: end this process when `parent_pid` (default: the current parent) dies."""
+    parent = os.getppid() if parent_pid is None else parent_pid
+    set_parent_death_signal()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch, args=(parent,), name="die-with-parent", daemon=True).start()
+
+
+def _watch(parent: int) -> None:
+    stop = threading.Event()
+    while not stop.wait(WATCH_PERIOD_S):
+        if os.getppid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
