@@ -27,7 +27,7 @@ def test_timing_sensitive_tests_pass_with_an_empty_numba_cache(tmp_path):
 
 def test_the_agent_and_the_json_bridge_sensing_import_no_numba():
     code = ("import sys\n"
-            "import spoc_fleet.fly.agent, spoc_fleet.sensing, spoc_fleet.behaviour, spoc_fleet.fly.control\n"
+            "import spoc_fleet.fly.agent, spoc_fleet.core.sensing, spoc_fleet.core.behaviour, spoc_fleet.core.control\n"
             "print('numba' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
