@@ -20,6 +20,7 @@ from spoc_fleet.core.behaviour import ar_force
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.constants import GRAVITY_MPS2
 
 from spoc_fleet.core.sonar_catalogue import Catalogue, suggest_part
 from .params import sensor_instances
@@ -36,7 +37,7 @@ FOOTER_MM = 17.0
 OVERLAP_MM = 10.0
 WEDGE_MM = 25.0  # FOV wedges are drawn this far beyond the mounting point (the range is in the table)
 DEFAULT_MAX_THRUST_N = 12.0  # chosen: 4 x 3 N, a 2:1 thrust/weight quad of the FINken's size; measure yours
-G = 9.80665
+G = GRAVITY_MPS2
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ import numpy as np
 
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY
 from spoc_fleet.core.sensing import cone_ranges
 
 log = logging.getLogger("sim_bridge.ardupilot_json")
@@ -36,7 +37,6 @@ SERVO_16 = struct.Struct("<HHI16H")
 SERVO_32 = struct.Struct("<HHI32H")
 MAGIC_16, MAGIC_32 = 18458, 29569
 BASE_PORT = 9002
-GRAVITY = 9.80665
 MAX_DT_S = 0.02  # never integrate more than this per frame, whatever frame_rate says
 PWM_MIN_US, PWM_MAX_US = 1000.0, 2000.0
 N_RANGEFINDERS = 6  # rng_1..rng_6

@@ -25,6 +25,7 @@ from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.objectives import score
 from spoc_fleet.core.episode import collided_now, sense
+from spoc_fleet.core.constants import GRAVITY_MPS2
 
 from .batch.simulator import BatchResult
 
@@ -70,11 +71,11 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
         if len(g.sensors) > SONAR_SLOTS:
             raise SpocInputError(f"genome[{i}].sensors", f"the JSBSim FINken carries at most {SONAR_SLOTS} sonars "
                                                          f"(got {len(g.sensors)})")
-        weight_n = g.mass_kg(mission.vehicle, mission.sensors) * 9.80665
+        weight_n = g.mass_kg(mission.vehicle, mission.sensors) * GRAVITY_MPS2
         if weight_n > lift_n:
             raise SpocInputError(
-                f"genome[{i}]", f"weighs {weight_n / 9.80665:.2f} kg with {g.n_enabled} sonars; the FINken's rotors "
-                                f"hold at most {lift_n / 9.80665:.2f} kg at a 30 deg tilt, so it cannot fly")
+                f"genome[{i}]", f"weighs {weight_n / GRAVITY_MPS2:.2f} kg with {g.n_enabled} sonars; the FINken's rotors "
+                                f"hold at most {lift_n / GRAVITY_MPS2:.2f} kg at a 30 deg tilt, so it cannot fly")
 
 
 def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],

@@ -231,3 +231,27 @@ def test_limits_come_from_the_mission(calm):
     t, vel = record(w, 6.0, lambda s: s.velocity_ned.copy())
     assert np.abs(np.diff(vel[:, 1])).max() / (2 * w.dt_s) <= 1.1  # 1 m/s^2
     assert vel[:, 1].max() <= 2.1 and vel[-1, 1] == pytest.approx(2.0, abs=0.1)
+
+
+def test_gains_live_in_their_data_file_and_bad_files_are_named(tmp_path):
+    """The shipped gains file holds every gain once; a missing, unknown or non-numeric gain is one clear error."""
+    import pytest
+
+    from sim_bridge.control.controller import _default_gains_path
+    from spoc_fleet.core.errors import SpocInputError
+
+    g = ControllerGains.load()
+    text = _default_gains_path().read_text()
+    for name in ControllerGains._fields:
+        assert sum(line.split("=")[0].strip() == name for line in text.splitlines()) == 1, name
+    assert g.tilt_max_deg == 30.0 and g.land_speed_mps == 0.5
+    bad = tmp_path / "gains.toml"
+    for change, field in ((("tilt_max_deg = 30.0", "tilt_max_deg = \"steep\""), "tilt_max_deg"),
+                          (("land_speed_mps = 0.5", "land_speed_mps = 0.5\nwarp_factor = 9.0"), "warp_factor"),
+                          (('schema = "spoc.gains/1"', 'schema = "spoc.gains/9"'), "schema")):
+        bad.write_text(text.replace(*change))
+        with pytest.raises(SpocInputError, match=field):
+            ControllerGains.load(bad)
+    bad.write_text("\n".join(line for line in text.splitlines() if not line.startswith("yaw_p ")))
+    with pytest.raises(SpocInputError, match="yaw_p"):
+        ControllerGains.load(bad)

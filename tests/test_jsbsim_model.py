@@ -9,7 +9,8 @@ import pytest
 from spoc_fleet.core.genome import Genome, Sensor, reference_genome
 from sim_bridge.jsbsim import xmlgen
 from sim_bridge.jsbsim.fdm import ROOT_DIR, FinkenFDM
-from sim_bridge.jsbsim.params import GRAVITY_MPS2, load_params
+from sim_bridge.jsbsim.params import load_params
+from spoc_fleet.core.constants import GRAVITY_MPS2
 from sim_bridge.world import World
 
 DT = 1.0 / 200.0

@@ -3,18 +3,29 @@
 Cascade (ArduPilot/PX4 structure): reference (position / velocity / acceleration / attitude target, or the
 take-off, hold and land modes) -> position P -> velocity PI + acceleration feed-forward -> acceleration limit ->
 thrust vector with tilt limit -> attitude P -> body-rate PID -> motor mix. Every number is a field of
-`ControllerGains` with where it comes from; tuned on the JSBSim FINken (docs/simulation-jsbsim.md).
+`ControllerGains`, read from the data file `sim_bridge/jsbsim/finken_gains.toml` beside the airframe with where
+each comes from; tuned on the JSBSim FINken (docs/simulation-jsbsim.md).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fileio import read_toml
+
 from .kernel import (ACC, ATT, EV_AUTO_DISARM, EV_LANDED, EV_TAKEOFF_DONE, GRAVITY, GUIDED, HOLD, IDLE, LAND, POS,
-                     TAKEOFF, VEL, pack_gains, update_all)
+                     TAKEOFF, VEL, update_all)
 from .mixer import Mixer
+
+GAINS_SCHEMA = "spoc.gains/1"
 
 MODES = ("idle", "takeoff", "hold", "land", "guided")  # indexed by the kernel's mode codes
 _EVENT_TEXT = {EV_TAKEOFF_DONE: "takeoff complete", EV_LANDED: "landed, disarmed",
@@ -23,57 +34,83 @@ __all__ = ["ACC", "ATT", "GUIDED", "HOLD", "IDLE", "LAND", "MODES", "POS", "TAKE
            "ControllerGains", "FlightController", "VehicleModel"]
 
 
-@dataclass(frozen=True)
-class ControllerGains:
-    """Gains and limits. ArduPilot parameter names where the idea is the same; values tuned here unless noted."""
+class ControllerGains(NamedTuple):
+    """Gains and limits of the flight controller. The values, each with where it comes from, live in the data
+    file `sim_bridge/jsbsim/finken_gains.toml` beside the airframe; `load()` reads and checks it. A record of
+    floats, so the compiled step (`kernel.update_all`) takes it as it is and reads each gain by name."""
 
-    pos_xy_p: float = 1.0  # PSC_POSXY_P = 1.0 (ArduPilot default)
-    vel_xy_p: float = 2.5  # PSC_VELXY_P = 2.0 in ArduPilot; 2.5 here for a snappier acceleration tracking
-    vel_xy_i: float = 1.0  # PSC_VELXY_I = 1.0 (ArduPilot default)
-    vel_xy_i_max_mps2: float = 2.0  # integrator clamp, as an acceleration
-    pos_z_p: float = 1.0  # PSC_POSZ_P = 1.0 (ArduPilot default)
-    vel_z_p: float = 4.0  # PSC_VELZ_P = 5.0 in ArduPilot (which adds an accel loop); 4.0 here without one
-    vel_z_i: float = 2.0
-    vel_z_i_max_mps2: float = 3.0
-    drag_ff_per_s: float = 0.25  # feed-forward of the model's rotor drag (finken.toml: c g = 0.25 1/s)
-    att_p: float = 7.0  # ATC_ANG_RLL_P / _PIT_P = 4.5 in ArduPilot; 7 here (small, stiff quad)
-    yaw_p: float = 4.5  # ATC_ANG_YAW_P = 4.5 (ArduPilot default)
-    rate_rp_p: float = 30.0  # body-rate loop, angular acceleration per rate error [1/s]
-    rate_rp_i: float = 15.0
-    rate_rp_d: float = 0.6
-    rate_y_p: float = 10.0
-    rate_y_i: float = 0.5  # small: the yaw rate integrator otherwise winds up while the rotors saturate
-    rate_i_max_radps2: float = 20.0
-    max_rate_rp_radps: float = 3.5  # ~200 deg/s
-    max_rate_y_radps: float = 1.57  # 90 deg/s (ArduPilot ATC_RATE_Y_MAX-like)
-    tilt_max_deg: float = 30.0  # ANGLE_MAX = 3000 cdeg (ArduPilot default)
-    max_accel_xy_mps2: float = 3.0  # mission simulator.max_accel_mps2
-    max_speed_xy_mps: float = 5.0  # mission simulator.max_speed_mps
-    max_speed_up_mps: float = 2.5  # PILOT_SPEED_UP / WPNAV_SPEED_UP = 250 cm/s
-    max_speed_down_mps: float = 1.5  # WPNAV_SPEED_DN = 150 cm/s
-    max_accel_z_mps2: float = 4.0  # vertical acceleration limit, both ways
-    takeoff_speed_mps: float = 1.0  # climb rate of take-off (chosen: gentle, below WPNAV_SPEED_UP)
-    takeoff_done_m: float = 0.1  # take-off complete within this of the altitude -> hold
-    land_speed_mps: float = 0.5  # LAND_SPEED = 50 cm/s (ArduPilot default)
-    land_detect_s: float = 1.0  # feet down and still this long in land -> disarm (ArduPilot: ~1 s)
-    brake_done_mps: float = 0.2  # hold: brake until slower than this, then hold the position
-    leash_m: float = 1.0  # velocity/acceleration guidance: reference kept within this of the copter
-    leash_mps: float = 1.5  # acceleration guidance: reference velocity kept within this of the copter's
-    spin_arm: float = 0.10  # MOT_SPIN_ARM = 0.10 (ArduPilot default)
-    spin_min: float = 0.15  # MOT_SPIN_MIN = 0.15 (ArduPilot default)
-    auto_disarm_s: float = 10.0  # DISARM_DELAY = 10 s: armed on the ground, not taking off -> disarm (0: never)
-    vel_shape_per_s: float = 2.0  # velocity guidance: reference acceleration = this x velocity error (limited)
-    accel_shaping_s: float = 0.15  # lag of the reference (model following): the FINken's own acceleration lag, tuned
-    arm_max_tilt_deg: float = 25.0  # pre-arm "leaning" check (ArduPilot: ANGLE_MAX-based)
-    arm_max_speed_mps: float = 0.5  # pre-arm: must not be moving
+    pos_xy_p: float
+    vel_xy_p: float
+    vel_xy_i: float
+    vel_xy_i_max_mps2: float
+    pos_z_p: float
+    vel_z_p: float
+    vel_z_i: float
+    vel_z_i_max_mps2: float
+    drag_ff_per_s: float
+    att_p: float
+    yaw_p: float
+    rate_rp_p: float
+    rate_rp_i: float
+    rate_rp_d: float
+    rate_y_p: float
+    rate_y_i: float
+    rate_i_max_radps2: float
+    max_rate_rp_radps: float
+    max_rate_y_radps: float
+    tilt_max_deg: float
+    max_accel_xy_mps2: float
+    max_speed_xy_mps: float
+    max_speed_up_mps: float
+    max_speed_down_mps: float
+    max_accel_z_mps2: float
+    takeoff_speed_mps: float
+    takeoff_done_m: float
+    land_speed_mps: float
+    land_detect_s: float
+    brake_done_mps: float
+    leash_m: float
+    leash_mps: float
+    spin_arm: float
+    spin_min: float
+    auto_disarm_s: float
+    vel_shape_per_s: float
+    accel_shaping_s: float
+    arm_max_tilt_deg: float
+    arm_max_speed_mps: float
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "ControllerGains":
+        """The gains file (None: the shipped FINken's): every field once, numbers only, schema spoc.gains/1."""
+        return _load_gains(str(path) if path is not None else str(_default_gains_path()))
 
     @classmethod
     def for_mission(cls, mission, **changes) -> "ControllerGains":
-        """Defaults with the mission's acceleration and speed limits."""
+        """The shipped gains with the mission's acceleration and speed limits."""
         sim = mission.simulator
         kw = {"max_accel_xy_mps2": sim.max_accel_mps2, "max_speed_xy_mps": sim.max_speed_mps}
         kw.update(changes)
-        return cls(**kw)
+        return cls.load()._replace(**{k: float(v) for k, v in kw.items()})
+
+
+def _default_gains_path() -> Path:
+    return Path(str(resources.files("sim_bridge.jsbsim").joinpath("finken_gains.toml")))
+
+
+@lru_cache(maxsize=8)
+def _load_gains(path: str) -> ControllerGains:
+    data = dict(read_toml(path, "gains"))
+    if data.pop("schema", None) != GAINS_SCHEMA:
+        raise SpocInputError("schema", f"must be {GAINS_SCHEMA!r}", path)
+    names = ControllerGains._fields
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise SpocInputError(unknown[0], f"is not a controller gain (allowed: {', '.join(names)})", path)
+    for name in names:
+        v = data.get(name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise SpocInputError(name, f"must be a finite number (got {v!r})", path)
+    return ControllerGains(**{n: float(data[n]) for n in names})
 
 
 @dataclass(frozen=True)
@@ -120,7 +157,6 @@ class FlightController:
         self.accel_cmd = np.zeros((c, 3))
         self.throttle = np.zeros(c)
         self.events: list[tuple[int, str]] = []  # (copter index, what happened) since the last drain
-        self._packed = pack_gains(gains)
         self._cmd = np.zeros((c, len(model.mixer.mix)))
         self._events = np.zeros(c, dtype=np.int64)
         if warm_up:
@@ -150,7 +186,7 @@ class FlightController:
         update_all(
             np.ascontiguousarray(pos, dtype=float), np.ascontiguousarray(vel, dtype=float),
             np.ascontiguousarray(att, dtype=float), np.ascontiguousarray(rates, dtype=float),
-            np.asarray(feet_down, dtype=np.int64), float(dt), self._packed, m.mass_kg, m.inertia_kg_m2,
+            np.asarray(feet_down, dtype=np.int64), float(dt), self.gains, m.mass_kg, m.inertia_kg_m2,
             m.mixer.mix, m.mixer.max_thrust_n, m.mixer.expo,
             self.armed, self.mode, self.kind_h, self.kind_v, self.p_target, self.v_target, self.a_target,
             self.att_target, self.yaw_ref, self.p_ref, self.v_ref, self.a_ref, self.braking, self.climb_limit,

@@ -1,7 +1,7 @@
 """The controller's per-step arithmetic for all copters, compiled with numba (the world's hot path).
 
 One function, `update_all`, mutates the controller state arrays in place; `FlightController` owns them.
-The gains arrive packed in `GAIN_ORDER` order (see `pack_gains`).
+The gains arrive as the `ControllerGains` record (a NamedTuple of floats), read by name.
 """
 
 from __future__ import annotations
@@ -11,23 +11,11 @@ import math
 import numba
 import numpy as np
 
-GRAVITY = 9.80665
+from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY  # a numba global where compiled
+
 IDLE, TAKEOFF, HOLD, LAND, GUIDED = 0, 1, 2, 3, 4
 POS, VEL, ACC, ATT = 0, 1, 2, 3
 EV_NONE, EV_TAKEOFF_DONE, EV_LANDED, EV_AUTO_DISARM = 0, 1, 2, 3
-
-GAIN_ORDER = (
-    "pos_xy_p", "vel_xy_p", "vel_xy_i", "vel_xy_i_max_mps2", "pos_z_p", "vel_z_p", "vel_z_i", "vel_z_i_max_mps2",
-    "drag_ff_per_s", "att_p", "yaw_p", "rate_rp_p", "rate_rp_i", "rate_rp_d", "rate_y_p", "rate_y_i",
-    "rate_i_max_radps2", "max_rate_rp_radps", "max_rate_y_radps", "tilt_max_deg", "max_accel_xy_mps2",
-    "max_speed_xy_mps", "max_speed_up_mps", "max_speed_down_mps", "max_accel_z_mps2", "takeoff_speed_mps",
-    "takeoff_done_m", "land_speed_mps", "land_detect_s", "brake_done_mps", "leash_m", "leash_mps", "spin_arm",
-    "spin_min", "auto_disarm_s", "vel_shape_per_s", "accel_shaping_s",
-)
-
-
-def pack_gains(gains) -> np.ndarray:
-    return np.array([float(getattr(gains, k)) for k in GAIN_ORDER])
 
 
 @numba.njit(cache=True, inline="always")
@@ -96,13 +84,43 @@ def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust
                armed, mode, kind_h, kind_v, p_target, v_target, a_target, att_target, yaw_ref,
                p_ref, v_ref, a_ref, braking, climb_limit, int_vel, int_rate, prev_rates,
                land_timer, idle_timer, reinit, att_des, rates_des, accel_cmd, throttle, cmd, events):
-    (pos_xy_p, vel_xy_p, vel_xy_i, vel_xy_i_max, pos_z_p, vel_z_p, vel_z_i, vel_z_i_max, drag_ff, att_p, yaw_p,
-     rate_rp_p, rate_rp_i, rate_rp_d, rate_y_p, rate_y_i, rate_i_max, max_rate_rp, max_rate_y, tilt_max_deg,
-     max_acc_xy, max_v_xy, max_v_up, max_v_dn, max_acc_z, takeoff_speed, takeoff_done, land_speed, land_detect,
-     brake_done, leash_m, leash_mps, spin_arm, spin_min, auto_disarm, vel_shape, accel_shaping) = (
-        G[0], G[1], G[2], G[3], G[4], G[5], G[6], G[7], G[8], G[9], G[10], G[11], G[12], G[13], G[14], G[15],
-        G[16], G[17], G[18], G[19], G[20], G[21], G[22], G[23], G[24], G[25], G[26], G[27], G[28], G[29], G[30],
-        G[31], G[32], G[33], G[34], G[35], G[36])
+    pos_xy_p = G.pos_xy_p
+    vel_xy_p = G.vel_xy_p
+    vel_xy_i = G.vel_xy_i
+    vel_xy_i_max = G.vel_xy_i_max_mps2
+    pos_z_p = G.pos_z_p
+    vel_z_p = G.vel_z_p
+    vel_z_i = G.vel_z_i
+    vel_z_i_max = G.vel_z_i_max_mps2
+    drag_ff = G.drag_ff_per_s
+    att_p = G.att_p
+    yaw_p = G.yaw_p
+    rate_rp_p = G.rate_rp_p
+    rate_rp_i = G.rate_rp_i
+    rate_rp_d = G.rate_rp_d
+    rate_y_p = G.rate_y_p
+    rate_y_i = G.rate_y_i
+    rate_i_max = G.rate_i_max_radps2
+    max_rate_rp = G.max_rate_rp_radps
+    max_rate_y = G.max_rate_y_radps
+    tilt_max_deg = G.tilt_max_deg
+    max_acc_xy = G.max_accel_xy_mps2
+    max_v_xy = G.max_speed_xy_mps
+    max_v_up = G.max_speed_up_mps
+    max_v_dn = G.max_speed_down_mps
+    max_acc_z = G.max_accel_z_mps2
+    takeoff_speed = G.takeoff_speed_mps
+    takeoff_done = G.takeoff_done_m
+    land_speed = G.land_speed_mps
+    land_detect = G.land_detect_s
+    brake_done = G.brake_done_mps
+    leash_m = G.leash_m
+    leash_mps = G.leash_mps
+    spin_arm = G.spin_arm
+    spin_min = G.spin_min
+    auto_disarm = G.auto_disarm_s
+    vel_shape = G.vel_shape_per_s
+    accel_shaping = G.accel_shaping_s
     n_rotors = mix.shape[0]
     tilt_max = math.radians(tilt_max_deg)
     tan_tilt = math.tan(tilt_max)

@@ -15,6 +15,7 @@ import numpy as np
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.constants import GRAVITY_MPS2
 
 from .params import FinkenParams, load_params
 from .xmlgen import (
@@ -55,7 +56,7 @@ def _quiet_jsbsim() -> None:
 
 
 def mission_weight_n(fdm) -> float:
-    return fdm["inertia/mass-slugs"] * SLUG_TO_KG * 9.80665
+    return fdm["inertia/mass-slugs"] * SLUG_TO_KG * GRAVITY_MPS2
 
 
 def sonar_layout(genome: Genome, mission: Mission) -> list[tuple[float, float]]:

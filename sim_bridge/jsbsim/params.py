@@ -6,7 +6,6 @@ Masses are not here: they come from the mission (thesis table 2.1) and the genom
 from __future__ import annotations
 
 import math
-import tomllib
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -15,9 +14,10 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from spoc_fleet.core.errors import SpocInputError, from_pydantic
+from spoc_fleet.core.fileio import read_toml
+from spoc_fleet.core.constants import GRAVITY_MPS2
 
 FINKEN_SCHEMA = "spoc.finken/1"
-GRAVITY_MPS2 = 9.80665
 
 
 class _Section(BaseModel):
@@ -113,12 +113,7 @@ def default_params_path() -> Path:
 @lru_cache(maxsize=8)
 def _load(path: str) -> FinkenParams:
     p = Path(path)
-    if not p.exists():
-        raise SpocInputError("finken", f"file {p} does not exist")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
+    data = read_toml(p, "finken")
     if data.get("schema") != FINKEN_SCHEMA:
         raise SpocInputError("schema", f"must be {FINKEN_SCHEMA!r} (got {data.get('schema')!r})", str(p))
     try:

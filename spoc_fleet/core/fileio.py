@@ -1,4 +1,5 @@
-"""Atomic file output: a file either appears whole or not at all."""
+"""File I/O at the edges: TOML input with the CLI's error for a missing or broken file; atomic output (a file
+either appears whole or not at all)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,26 @@ import contextlib
 import json
 import os
 import tempfile
+import tomllib
 from pathlib import Path
 from typing import Iterator
 
 from .errors import SpocInputError
+
+
+def read_toml(path: str | Path, what: str) -> dict:
+    """A TOML file as a dict; a missing, binary or malformed file is one SpocInputError naming it.
+
+    `what` names the file's role ("mission", "fleet", ...) in the missing-file message."""
+    p = Path(path)
+    if not p.exists():
+        raise SpocInputError(what, f"file {p} does not exist")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, IsADirectoryError):
+        raise SpocInputError("(file)", f"not a text file (a {what} file is TOML)", str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
 
 
 def check_writable(path: Path, field: str = "output") -> Path:

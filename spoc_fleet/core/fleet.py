@@ -21,7 +21,6 @@ commit 98fc881, the behaviour tested against eclipse-zenoh 1.10.2 in tests/test_
 from __future__ import annotations
 
 import re
-import tomllib
 from pathlib import Path
 from typing import Literal
 
@@ -31,6 +30,7 @@ import tomli_w
 
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
+from .fileio import read_toml
 
 FLEET_SCHEMA = "spoc.fleet/1"
 AGENT_SCHEMA = "spoc.agent/1"
@@ -395,15 +395,7 @@ class AgentConfig(_Model):
 
 # ---- loading ----------------------------------------------------------------------------------
 def _load_toml(path: str | Path, what: str) -> tuple[dict, str]:
-    p = Path(path)
-    if not p.exists():
-        raise SpocInputError(what, f"file {p} does not exist")
-    try:
-        return tomllib.loads(p.read_text(encoding="utf-8")), str(p)
-    except UnicodeDecodeError:
-        raise SpocInputError("(file)", "not a text file (expected TOML)", str(p)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
+    return read_toml(path, what), str(Path(path))
 
 
 def _validate(model, data: dict, schema: str, source: str):

@@ -14,6 +14,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .errors import SpocInputError, validate_file
+from .fileio import read_toml
 
 MISSION_SCHEMA = "spoc.mission/1"
 DEFAULT_MISSION = "thesis-aggregation"
@@ -284,12 +285,4 @@ def default_mission_path() -> Path:
 def load_mission(path: str | Path | None = None) -> Mission:
     """Load and validate a mission file; None means the shipped thesis mission."""
     p = Path(path) if path is not None else default_mission_path()
-    if not p.exists():
-        raise SpocInputError("mission", f"file {p} does not exist")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise SpocInputError("(file)", "not a text file (a mission is TOML)", str(p)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
-    return parse_mission(data, source=str(p))
+    return parse_mission(read_toml(p, "mission"), source=str(p))

@@ -221,6 +221,14 @@ class Archive:
                 out[k] = v
         return out
 
+    def mission(self):
+        """The mission the run was made with (stored whole in its metadata, so a run explains itself)."""
+        import tomllib
+
+        from ..core.mission import parse_mission
+
+        return parse_mission(tomllib.loads(self.meta()["mission"]), source=str(self.path))
+
     def closed_generations(self) -> int:
         """Number of closed generations (= the next generation to evaluate)."""
         return self.con.execute("SELECT COALESCE(MAX(generation) + 1, 0) FROM generations").fetchone()[0]

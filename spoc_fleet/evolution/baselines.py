@@ -25,7 +25,7 @@ import numpy as np
 import spoc_fleet
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import write_json_atomic
-from spoc_fleet.core.mission import Mission, parse_mission
+from spoc_fleet.core.mission import Mission
 
 from .archive import ARCHIVE_FILE, Archive
 from .campaign import CAMPAIGN_FILE, CAMPAIGN_RUN_SCHEMA, experiment_folders
@@ -58,7 +58,7 @@ def _from_run(folder: Path) -> Template:
     try:
         meta = a.meta()
         exp = Experiment.model_validate(meta["experiment"])
-        mission = parse_mission(tomllib.loads(meta["mission"]), source=str(a.path))
+        mission = a.mission()
         budget = stored_budget(a)
     finally:
         a.close()

@@ -13,7 +13,6 @@ and the test is Wilcoxon signed-rank.
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import numpy as np
 import spoc_fleet
 from spoc_fleet.evaluation import run_seed
 from spoc_fleet.core.genome import Genome, parse_genome, reference_genome
-from spoc_fleet.core.mission import Mission, parse_mission
+from spoc_fleet.core.mission import Mission
 
 from .archive import Archive, archive_path
 from .campaign import experiment_folders
@@ -48,7 +47,7 @@ def pareto_candidates(campaign_dir: Path, objectives=("aggregation", "motion")) 
         a = Archive.open(archive_path(folder), readonly=True)
         meta = a.meta()
         exp = Experiment.model_validate(meta["experiment"])
-        m = parse_mission(tomllib.loads(meta["mission"]), source=str(a.path))
+        m = a.mission()
         missions.setdefault(m.scenario.swarm_size, (m, exp.backend))
         for iid, age, agg, mot, coh, gj in a.con.execute(
                 "SELECT id, age, fit_aggregation, fit_motion, fit_cohesion, genome FROM individuals WHERE age > 0"):

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import numpy as np
 
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome, parse_genome, random_genome
-from spoc_fleet.core.mission import Mission, parse_mission
+from spoc_fleet.core.mission import Mission
 
 from .archive import Archive, EvalRow, archive_path
 from .experiment import Experiment
@@ -87,7 +86,7 @@ class EvolutionRun:
         self.experiment = experiment
         self.evo = experiment.evolution
         # the mission as stored when the run began: editing the mission file cannot change a resumed run
-        self.mission = parse_mission(tomllib.loads(archive.meta()["mission"]), source=str(archive.path))
+        self.mission = archive.mission()
         self.out_dir = Path(out_dir)
         self.toolbox = make_toolbox(self.evo, self.mission.sensors)
         self._t0 = time.perf_counter()

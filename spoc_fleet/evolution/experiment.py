@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import tomllib
 from fractions import Fraction
 from pathlib import Path
 from typing import Literal
@@ -17,6 +16,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from spoc_fleet.core.errors import SpocInputError, from_pydantic, validate_file
+from spoc_fleet.core.fileio import read_toml
 from spoc_fleet.core.mission import Mission, default_mission_path, load_mission
 
 EXPERIMENT_SCHEMA = "spoc.experiment/1"
@@ -206,14 +206,7 @@ class Campaign(BaseModel):
 
 
 def _read_toml(path: Path) -> dict:
-    if not path.exists():
-        raise SpocInputError("experiment", f"file {path} does not exist")
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise SpocInputError("(file)", "not a text file (an experiment is TOML)", str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpocInputError("(file)", f"not valid TOML: {exc}", str(path)) from None
+    return read_toml(path, "experiment")
 
 
 def _resolve_mission(data: dict, path: Path) -> dict:

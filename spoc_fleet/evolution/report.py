@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import html
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ import numpy as np
 import spoc_fleet
 from spoc_fleet.core.fileio import write_text_atomic
 from spoc_fleet.core.genome import parse_genome
-from spoc_fleet.core.mission import parse_mission
+
 from spoc_fleet.plots import _plt, _save, plot_genome, plot_paths
 
 from .archive import Archive, archive_path
@@ -43,7 +42,7 @@ def load_runs(folder: Path) -> list[dict]:
                                        (last,)).fetchall(), float).reshape(-1, 3)
         hv = [r[0] for r in a.con.execute("SELECT hypervolume FROM generations ORDER BY generation")]
         out.append({"label": label, "folder": f, "experiment": exp, "per_gen": np.array(per_gen, float).reshape(-1, 4),
-                    "final": final, "hypervolume": hv, "mission": parse_mission(tomllib.loads(meta["mission"])),
+                    "final": final, "hypervolume": hv, "mission": a.mission(),
                     "archive": a})
     return out
 
