@@ -76,11 +76,21 @@ def test_bundle_from_the_full_install_verifies_on_the_companion(base_venv, tmp_p
                    capture_output=True)
     b = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-c", "from genome_export.cli import main; main()", "bundle", str(g),
-                        "--copter-id", "2", "--fleet", str(ROOT / "missions/fleets/finken.toml"), "-o", str(b)],
+                        "--copter-id", "2", "--fleet", str(ROOT / "missions/fleets/finken.toml"), "-o", str(b),
+                        "--install-dir", str(b), "--spoc-fleet-bin", str(base_venv / "bin" / "spoc-fleet")],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     r = run(base_venv, "spoc-export", "verify", b)
     assert r.returncode == 0, r.stdout + r.stderr
+    # the unit's ExecStart, as systemd runs it, in the base venv: it gets to the agent config and refuses the
+    # shipped fleet's insecure bus (exit 2, one line), having imported none of the extras
+    exec_start = next(ln for ln in (b / "spoc-agent.service").read_text().splitlines() if ln.startswith("ExecStart="))
+    argv = exec_start.removeprefix("ExecStart=").split()
+    assert argv[:2] == [str(base_venv / "bin" / "spoc-fleet"), "agent"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=120, env=dict(_env(), PYTHONPROFILEIMPORTTIME="1"))
+    mods = {m.split(".")[0] for m in re.findall(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)$", r.stderr, re.M)}
+    assert r.returncode == 2 and "not secure" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert {"spoc_fleet", "pydantic"} <= mods and not mods & set(HEAVY)
     (b / "agent.toml").write_text((b / "agent.toml").read_text() + "\n")
     assert run(base_venv, "spoc-export", "verify", b).returncode == 1
 
@@ -89,8 +99,8 @@ def test_agent_from_the_base_install_flies_the_sim_vehicle(base_venv, tmp_path, 
     """World and coordinator from the full install (this process), the agent from the base venv; the agent's
     log records every module it imported while flying (PYTHONPROFILEIMPORTTIME): none of the extras."""
     from spoc_fleet.fly.launcher import SimFlight, fly_sim
-    from spoc_fleet.genome import reference_genome
-    from spoc_fleet.mission import load_mission
+    from spoc_fleet.core.genome import reference_genome
+    from spoc_fleet.core.mission import load_mission
 
     m = load_mission().with_changes(scenario={"swarm_size": 1})
     g = reference_genome("III")
