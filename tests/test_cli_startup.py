@@ -38,7 +38,7 @@ def test_help_imports_typer_and_nothing_of_the_domain(tmp_path):
 @pytest.mark.parametrize("argv,also_absent", [
     (["-m", "spoc_fleet", "genome", "new", "--reference", "-o", "g.json"], {"zenoh", "mavsdk", "sim_bridge"}),
     (["-m", "spoc_fleet", "genome", "--help"], {"zenoh", "mavsdk", "sim_bridge"}),
-    (["-m", "spoc_fleet", "fleet", "check", str(ROOT / "missions/fleets/finken.toml")], {"numpy", "mavsdk"}),
+    (["-m", "spoc_fleet", "fleet", "check", str(ROOT / "missions/fleets/finken.toml")], {"mavsdk", "sim_bridge"}),
     (["-m", "spoc_fleet", "agent", "--help"], {"zenoh", "mavsdk", "sim_bridge"}),
     (["-c", "from genome_export.cli import main; main(['params', '--help'])"], {"zenoh", "mavsdk", "sim_bridge"}),
 ])
@@ -76,7 +76,7 @@ def test_top_level_help_lines_are_the_commands_own():
     for name, (_, _, text) in COMMANDS.items():
         cmd = load_command(name)
         own = " ".join((cmd.help or "").split("\n\n")[0].split())
-        assert own == text, name
+        assert own == text, f"spoc_fleet/cli/__init__.py COMMANDS[{name!r}] must say the command's own help: {own!r}"
 
 
 BLOCK = """

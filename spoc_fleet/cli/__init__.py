@@ -26,12 +26,14 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "evolve": ("evolve_cmd", "register", "Run SPOC's EA (thesis Algorithm 2) into a resumable SQLite archive."),
     "campaign": ("evolve_cmd", "register", "Run a campaign (thesis 6.3: 18 experiments) in lockstep, resumable as a "
                                            "whole."),
-    "compare": ("evolve_cmd", "register", "Thesis 6.4 / RQ4: Pareto-optimal evolved individuals vs the hand-designed "
-                                          "references (Mann-Whitney)."),
+    "compare": ("evolve_cmd", "register", "Thesis 6.4 / RQ4 (Pareto-optimal evolved individuals vs the references, "
+                                          "Mann-Whitney); on a `baseline study` folder or with --baseline: SPOC's "
+                                          "final hypervolume against each baseline's."),
     "explore": ("evolve_cmd", "register", "Thesis 6.2: successive-halving hyper-parameter exploration over the table "
                                           "A.1 grid."),
     "report": ("evolve_cmd", "register", "Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, "
-                                         "hypervolume per generation."),
+                                         "hypervolume per generation; on a `baseline study` folder or with "
+                                         "--baseline: hypervolume over evaluations and final fronts per method."),
     "baseline": ("evolve_cmd", "register", "Baselines at SPOC's evaluation budget: random search, plain NSGA-II, "
                                            "a seed study."),
     "sim": ("sim_cmd", "app", "Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh."),
