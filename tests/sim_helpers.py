@@ -47,6 +47,9 @@ def vehicles(genome, mission, gcs_sysid: int, streams_hz: int | None = 10):
                                             dialect="ardupilotmega") for i in range(n)]
         made.extend(conns)
         rt.start()
+        # past the first sonar sample: compiled code (controller, cone sensing) is loaded, so no wait below
+        # includes a numba compile on a cold cache
+        wait_sim_time(rt, 0.3, timeout_s=600.0)
         for i, c in enumerate(conns):
             assert c.wait_heartbeat(timeout=30) is not None
             if streams_hz is not None:

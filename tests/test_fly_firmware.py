@@ -34,8 +34,8 @@ def test_distance_sensor_ids_map_through_the_instance_table(ref3):
 def test_proximity_sectors_map_to_the_genes_facing_them(ref3):
     """PRX1_TYPE = 4: id 10 + sector, orientation = sector (GCS_Common.cpp send_proximity); a sector's reading
     applies to the genes whose RNGFNDn_ORIENT is that sector."""
-    m = DistanceSensorMap(ref3, "ardupilot")
-    table = rangefinder_instances(ref3, "ardupilot")
+    m = DistanceSensorMap(ref3, "copter-4.6")
+    table = rangefinder_instances(ref3, "copter-4.6")
     for sector in range(8):
         want = sorted(r.gene for r in table if r.gene is not None and r.orient == sector)
         assert sorted(m.genes(10 + sector, sector, 0)) == want  # LASER, as send_proximity says
@@ -44,14 +44,15 @@ def test_proximity_sectors_map_to_the_genes_facing_them(ref3):
 
 def test_the_export_and_the_table_agree_on_instances(ref3, mission):
     """One table: the export's RNGFNDn_* names are the table's instances (both flavours)."""
-    for flavour, firmware in (("spoc-fork", "spoc-fork"), ("ardupilot", "ardupilot")):
-        pset = build_parameters(ref3, mission, flavour)
+    for flavour, firmware in (("spoc-fork", "spoc-fork"), ("ardupilot", "copter-4.6"), ("ardupilot", "copter-4.7")):
+        pset = build_parameters(ref3, mission, flavour, firmware if flavour == "ardupilot" else "copter-4.6")
         rows = {r.gene: r.suffix for r in rangefinder_instances(ref3, firmware) if r.gene is not None}
         assert pset.instances == rows
-        names = {p.name for p in pset.params}
-        assert "RNGFND1_TYPE" not in names  # instance 1 stays the altitude sonar's
-        assert {"WP_YAW_BEHAVIOR", "GUID_TIMEOUT"} <= names
-        assert {p.name: p.value for p in pset.params}["WP_YAW_BEHAVIOR"] == 0
+        values = {p.name: p.value for p in pset.params}
+        assert all(f"RNGFND{sfx}_TYPE" in values for sfx in rows.values())
+        if flavour == "ardupilot":  # instance 1 is the downward altitude sonar
+            assert values["RNGFND1_ORIENT"] == 25
+        assert values["WP_YAW_BEHAVIOR"] == 0 and "GUID_TIMEOUT" in values
 
 
 def test_heading_check_names_wp_yaw_behavior():

@@ -147,7 +147,10 @@ def test_geofence_breach_brakes_holds_and_lands(tmp_path):
                                     scenario={"leader_force_n": 2.0})
     mp = tmp_path / "small-fence.toml"
     mp.write_text(m.to_toml())
-    r, out = fly(tmp_path, "--copters", 2, "--duration", 10, "--speed", 2, "--mission", mp, timeout=300)
+    # a 4 m fence is below stock ArduPilot's FENCE_RADIUS range (30 m), so the export refuses it for copter-4.x:
+    # this tests the agent's own geofence, on the fork's parameter file (no FENCE_* in it)
+    r, out = fly(tmp_path, "--copters", 2, "--duration", 10, "--speed", 2, "--mission", mp, "--firmware", "spoc-fork",
+                 timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     ev = [(e["source"], e["text"]) for e in summary_of(out)["events"]]
     i = next(k for k, (src, t) in enumerate(ev) if src == "copter 0" and "-> geofence" in t)
