@@ -12,16 +12,18 @@ import argparse
 import math
 import os
 import platform
+import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from sim_bridge.batch import formation, simulate
 from sim_bridge.batch.rng import STREAM_GUST, STREAM_SONAR, gust_draws, sonar_draws, stream_key
-from spoc_fleet.evaluation import evaluate_runs
+from spoc_fleet.evolution.distributed import Evaluator
 from spoc_fleet.core.genome import genome_arrays, random_genome
 from spoc_fleet.core.mission import load_mission
 from spoc_fleet.core.objectives import score
@@ -135,10 +137,16 @@ def main():
     gs = genomes(n, mission)
     seeds = list(range(n))
     ref_before = yardstick_evals_per_s()
-    evaluate_runs(gs[:workers], seeds[:workers], mission, workers=workers)  # warm up (numba cache, pool)
-    t0 = time.perf_counter()
-    agg, mot, *_ = evaluate_runs(gs, seeds, mission, workers=workers)
-    wall = time.perf_counter() - t0
+    simulate(gs[:1], mission, [0])  # compiled (or loaded from the cache) here, so the forked workers have it
+    reqs = [SimpleNamespace(backend="batch", mission=mission, genome=g, seed=s) for g, s in zip(gs, seeds)]
+    with Evaluator(workers=workers) as ev:  # evolution's own persistent pool, as `evolve` runs it
+        ev.evaluate(reqs[:16], lambda chunk, res: None)  # warm: every worker has evaluated a chunk
+        cpu0, t0 = os.times(), time.perf_counter()
+        ev.evaluate(reqs, lambda chunk, res: None)
+        wall = time.perf_counter() - t0
+    cpu1 = os.times()
+    cpu = (cpu1.children_user + cpu1.children_system + cpu1.user + cpu1.system
+           - cpu0.children_user - cpu0.children_system - cpu0.user - cpu0.system)
     rate = n / wall
     ref_after = yardstick_evals_per_s()
     ref = (ref_before + ref_after) / 2
@@ -147,6 +155,10 @@ def main():
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f})")
     print(f"ratio_to_yardstick={rate / ref:.1f}  (yardstick ref_evals_per_s={ref_before:.2f} before, "
           f"{ref_after:.2f} after, one process, plain numpy; ours {workers} processes)")
+    ref_cpu = yardstick_cpu_ms_per_eval()
+    print(f"batch_cpu_ms_per_eval={1e3 * cpu / n:.2f} ms  (CPU time of the pool per evaluation, whatever the load; "
+          f"yardstick {ref_cpu:.1f} ms)  ratio_to_yardstick_cpu={workers * ref_cpu / (1e3 * cpu / n):.1f}  "
+          f"(the ratio on {workers} free cores)")
 
     nb = 2
     t0 = time.perf_counter()
@@ -171,16 +183,34 @@ def main():
         print(f"swarm{tag}_growth_exponent={slope:.2f}  (time per evaluation ~ copters^k fitted over 20..200; {where})")
 
 
-def yardstick_evals_per_s(reps: int = 3) -> float:
-    """The shared yardstick (../shared/bench/yardstick.py from the repository, or SPOC_YARDSTICK), run now."""
+def _yardstick_script() -> Path:
     path = os.environ.get("SPOC_YARDSTICK")
     root = Path(__file__).resolve().parents[1]
     candidates = [Path(path)] if path else [p / "shared" / "bench" / "yardstick.py" for p in root.parents]
     script = next((p for p in candidates if p.exists()), None)
     if script is None:
         raise SystemExit("yardstick not found: put it at ../shared/bench/yardstick.py or set SPOC_YARDSTICK")
-    out = subprocess.run([sys.executable, str(script), str(reps)], capture_output=True, text=True, check=True).stdout
-    return float(out.strip().rsplit("ref_evals_per_s=", 1)[1].split()[0])
+    return script
+
+
+def _run_yardstick(reps: int) -> tuple[float, float]:
+    """(its ref_evals_per_s, CPU seconds it used)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = subprocess.run([sys.executable, str(_yardstick_script()), str(reps)], capture_output=True, text=True,
+                         check=True).stdout
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return float(out.strip().rsplit("ref_evals_per_s=", 1)[1].split()[0]), cpu
+
+
+def yardstick_evals_per_s(reps: int = 3) -> float:
+    """The shared yardstick (../shared/bench/yardstick.py from the repository, or SPOC_YARDSTICK), run now."""
+    return _run_yardstick(reps)[0]
+
+
+def yardstick_cpu_ms_per_eval() -> float:
+    """The yardstick's CPU time per evaluation, start-up excluded (two runs of 1 and 4 batches of 16, differenced)."""
+    return 1e3 * (_run_yardstick(4)[1] - _run_yardstick(1)[1]) / (16 * 3)
 
 
 if __name__ == "__main__":
