@@ -243,7 +243,7 @@ def run_result(folder: Path, label: str | None = None, upto: int | None = None) 
         return {"label": label or exp.label, "method": exp.evolution.algorithm, "configuration": exp.configuration,
                 "ar_function": exp.evolution.ar_function, "seed": exp.evolution.seed, "folder": str(folder),
                 "generations": last + 1, "evaluations": evals, "hypervolume": hv, "front": front_at(a, last),
-                "mission_toml": meta["mission"], "backend": exp.backend,
+                "mission_toml": meta["mission"], "mission": a.mission(), "backend": exp.backend,
                 "hypervolume_ref": tuple(exp.evolution.hypervolume_ref)}
     finally:
         a.close()

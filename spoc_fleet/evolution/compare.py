@@ -167,7 +167,7 @@ def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -
     seeds = [run_seed(seed, k) for k in range(repeats)]
     jobs, where = [], []
     for i, r in enumerate(results):
-        m = missions.setdefault(r["mission_toml"], parse_mission(tomllib.loads(r["mission_toml"])))
+        m = missions.setdefault(r["mission_toml"], r["mission"])  # one object per mission: one batch
         for j, member in enumerate(r["front"]):
             g = parse_genome(json.loads(member["genome"]))
             jobs += [Job(len(where), g, m, s, r["backend"]) for s in seeds]
@@ -246,8 +246,8 @@ def compare_methods(results: list[dict], evaluator, repeats: int = 10, seed: int
     """SPOC vs each baseline on the hypervolume of the final front, re-evaluated `repeats` times per member."""
     reevaluate_fronts(results, evaluator, repeats, seed)
     stats = method_statistics(results, alpha)
-    runs = [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items() if k != "mission_toml"}
-            for r in results]
+    runs = [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()
+             if k not in ("mission_toml", "mission")} for r in results]
     for r in runs:
         for m in r["front"]:
             m["genome"] = json.loads(m["genome"])
