@@ -249,3 +249,25 @@ def test_a_study_stopped_mid_way_is_cut_at_the_common_generation(tmp_path, short
 
         hv = hypervolume_2d([d["aggregation"] for d in r["front"]], [d["motion"] for d in r["front"]])
         assert hv == pytest.approx(stored[(m, 1)])
+
+
+def test_compare_methods_reevaluates_each_front(tmp_path, short_mission_file, rng):
+    """In this process (the default suite): fronts re-evaluated on the simulator, a JSON-ready result."""
+    from spoc_fleet.evolution.baselines import run_result
+    from spoc_fleet.evolution.compare import compare_methods
+
+    results = []
+    for m in ("spoc", "random"):
+        for k in range(2):
+            run = EvolutionRun.start(tmp_path / f"{m}{k}", experiment(short_mission_file, algorithm=m, generations=2,
+                                                                      seed=k))
+            while not run.done:
+                feed(run, rng)
+            run.archive.close()
+            results.append(dict(run_result(tmp_path / f"{m}{k}"), replicate=k))
+    with Evaluator(workers=1) as ev:
+        res = compare_methods(results, ev, repeats=1)
+    json.dumps(res)
+    (e,) = res["experiments"]
+    assert e["methods"]["spoc"]["runs"] == 2 and e["methods"]["spoc"]["evaluations"] == [20]
+    assert all(r["final_hypervolume"] >= 0 and all("mean" in m for m in r["front"]) for r in res["runs"])
