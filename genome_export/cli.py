@@ -15,7 +15,7 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.core.cli import console, err_console, guarded, option_choice, run_app
+from spoc_fleet.core.cli import EXIT_CODES_HELP, choice, console, err_console, guarded, run_app, version_option
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomic
 from spoc_fleet.core.genome import load_genome
@@ -31,8 +31,15 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain help, as spoc-fleet: rich's help renderer costs more than typer's import
+    epilog=EXIT_CODES_HELP,
 )
 
+
+@app.callback()
+def _root(version: bool = version_option("spoc-export")) -> None:
+    """Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, a deployment bundle."""
+
+Flavour, Firmware, Paper = choice(*FLAVOURS), choice(*FIRMWARES), choice(*PAPERS_MM)  # option types
 MISSION_HELP = "mission file (comfort distance, frame radius, sensor bounds); default: the thesis mission"
 
 
@@ -96,16 +103,14 @@ def _notes(notes) -> None:
 def params_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
-    flavour: str = typer.Option("spoc-fork", "--flavour", help="spoc-fork | ardupilot | qgc | qgc-ardupilot"),
-    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help=f"stock firmware: {' | '.join(FIRMWARES)}"),
+    flavour: Flavour = typer.Option("spoc-fork", "--flavour", help="parameter file flavour"),
+    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="stock firmware"),
     sysid: int = typer.Option(1, "--sysid", help="the copter's MAVLink system id, 1..255 (QGC VEHICLE_ID)"),
     fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file whose [flight_controller] names the board"),
     sitl: bool = typer.Option(False, "--sitl", help="RNGFNDx_TYPE = 100 (SITL), as thesis listing 5.1"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
 ):
     """ArduPilot parameters: the swarm fork's set (listing 5.1) or the whole stock-firmware FINken file, as .param or QGC."""
-    option_choice(flavour, "--flavour", FLAVOURS)
-    option_choice(firmware, "--firmware", FIRMWARES)
     _check_sysid(sysid)
     if output is not None:
         check_output(output, "--output")
@@ -134,14 +139,13 @@ def sheet_cmd(
     output: Path = typer.Option(..., "-o", "--output", help="PDF to write"),
     svg: Optional[Path] = typer.Option(None, "--svg", help="also the whole template at 1:1 as SVG"),
     png: Optional[Path] = typer.Option(None, "--png", help="also a PNG preview of the template"),
-    paper: str = typer.Option("a4", "--paper", help="a4 | letter"),
+    paper: Paper = typer.Option("a4", "--paper", help="paper size"),
     max_thrust_n: Optional[float] = typer.Option(None, "--max-thrust-n", help="total max thrust for the mass budget"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
 ):
     """The printable mounting sheet: 1:1 template (tiled when the frame is larger than the paper), table, AR plot."""
     from .sheet import write_sheet
 
-    option_choice(paper, "--paper", tuple(PAPERS_MM))
     if max_thrust_n is not None and not max_thrust_n > 0:
         raise SpocInputError("--max-thrust-n", f"must be > 0 (got {max_thrust_n})")
     outs = [(output, "--output", ".pdf"), (svg, "--svg", ".svg"), (png, "--png", ".png")]
@@ -179,7 +183,7 @@ def bundle_cmd(
     spoc_fleet_bin: str = typer.Option("/opt/spoc-fleet/venv/bin/spoc-fleet", "--spoc-fleet-bin",
                                        help="spoc-fleet executable on the companion"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP + " (or the fleet's)"),
-    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help=f"stock firmware: {' | '.join(FIRMWARES)}"),
+    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="stock firmware"),
 ):
     """One copter's deployment bundle: params, agent config, systemd unit, sheet, genome, mission, MANIFEST.json."""
     from importlib import resources
@@ -188,7 +192,6 @@ def bundle_cmd(
 
     from .bundle import check_bundle_target, write_bundle
 
-    option_choice(firmware, "--firmware", FIRMWARES)
     for value, name in ((install_dir, "--install-dir"), (spoc_fleet_bin, "--spoc-fleet-bin")):
         if not value.startswith("/") or any(c.isspace() or c in "\"'\\%$" for c in value):
             raise SpocInputError(name, f"must be an absolute path without spaces, quotes, % or $ (it goes into a "

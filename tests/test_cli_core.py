@@ -137,3 +137,19 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, needle):
     assert needle in r.stderr + r.stdout
     assert "Traceback" not in r.stderr
     assert set(tmp_path.iterdir()) == before
+
+
+def test_version_choices_and_exit_codes_in_help():
+    """Both CLIs say their version; choice options list their values; --help states the exit codes."""
+    import spoc_fleet
+
+    for prog in (["-m", "spoc_fleet"], ["-m", "genome_export.cli"]):
+        v = subprocess.run([sys.executable, *prog, "--version"], capture_output=True, text=True, timeout=120)
+        assert v.returncode == 0 and v.stdout.strip().endswith(spoc_fleet.__version__), v.stdout + v.stderr
+        h = subprocess.run([sys.executable, *prog, "--help"], capture_output=True, text=True, timeout=120)
+        assert "Exit status: 0 done" in h.stdout and "2 bad input" in h.stdout and "130 interrupted" in h.stdout
+    h = run("evaluate", "--help")
+    assert "<batch|jsbsim|sitl>" in h.stdout
+    genome = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+    bad = run("evaluate", genome, "--backend", "nope")
+    assert bad.returncode == 2 and "--backend" in bad.stderr and "'batch', 'jsbsim', 'sitl'" in bad.stderr

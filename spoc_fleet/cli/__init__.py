@@ -14,7 +14,7 @@ from difflib import get_close_matches
 import typer
 from typer.core import TyperGroup
 
-from ..core.cli import run_app
+from ..core.cli import EXIT_CODES_HELP, run_app, version_option
 
 # name -> (module in spoc_fleet.cli, how it adds itself, the one-line help `spoc-fleet --help` shows).
 # "app": the module's own typer app is the group; "register": module.register(app) adds the command.
@@ -103,11 +103,12 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
+    epilog=EXIT_CODES_HELP,
 )
 
 
 @app.callback()
-def _root() -> None:
+def _root(version: bool = version_option("spoc-fleet")) -> None:
     """Evolve, simulate, fly and evaluate SPOC quadcopter swarms."""
 
 

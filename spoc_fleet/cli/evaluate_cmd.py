@@ -18,7 +18,9 @@ from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
-from ..core.cli import console, guarded
+from ..core.cli import choice, console, guarded
+
+Backend = choice(*BACKENDS)
 
 
 def register(app: typer.Typer) -> None:
@@ -32,7 +34,7 @@ def register(app: typer.Typer) -> None:
                                                 "VALUE is a TOML scalar, validated like the file)"),
         repeats: int = typer.Option(10, "--repeats", "-n", help="runs of the scenario"),
         seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
-        backend: str = typer.Option("batch", "--backend", help="simulator: " + ", ".join(BACKENDS)),
+        backend: Backend = typer.Option("batch", "--backend", help="simulator"),
         swarm: Optional[int] = typer.Option(None, "--swarm", help="override the mission's swarm size"),
         workers: int = typer.Option(0, "--workers", help="processes (0 = one per core)"),
         as_json: bool = typer.Option(False, "--json", help="print one JSON object instead of a table"),
@@ -45,8 +47,6 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
         if workers < 0:
             raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
-        if backend not in BACKENDS:
-            raise SpocInputError("--backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
         for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out"), (rerun, "--rerun")):
             if p is not None:
                 check_writable(p, name)

@@ -18,12 +18,14 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
-from spoc_fleet.core.rangefinders import FIRMWARES, check_firmware
+from spoc_fleet.core.rangefinders import FIRMWARES
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from ..core.cli import console, err_console, guarded
+from ..core.cli import choice, console, err_console, guarded
+
+Autopilot, Firmware, Ranges = choice("ardupilot", "px4"), choice(*FIRMWARES), choice("zenoh", "mavlink")
 
 EXIT_PREFLIGHT = 3
 
@@ -83,16 +85,16 @@ def register(app: typer.Typer) -> None:
                                              "take to answer one tick before it is left out (a fault; it holds)"),
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
                                  "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
-        autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
-        firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware "
-                                     f"({' | '.join(FIRMWARES)}): preflight compares every parameter of its file"),
+        autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
+        firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware: preflight "
+                                          "compares every parameter of its file"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
         fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
                                         "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
                                         "loop hangs 6 s), T in s after the start (repeatable)"),
         param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
                                                  "flight controller another value, ID:NAME=VALUE (repeatable)"),
-        ranges: str = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
+        ranges: Ranges = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
                                    "publication) or mavlink (the flight controller's DISTANCE_SENSOR)"),
         rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
                                    "display; the run folder's run.rrd is written either way)"),
@@ -112,7 +114,6 @@ def register(app: typer.Typer) -> None:
         _check_speed(speed, sim and lockstep)
         if not 0 < lockstep_grace <= 600:
             raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
-        check_firmware(firmware)
         if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
         m = load_mission(mission)
@@ -124,10 +125,6 @@ def register(app: typer.Typer) -> None:
         n = m.scenario.swarm_size if copters is None else copters
         if not 1 <= n <= 50:
             raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
-        if autopilot not in ("ardupilot", "px4"):
-            raise SpocInputError("--autopilot", f"must be ardupilot or px4 (got {autopilot!r})")
-        if ranges not in ("zenoh", "mavlink"):
-            raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {ranges!r})")
         faults = [parse_fault(f, n) for f in fault]
         for o in param_override:
             if ":" not in o or "=" not in o:
@@ -167,9 +164,9 @@ def register(app: typer.Typer) -> None:
         ranges: str = typer.Option("", "--ranges", help="where ranges come from: zenoh (default) or mavlink"),
         speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
         publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
-        firmware: Optional[str] = typer.Option(None, "--firmware", help="the flight controller's firmware (its "
-                                               f"rangefinder instance table): {' | '.join(FIRMWARES)}; default "
-                                               "the --config's, else spoc-fork"),
+        firmware: Optional[Firmware] = typer.Option(None, "--firmware", help="the flight controller's firmware "
+                                                    "(its rangefinder instance table); default the --config's, "
+                                                    "else spoc-fork"),
         watchdog: float = typer.Option(1.0, "--watchdog", help="s without a control-loop tick before the agent holds"),
         test_faults: bool = typer.Option(False, "--test-faults", hidden=True,
                                          help="simulation: SIGUSR1 freezes the control loop (fault freeze-agent)"),
@@ -187,8 +184,6 @@ def register(app: typer.Typer) -> None:
         logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
                             format="%(asctime)s %(name)s %(levelname)s %(message)s")
         _check_speed(speed)
-        if firmware is not None and firmware not in FIRMWARES:
-            raise SpocInputError("--firmware", f"must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
         if not (math.isfinite(watchdog) and 0.1 <= watchdog <= 60.0):
             raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
         extra = dict(firmware=firmware or "spoc-fork", watchdog_s=watchdog, test_faults=test_faults)

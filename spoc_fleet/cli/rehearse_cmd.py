@@ -8,10 +8,12 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES, check_firmware
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES
 from spoc_fleet.core.mission import load_mission
 
-from ..core.cli import console, guarded
+from ..core.cli import choice, console, guarded
+
+Autopilot, Firmware = choice("ardupilot", "px4"), choice(*FIRMWARES)
 
 
 def register(app: typer.Typer) -> None:
@@ -27,9 +29,9 @@ def register(app: typer.Typer) -> None:
                                                "else the thesis's"),
         duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
         seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
-        autopilot: str = typer.Option("ardupilot", "--autopilot", help="simulated identity: ardupilot or px4"),
-        firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the flight controllers' firmware (what the "
-                                     f"world serves and the bundles are made for): {' | '.join(FIRMWARES)}"),
+        autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
+        firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the flight controllers' firmware "
+                                          "(what the world serves and the bundles are made for)"),
         out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default runs/rehearse-<time>)"),
         fault: list[str] = typer.Option([], "--fault", help="kill-agent:ID@T or garbage:ID@T, ID the fleet's copter "
                                         "id, T in s after the start (repeatable)"),
@@ -59,9 +61,6 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--genome/--reference", "give one of them")
         if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
-        if autopilot not in ("ardupilot", "px4"):
-            raise SpocInputError("--autopilot", f"must be ardupilot or px4 (got {autopilot!r})")
-        check_firmware(firmware)
         base = fleet_file.resolve().parent
         if mission is None and fl.mission:
             mission = base / fl.mission

@@ -10,13 +10,15 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES, check_firmware
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.messages import check_fleet_name
 from spoc_fleet.core.mission import load_mission
 
-from ..core.cli import guarded
+from ..core.cli import choice, guarded
+
+Autopilot, Firmware = choice("ardupilot", "px4"), choice(*FIRMWARES)  # sim_bridge.mavlink.IDENTITIES
 
 app = typer.Typer(invoke_without_command=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh.")
@@ -29,9 +31,9 @@ def sim(
     copters: int = typer.Option(7, "--copters", "-n", help="copters in the world"),
     genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-    autopilot: str = typer.Option("ardupilot", "--autopilot", help="vehicle identity: ardupilot or px4"),
-    firmware: str = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="ArduPilot identity: serve the stock FINken "
-                                 f"file of {' | '.join(FIRMWARES)} (as spoc-export params --flavour ardupilot)"),
+    autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="vehicle identity"),
+    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="ArduPilot identity: serve the stock "
+                                      "FINken file of this firmware (as spoc-export params --flavour ardupilot)"),
     base_port: int = typer.Option(14540, "--base-port", help="copter i sends MAVLink to UDP base-port + i"),
     speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (0 = as fast as possible)"),
     fleet: str = typer.Option("sim", "--fleet", help="fleet name in the Zenoh keys spoc/<fleet>/copter/<id>/..."),
@@ -62,16 +64,12 @@ def sim(
 
         sim_command(backend, genome, mission, instance, duration)
         return
-    from sim_bridge.mavlink import IDENTITIES
     from sim_bridge.runtime import SimConfig, SimRuntime
 
     if genome is None:
         raise SpocInputError("--genome", "missing; give the genome file the copters carry")
     if not 1 <= copters <= 250:
         raise SpocInputError("--copters", f"must lie in [1, 250] (got {copters})")
-    if autopilot not in IDENTITIES:
-        raise SpocInputError("--autopilot", f"must be one of {', '.join(IDENTITIES)} (got {autopilot!r})")
-    check_firmware(firmware)
     if not 1024 <= base_port <= 65535 - copters + 1:
         raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
                                             f"(got {base_port})")

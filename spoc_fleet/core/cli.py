@@ -85,6 +85,37 @@ def guarded(fn: Callable) -> Callable:
     return wrapper
 
 
+# Exit status of every spoc-fleet / spoc-export command (shown in both --help epilogs and the README).
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_PREFLIGHT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_CODES_HELP = (
+    "Exit status: 0 done; 1 the work ran and failed (a check or verification that fails, a fleet that did not "
+    "get ready); 2 bad input (a file, an argument or a missing extra: one line names it, nothing is written); "
+    "3 preflight refused (a copter's parameters or state); 130 interrupted (Ctrl-C; copters in the air land first)."
+)
+
+
+def choice(*allowed: str):
+    """The type of an option with a fixed set of values (`Literal[...]`, which typer turns into a choice):
+    `--help` lists them, anything else is a usage error (exit 2) naming the option and the allowed values.
+    Use it as a module-level alias, e.g. `Flavour = choice(*FLAVOURS)`, then `flavour: Flavour = typer.Option(...)`."""
+    from typing import Literal
+
+    return Literal.__getitem__(tuple(allowed))
+
+
+def version_option(prog: str):
+    """`--version`: print `prog` and the package version and exit (eager: before any other check)."""
+
+    def show(value: bool) -> None:
+        if value:
+            from . import __version__
+
+            print(f"{prog} {__version__}")
+            raise typer.Exit()
+
+    return typer.Option(False, "--version", callback=show, is_eager=True, help="print the version and exit")
+
+
 def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
     """Validate a string option against a fixed set, with the CLI's usual error."""
     if value not in allowed:
@@ -92,4 +123,5 @@ def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
     return value
 
 
-__all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "fail_missing_extra", "sys"]
+__all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "fail_missing_extra", "choice",
+           "version_option", "EXIT_CODES_HELP", "sys"]
