@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from spoc_fleet.core.fc_params import (
-    DEFAULT_FIRMWARE, FIRMWARES, GUIDED_TIMEOUT_S, INT8, INT16, INT32, INTEGER_TYPES, REAL32, WP_YAW_NEVER,
-    FlightController, check_stock_firmware, stock_parameters,
+    DEFAULT_FIRMWARE, FIRMWARES, INT8, INT16, INT32, INTEGER_TYPES, REAL32, FlightController, check_stock_firmware,
+    fork_parameters, stock_parameters,
 )
 from spoc_fleet.core.fc_params import FcParam as Param
 from spoc_fleet.core.rangefinders import (
@@ -40,7 +40,7 @@ from spoc_fleet.core.rangefinders import (
     stock_selection,
 )
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
+from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.sonar_catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
 
@@ -127,20 +127,12 @@ def build_parameters(
         raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
     if flavour in ("spoc-fork", "qgc"):
         instances = sensor_instances(genome)
-        parts = {gene: suggest_part(genome.sensors[gene], catalogue) for gene in instances}
-        notes = [f"{gene_note(genome, gene, instances[gene])}: {parts[gene].note}"
-                 for gene in instances if not parts[gene].covers]
-
-        def rtype(gene: int) -> int:
-            return rangefinder_type if rangefinder_type is not None else parts[gene].part.rngfnd_type
-
-        def sensor_comment(gene: int) -> str:
-            s, p = genome.sensors[gene], parts[gene].part
-            return (f"sensor gene {gene} -> RNGFND{instances[gene]}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from "
-                    f"front, FOV {s.fov_deg:.1f} deg (not a firmware parameter), range {s.range_m:.2f} m, "
-                    f"part {p.part} {p.name}")
-
-        params = _fork_params(genome, mission, instances, rtype, sensor_comment)
+        params = fork_parameters(genome, mission, catalogue=catalogue, rangefinder_type=rangefinder_type)
+        notes = []
+        for gene, sfx in instances.items():
+            sug = suggest_part(genome.sensors[gene], catalogue)
+            if not sug.covers:
+                notes.append(f"{gene_note(genome, gene, sfx)}: {sug.note}")
         return ParamSet(flavour, firmware, tuple(params), instances, notes=tuple(notes), sysid=int(sysid))
 
     # stock ArduPilot: the whole FINken file from the one mapping in spoc_fleet.core.fc_params
@@ -178,44 +170,6 @@ def build_parameters(
 
 def gene_note(genome: Genome, gene: int, suffix: str) -> str:
     return f"sensor gene {gene} (RNGFND{suffix}, yaw {math.degrees(genome.sensors[gene].yaw_rad):.1f} deg)"
-
-
-def _fork_params(genome, mission, instances, rtype, sensor_comment) -> list[Param]:
-    func = AR_FUNCTIONS.index(genome.ar_function)
-    if genome.ar_function == "III":
-        pc = genome.pc(mission.behaviour)
-        if not math.isfinite(pc):
-            raise SpocInputError("pb", f"AR III with pa == pb ({genome.pa}) has no comfort distance, so Pc is infinite")
-        pc_comment = f"Pc = d^2 / ln(Pb/Pa) with comfort distance d = {mission.behaviour.comfort_distance_m} m"
-    else:
-        pc, pc_comment = 0.0, f"Pc is used by AR III only (this genome is AR {genome.ar_function})"
-    params = [
-        Param("SWARM_AP_PRM_A", genome.pa, REAL32, "AR gene Pa"),
-        Param("SWARM_AP_PRM_B", genome.pb, REAL32, "AR gene Pb"),
-        Param("SWARM_AP_PRM_C", pc, REAL32, pc_comment),
-        Param("SWARM_AP_FUNC", func, INT8, "AR function: 0 = I, 1 = II, 2 = III"),
-        Param("SWARM_N_SENSORS", len(instances), INT8, "enabled proximity sonars"),
-    ]
-    for gene, sfx in instances.items():
-        s = genome.sensors[gene]
-        pre = f"RNGFND{sfx}_"
-        params.append(Param(pre + "YAW", s.yaw_rad, REAL32, sensor_comment(gene)))
-        params.append(Param(pre + "TYPE", rtype(gene), INT8))
-        params.append(Param(pre + "MAX_CM", round(s.range_m * 100), INT16))
-    return params + companion_params()
-
-
-def companion_params() -> list[Param]:
-    """What flying by a companion's acceleration setpoints needs from the firmware (the fork's file; the stock
-    file has the same two lines from spoc_fleet.core.fc_params).
-
-    WP_YAW_BEHAVIOR = 0: MAVSDK's set_acceleration_ned carries no yaw (type_mask 3135), and with the default 2
-    ArduPilot turns the copter along its velocity (ArduCopter/autoyaw.cpp default_mode); 0 holds the heading the
-    genome was evolved at. GUID_TIMEOUT = 1 s: without a setpoint for 1 s GUIDED stops the copter
-    (mode_guided.cpp get_timeout_ms; default 3 s); the agent streams at >= 10 Hz."""
-    return [Param("WP_YAW_BEHAVIOR", WP_YAW_NEVER, INT8, "hold the heading: the agent's setpoints carry no yaw"),
-            Param("GUID_TIMEOUT", GUIDED_TIMEOUT_S, REAL32,
-                  f"stop {GUIDED_TIMEOUT_S:g} s after the last setpoint (agent streams at >= 10 Hz)")]
 
 
 def genome_parameters(genome: Genome, mission: Mission, flavour: str = "spoc-fork", firmware: str = DEFAULT_FIRMWARE,

@@ -34,10 +34,9 @@ class ParamEntry:
 
 def genome_params(genome: Genome, mission: Mission) -> list[ParamEntry]:
     """The export's `spoc-fork` flavour (SWARM_* and RNGFND*), as the real FINken's flight controller holds them."""
-    from genome_export.params import genome_parameters
+    from spoc_fleet.core.fc_params import fork_parameters
 
-    return [ParamEntry(p.name, float(p.value), int(p.mav_type)) for p in genome_parameters(genome, mission,
-                                                                                          flavour="spoc-fork")]
+    return [ParamEntry(p.name, float(p.value), int(p.mav_type)) for p in fork_parameters(genome, mission)]
 
 
 def stock_params(genome: Genome, mission: Mission, firmware: str, sysid: int) -> list[ParamEntry]:

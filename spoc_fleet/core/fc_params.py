@@ -254,3 +254,48 @@ def all_parameter_names(firmware: str, fc: FlightController | None = None) -> li
             "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS", "FENCE_ALT_MAX", "FRAME_CLASS",
             "PILOT_TKOFF_ALT"]
     return out
+
+
+# ---- the swarm-mode fork's file (thesis listing 5.1) ---------------------------------------------
+def fork_parameters(genome: Genome, mission: Mission, *, catalogue=None, rangefinder_type: int | None = None
+                    ) -> list[FcParam]:
+    """The thesis's swarm-mode firmware's set: SWARM_AP_PRM_A/B/C, SWARM_AP_FUNC, SWARM_N_SENSORS, and per enabled
+    sensor RNGFNDx_YAW (rad), RNGFNDx_TYPE (the suggested part's driver, or `rangefinder_type`), RNGFNDx_MAX_CM;
+    plus WP_YAW_BEHAVIOR and GUID_TIMEOUT, which flying by a companion's acceleration setpoints needs.
+
+    WP_YAW_BEHAVIOR = 0: MAVSDK's set_acceleration_ned carries no yaw (type_mask 3135), and with the default 2
+    ArduPilot turns the copter along its velocity (ArduCopter/autoyaw.cpp default_mode); 0 holds the heading the
+    genome was evolved at. GUID_TIMEOUT = 1 s: without a setpoint for 1 s GUIDED stops the copter
+    (mode_guided.cpp get_timeout_ms; default 3 s); the agent streams at >= 10 Hz."""
+    from .genome import AR_FUNCTIONS
+    from .sonar_catalogue import suggest_part
+
+    instances = {r.gene: r.suffix for r in rangefinder_instances(genome, "spoc-fork") if r.gene is not None}
+    func = AR_FUNCTIONS.index(genome.ar_function)
+    if genome.ar_function == "III":
+        pc = genome.pc(mission.behaviour)
+        if not math.isfinite(pc):
+            raise SpocInputError("pb", f"AR III with pa == pb ({genome.pa}) has no comfort distance, so Pc is infinite")
+        pc_comment = f"Pc = d^2 / ln(Pb/Pa) with comfort distance d = {mission.behaviour.comfort_distance_m} m"
+    else:
+        pc, pc_comment = 0.0, f"Pc is used by AR III only (this genome is AR {genome.ar_function})"
+    params = [
+        FcParam("SWARM_AP_PRM_A", genome.pa, REAL32, "AR gene Pa"),
+        FcParam("SWARM_AP_PRM_B", genome.pb, REAL32, "AR gene Pb"),
+        FcParam("SWARM_AP_PRM_C", pc, REAL32, pc_comment),
+        FcParam("SWARM_AP_FUNC", func, INT8, "AR function: 0 = I, 1 = II, 2 = III"),
+        FcParam("SWARM_N_SENSORS", len(instances), INT8, "enabled proximity sonars"),
+    ]
+    for gene, sfx in instances.items():
+        s = genome.sensors[gene]
+        p = suggest_part(s, catalogue).part
+        pre = f"RNGFND{sfx}_"
+        comment = (f"sensor gene {gene} -> RNGFND{sfx}: yaw {math.degrees(s.yaw_rad):.2f} deg cw from front, "
+                   f"FOV {s.fov_deg:.1f} deg (not a firmware parameter), range {s.range_m:.2f} m, part {p.part} {p.name}")
+        params.append(FcParam(pre + "YAW", s.yaw_rad, REAL32, comment))
+        params.append(FcParam(pre + "TYPE", rangefinder_type if rangefinder_type is not None else p.rngfnd_type, INT8))
+        params.append(FcParam(pre + "MAX_CM", round(s.range_m * 100), INT16))
+    params.append(FcParam("WP_YAW_BEHAVIOR", WP_YAW_NEVER, INT8, "hold the heading: the agent's setpoints carry no yaw"))
+    params.append(FcParam("GUID_TIMEOUT", GUIDED_TIMEOUT_S, REAL32,
+                          f"stop {GUIDED_TIMEOUT_S:g} s after the last setpoint (agent streams at >= 10 Hz)"))
+    return params
