@@ -196,6 +196,9 @@ def test_qgc_files_carry_the_system_id_and_a_bundle_for_copter_3_agrees(tmp_path
     stock = parse_param_text((tmp_path / "b" / "ardupilot.param").read_text())
     assert stock["MAV_SYSID"][0] == 3 and stock["MAV_GCS_SYSID"][0] == 3
     assert json.loads((tmp_path / "b" / "MANIFEST.json").read_text())["firmware"] == "copter-4.7"
+    from spoc_fleet.core.fleet import load_agent_config
+
+    assert load_agent_config(tmp_path / "b" / "agent.toml").firmware == "copter-4.7"  # the agent's instance table
 
 
 def test_bundle_tomls_round_trip_any_string_and_verify_parses_every_file(tmp_path, ref3, mission, capsys):
@@ -229,3 +232,40 @@ def test_sheet_prints_the_stock_address_beside_each_sonar(ref3, mission):
     rows = {r["gene"]: r["stock"] for r in table_rows(ref3, None, wiring)}
     assert rows[0] == "RNGFND2 0x71" and rows[2] == "RNGFND4 0x73" and rows[3] == "not held"
     assert len({v for v in rows.values() if v != "not held"}) == 9
+
+
+def test_make_facts_reads_pdef_fields_and_source_param_blocks(tmp_path):
+    """The generator's two readers on small inputs in ArduPilot's own formats (param_parse.py's apm.pdef.xml,
+    the @Param doc blocks + AP_GROUPINFO/GSCALAR defaults of the source)."""
+    from genome_export.firmware.make_facts import read_pdef, read_source
+
+    (tmp_path / "apm.pdef.xml").write_text(
+        '<?xml version="1.0" encoding="utf-8"?>\n<!-- Generated from git tag Copter-4.5.3 on 2024-05-30 -->\n'
+        '<paramfile><vehicles><parameters name="ArduCopter">'
+        '<param humanName="x" name="ArduCopter:FS_GCS_ENABLE" documentation="d" user="Standard">'
+        '<values><value code="0">Disabled</value><value code="5">Land</value></values></param>'
+        '</parameters></vehicles><libraries><parameters name="FENCE_">'
+        '<param humanName="t" name="FENCE_TYPE" documentation="d" user="Standard">'
+        '<field name="Bitmask">0:Max altitude,1:Circle</field></param>'
+        '<param humanName="r" name="FENCE_RADIUS" documentation="d" user="Standard">'
+        '<field name="Units">m</field><field name="Range">30 10000</field></param>'
+        '</parameters></libraries></paramfile>\n')
+    (tmp_path / "00_default.param").write_text("FENCE_RADIUS,300\nFS_GCS_ENABLE,0\n")
+    generated, _src, params, defaults, _dsrc = read_pdef(tmp_path / "apm.pdef.xml")
+    assert generated.startswith("Generated from git tag Copter-4.5.3")
+    assert params["FS_GCS_ENABLE"]["values"] == {"0": "Disabled", "5": "Land"}
+    assert params["FENCE_TYPE"]["bitmask"] == {"0": "Max altitude", "1": "Circle"}
+    assert params["FENCE_RADIUS"]["range"] == [30.0, 10000.0] and params["FENCE_RADIUS"]["units"] == "m"
+    assert defaults == {"FENCE_RADIUS": 300.0, "FS_GCS_ENABLE": 0.0}
+    src = tmp_path / "libraries" / "AP_RangeFinder"
+    src.mkdir(parents=True)
+    (src / "AP_RangeFinder_Params.cpp").write_text(
+        "#define AP_RANGEFINDER_DEFAULT_ORIENTATION ROTATION_PITCH_270\n"
+        "    // @Param: MAX\n    // @DisplayName: Rangefinder maximum distance\n    // @Units: m\n"
+        "    // @Increment: 0.01\n    AP_GROUPINFO(\"MAX\",  7, AP_RangeFinder_Params, max_distance, 7.00),\n\n"
+        "    // @Param: ORIENT\n    // @Values: 0:Forward, 1:Forward-Right, 25:Down\n"
+        "    AP_GROUPINFO(\"ORIENT\", 53, AP_RangeFinder_Params, orientation, AP_RANGEFINDER_DEFAULT_ORIENTATION),\n")
+    facts = read_source(tmp_path, "libraries/AP_RangeFinder/AP_RangeFinder_Params.cpp", {"ROTATION_PITCH_270": "25"})
+    assert facts["MAX"]["units"] == "m" and facts["MAX"]["default"] == 7.0 and facts["MAX"]["increment"] == 0.01
+    assert facts["ORIENT"]["values"] == {"0": "Forward", "1": "Forward-Right", "25": "Down"}
+    assert facts["ORIENT"]["default"] == 25.0  # through the file's #define and the given header macro
