@@ -21,12 +21,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .errors import SpocInputError
-from .genome import Genome
-from .mission import Mission
+
+if TYPE_CHECKING:  # annotations only: the fleet file's [flight_controller] loads without numpy (lean companion)
+    from .genome import Genome
+    from .mission import Mission
 
 from .rangefinders import (
     ORIENT_NAMES, STOCK_FIRMWARES, STOCK_INSTANCES, RangefinderInstance, check_firmware, instance_suffix,
