@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spoc_fleet.core.control import altitude_acceleration, hold_acceleration, readings_vector, setpoint, swarm_acceleration
-from spoc_fleet.fly.safety import Inputs, SafetyLayer, event_level
+from spoc_fleet.fly.safety import Inputs, SafetyLayer
 from spoc_fleet.core.genome import genome_arrays, reference_genome
 
 
@@ -34,11 +34,12 @@ def test_stale_ranges_hold_and_resume(mission):
     stale = 3.0 / mission.sensors.update_rate_hz
     assert s.step(inp(1.0, ranges_age=stale * 0.9)).mode == "swarm"
     d = s.step(inp(1.1, pos=(1.0, 2.0, -5.0), ranges_age=stale * 1.1))
-    assert d.mode == "hold" and d.action == "hold" and "stale" in d.events[0]
+    assert d.mode == "hold" and d.action == "hold" and "stale" in d.events[0].why and d.events[0].to_mode == "hold"
     np.testing.assert_allclose(d.anchor_ne, [1.0, 2.0])
     back = s.step(inp(1.5, ranges_age=0.05))
     assert back.mode == "swarm"
-    assert event_level(d.events[0]) == "warning" and event_level(back.events[0]) == "info"
+    assert d.events[0].level == "warning" and back.events[0].level == "info"
+    assert str(d.events[0]).startswith("swarm -> hold: ")  # how it reads in the run folder
 
 
 def test_coordinator_lost_holds_then_lands(mission):
@@ -61,7 +62,7 @@ def test_geofence_breach_brakes_holds_lands(mission):
     s = started(mission)
     r = mission.safety.geofence_radius_m
     d = s.step(inp(5.0, pos=(r + 1, 0.0, -5.0)))
-    assert d.mode == "geofence" and "geofence" in d.events[0]
+    assert d.mode == "geofence" and d.events[0].to_mode == "geofence"
     np.testing.assert_allclose(d.anchor_ne, [r + 1, 0.0])  # brake where it is, not fly back through the swarm
     assert s.step(inp(5.0 + mission.safety.hold_before_land_s + 0.1, pos=(r + 1, 0, -5))).mode == "land"
     s2 = started(mission)

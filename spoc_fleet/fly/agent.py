@@ -36,7 +36,7 @@ from spoc_fleet.core.mission import Mission
 from ..core.bus import Inbox, Publisher, open_bus
 from ..core.control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
 from .firmware import DistanceSensorMap, request_message_rates
-from .safety import Inputs, SafetyLayer, event_level
+from .safety import Inputs, SafetyLayer
 from .watchdog import ControlWatchdog
 
 log = logging.getLogger("spoc_fleet.agent")
@@ -540,8 +540,8 @@ class Agent:
             fresh = rx_wall > self._last_ranges_rx  # ranges that arrived since the last tick
             self._last_ranges_rx = rx_wall
             d = self.safety.step(inputs)
-            for text in d.events:
-                self._event(text, event_level(text))
+            for t in d.events:
+                self._event(str(t), t.level)
             if d.mode == "swarm" and self.phase == "ready":
                 self.phase = "flying"
             if d.action == "swarm":

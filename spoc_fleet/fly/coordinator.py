@@ -90,6 +90,7 @@ class Coordinator:
         self.run_id = uuid.uuid4().hex[:12]
         self.tracks = {i: CopterTrack(i) for i in self.ids}
         self.events: list[dict] = []
+        self.commands_sent: list[str] = []  # in order: the phases the coordinator has reached, as data
         self._seq = 0
         self._t0_wall = time.monotonic()
         self.lockstep = lockstep
@@ -106,7 +107,8 @@ class Coordinator:
             return self.clock.now_s
         return (time.monotonic() - self._t0_wall) * self.speed
 
-    def _log_event(self, source: str, text: str, level: str = "info", time_s: float | None = None) -> None:
+    def log_event(self, source: str, text: str, level: str = "info", time_s: float | None = None) -> None:
+        """One line of the run folder's event log (and of the coordinator's log)."""
         self.events.append({"time_s": round(self.now_s() if time_s is None else time_s, 3), "source": source,
                             "level": level, "text": text})
         (log.warning if level != "info" else log.info)("%s: %s", source, text)
@@ -119,12 +121,12 @@ class Coordinator:
             return
         if tr.lost:
             tr.lost = False
-            self._log_event(f"copter {msg.copter_id}", "status messages are back")
+            self.log_event(f"copter {msg.copter_id}", "status messages are back")
         tr.status, tr.status_wall_s = msg, time.monotonic()
 
     def _on_event(self, msg: EventMessage) -> None:
         if msg.copter_id in self.tracks:
-            self._log_event(f"copter {msg.copter_id}", msg.text, msg.level)
+            self.log_event(f"copter {msg.copter_id}", msg.text, msg.level)
 
     def _on_pose(self, msg: PoseMessage) -> None:
         tr = self.tracks.get(msg.copter_id)
@@ -146,7 +148,8 @@ class Coordinator:
         self._seq += 1
         self.pub.put(command_key(self.fleet), CommandMessage(time_s=self.now_s(), source=self.run_id, seq=self._seq,
                                                              command=command, targets=tuple(targets), **kw))
-        self._log_event("coordinator", f"command {command}" + (f" to {list(targets)}" if targets else " to all"))
+        self.commands_sent.append(command)
+        self.log_event("coordinator", f"command {command}" + (f" to {list(targets)}" if targets else " to all"))
 
     async def _heartbeat(self) -> None:
         seq = 0
@@ -162,7 +165,7 @@ class Coordinator:
             if tr.status is not None and not tr.lost and tr.status.phase not in ("landed", "error") and \
                     (time.monotonic() - tr.status_wall_s) * self.speed > LOST_AFTER_S:
                 tr.lost = True
-                self._log_event(f"copter {tr.copter_id}", f"lost: no status for {LOST_AFTER_S:.0f} s", "error")
+                self.log_event(f"copter {tr.copter_id}", f"lost: no status for {LOST_AFTER_S:.0f} s", "error")
 
     # ---- phases ------------------------------------------------------------------------------
     async def _until(self, ok, timeout_wall_s: float, what: str, describe) -> None:
@@ -205,7 +208,7 @@ class Coordinator:
                         problems.append(f"copter {i}: {m}")
         if problems:
             raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
-        self._log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
+        self.log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
 
     async def fly(self, ready_timeout_s: float = 120.0) -> FlightRecord:
         """The whole mission. Raises PreflightRefused / FleetNotReady (after commanding abort or land)."""
@@ -224,7 +227,7 @@ class Coordinator:
         try:
             return await self._mission(ready_timeout_s)
         except asyncio.CancelledError:  # Ctrl-C on the ground station: land everyone before going away
-            if any(e["text"].startswith("command takeoff") for e in self.events):
+            if "takeoff" in self.commands_sent:
                 self.command("land")
                 time.sleep(0.3)  # let Zenoh deliver it; the loop is being cancelled
             raise
@@ -259,7 +262,7 @@ class Coordinator:
             raise
         start_sim = max((t.poses[-1][0] for t in tr.values() if t.poses), default=0.0)
         self.command("start", leader_id=self.leader_id)
-        self._log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
+        self.log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
         end_sim = start_sim + self.duration_s
         budget_wall = self.duration_s / self.speed * 2 + 30
 
@@ -275,7 +278,7 @@ class Coordinator:
             await self._until(lambda: all(t.lost or (t.status and t.status.phase in ("landed", "error"))
                                           for t in tr.values()), 90.0 / self.speed + 10, "landing", self._phases)
         except FleetNotReady as exc:
-            self._log_event("coordinator", str(exc), "warning")
+            self.log_event("coordinator", str(exc), "warning")
         return self.record(start_sim)
 
     # ---- lockstep --------------------------------------------------------------------------
@@ -293,7 +296,7 @@ class Coordinator:
                 tr = self.tracks.get(int(who.split("-", 1)[1]))
                 if tr is not None and not tr.lost:
                     tr.lost = True
-                    self._log_event(f"copter {tr.copter_id}", "lost: out of lockstep (no answer to a tick)", "error",
+                    self.log_event(f"copter {tr.copter_id}", "lost: out of lockstep (no answer to a tick)", "error",
                                     time_s=t.time_s)
         w = self._window
         if t.collision_s is not None and w is not None and w[0] < t.collision_s <= w[1] + 1e-9 \
@@ -333,7 +336,7 @@ class Coordinator:
         self.command("start", leader_id=self.leader_id)  # stamped with this tick: the agents act at the next
         await self._tick()
         start_sim = self.clock.now_s
-        self._log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
+        self.log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
         end_sim = start_sim + self.duration_s
         self._window = (start_sim, end_sim)
         try:
@@ -346,7 +349,7 @@ class Coordinator:
             await self._ticks_until(lambda: all(t.lost or self._phase(i) in ("landed", "error", "left")
                                                 for i, t in tr.items()), 90.0, "landing")
         except FleetNotReady as exc:
-            self._log_event("coordinator", str(exc), "warning")
+            self.log_event("coordinator", str(exc), "warning")
         return self.record(start_sim)
 
     def _sim_now(self) -> float:

@@ -255,14 +255,14 @@ class FaultInjector:
         self.start_s = None
 
     def due(self, coord: Coordinator) -> None:
-        if self.start_s is None and any(e["text"].startswith("command start") for e in coord.events):
+        if self.start_s is None and "start" in coord.commands_sent:
             self.start_s = coord.now_s()
         while self.pending and self.start_s is not None and coord.now_s() - self.start_s >= self.pending[0].at_s:
             self._inject(coord, self.pending.pop(0))
 
     def _inject(self, coord: Coordinator, f: Fault) -> None:
         kids, cfg = self.kids, self.cfg
-        coord._log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
+        coord.log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
         if f.kind == "kill-agent":
             kids.kill(f"agent-{f.copter_id}")
         elif f.kind == "freeze-agent":
@@ -292,7 +292,7 @@ async def _watch(kids: Children, coord: Coordinator, cfg: SimFlight, faults: Fau
             if name not in reported:
                 reported.add(name)
                 level = "info" if code == 0 else "error"
-                coord._log_event(name, f"process exited with status {code}", level)
+                coord.log_event(name, f"process exited with status {code}", level)
         if faults is not None:
             faults.due(coord)
         await asyncio.sleep(0.1)

@@ -29,10 +29,21 @@ TERMINAL = {"land", "killed", "link_lost"}
 ABNORMAL = {"hold", "failsafe_hold", "geofence", "killed", "link_lost"}  # entering one is a warning
 
 
-def event_level(event: str) -> str:
-    """'warning' for a transition into an abnormal mode ("swarm -> hold: ..."), else 'info'."""
-    target = event.split(" -> ", 1)[-1].split(":", 1)[0]
-    return "warning" if target in ABNORMAL else "info"
+@dataclass(frozen=True)
+class Transition:
+    """One change of the safety mode, as a record (the event text is only how it is shown)."""
+
+    from_mode: str
+    to_mode: str
+    why: str
+
+    @property
+    def level(self) -> str:
+        """'warning' for a transition into an abnormal mode, else 'info'."""
+        return "warning" if self.to_mode in ABNORMAL else "info"
+
+    def __str__(self) -> str:
+        return f"{self.from_mode} -> {self.to_mode}: {self.why}"
 
 
 @dataclass(frozen=True)
@@ -50,7 +61,7 @@ class Decision:
     mode: str
     action: str  # "hold", "swarm", "land", "kill", "stop"
     anchor_ne: np.ndarray
-    events: list[str] = field(default_factory=list)
+    events: list[Transition] = field(default_factory=list)
 
 
 class SafetyLayer:
@@ -67,15 +78,15 @@ class SafetyLayer:
         self._since_s = 0.0
         self._resume = "wait"
 
-    def _go(self, mode: str, why: str, inp: Inputs, events: list[str], anchor: bool = False) -> None:
-        events.append(f"{self.mode} -> {mode}: {why}")
+    def _go(self, mode: str, why: str, inp: Inputs, events: list[Transition], anchor: bool = False) -> None:
+        events.append(Transition(self.mode, mode, why))
         self.mode = mode
         self._since_s = inp.now_s
         if anchor:
             self.anchor_ne = np.asarray(inp.position_ned[:2], float)
 
     def step(self, inp: Inputs) -> Decision:
-        events: list[str] = []
+        events: list[Transition] = []
         if self.anchor_ne is None:
             self.anchor_ne = np.asarray(inp.position_ned[:2], float)
         m = self.mode
@@ -91,7 +102,7 @@ class SafetyLayer:
                 self._guard(inp, events)
         return Decision(self.mode, ACTIONS[self.mode], self.anchor_ne.copy(), events)
 
-    def _guard(self, inp: Inputs, events: list[str]) -> None:
+    def _guard(self, inp: Inputs, events: list[Transition]) -> None:
         sf = self.sf
         n, e, d = inp.position_ned
         dist = math.hypot(n - self.home_ne[0], e - self.home_ne[1])
