@@ -24,7 +24,7 @@ from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_accelerat
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.objectives import score
-from spoc_fleet.core.episode import collided_now, sense
+from spoc_fleet.core.episode import at_altitude, collided_now, sense
 from spoc_fleet.core.constants import GRAVITY_MPS2
 
 from .batch.simulator import BatchResult
@@ -126,7 +126,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     """One run on the fleet's timeline, tick by tick, as `fly --sim` flies it in lockstep (docs/fly.md).
 
     t = 0: every copter arms and takes off. At each control tick (sensing drawn at every tick from t = 0):
-    a copter within 0.25 m and 0.25 m/s of the altitude switches to offboard acceleration with a hold
+    a copter at the altitude (`core.episode.at_altitude`, the mission's ready barrier) switches to offboard acceleration with a hold
     setpoint (the flight controller brakes out of its take-off) and is ready; it then holds the position of
     its next tick until the start. The start is decided at the first tick that sees every copter ready at the
     previous one and acts one tick later. Swarm phase: the agent's control law, setpoints quantised to
@@ -172,7 +172,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
                 break
         for i, v in enumerate(world.vehicles):
             if phase[i] == "takeoff":
-                if abs(-pos[i, 2] - alt) < 0.25 and abs(vel[i, 2]) < 0.25:
+                if at_altitude(pos[i, 2], vel[i, 2], mission):
                     a_ne = hold_acceleration(pos[i, :2], vel[i, :2], pos[i, :2], mission)
                     v.hold()  # offboard start: GUIDED without a target brakes out of the take-off
                     v.set_acceleration_target(quantise(setpoint(a_ne, float(pos[i, 2]), vel[i], mission)))

@@ -40,6 +40,13 @@ def sense(positions_ned, yaws_rad, genes: GenomeArrays, mission: Mission, normal
     return readings, det, bearing
 
 
+def at_altitude(down_m: float, velocity_down_mps: float, mission: Mission) -> bool:
+    """The ready barrier of one copter: near the take-off altitude and no longer climbing (mission [safety])."""
+    sf = mission.safety
+    return (abs(-down_m - mission.scenario.takeoff_altitude_m) < sf.ready_altitude_m
+            and abs(velocity_down_mps) < sf.ready_climb_mps)
+
+
 def collisions(positions_ned, mission: Mission):
     """Thesis 6.1 at each instant of a batch: two centres closer (horizontally) than the collision distance, or
     a copter below the minimum altitude. positions (..., C, 3) -> bool (...)."""

@@ -164,6 +164,8 @@ class Safety(_Section):
     altitude_kd_per_s: float = Field(2.5, ge=0)
     hold_kp_per_s2: float = Field(1.0, gt=0)
     hold_kd_per_s: float = Field(1.8, ge=0)
+    ready_altitude_m: float = Field(0.25, gt=0)
+    ready_climb_mps: float = Field(0.25, gt=0)
 
     @model_validator(mode="after")
     def _band(self):

@@ -31,6 +31,7 @@ from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
                                  StatusMessage, command_key, event_key, heartbeat_key, pose_key, ranges_key,
                                  status_key)
+from spoc_fleet.core.episode import at_altitude
 from spoc_fleet.core.mission import Mission
 
 from ..core.bus import Inbox, Publisher, open_bus
@@ -407,7 +408,7 @@ class Agent:
             if self.clock is not None:
                 await self._next_tick()  # the first tick answered is the join
             n, e, d = self.latest.position_ned
-            if abs(-d - alt) < 0.25 and abs(self.latest.velocity_ned[2]) < 0.25:
+            if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
             if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
                 raise TimeoutError(f"not at {alt} m after {s.takeoff_timeout_s:.0f} s")
