@@ -42,8 +42,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "fly": ("fly_cmd", "register", "Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, "
                                    "run folder."),
     "agent": ("fly_cmd", "register", "The companion-computer app: fly one copter of the swarm under the coordinator."),
-    "fleet": ("fleet_cmd", "app", "Check a fleet file; render the ground router's Zenoh config (auth + access "
-                                  "control)."),
+    "fleet": ("fleet_cmd", "app", "Make a secure fleet (init), check a fleet file, render the ground router's "
+                                  "Zenoh config (TLS + auth + ACL)."),
     "router": ("fleet_cmd", "register", "Run the fleet's ground router (Zenoh router mode, TLS + auth + ACL) until "
                                         "Ctrl-C / SIGTERM."),
     "rehearse": ("rehearse_cmd", "register", "Fly a real fleet's whole stack on this machine: its router, a simulated "

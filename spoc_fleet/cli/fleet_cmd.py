@@ -15,7 +15,7 @@ from spoc_fleet.core.fileio import check_writable, write_text_atomic
 
 from ..core.cli import console, guarded
 
-app = typer.Typer(help="Check a fleet file; render the ground router's Zenoh config (auth + access control).",
+app = typer.Typer(help="Make a secure fleet (init), check a fleet file, render the ground router's Zenoh config (TLS + auth + ACL).",
                   no_args_is_help=True)
 
 
