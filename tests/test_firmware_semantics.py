@@ -249,11 +249,13 @@ def test_gcs_failsafe_lands_when_sysid_mygcs_heartbeats_stop(sim):
         c0.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     t_until = sim_time_s(c0, 1) + 3.0
-    while sim_time_s(c0, 1) < t_until:  # 3 s of heartbeats from the GCS: no failsafe
+    while True:  # 3 s of heartbeats from the GCS: no failsafe
         beat()
+        t_last = sim_time_s(c0, 1)  # at most one physics step after the vehicle read that heartbeat
+        if t_last >= t_until:
+            break
         time.sleep(0.2)
     assert recv(c0, "HEARTBEAT", 10.0).custom_mode == GUIDED
-    t_last = sim_time_s(c0, 1)
     end = time.monotonic() + 60.0
     while True:  # only a stranger's heartbeats from now on
         c0.write(other.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(other))
@@ -261,7 +263,7 @@ def test_gcs_failsafe_lands_when_sysid_mygcs_heartbeats_stop(sim):
         if m is not None and m.custom_mode == LAND:
             break
         assert time.monotonic() < end, "no GCS failsafe"
-    assert sim_time_s(c0, 1) - t_last >= 5.0
+    assert sim_time_s(c0, 1) - t_last >= 5.0 - 0.01
     assert rt.vehicles[0].stats["gcs_failsafes"] == 1
 
 
