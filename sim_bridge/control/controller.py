@@ -24,10 +24,11 @@ from spoc_fleet.core.fileio import read_toml
 from .kernel import (ACC, ATT, EV_AUTO_DISARM, EV_LANDED, EV_TAKEOFF_DONE, GRAVITY, GUIDED, HOLD, IDLE, LAND, POS,
                      TAKEOFF, VEL, update_all)
 from .mixer import Mixer
+from .modes import CONTROLLER_MODES
 
 GAINS_SCHEMA = "spoc.gains/1"
 
-MODES = ("idle", "takeoff", "hold", "land", "guided")  # indexed by the kernel's mode codes
+MODES = CONTROLLER_MODES  # FlightMode by the kernel's mode code
 _EVENT_TEXT = {EV_TAKEOFF_DONE: "takeoff complete", EV_LANDED: "landed, disarmed",
                EV_AUTO_DISARM: "auto-disarm: idle on the ground"}
 __all__ = ["ACC", "ATT", "GUIDED", "HOLD", "IDLE", "LAND", "MODES", "POS", "TAKEOFF", "VEL", "GRAVITY",

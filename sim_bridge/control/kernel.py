@@ -13,7 +13,11 @@ import numpy as np
 
 from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY  # a numba global where compiled
 
-IDLE, TAKEOFF, HOLD, LAND, GUIDED = 0, 1, 2, 3, 4
+from .modes import FlightMode
+
+# the controller's mode codes (numba globals), from the one FlightMode enum
+IDLE, TAKEOFF, HOLD, LAND, GUIDED = (FlightMode.IDLE.code, FlightMode.TAKEOFF.code, FlightMode.HOLD.code,
+                                     FlightMode.LAND.code, FlightMode.GUIDED.code)
 POS, VEL, ACC, ATT = 0, 1, 2, 3
 EV_NONE, EV_TAKEOFF_DONE, EV_LANDED, EV_AUTO_DISARM = 0, 1, 2, 3
 

@@ -11,8 +11,11 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from ..control.modes import FlightMode
+
 # The vehicle's own flight modes (what the copter does), independent of the autopilot's numbering.
-IDLE, TAKEOFF, GUIDED, HOLD, BRAKE, LAND = "idle", "takeoff", "guided", "hold", "brake", "land"
+IDLE, TAKEOFF, GUIDED, HOLD, BRAKE, LAND = (FlightMode.IDLE, FlightMode.TAKEOFF, FlightMode.GUIDED, FlightMode.HOLD,
+                                            FlightMode.BRAKE, FlightMode.LAND)
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -30,22 +33,22 @@ APM_STABILIZE, APM_ALT_HOLD, APM_GUIDED, APM_LOITER, APM_RTL, APM_LAND, APM_POSH
 class Identity:
     name: str
     autopilot: int  # MAV_AUTOPILOT_*
-    mode_to_custom: dict[str, int]
-    custom_to_mode: dict[int, str]
+    mode_to_custom: dict[FlightMode, int]
+    custom_to_mode: dict[int, FlightMode]
     param_bytewise: bool  # PX4 packs integer parameters bit for bit into the float; ArduPilot casts
     takeoff_param: str  # the parameter that holds the take-off altitude when the command gives none
     extra_params: tuple[tuple[str, float, int, str], ...] = field(default=())
 
-    def custom_mode(self, mode: str) -> int:
+    def custom_mode(self, mode: FlightMode) -> int:
         return self.mode_to_custom[mode]
 
-    def mode_for(self, custom_main: int, custom_sub: int = 0) -> str | None:
+    def mode_for(self, custom_main: int, custom_sub: int = 0) -> FlightMode | None:
         """The vehicle mode a DO_SET_MODE (param2 main, param3 sub) asks for, or None when not supported."""
         if self.autopilot == mav.MAV_AUTOPILOT_PX4:
             return self.custom_to_mode.get(px4_mode(int(custom_main), int(custom_sub)))
         return self.custom_to_mode.get(int(custom_main))
 
-    def mode_for_custom(self, custom_mode: int) -> str | None:
+    def mode_for_custom(self, custom_mode: int) -> FlightMode | None:
         """The vehicle mode of a SET_MODE message's full custom_mode."""
         return self.custom_to_mode.get(int(custom_mode))
 
