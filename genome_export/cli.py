@@ -93,8 +93,10 @@ def _fleet_fc(fleet: Optional[Path]):
 
 
 def _notes(notes) -> None:
+    from rich.markup import escape  # a note may name a TOML table such as [zenoh.auth]: text, not markup
+
     for n in notes:
-        err_console.print(f"[yellow]note:[/] {n}", highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]note:[/] {escape(n)}", highlight=False, soft_wrap=True)
 
 
 @app.command("params")

@@ -287,4 +287,5 @@ def test_bundle_carries_exactly_the_copters_credentials_and_verify_checks_them(f
 def test_bundle_of_an_insecure_fleet_says_the_agent_will_refuse_it(tmp_path):
     r = export("bundle", GENOME, "--copter-id", 1, "-o", tmp_path / "b")
     assert r.returncode == 0 and "not secure" in r.stderr
+    assert "[zenoh.auth]" in " ".join(r.stderr.split())  # the table's name is shown, not eaten as markup
     assert not {"copter.key", "zenoh.password"} & {p.name for p in (tmp_path / "b").iterdir()}
