@@ -23,11 +23,10 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
-from spoc_fleet.core.objectives import score
 from spoc_fleet.core.episode import at_altitude, collided_now, sense
 from spoc_fleet.core.constants import GRAVITY_MPS2
 
-from .batch.simulator import BatchResult
+from .batch.simulator import BatchResult, per_run_simulate
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
 MAX_SWARM = 50  # chosen: 50 JSBSim FINkens run at about real time here; evolution belongs to the batch backend
@@ -81,18 +80,7 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
 def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
              swarm_size: int | None = None) -> BatchResult:
     """One JSBSim run per (genome, seed) pair: the backend the evaluation's backend table calls."""
-    genomes, seeds = list(genomes), [int(s) for s in seeds]
-    if len(genomes) != len(seeds):
-        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
-    validate(genomes, mission, swarm_size)
-    c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
-    runs = [fly_run(g, mission, s, c) for g, s in zip(genomes, seeds)]
-    pos = np.stack([r[0] for r in runs])
-    collided = np.array([r[1] for r in runs], dtype=bool)
-    first = np.array([r[2] for r in runs], dtype=float)
-    sc = mission.scenario
-    times = np.arange(pos.shape[1]) / sc.record_rate_hz
-    return BatchResult(times, pos, collided, first, score(pos, collided, sc))
+    return per_run_simulate(fly_run, validate, genomes, mission, seeds, swarm_size)
 
 
 simulate.validate = validate  # spoc_fleet.evaluation checks the input in the calling process

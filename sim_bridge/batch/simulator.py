@@ -39,6 +39,23 @@ class BatchResult:
     objectives: Objectives
 
 
+def per_run_simulate(fly_run, validate, genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
+                     swarm_size: int | None = None) -> BatchResult:
+    """A backend that flies one run at a time (JSBSim in-process, the whole fleet stack): `fly_run(genome,
+    mission, seed, swarm_size)` -> (positions (T, C, 3), collided, first_collision_s), gathered into one
+    BatchResult scored like the batch simulator's."""
+    genomes, seeds = list(genomes), [int(s) for s in seeds]
+    if len(genomes) != len(seeds):
+        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
+    validate(genomes, mission, swarm_size)
+    runs = [fly_run(g, mission, s, swarm_size) for g, s in zip(genomes, seeds)]
+    pos = np.stack([r[0] for r in runs])
+    collided = np.array([r[1] for r in runs], dtype=bool)
+    first = np.array([r[2] for r in runs], dtype=float)
+    times = np.arange(pos.shape[1]) / mission.scenario.record_rate_hz
+    return BatchResult(times, pos, collided, first, score(pos, collided, mission.scenario))
+
+
 def formation(swarm_size: int, mission: Mission) -> np.ndarray:
     """Thesis 6.1: leader (copter 0) at the origin, the others evenly on the formation circle, at take-off altitude."""
     sc = mission.scenario

@@ -256,6 +256,10 @@ class BusDecoder:
         if msg.copter_id != int(parts[3]):
             self._drop("foreign", key, f"copter_id {msg.copter_id} on the key of copter {parts[3]}")
             return None
+        return self._accept(key, msg)
+
+    def _accept(self, key: str, msg):
+        """The last check of every message: from the expected source, if one is set; then count it."""
         if self.source_filter is not None and msg.source != self.source_filter:
             self._drop("foreign", key, f"source {msg.source!r}, expected {self.source_filter!r}")
             return None
@@ -287,11 +291,7 @@ class BusDecoder:
         msg = self._validate(key, payload, *_CMD_KINDS[parts[3]])
         if msg is None:
             return None
-        if self.source_filter is not None and msg.source != self.source_filter:
-            self._drop("foreign", key, f"source {msg.source!r}, expected {self.source_filter!r}")
-            return None
-        self.accepted += 1
-        return msg
+        return self._accept(key, msg)
 
     @property
     def dropped_total(self) -> int:

@@ -18,7 +18,6 @@ import numpy as np
 
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
-from spoc_fleet.core.objectives import score
 
 
 def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None = None) -> None:
@@ -48,20 +47,10 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
 
 
 def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int], swarm_size: int | None = None):
-    """One lockstep flight per (genome, seed) pair: the backend function `spoc_fleet.evaluation` calls."""
-    from sim_bridge.batch.simulator import BatchResult
+    """One lockstep flight per (genome, seed) pair: the backend the evaluation's backend table calls."""
+    from sim_bridge.batch.simulator import per_run_simulate
 
-    genomes, seeds = list(genomes), [int(s) for s in seeds]
-    if len(genomes) != len(seeds):
-        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
-    validate(genomes, mission, swarm_size)
-    runs = [fly_run(g, mission, s, swarm_size) for g, s in zip(genomes, seeds)]
-    pos = np.stack([r[0] for r in runs])
-    collided = np.array([r[1] for r in runs], dtype=bool)
-    first = np.array([r[2] for r in runs], dtype=float)
-    sc = mission.scenario
-    times = np.arange(pos.shape[1]) / sc.record_rate_hz
-    return BatchResult(times, pos, collided, first, score(pos, collided, sc))
+    return per_run_simulate(fly_run, validate, genomes, mission, seeds, swarm_size)
 
 
 simulate.validate = validate
