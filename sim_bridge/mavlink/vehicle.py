@@ -134,6 +134,7 @@ class MavlinkVehicle:
         self._closed = False
         self._was_armed = False
         self._gcs_heartbeat_s: float | None = None  # last HEARTBEAT from SYSID_MYGCS (GCS failsafe)
+        self._gcs_heartbeat_wall_s = 0.0
         self._gcs_failsafe = False
         self._proximity_ever_valid: set[int] = set()
         self._accel_target = np.zeros(3)  # what GUIDED is applying now (POSITION_TARGET_LOCAL_NED)
@@ -233,6 +234,7 @@ class MavlinkVehicle:
     def _on_heartbeat(self, m) -> None:
         if self.ardupilot and m.get_srcSystem() == int(self.params.get(self.gcs_sysid_param) or 255):
             self._gcs_heartbeat_s = self.time_s  # GCS::sysid_myggcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
+            self._gcs_heartbeat_wall_s = time.monotonic()
 
     def _on_command_long(self, m) -> None:
         if getattr(m, "target_component", 0) not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
@@ -662,7 +664,14 @@ class MavlinkVehicle:
         enable = int(self.params.get("FS_GCS_ENABLE") or 0)
         if not enable or self._gcs_heartbeat_s is None:
             return
-        lost = self.time_s - self._gcs_heartbeat_s > float(self.params.get("FS_GCS_TIMEOUT") or 5.0)
+        timeout_s = float(self.params.get("FS_GCS_TIMEOUT") or 5.0)
+        # The companion's MAVSDK sends its HEARTBEAT at 1 Hz of wall time. In lockstep the sim clock runs at
+        # whatever pace the tick answers allow (several times real time at --speed 0), so there the loss is
+        # judged on the wall clock: a live agent must never look silent because the world ran fast.
+        if self.lockstep:
+            lost = time.monotonic() - self._gcs_heartbeat_wall_s > timeout_s
+        else:
+            lost = self.time_s - self._gcs_heartbeat_s > timeout_s
         if lost and not self._gcs_failsafe and st.armed and not st.on_ground and self.mode != LAND:
             self._gcs_failsafe = True
             self.stats["gcs_failsafes"] += 1
