@@ -102,3 +102,18 @@ def test_duration_runs_that_much_sim_time_as_fast_as_possible(ref3, mission):
         rt.run(2.0)
         assert rt.world.time_s == pytest.approx(2.0, abs=rt.world.dt_s)
         assert rt.steps == 400 and time.monotonic() - t0 < 30
+
+
+def test_fly_hands_the_world_only_firmwares_the_world_accepts(tmp_path):
+    """`fly --sim --firmware F` starts `spoc-fleet sim --firmware F`: the world takes the fork's file and every
+    stock firmware (a bad --copters is then the only complaint, before anything starts)."""
+    from pathlib import Path
+
+    from spoc_fleet.core.rangefinders import FIRMWARES
+
+    genome = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+    for fw in FIRMWARES:
+        r = subprocess.run([sys.executable, "-m", "spoc_fleet", "sim", "--firmware", fw, "--copters", "0",
+                            "--genome", str(genome), "--no-zenoh"], capture_output=True, text=True, cwd=tmp_path,
+                           timeout=120)
+        assert r.returncode == 2 and "--copters" in r.stderr and "--firmware" not in r.stderr, (fw, r.stderr)

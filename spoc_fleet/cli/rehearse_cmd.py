@@ -8,7 +8,8 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, FIRMWARES
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.rangefinders import FIRMWARES  # the fork and the stock firmwares
 from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import choice, console, guarded
