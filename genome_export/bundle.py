@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from spoc_fleet.core import __version__
+from spoc_fleet.core.fileio import check_empty_folder
 from spoc_fleet.core.credentials import write_secret
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fleet import AgentConfig, Fleet
@@ -125,15 +126,8 @@ class BundleResult:
 
 
 def check_bundle_target(out_dir: Path) -> Path:
-    out_dir = Path(out_dir)
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise SpocInputError("--output", f"{out_dir} exists and is not an empty folder; remove it or choose another")
-    if not parent.is_dir():
-        raise SpocInputError("--output", f"folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise SpocInputError("--output", f"folder {parent} is not writable")
-    return out_dir
+    """A bundle goes into a new or empty folder (checked before any work)."""
+    return check_empty_folder(out_dir)
 
 
 def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,

@@ -186,12 +186,10 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
 
     from spoc_fleet.core.fleet import parse_fleet
 
-    out_dir = Path(out_dir)
+    from spoc_fleet.core.fileio import check_empty_folder
+
+    out_dir = check_empty_folder(out_dir)
     parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise SpocInputError("--output", f"{out_dir} exists and is not an empty folder")
-    if not parent.is_dir():
-        raise SpocInputError("--output", f"folder {parent} does not exist")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=parent))
     try:
         for sub in ("ca", "router", "coordinator", "copters"):
