@@ -24,12 +24,11 @@ from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_accelerat
 from spoc_fleet.core.genome import Genome, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.episode import at_altitude, collided_now, sense
-from spoc_fleet.core.constants import GRAVITY_MPS2
+from spoc_fleet.core.constants import GRAVITY_MPS2, MAX_JSBSIM_SWARM, check_swarm
 
 from .batch.simulator import BatchResult, per_run_simulate
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
-MAX_SWARM = 50  # chosen: 50 JSBSim FINkens run at about real time here; evolution belongs to the batch backend
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # SimVehicle.takeoff's limit
 READY_ALTITUDE_M = 0.05  # ready barrier: every copter within this of the mission altitude ...
 READY_SPEED_MPS = 0.05  # ... and slower than this
@@ -51,8 +50,7 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
         raise SpocInputError(f"simulator.{key}", f"the jsbsim backend flies only the thesis model "
                                                  f"(cones, acceleration control, Gazi-Passino AR III; got {value!r})")
     c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
-    if not 1 <= c <= MAX_SWARM:
-        raise SpocInputError("swarm_size", f"the jsbsim backend flies 1 to {MAX_SWARM} copters (got {c})")
+    check_swarm("swarm_size", c, MAX_JSBSIM_SWARM, "for the jsbsim backend (evolution belongs to the batch one)")
     params = load_params()
     if mission.vehicle.rotor_count != params.rotor_count:
         raise SpocInputError("vehicle.rotor_count", f"the JSBSim FINken has {params.rotor_count} rotors "

@@ -120,7 +120,7 @@ def run_cli(*args):
 
 
 @pytest.mark.parametrize("mission_changes, extra, needle", [
-    ({}, ["--swarm", "51"], "1 to 50 copters"),
+    ({}, ["--swarm", "51"], "[1, 50]"),
     ({"vehicle": {"rotor_count": 6}}, [], "vehicle.rotor_count"),
     ({"sensors": {"sensor_kg": 0.2}}, [], "cannot fly"),
     ({}, ["--backend", "jsbsimm"], "--backend"),

@@ -10,6 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from spoc_fleet.core.constants import MAX_MAVLINK_COPTERS, check_swarm
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import check_writable, write_text_atomic
 
@@ -38,8 +39,7 @@ def init(
 
     if not _NAME.match(name):
         raise SpocInputError("--name", f"{name!r}: lower-case letters, digits, '-' and '_' (it is part of Zenoh keys)")
-    if not 1 <= copters <= 250:
-        raise SpocInputError("--copters", f"must lie in [1, 250] (got {copters})")
+    check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one MAVLink system id each)")
     if not 1 <= port <= 65535:
         raise SpocInputError("--port", f"must lie in [1, 65535] (got {port})")
     if not 1 <= days <= 3650:

@@ -17,6 +17,7 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.constants import MAX_JSBSIM_SWARM, check_swarm
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.rangefinders import FIRMWARES
 from spoc_fleet.core.errors import SpocInputError
@@ -123,8 +124,7 @@ def register(app: typer.Typer) -> None:
 
         require("jsbsim", "numba", "matplotlib", "rerun")  # the world, its controller, paths.png, run.rrd
         n = m.scenario.swarm_size if copters is None else copters
-        if not 1 <= n <= 50:
-            raise SpocInputError("--copters", f"must lie in [1, 50] for a simulated flight (got {n})")
+        check_swarm("--copters", n, MAX_JSBSIM_SWARM, "for a simulated flight")
         faults = [parse_fault(f, n) for f in fault]
         for o in param_override:
             if ":" not in o or "=" not in o:

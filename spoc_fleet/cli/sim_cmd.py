@@ -11,6 +11,7 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.constants import MAX_MAVLINK_COPTERS, check_swarm
 from spoc_fleet.core.rangefinders import FIRMWARES  # the fork and the stock firmwares
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome
@@ -69,8 +70,7 @@ def sim(
 
     if genome is None:
         raise SpocInputError("--genome", "missing; give the genome file the copters carry")
-    if not 1 <= copters <= 250:
-        raise SpocInputError("--copters", f"must lie in [1, 250] (got {copters})")
+    check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one MAVLink system id each)")
     if not 1024 <= base_port <= 65535 - copters + 1:
         raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
                                             f"(got {base_port})")

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 import tomli_w
 
+from .constants import MAX_MAVLINK_COPTERS
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
 from .fileio import read_toml
@@ -228,7 +229,7 @@ def _connection(v: str) -> str:
 
 
 class Copter(_Model):
-    id: int = Field(ge=1, le=250, description="copter id, also its MAVLink system id")
+    id: int = Field(ge=1, le=MAX_MAVLINK_COPTERS, description="copter id, also its MAVLink system id")
     connection: str = Field(description="MAVLink connection URL (mavsdk >= 4 form)")
     genome: str | None = Field(None, description="genome file for this copter, relative to the fleet file")
     ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
@@ -367,7 +368,7 @@ class AgentConfig(_Model):
     """What one companion agent needs; written by `spoc-export bundle`, read by `spoc-fleet agent --config`."""
 
     schema_: Literal["spoc.agent/1"] = Field(AGENT_SCHEMA, alias="schema")
-    copter_id: int = Field(ge=1, le=250)
+    copter_id: int = Field(ge=1, le=MAX_MAVLINK_COPTERS)
     fleet: str
     connection: str
     genome: str = Field(description="genome file, relative to this file's folder")

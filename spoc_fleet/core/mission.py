@@ -13,6 +13,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from .constants import MAX_BATCH_SWARM
 from .errors import SpocInputError, validate_file
 from .fileio import read_toml
 
@@ -33,7 +34,7 @@ class _Section(BaseModel):
 
 
 class Scenario(_Section):
-    swarm_size: int = Field(7, ge=1, le=1000)
+    swarm_size: int = Field(7, ge=1, le=MAX_BATCH_SWARM)
     formation_radius_m: float = Field(2.5, gt=0)
     takeoff_altitude_m: float = Field(5.0, gt=0)
     leader_force_n: float = Field(1.0, ge=0)

@@ -15,6 +15,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from spoc_fleet.core.constants import MAX_BATCH_SWARM
 from spoc_fleet.core.errors import SpocInputError, from_pydantic, validate_file
 from spoc_fleet.core.fileio import read_toml
 from spoc_fleet.core.mission import Mission, default_mission_path, load_mission
@@ -43,7 +44,7 @@ class Evolution(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     ar_function: Literal["I", "II", "III"] = "III"
-    swarm_size: int = Field(6, ge=2, le=1000)
+    swarm_size: int = Field(6, ge=2, le=MAX_BATCH_SWARM)
     init_range: float = Field(10.0, gt=0, description="AR genes start uniform in [0, init_range]")
     population: int = Field(10, ge=3, le=10_000)
     reevaluation_rate: str = Field("1/3", description="R: M = floor(N R) parents re-evaluated each generation")
