@@ -146,13 +146,64 @@ def test_phase_decides_which_genes_change():
             assert c.sensors == a.sensors and d.sensors == b.sensors
 
 
-def test_python_random_is_restored_and_reproducible():
+def test_python_random_is_reproducible_and_leaves_the_global_random_alone():
     random.seed(99)
     expected = random.random()
     random.seed(99)
+    a = hand_made(1)
     with python_random(1):
-        x = random.random()
+        x = mutate_ar(a, 1.0, 0.25, 10.0).ar
     with python_random(1):
-        assert random.random() == x
-    assert random.random() == expected
-    assert math.isfinite(x)
+        assert mutate_ar(a, 1.0, 0.25, 10.0).ar == x
+    assert random.random() == expected  # the global generator was neither drawn from nor reseeded
+    assert x != a.ar
+    with pytest.raises(RuntimeError, match="python_random"):  # an operator outside a seeded block is a bug
+        mutate_ar(a, 1.0, 0.25, 10.0)
+
+
+def test_breeding_is_unmoved_by_other_threads_drawing_from_random():
+    """A Dask worker's own threads (heartbeat jitter, tornado callbacks) call Python's global `random`
+    while a task breeds; the children must not depend on it (it made Dask and lockstep archives differ)."""
+    import threading
+
+    tb = make_toolbox(Evolution(mutation_rate=1.0), CAT)
+    parents = [hand_made(t) for t in range(4)]
+
+    def children(seed):
+        out = []
+        with python_random(seed):
+            for k in range(200):
+                for phase in ("sensor", "ar"):
+                    a, b = breed_pair(tb, phase, parents[k % 4], parents[(k + 1) % 4])
+                    out += [a.sensors, a.ar, b.sensors, b.ar]
+        return out
+
+    quiet = children(7)
+    stop = threading.Event()
+
+    def noise():
+        while not stop.is_set():
+            random.random()
+
+    threads = [threading.Thread(target=noise) for _ in range(2)]
+    for t in threads:
+        t.start()
+    try:
+        busy = [children(7) for _ in range(5)]
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+    assert all(b == quiet for b in busy)
+    random.seed(7)  # and the draws are the ones the global generator seeded alike gives (archives unchanged)
+    with python_random(7):
+        assert mutate_ar(parents[0], 1.0, 0.25, 10.0).ar == _global_mutate_ar(parents[0])
+
+
+def _global_mutate_ar(c):
+    from deap import tools
+
+    random.seed(7)
+    ar = list(c.ar)
+    tools.mutGaussian(ar, 0.0, 0.25 * 10.0, 1.0 / len(ar))
+    return [max(0.0, g) for g in ar]

@@ -3,8 +3,11 @@
 A chromosome is two mutable lists, the shape DEAP's sequence operators expect:
 `ar = [Pa, Pb]` and `sensors = [[yaw_rad, fov_deg, range_m], ...]` (one list per sensor, so
 DEAP's two-point crossover over `sensors` exchanges whole sensors). Each operator works on
-copies and returns new chromosomes. DEAP draws from Python's `random`; `python_random(seed)`
-seeds it from the run's numpy Generator for one breeding step and restores it afterwards.
+copies and returns new chromosomes. DEAP's operators draw from Python's `random` module; here they
+draw from a generator of this thread alone, seeded by `python_random(seed)` from the run's numpy
+Generator for one breeding step. A shared global would let any other thread of the process (a Dask
+worker's heartbeat jitter, tornado's periodic callbacks) take draws in the middle of a breeding step
+and change the children, so the same run would give another archive under Dask.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import random
+import threading
+import types
 from dataclasses import dataclass, field
 
 from deap import base, tools
@@ -41,29 +46,52 @@ class Chromosome:
         return Chromosome(self.ar_function, list(self.ar), [list(s) for s in self.sensors], self.mutated)
 
 
+class _ThreadRandom(threading.local):
+    """Python `random`'s API, drawing from the generator `python_random` set for the calling thread."""
+
+    rng: random.Random | None = None
+
+    def __getattr__(self, name):
+        if self.rng is None:
+            raise RuntimeError("SPOC's variation operators draw only inside python_random(seed)")
+        return getattr(self.rng, name)
+
+
+_RANDOM = _ThreadRandom()
+
+
+def _own_random(fn):
+    """A DEAP operator that looks up `random` in globals of its own, pointing at this thread's generator."""
+    env = dict(fn.__globals__, random=_RANDOM)
+    return types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
+
+
+cxTwoPoint, cxOnePoint, mutGaussian = (_own_random(f) for f in (tools.cxTwoPoint, tools.cxOnePoint, tools.mutGaussian))
+
+
 @contextlib.contextmanager
 def python_random(seed: int):
-    """Seed Python's global `random` (which DEAP uses) for a block, then restore its previous state."""
-    saved = random.getstate()
-    random.seed(seed)
+    """For a block, DEAP's operators in this thread draw from `random.Random(seed)` (the same sequence
+    as `random.seed(seed)` gives the global), untouched by any other thread."""
+    saved, _RANDOM.rng = _RANDOM.rng, random.Random(seed)
     try:
         yield
     finally:
-        random.setstate(saved)
+        _RANDOM.rng = saved
 
 
 # ---- crossover ---------------------------------------------------------------------------
 def crossover_sensor(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromosome]:
     """DEAP two-point crossover over the sensor list: whole sensors change hands, AR genes stay."""
     a, b = c1.copy(), c2.copy()
-    tools.cxTwoPoint(a.sensors, b.sensors)
+    cxTwoPoint(a.sensors, b.sensors)
     return a, b
 
 
 def crossover_ar(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromosome]:
     """DEAP one-point crossover of [Pa, Pb]: the only cut point swaps Pb; sensors stay."""
     a, b = c1.copy(), c2.copy()
-    tools.cxOnePoint(a.ar, b.ar)
+    cxOnePoint(a.ar, b.ar)
     return a, b
 
 
@@ -84,7 +112,7 @@ def mutate_sensor(c: Chromosome, rate: float, scale: float, catalogue: SensorCat
     flat = [g for s in out.sensors for g in s]
     before = list(flat)
     sig = sensor_sigmas(catalogue, scale) * len(out.sensors)
-    tools.mutGaussian(flat, 0.0, list(sig), rate / len(flat))
+    mutGaussian(flat, 0.0, list(sig), rate / len(flat))
     for i, s in enumerate(out.sensors):
         yaw, fov, rng_m = flat[3 * i : 3 * i + 3]
         s[0] = yaw
@@ -99,7 +127,7 @@ def mutate_ar(c: Chromosome, rate: float, scale: float, init_range: float) -> Ch
     for AR III the genes are then swapped if Pa > Pb (so Pc exists)."""
     out = c.copy()
     before = list(out.ar)
-    tools.mutGaussian(out.ar, 0.0, scale * init_range, rate / len(out.ar))
+    mutGaussian(out.ar, 0.0, scale * init_range, rate / len(out.ar))
     out.ar = [max(0.0, g) for g in out.ar]
     out.mutated = c.mutated or out.ar != before
     return repair_ar3(out)
