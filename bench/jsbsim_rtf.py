@@ -10,7 +10,9 @@ The headline `jsbsim_rtf=<value> x` is the evaluate path (issue 7): `spoc_fleet.
 backend="jsbsim")` of one run, i.e. world construction, take-off to the ready barrier, the swarm phase flown with
 the agent's control law and collision checks at every physics step, and the scoring; swarm-phase sim seconds per
 wall second of the whole call, with `batch_eval_rtf` (the batch backend through the same call) beside it.
-Usage: python bench/jsbsim_rtf.py [--quick]
+`controller_update_us=<value> us` is the flight controller's compiled step alone (`FlightController.update`, 7
+copters hovering), with the shared yardstick run before and after it (`ratio_to_yardstick=`, updates/s against it).
+Usage: python bench/jsbsim_rtf.py [--quick] [--controller-only]
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ import os
 import platform
 import time
 
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from sim_bridge.batch import formation, simulate
@@ -28,6 +33,9 @@ from spoc_fleet.core.behaviour import acceleration_command, swarm_force, world_b
 from spoc_fleet.core.genome import genome_arrays, reference_genome
 from spoc_fleet.core.mission import load_mission
 from spoc_fleet.core.sensing import cone_ranges, sonar_noise
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from yardstick_ref import ratio_line, yardstick_evals_per_s  # noqa: E402
 
 
 def swarm_phase(genome, mission, copters: int, seconds: float, seed: int = 0) -> tuple[float, World]:
@@ -67,12 +75,35 @@ def evaluate_path(genome, mission, backend: str) -> float:
     return time.perf_counter() - t0
 
 
+def controller_update_s(genome, mission, copters: int, updates: int = 20000) -> float:
+    """Wall seconds per `FlightController.update` of `copters` hovering copters (the compiled step alone)."""
+    w = World(genome, mission, n_copters=copters, seed=0, initial_positions_ned=formation(copters, mission))
+    w.run_until(0.5)
+    ctl, args = w.controller, (w._pos.copy(), w._vel.copy(), w._att.copy(), w._rates.copy(), w._feet.copy(), w.dt_s)
+    best = float("inf")
+    for _ in range(5):  # best of 5: the machine is shared
+        t0 = time.perf_counter()
+        for _ in range(updates // 5):
+            ctl.update(*args)
+        best = min(best, (time.perf_counter() - t0) / (updates // 5))
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 s of sim time instead of 60 s")
+    ap.add_argument("--controller-only", action="store_true", help="only controller_update_us (and the yardstick)")
     args = ap.parse_args()
     mission = load_mission()
     genome = reference_genome("III")
+    y0 = yardstick_evals_per_s()
+    per_update_s = controller_update_s(genome, mission, mission.scenario.swarm_size)
+    y1 = yardstick_evals_per_s()
+    print(f"controller_update_us={per_update_s * 1e6:.2f} us  ({mission.scenario.swarm_size} copters, "
+          f"FlightController.update, best of 5)")
+    print(ratio_line(y0, y1, 1.0 / per_update_s, "controller updates/s"))
+    if args.controller_only:
+        return
     seconds = 10.0 if args.quick else mission.scenario.swarm_phase_s
     c = mission.scenario.swarm_size
 

@@ -16,7 +16,10 @@ from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
+import numba
 import numpy as np
+from numba.core import types
+from numba.experimental import structref
 
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import read_toml
@@ -32,7 +35,7 @@ MODES = CONTROLLER_MODES  # FlightMode by the kernel's mode code
 _EVENT_TEXT = {EV_TAKEOFF_DONE: "takeoff complete", EV_LANDED: "landed, disarmed",
                EV_AUTO_DISARM: "auto-disarm: idle on the ground"}
 __all__ = ["ACC", "ATT", "GUIDED", "HOLD", "IDLE", "LAND", "MODES", "POS", "TAKEOFF", "VEL", "GRAVITY",
-           "ControllerGains", "FlightController", "VehicleModel"]
+           "Airframe", "ControllerGains", "ControllerState", "FlightController", "VehicleModel"]
 
 
 class ControllerGains(NamedTuple):
@@ -114,6 +117,102 @@ def _load_gains(path: str) -> ControllerGains:
     return ControllerGains(**{n: float(data[n]) for n in names})
 
 
+class Airframe(NamedTuple):
+    """What the controller knows of the airframe: (C,) mass, (C, 3) inertia, the (R, 4) inverse allocation
+    (`Mixer.mix`), one rotor's maximum thrust and the thrust curve's expo."""
+
+    mass_kg: np.ndarray
+    inertia_kg_m2: np.ndarray
+    mix: np.ndarray
+    max_thrust_n: float
+    expo: float
+
+
+class ControllerState(NamedTuple):
+    """The controller's state for C copters, one array each (batch first), mutated in place by `update_all`.
+
+    Commands (set by the world between updates): armed, mode (FlightMode codes), kind_h / kind_v (POS, VEL, ACC,
+    ATT per axis group), the targets, yaw_ref, braking, climb_limit, reinit. Memory of the loops: the shaped
+    references, integrators, previous rates, the landing and idle timers. Outputs of the last update: att_des,
+    rates_des, accel_cmd, throttle, cmd (C, R) motor commands, event_codes (EV_* codes)."""
+
+    armed: np.ndarray
+    mode: np.ndarray
+    kind_h: np.ndarray
+    kind_v: np.ndarray
+    p_target: np.ndarray
+    v_target: np.ndarray
+    a_target: np.ndarray
+    att_target: np.ndarray
+    yaw_ref: np.ndarray
+    p_ref: np.ndarray
+    v_ref: np.ndarray
+    a_ref: np.ndarray
+    braking: np.ndarray
+    climb_limit: np.ndarray
+    int_vel: np.ndarray
+    int_rate: np.ndarray
+    prev_rates: np.ndarray
+    land_timer: np.ndarray
+    idle_timer: np.ndarray
+    reinit: np.ndarray
+    att_des: np.ndarray
+    rates_des: np.ndarray
+    accel_cmd: np.ndarray
+    throttle: np.ndarray
+    cmd: np.ndarray
+    event_codes: np.ndarray
+
+
+# ---- the records' compiled twins --------------------------------------------------------
+# numba types a NamedTuple argument field by field on every call (4-5 us for the gains or the state record: more
+# than the whole step of 7 copters); a structref is typed by one attribute (0.6 us). So the kernel takes each record
+# as a structref over the same values, made once per controller: the arrays are shared, never copied.
+
+
+class _RecordType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(t)) for name, t in fields)
+
+
+@structref.register
+class _GainsType(_RecordType):
+    pass
+
+
+@structref.register
+class _AirframeType(_RecordType):
+    pass
+
+
+@structref.register
+class _StateType(_RecordType):
+    pass
+
+
+class _GainsRef(structref.StructRefProxy):
+    pass
+
+
+class _AirframeRef(structref.StructRefProxy):
+    pass
+
+
+class _StateRef(structref.StructRefProxy):
+    pass
+
+
+structref.define_proxy(_GainsRef, _GainsType, list(ControllerGains._fields))
+structref.define_proxy(_AirframeRef, _AirframeType, list(Airframe._fields))
+structref.define_proxy(_StateRef, _StateType, list(ControllerState._fields))
+
+
+@numba.njit(cache=True)
+def _compiled_records(gains, airframe, state):
+    """The structref twins of the three records (compiled once, cached like the kernel)."""
+    return _GainsRef(*gains), _AirframeRef(*airframe), _StateRef(*state)
+
+
 @dataclass(frozen=True)
 class VehicleModel:
     """What the controller knows of each copter (as a real autopilot would after set-up): (C,) mass, (C, 3) inertia."""
@@ -124,7 +223,10 @@ class VehicleModel:
 
 
 class FlightController:
-    """Controller state for C copters; `update()` maps their states to motor commands (C, R)."""
+    """Controller state for C copters; `update()` maps their states to motor commands (C, R).
+
+    The state is one record, `self.state` (`kernel.ControllerState`, arrays batch first); its fields read as
+    attributes too (`ctl.p_target[i] = ...` writes the copter's target in place)."""
 
     def __init__(self, model: VehicleModel, gains: ControllerGains, initial_pos_ned, initial_yaw_rad,
                  warm_up: bool = True):
@@ -132,36 +234,55 @@ class FlightController:
         self.gains = gains
         c = len(model.mass_kg)
         self.n = c
-        self.armed = np.zeros(c, dtype=bool)
-        self.mode = np.full(c, IDLE, dtype=np.int64)
-        self.kind_h = np.full(c, POS, dtype=np.int64)
-        self.kind_v = np.full(c, POS, dtype=np.int64)
-        self.p_target = np.array(initial_pos_ned, dtype=float).reshape(c, 3).copy()
-        self.v_target = np.zeros((c, 3))
-        self.a_target = np.zeros((c, 3))
-        self.att_target = np.zeros((c, 2))  # roll, pitch for ATT kind
-        self.yaw_ref = np.array(initial_yaw_rad, dtype=float).reshape(c).copy()
-        self.p_ref = self.p_target.copy()
-        self.v_ref = np.zeros((c, 3))
-        self.a_ref = np.zeros((c, 3))
-        self.braking = np.zeros(c, dtype=bool)
-        self.climb_limit = np.full(c, gains.max_speed_up_mps)
-        self.int_vel = np.zeros((c, 3))
-        self.int_rate = np.zeros((c, 3))
-        self.prev_rates = np.zeros((c, 3))
-        self.land_timer = np.zeros(c)
-        self.idle_timer = np.zeros(c)
-        self.reinit = np.ones(c, dtype=bool)  # start the reference from the measured state next update
-        # diagnostics of the last update (for plots and the MAVLink vehicle)
-        self.att_des = np.zeros((c, 3))
-        self.rates_des = np.zeros((c, 3))
-        self.accel_cmd = np.zeros((c, 3))
-        self.throttle = np.zeros(c)
+        p_target = np.array(initial_pos_ned, dtype=float).reshape(c, 3).copy()
+        self.state = ControllerState(
+            armed=np.zeros(c, dtype=bool),
+            mode=np.full(c, IDLE, dtype=np.int64),
+            kind_h=np.full(c, POS, dtype=np.int64),
+            kind_v=np.full(c, POS, dtype=np.int64),
+            p_target=p_target,
+            v_target=np.zeros((c, 3)),
+            a_target=np.zeros((c, 3)),
+            att_target=np.zeros((c, 2)),  # roll, pitch for ATT kind
+            yaw_ref=np.array(initial_yaw_rad, dtype=float).reshape(c).copy(),
+            p_ref=p_target.copy(),
+            v_ref=np.zeros((c, 3)),
+            a_ref=np.zeros((c, 3)),
+            braking=np.zeros(c, dtype=bool),
+            climb_limit=np.full(c, gains.max_speed_up_mps),
+            int_vel=np.zeros((c, 3)),
+            int_rate=np.zeros((c, 3)),
+            prev_rates=np.zeros((c, 3)),
+            land_timer=np.zeros(c),
+            idle_timer=np.zeros(c),
+            reinit=np.ones(c, dtype=bool),  # start the reference from the measured state next update
+            # diagnostics of the last update (for plots and the MAVLink vehicle)
+            att_des=np.zeros((c, 3)),
+            rates_des=np.zeros((c, 3)),
+            accel_cmd=np.zeros((c, 3)),
+            throttle=np.zeros(c),
+            cmd=np.zeros((c, len(model.mixer.mix))),
+            event_codes=np.zeros(c, dtype=np.int64),
+        )
+        self.airframe = Airframe(model.mass_kg, model.inertia_kg_m2, model.mixer.mix, model.mixer.max_thrust_n,
+                                 model.mixer.expo)
+        self._compiled = _compiled_records(self.gains, self.airframe, self.state)
         self.events: list[tuple[int, str]] = []  # (copter index, what happened) since the last drain
-        self._cmd = np.zeros((c, len(model.mixer.mix)))
-        self._events = np.zeros(c, dtype=np.int64)
         if warm_up:
             self.warm_up()
+
+    def __getattr__(self, name):  # the state record's fields as attributes (only reached for names not set here)
+        state = self.__dict__.get("state")
+        if state is not None and name in ControllerState._fields:
+            return getattr(state, name)
+        raise AttributeError(name)
+
+    def __setattr__(self, name, value):
+        if name in ControllerState._fields:
+            raise AttributeError(f"{name} is a state array: write into it (ctl.{name}[i] = ...), do not replace it")
+        if name in ("gains", "airframe", "state") and "_compiled" in self.__dict__:
+            raise AttributeError(f"{name} is fixed at construction (the compiled step holds its twin)")
+        object.__setattr__(self, name, value)
 
     def warm_up(self) -> None:
         """Compile `update_all` (or load it from numba's cache) now, before any protocol timer starts: one update
@@ -183,21 +304,16 @@ class FlightController:
 
         The arithmetic is `kernel.update_all` (numba); this wrapper only turns its event codes into messages.
         """
-        m = self.model
+        s = self.state
         update_all(
             np.ascontiguousarray(pos, dtype=float), np.ascontiguousarray(vel, dtype=float),
             np.ascontiguousarray(att, dtype=float), np.ascontiguousarray(rates, dtype=float),
-            np.asarray(feet_down, dtype=np.int64), float(dt), self.gains, m.mass_kg, m.inertia_kg_m2,
-            m.mixer.mix, m.mixer.max_thrust_n, m.mixer.expo,
-            self.armed, self.mode, self.kind_h, self.kind_v, self.p_target, self.v_target, self.a_target,
-            self.att_target, self.yaw_ref, self.p_ref, self.v_ref, self.a_ref, self.braking, self.climb_limit,
-            self.int_vel, self.int_rate, self.prev_rates, self.land_timer, self.idle_timer, self.reinit,
-            self.att_des, self.rates_des, self.accel_cmd, self.throttle, self._cmd, self._events,
+            np.asarray(feet_down, dtype=np.int64), float(dt), *self._compiled,
         )
-        if self._events.any():
-            for i in np.flatnonzero(self._events):
-                self.events.append((int(i), _EVENT_TEXT[int(self._events[i])]))
-        return self._cmd
+        if s.event_codes.any():
+            for i in np.flatnonzero(s.event_codes):
+                self.events.append((int(i), _EVENT_TEXT[int(s.event_codes[i])]))
+        return s.cmd
 
     def drain_events(self) -> list[tuple[int, str]]:
         ev, self.events = self.events, []

@@ -1,7 +1,10 @@
 """The controller's per-step arithmetic for all copters, compiled with numba (the world's hot path).
 
-One function, `update_all`, mutates the controller state arrays in place; `FlightController` owns them.
-The gains arrive as the `ControllerGains` record (a NamedTuple of floats), read by name.
+`update_all` takes the measured state and three records (`controller.py`), read by field name: the gains
+(`ControllerGains`), the airframe (`Airframe`) and the controller's state (`ControllerState`, arrays it mutates in
+place; `FlightController` owns it), each passed as its compiled twin (a numba structref over the same values). Per copter it runs the cascade's stages, each a small compiled
+function: mode logic -> reference shaping and position P -> velocity PI -> thrust vector and attitude target ->
+attitude P and body-rate PID -> mix.
 """
 
 from __future__ import annotations
@@ -84,245 +87,250 @@ def mix_thrusts(collective, tau_x, tau_y, tau_z, mix, max_thrust, out):
 
 
 @numba.njit(cache=True)
-def update_all(pos, vel, att, rates, feet, dt, G, mass, inertia, mix, max_thrust, expo,
-               armed, mode, kind_h, kind_v, p_target, v_target, a_target, att_target, yaw_ref,
-               p_ref, v_ref, a_ref, braking, climb_limit, int_vel, int_rate, prev_rates,
-               land_timer, idle_timer, reinit, att_des, rates_des, accel_cmd, throttle, cmd, events):
-    pos_xy_p = G.pos_xy_p
-    vel_xy_p = G.vel_xy_p
-    vel_xy_i = G.vel_xy_i
-    vel_xy_i_max = G.vel_xy_i_max_mps2
-    pos_z_p = G.pos_z_p
-    vel_z_p = G.vel_z_p
-    vel_z_i = G.vel_z_i
-    vel_z_i_max = G.vel_z_i_max_mps2
-    drag_ff = G.drag_ff_per_s
-    att_p = G.att_p
-    yaw_p = G.yaw_p
-    rate_rp_p = G.rate_rp_p
-    rate_rp_i = G.rate_rp_i
-    rate_rp_d = G.rate_rp_d
-    rate_y_p = G.rate_y_p
-    rate_y_i = G.rate_y_i
-    rate_i_max = G.rate_i_max_radps2
-    max_rate_rp = G.max_rate_rp_radps
-    max_rate_y = G.max_rate_y_radps
-    tilt_max_deg = G.tilt_max_deg
-    max_acc_xy = G.max_accel_xy_mps2
-    max_v_xy = G.max_speed_xy_mps
-    max_v_up = G.max_speed_up_mps
-    max_v_dn = G.max_speed_down_mps
-    max_acc_z = G.max_accel_z_mps2
-    takeoff_speed = G.takeoff_speed_mps
-    takeoff_done = G.takeoff_done_m
-    land_speed = G.land_speed_mps
-    land_detect = G.land_detect_s
-    brake_done = G.brake_done_mps
-    leash_m = G.leash_m
-    leash_mps = G.leash_mps
-    spin_arm = G.spin_arm
-    spin_min = G.spin_min
-    auto_disarm = G.auto_disarm_s
-    vel_shape = G.vel_shape_per_s
-    accel_shaping = G.accel_shaping_s
-    n_rotors = mix.shape[0]
-    tilt_max = math.radians(tilt_max_deg)
-    tan_tilt = math.tan(tilt_max)
-    thr = np.empty(n_rotors)
-    shape_alpha = 1.0 if accel_shaping <= 0 else 1.0 - math.exp(-dt / accel_shaping)
+def update_all(pos, vel, att, rates, feet, dt, g, air, s):
+    """One controller step of every copter: measured pos, vel (C, 3) NED, att (C, 3) roll/pitch/yaw, rates (C, 3)
+    FRD, feet (C,) feet on the ground, dt; the gains `g`, airframe `air` and state `s` records. Motor commands
+    land in `s.cmd`, event codes in `s.event_codes`."""
+    thr = np.empty(air.mix.shape[0])
+    shape_alpha = 1.0 if g.accel_shaping_s <= 0 else 1.0 - math.exp(-dt / g.accel_shaping_s)
     for i in range(pos.shape[0]):
-        events[i] = EV_NONE
         on_ground = feet[i] >= 3
-        vh = math.hypot(vel[i, 0], vel[i, 1])
-        # ---- mode bookkeeping --------------------------------------------------------
-        if mode[i] == TAKEOFF and abs(pos[i, 2] - p_target[i, 2]) < takeoff_done:
-            mode[i] = HOLD
-            braking[i] = False
-            climb_limit[i] = max_v_up
-            events[i] = EV_TAKEOFF_DONE
-        if braking[i] and vh < brake_done:
-            p_target[i, 0] = pos[i, 0]
-            p_target[i, 1] = pos[i, 1]
-            braking[i] = False
-        still = on_ground and abs(vel[i, 2]) < 0.2
-        land_timer[i] = land_timer[i] + dt if (mode[i] == LAND and still and armed[i]) else 0.0
-        idle_timer[i] = idle_timer[i] + dt if (armed[i] and on_ground and mode[i] == IDLE) else 0.0
-        if armed[i] and land_timer[i] >= land_detect:
-            armed[i] = False
-            mode[i] = IDLE
-            events[i] = EV_LANDED
-        elif armed[i] and auto_disarm > 0 and idle_timer[i] >= auto_disarm:
-            armed[i] = False
-            mode[i] = IDLE
-            events[i] = EV_AUTO_DISARM
-        flying = armed[i] and mode[i] != IDLE
-        airborne = flying and not on_ground
-        if not armed[i]:
-            for k in range(n_rotors):
-                cmd[i, k] = 0.0
-            throttle[i] = 0.0
-            for k in range(3):
-                int_vel[i, k] = 0.0
-                int_rate[i, k] = 0.0
-                prev_rates[i, k] = rates[i, k]
-                p_ref[i, k] = pos[i, k]
-                v_ref[i, k] = vel[i, k]
-            reinit[i] = False
+        if not _mode_logic(i, pos, vel, rates, on_ground, dt, g, s):
             continue
-        if reinit[i]:
-            for k in range(3):
-                p_ref[i, k] = pos[i, k]
-                v_ref[i, k] = vel[i, k]
-                if not flying:
-                    int_vel[i, k] = 0.0
-            reinit[i] = False
-
-        # ---- references per axis ------------------------------------------------------
-        # velocity and acceleration guidance shape a feasible reference: the reference acceleration follows its
-        # goal (the acceleration target, or the velocity error times vel_shape) through a first-order lag of
-        # accel_shaping_s, is limited, and integrates into the reference velocity and position (kept near the copter)
-        goal = np.empty(3)
-        for k in range(3):
-            kind = kind_h[i] if k < 2 else kind_v[i]
-            if kind == VEL:
-                vt = land_speed if (k == 2 and mode[i] == LAND) else v_target[i, k]
-                goal[k] = vel_shape * (vt - v_ref[i, k])
-            elif kind == ACC:
-                goal[k] = a_target[i, k]
-            else:
-                goal[k] = 0.0
-        # the reference may use what the acceleration limit leaves after the drag feed-forward; it approaches the
-        # speed limits smoothly: along the reference velocity, at most vel_shape x the margin left
-        sp = math.hypot(v_ref[i, 0], v_ref[i, 1])
-        _limit(goal, max(max_acc_xy - drag_ff * sp, 0.2 * max_acc_xy), -max_acc_z, max_acc_z)
-        if sp > 1e-6:
-            ux, uy = v_ref[i, 0] / sp, v_ref[i, 1] / sp
-            along = goal[0] * ux + goal[1] * uy
-            allowed = vel_shape * max(max_v_xy - sp, 0.0)
-            if along > allowed:
-                goal[0] -= (along - allowed) * ux
-                goal[1] -= (along - allowed) * uy
-        goal[2] = _clip(goal[2], -vel_shape * max(max_v_up + v_ref[i, 2], 0.0),
-                        vel_shape * max(max_v_dn - v_ref[i, 2], 0.0))
-        shaped = np.empty(3)
-        free = np.empty(3)
-        for k in range(3):
-            shaped[k] = v_ref[i, k] + (a_ref[i, k] + (goal[k] - a_ref[i, k]) * shape_alpha) * dt
-            free[k] = shaped[k]
-        _limit(shaped, max_v_xy, -max_v_up, max_v_dn)
-        v_cmd = np.empty(3)
-        ff = np.empty(3)
-        for k in range(3):
-            kind = kind_h[i] if k < 2 else kind_v[i]
-            if kind == POS or kind == ATT:
-                vr = 0.0
-                ar = 0.0
-                if braking[i] and k < 2:
-                    pr = pos[i, k]
-                else:
-                    pr = p_target[i, k]
-                ff[k] = 0.0
-            else:
-                vr = _clip(shaped[k], vel[i, k] - leash_mps, vel[i, k] + leash_mps)
-                ar = (vr - v_ref[i, k]) / dt
-                pr = _clip(p_ref[i, k] + vr * dt, pos[i, k] - leash_m, pos[i, k] + leash_m)
-                # feed-forward the goal itself: the copter's own lag then matches the lag of the reference
-                # (model following), so the feedback sees no error when the copter behaves as modelled
-                ff[k] = goal[k] if vr == free[k] else ar
-            p_ref[i, k] = pr
-            v_ref[i, k] = vr
-            a_ref[i, k] = ar
-            v_cmd[k] = vr + (pos_xy_p if k < 2 else pos_z_p) * (pr - pos[i, k])
-        _limit(v_cmd, max_v_xy, -climb_limit[i], max_v_dn)
-
-        # ---- velocity PI -> acceleration command ------------------------------------------
-        a_cmd = np.empty(3)
-        for k in range(3):
-            e = v_cmd[k] - vel[i, k]
-            ki = vel_xy_i if k < 2 else vel_z_i
-            kp = vel_xy_p if k < 2 else vel_z_p
-            imax = (vel_xy_i_max if k < 2 else vel_z_i_max) / max(ki, 1e-9)
-            if airborne:
-                int_vel[i, k] = _clip(int_vel[i, k] + e * dt, -imax, imax)
-            a_cmd[k] = ff[k] + kp * e + ki * int_vel[i, k]
-            if k < 2:
-                a_cmd[k] += drag_ff * v_ref[i, k]
-        _limit(a_cmd, max_acc_xy, -max_acc_z, max_acc_z)
-        grounded = on_ground and v_cmd[2] > -0.05 and a_cmd[2] > -0.5
-        if grounded:  # on the ground and not climbing: no horizontal effort, do not tip over on the feet
-            a_cmd[0] = 0.0
-            a_cmd[1] = 0.0
-        for k in range(3):
-            accel_cmd[i, k] = a_cmd[k]
-
-        # ---- thrust vector with tilt limit -> attitude target ---------------------------------
-        fx, fy, fz = a_cmd[0], a_cmd[1], min(a_cmd[2] - GRAVITY, -0.2 * GRAVITY)
-        fh = math.hypot(fx, fy)
-        fh_max = -fz * tan_tilt
-        if fh > fh_max:
-            fx *= fh_max / fh
-            fy *= fh_max / fh
-        roll, pitch, yaw = att[i, 0], att[i, 1], att[i, 2]
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        f_fwd = cy * fx + sy * fy
-        f_right = -sy * fx + cy * fy
-        f_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if kind_h[i] == ATT:
-            roll_d, pitch_d = att_target[i, 0], att_target[i, 1]
-        else:
-            roll_d = math.asin(_clip(f_right / f_norm, -1.0, 1.0))
-            pitch_d = math.atan2(-f_fwd, -fz)
-        roll_d = _clip(roll_d, -tilt_max, tilt_max)
-        pitch_d = _clip(pitch_d, -tilt_max, tilt_max)
-        yaw_d = yaw if grounded else yaw_ref[i]
-        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-        if kind_h[i] == ATT:  # attitude target: thrust for the vertical loop only
-            thrust_acc = -fz / max(cp * cr, 0.5)
-        else:  # the thrust vector projected on the body's actual thrust axis
-            zbx, zby, zbz = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
-            thrust_acc = -(fx * zbx + fy * zby + fz * zbz)
-        collective = mass[i] * max(thrust_acc, 0.2 * GRAVITY)
-        att_des[i, 0], att_des[i, 1], att_des[i, 2] = roll_d, pitch_d, yaw_d
-
-        # ---- attitude P -> body rates ---------------------------------------------------------
-        dphi = att_p * (roll_d - roll)
-        dtheta = att_p * (pitch_d - pitch)
-        dpsi = _clip(yaw_p * _wrap(yaw_d - yaw), -max_rate_y, max_rate_y)
-        rd = (_clip(dphi - sp * dpsi, -max_rate_rp, max_rate_rp),
-              _clip(cr * dtheta + sr * cp * dpsi, -max_rate_rp, max_rate_rp),
-              _clip(-sr * dtheta + cr * cp * dpsi, -max_rate_y, max_rate_y))
-
-        # ---- body-rate PID -> torques ---------------------------------------------------------
-        tau = np.empty(3)
-        for k in range(3):
-            rates_des[i, k] = rd[k]
-            e = rd[k] - rates[i, k]
-            ki = rate_rp_i if k < 2 else rate_y_i
-            kp = rate_rp_p if k < 2 else rate_y_p
-            kd = rate_rp_d if k < 2 else 0.0
-            if airborne:
-                lim = rate_i_max / max(ki, 1e-9)
-                int_rate[i, k] = _clip(int_rate[i, k] + e * dt, -lim, lim)
-            else:
-                int_rate[i, k] = 0.0
-            dw = (rates[i, k] - prev_rates[i, k]) / dt
-            prev_rates[i, k] = rates[i, k]
-            tau[k] = inertia[i, k] * (kp * e + ki * int_rate[i, k] - kd * dw)
+        flying = s.mode[i] != IDLE  # armed here
+        airborne = flying and not on_ground
+        v_cmd, ff = _position_loop(i, pos, vel, dt, shape_alpha, g, s)
+        a_cmd, grounded = _velocity_loop(i, vel, v_cmd, ff, on_ground, airborne, dt, g, s)
+        collective, roll_d, pitch_d, yaw_d = _thrust_attitude(i, att, a_cmd, grounded, g, air, s)
+        tau = _rate_loop(i, att, rates, roll_d, pitch_d, yaw_d, airborne, dt, g, air, s)
         if not flying:
             for k in range(3):
-                int_vel[i, k] = 0.0
+                s.int_vel[i, k] = 0.0
+        _mix(i, collective, tau, grounded, g, air, s, thr)
 
-        # ---- mix ----------------------------------------------------------------------------
-        mix_thrusts(collective, tau[0], tau[1], tau[2], mix, max_thrust, thr)
-        ground_idle = mode[i] == IDLE or (grounded and mode[i] != TAKEOFF)
-        total = 0.0
-        for r in range(n_rotors):
-            if ground_idle:
-                u = spin_arm
+
+@numba.njit(cache=True)
+def _mode_logic(i, pos, vel, rates, on_ground, dt, g, s):
+    """Mode bookkeeping of copter i: take-off done, braking done, landed and idle timers, auto-disarm; a disarmed
+    copter gets zero commands and its loops reset. False when it is disarmed (nothing more to compute)."""
+    s.event_codes[i] = EV_NONE
+    vh = math.hypot(vel[i, 0], vel[i, 1])
+    mode, armed = s.mode, s.armed
+    if mode[i] == TAKEOFF and abs(pos[i, 2] - s.p_target[i, 2]) < g.takeoff_done_m:
+        mode[i] = HOLD
+        s.braking[i] = False
+        s.climb_limit[i] = g.max_speed_up_mps
+        s.event_codes[i] = EV_TAKEOFF_DONE
+    if s.braking[i] and vh < g.brake_done_mps:
+        s.p_target[i, 0] = pos[i, 0]
+        s.p_target[i, 1] = pos[i, 1]
+        s.braking[i] = False
+    still = on_ground and abs(vel[i, 2]) < 0.2
+    s.land_timer[i] = s.land_timer[i] + dt if (mode[i] == LAND and still and armed[i]) else 0.0
+    s.idle_timer[i] = s.idle_timer[i] + dt if (armed[i] and on_ground and mode[i] == IDLE) else 0.0
+    if armed[i] and s.land_timer[i] >= g.land_detect_s:
+        armed[i] = False
+        mode[i] = IDLE
+        s.event_codes[i] = EV_LANDED
+    elif armed[i] and g.auto_disarm_s > 0 and s.idle_timer[i] >= g.auto_disarm_s:
+        armed[i] = False
+        mode[i] = IDLE
+        s.event_codes[i] = EV_AUTO_DISARM
+    flying = armed[i] and mode[i] != IDLE
+    if not armed[i]:
+        for k in range(s.cmd.shape[1]):
+            s.cmd[i, k] = 0.0
+        s.throttle[i] = 0.0
+        for k in range(3):
+            s.int_vel[i, k] = 0.0
+            s.int_rate[i, k] = 0.0
+            s.prev_rates[i, k] = rates[i, k]
+            s.p_ref[i, k] = pos[i, k]
+            s.v_ref[i, k] = vel[i, k]
+        s.reinit[i] = False
+        return False
+    if s.reinit[i]:
+        for k in range(3):
+            s.p_ref[i, k] = pos[i, k]
+            s.v_ref[i, k] = vel[i, k]
+            if not flying:
+                s.int_vel[i, k] = 0.0
+        s.reinit[i] = False
+    return True
+
+
+@numba.njit(cache=True)
+def _position_loop(i, pos, vel, dt, shape_alpha, g, s):
+    """References per axis, then position P: the velocity command v_cmd (3,) and acceleration feed-forward ff (3,).
+
+    Velocity and acceleration guidance shape a feasible reference: the reference acceleration follows its goal (the
+    acceleration target, or the velocity error times vel_shape) through a first-order lag of accel_shaping_s, is
+    limited, and integrates into the reference velocity and position (kept near the copter)."""
+    vel_shape, max_v_xy, max_acc_xy, max_acc_z = (g.vel_shape_per_s, g.max_speed_xy_mps, g.max_accel_xy_mps2,
+                                                  g.max_accel_z_mps2)
+    max_v_up, max_v_dn = g.max_speed_up_mps, g.max_speed_down_mps
+    v_ref, a_ref, p_ref = s.v_ref, s.a_ref, s.p_ref
+    goal = np.empty(3)
+    for k in range(3):
+        kind = s.kind_h[i] if k < 2 else s.kind_v[i]
+        if kind == VEL:
+            vt = g.land_speed_mps if (k == 2 and s.mode[i] == LAND) else s.v_target[i, k]
+            goal[k] = vel_shape * (vt - v_ref[i, k])
+        elif kind == ACC:
+            goal[k] = s.a_target[i, k]
+        else:
+            goal[k] = 0.0
+    # the reference may use what the acceleration limit leaves after the drag feed-forward; it approaches the
+    # speed limits smoothly: along the reference velocity, at most vel_shape x the margin left
+    sp = math.hypot(v_ref[i, 0], v_ref[i, 1])
+    _limit(goal, max(max_acc_xy - g.drag_ff_per_s * sp, 0.2 * max_acc_xy), -max_acc_z, max_acc_z)
+    if sp > 1e-6:
+        ux, uy = v_ref[i, 0] / sp, v_ref[i, 1] / sp
+        along = goal[0] * ux + goal[1] * uy
+        allowed = vel_shape * max(max_v_xy - sp, 0.0)
+        if along > allowed:
+            goal[0] -= (along - allowed) * ux
+            goal[1] -= (along - allowed) * uy
+    goal[2] = _clip(goal[2], -vel_shape * max(max_v_up + v_ref[i, 2], 0.0),
+                    vel_shape * max(max_v_dn - v_ref[i, 2], 0.0))
+    shaped = np.empty(3)
+    free = np.empty(3)
+    for k in range(3):
+        shaped[k] = v_ref[i, k] + (a_ref[i, k] + (goal[k] - a_ref[i, k]) * shape_alpha) * dt
+        free[k] = shaped[k]
+    _limit(shaped, max_v_xy, -max_v_up, max_v_dn)
+    v_cmd = np.empty(3)
+    ff = np.empty(3)
+    for k in range(3):
+        kind = s.kind_h[i] if k < 2 else s.kind_v[i]
+        if kind == POS or kind == ATT:
+            vr = 0.0
+            ar = 0.0
+            if s.braking[i] and k < 2:
+                pr = pos[i, k]
             else:
-                f = _clip(thr[r] / max_thrust, 0.0, 1.0)
-                u = f if expo == 0 else (-(1.0 - expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * f)) / (2.0 * expo)
-                u = max(u, spin_min)
-            cmd[i, r] = u
-            total += u
-        throttle[i] = total / n_rotors
+                pr = s.p_target[i, k]
+            ff[k] = 0.0
+        else:
+            vr = _clip(shaped[k], vel[i, k] - g.leash_mps, vel[i, k] + g.leash_mps)
+            ar = (vr - v_ref[i, k]) / dt
+            pr = _clip(p_ref[i, k] + vr * dt, pos[i, k] - g.leash_m, pos[i, k] + g.leash_m)
+            # feed-forward the goal itself: the copter's own lag then matches the lag of the reference
+            # (model following), so the feedback sees no error when the copter behaves as modelled
+            ff[k] = goal[k] if vr == free[k] else ar
+        p_ref[i, k] = pr
+        v_ref[i, k] = vr
+        a_ref[i, k] = ar
+        v_cmd[k] = vr + (g.pos_xy_p if k < 2 else g.pos_z_p) * (pr - pos[i, k])
+    _limit(v_cmd, max_v_xy, -s.climb_limit[i], max_v_dn)
+    return v_cmd, ff
+
+
+@numba.njit(cache=True)
+def _velocity_loop(i, vel, v_cmd, ff, on_ground, airborne, dt, g, s):
+    """Velocity PI + feed-forward + drag feed-forward -> the limited acceleration command (3,), and whether the
+    copter is grounded (on the ground and not climbing: no horizontal effort, so it does not tip over on its feet)."""
+    a_cmd = np.empty(3)
+    for k in range(3):
+        e = v_cmd[k] - vel[i, k]
+        ki = g.vel_xy_i if k < 2 else g.vel_z_i
+        kp = g.vel_xy_p if k < 2 else g.vel_z_p
+        imax = (g.vel_xy_i_max_mps2 if k < 2 else g.vel_z_i_max_mps2) / max(ki, 1e-9)
+        if airborne:
+            s.int_vel[i, k] = _clip(s.int_vel[i, k] + e * dt, -imax, imax)
+        a_cmd[k] = ff[k] + kp * e + ki * s.int_vel[i, k]
+        if k < 2:
+            a_cmd[k] += g.drag_ff_per_s * s.v_ref[i, k]
+    _limit(a_cmd, g.max_accel_xy_mps2, -g.max_accel_z_mps2, g.max_accel_z_mps2)
+    grounded = on_ground and v_cmd[2] > -0.05 and a_cmd[2] > -0.5
+    if grounded:
+        a_cmd[0] = 0.0
+        a_cmd[1] = 0.0
+    for k in range(3):
+        s.accel_cmd[i, k] = a_cmd[k]
+    return a_cmd, grounded
+
+
+@numba.njit(cache=True)
+def _thrust_attitude(i, att, a_cmd, grounded, g, air, s):
+    """Thrust vector with the tilt limit -> (collective thrust N, roll, pitch, yaw targets); an ATT target gives
+    roll/pitch itself and thrust for the vertical loop only."""
+    tilt_max = math.radians(g.tilt_max_deg)
+    fx, fy, fz = a_cmd[0], a_cmd[1], min(a_cmd[2] - GRAVITY, -0.2 * GRAVITY)
+    fh = math.hypot(fx, fy)
+    fh_max = -fz * math.tan(tilt_max)
+    if fh > fh_max:
+        fx *= fh_max / fh
+        fy *= fh_max / fh
+    roll, pitch, yaw = att[i, 0], att[i, 1], att[i, 2]
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    f_fwd = cy * fx + sy * fy
+    f_right = -sy * fx + cy * fy
+    f_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if s.kind_h[i] == ATT:
+        roll_d, pitch_d = s.att_target[i, 0], s.att_target[i, 1]
+    else:
+        roll_d = math.asin(_clip(f_right / f_norm, -1.0, 1.0))
+        pitch_d = math.atan2(-f_fwd, -fz)
+    roll_d = _clip(roll_d, -tilt_max, tilt_max)
+    pitch_d = _clip(pitch_d, -tilt_max, tilt_max)
+    yaw_d = yaw if grounded else s.yaw_ref[i]
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    if s.kind_h[i] == ATT:
+        thrust_acc = -fz / max(cp * cr, 0.5)
+    else:  # the thrust vector projected on the body's actual thrust axis
+        zbx, zby, zbz = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+        thrust_acc = -(fx * zbx + fy * zby + fz * zbz)
+    collective = air.mass_kg[i] * max(thrust_acc, 0.2 * GRAVITY)
+    s.att_des[i, 0], s.att_des[i, 1], s.att_des[i, 2] = roll_d, pitch_d, yaw_d
+    return collective, roll_d, pitch_d, yaw_d
+
+
+@numba.njit(cache=True)
+def _rate_loop(i, att, rates, roll_d, pitch_d, yaw_d, airborne, dt, g, air, s):
+    """Attitude P -> body-rate targets -> body-rate PID -> body torques tau (3,)."""
+    roll, pitch, yaw = att[i, 0], att[i, 1], att[i, 2]
+    max_rate_rp, max_rate_y = g.max_rate_rp_radps, g.max_rate_y_radps
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    dphi = g.att_p * (roll_d - roll)
+    dtheta = g.att_p * (pitch_d - pitch)
+    dpsi = _clip(g.yaw_p * _wrap(yaw_d - yaw), -max_rate_y, max_rate_y)
+    rd = (_clip(dphi - sp * dpsi, -max_rate_rp, max_rate_rp),
+          _clip(cr * dtheta + sr * cp * dpsi, -max_rate_rp, max_rate_rp),
+          _clip(-sr * dtheta + cr * cp * dpsi, -max_rate_y, max_rate_y))
+    tau = np.empty(3)
+    for k in range(3):
+        s.rates_des[i, k] = rd[k]
+        e = rd[k] - rates[i, k]
+        ki = g.rate_rp_i if k < 2 else g.rate_y_i
+        kp = g.rate_rp_p if k < 2 else g.rate_y_p
+        kd = g.rate_rp_d if k < 2 else 0.0
+        if airborne:
+            lim = g.rate_i_max_radps2 / max(ki, 1e-9)
+            s.int_rate[i, k] = _clip(s.int_rate[i, k] + e * dt, -lim, lim)
+        else:
+            s.int_rate[i, k] = 0.0
+        dw = (rates[i, k] - s.prev_rates[i, k]) / dt
+        s.prev_rates[i, k] = rates[i, k]
+        tau[k] = air.inertia_kg_m2[i, k] * (kp * e + ki * s.int_rate[i, k] - kd * dw)
+    return tau
+
+
+@numba.njit(cache=True)
+def _mix(i, collective, tau, grounded, g, air, s, thr):
+    """Rotor thrusts -> motor commands of copter i (the thrust curve inverted; spin_arm idle on the ground)."""
+    max_thrust, expo = air.max_thrust_n, air.expo
+    mix_thrusts(collective, tau[0], tau[1], tau[2], air.mix, max_thrust, thr)
+    ground_idle = s.mode[i] == IDLE or (grounded and s.mode[i] != TAKEOFF)
+    total = 0.0
+    n_rotors = thr.shape[0]
+    for r in range(n_rotors):
+        if ground_idle:
+            u = g.spin_arm
+        else:
+            f = _clip(thr[r] / max_thrust, 0.0, 1.0)
+            u = f if expo == 0 else (-(1.0 - expo) + math.sqrt((1.0 - expo) ** 2 + 4.0 * expo * f)) / (2.0 * expo)
+            u = max(u, g.spin_min)
+        s.cmd[i, r] = u
+        total += u
+    s.throttle[i] = total / n_rotors
