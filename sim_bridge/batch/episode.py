@@ -49,22 +49,43 @@ SECTOR_BINS = 64  # angular bins of the sector lookup: bin -> the sonars whose c
 GRID_MIN_COPTERS = 32  # from this swarm size on, pairs come from a neighbour grid instead of all pairs
 
 
+@numba.njit(cache=True, inline="always")
+def diamond_angle(u, v):
+    """A monotone stand-in for atan2(v, u) in [0, 4) (0 at +u, 1 at +v, ...): one division, no trig."""
+    if v >= 0.0:
+        return v / (u + v) if u >= 0.0 else 1.0 - u / (v - u)
+    return 2.0 - v / (-u - v) if u < 0.0 else 3.0 + u / (u - v)
+
+
+@numba.njit(cache=True)
+def _diamond_to_rad(d):
+    """The angle [rad] of diamond angle d (the inverse of `diamond_angle`)."""
+    q = int(d)
+    f = d - q
+    u, v = (1.0 - f, f) if q % 4 == 0 else ((-f, 1.0 - f) if q % 4 == 1 else ((f - 1.0, -f) if q % 4 == 2 else (f, f - 1.0)))
+    a = math.atan2(v, u)
+    return a if a >= 0.0 or q == 0 else a + 2.0 * math.pi
+
+
 @numba.njit(cache=True)
 def _sector_table(yaw_rad, half_fov_rad, enabled, bins):
-    """CSR table: sensors whose cone (yaw +- half FOV, in the copter frame) overlaps angular bin k."""
+    """CSR table: sensors whose cone (yaw +- half FOV, in the copter frame) overlaps bin k, the bins being equal
+    steps of the diamond angle (so a bearing's bin needs no atan2); each bin's true angles decide membership."""
     ns = yaw_rad.shape[0]
-    width = 2.0 * math.pi / bins
+    step = 4.0 / bins
     start = np.zeros(bins + 1, np.int64)
     members = np.empty(bins * ns, np.int64)
     n = 0
     for k in range(bins):
         start[k] = n
-        centre = (k + 0.5) * width
+        lo = _diamond_to_rad(k * step)
+        hi = 2.0 * math.pi if k == bins - 1 else _diamond_to_rad((k + 1) * step)
+        centre, half_width = 0.5 * (lo + hi), 0.5 * (hi - lo)
         for s in range(ns):
             if not enabled[s]:
                 continue
             d = (yaw_rad[s] - centre + math.pi) % (2.0 * math.pi) - math.pi
-            if abs(d) <= half_fov_rad[s] + 0.5 * width + 1e-6:
+            if abs(d) <= half_fov_rad[s] + half_width + 1e-6:
                 members[n] = s
                 n += 1
     start[bins] = n
@@ -181,7 +202,8 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
     cos_b = np.cos(copter_yaw + sensor_yaw[b])
     sin_b = np.sin(copter_yaw + sensor_yaw[b])
     start, members = _sector_table(sensor_yaw[b] % (2.0 * math.pi), half_fov[b], enabled[b], SECTOR_BINS)
-    bin_width = 2.0 * math.pi / SECTOR_BINS
+    cos_yaw, sin_yaw = math.cos(copter_yaw), math.sin(copter_yaw)  # world -> copter frame, for the bearing's bin
+    bins_per_diamond = SECTOR_BINS / 4.0
     longest = 0.0
     for s in range(ns):
         if enabled[b, s] and range_m[b, s] > longest:
@@ -246,8 +268,8 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
                         force[i, 0] += f * math.cos(bearing)
                         force[i, 1] += f * math.sin(bearing)
                     continue
-                phi = (math.atan2(ry, rx) - copter_yaw) % (2.0 * math.pi)
-                kb = min(int(phi / bin_width), SECTOR_BINS - 1)
+                phi = diamond_angle(rx * cos_yaw + ry * sin_yaw, ry * cos_yaw - rx * sin_yaw)
+                kb = min(int(phi * bins_per_diamond), SECTOR_BINS - 1)
                 for q in range(start[kb], start[kb + 1]):
                     s = members[q]
                     d2, inside = cone_test(rx, ry, rel2, cos_b[s], sin_b[s], cos2_half[b, s], r_frame)
