@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
 from spoc_fleet.core.rangefinders import check_firmware, rangefinder_instances
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
@@ -61,6 +61,11 @@ class SimConfig:
     lockstep_coordinator: bool = True  # the coordinator is a participant too
     lockstep_grace_s: float = 10.0  # wall seconds a participant may take to answer one tick
     firmware: str = DEFAULT_FIRMWARE  # ArduPilot identity: whose stock FINken file the vehicles serve
+    sysids: tuple[int, ...] = ()  # MAVLink system id per copter; () = the sim's rule (copter i is i + 1)
+
+    def sysid(self, i: int) -> int:
+        """Copter i's MAVLink system id: `sysids` (a rehearsal flies its fleet's ids), else `sim_copter_sysid`."""
+        return int(self.sysids[i]) if self.sysids else sim_copter_sysid(i)
 
 
 def default_world_factory():
@@ -105,12 +110,13 @@ class SimRuntime:
             _warm_up(world_cls, genome, mission, config.physics_rate_hz)
         try:
             for i, sv in enumerate(self.world.vehicles):
-                if stock:  # exactly the file `spoc-export params --flavour ardupilot --firmware F --sysid i+1` writes
-                    entries = stock_params(genome, mission, config.firmware, i + 1)
+                sysid = config.sysid(i)
+                if stock:  # exactly the file `spoc-export params --flavour ardupilot --firmware F --sysid ID` writes
+                    entries = stock_params(genome, mission, config.firmware, sysid)
                 elif identity.name == "px4":
-                    entries = fork + px4_params(i + 1, alt)
+                    entries = fork + px4_params(sysid, alt)
                 else:
-                    entries = firmware + fork + ardupilot_identity_params(i + 1, alt)
+                    entries = firmware + fork + ardupilot_identity_params(sysid, alt)
                 params = ParamTable(entries, identity.param_bytewise)
                 for cid, name, value in config.param_overrides:
                     if cid == i:
@@ -118,7 +124,7 @@ class SimRuntime:
                             raise SpocInputError("--param-override", f"copter {i} has no parameter {name!r}")
                         params.entries[params.index[name]].value = float(value)
                 self.vehicles.append(MavlinkVehicle(
-                    i, sv, identity, params, base_port=config.base_port, target_host=config.target_host,
+                    i, sv, identity, params, sysid=sysid, base_port=config.base_port, target_host=config.target_host,
                     bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
                     sensors=sensors, sonar_interval_s=self.ranges.interval_s,
                     min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances,
@@ -176,6 +182,17 @@ class SimRuntime:
             self._publish_poses(t)
         for v in self.vehicles:
             v.update(t)
+        self._publish_events(t)
+
+    def _publish_events(self, t: float) -> None:
+        """What a flight controller did on its own (the GCS failsafe) goes into the run's event log, on its
+        copter's event key, as the agent's own events do."""
+        for v in self.vehicles:
+            while v.events:
+                text, level = v.events.pop(0)
+                log.warning("copter %d: %s", v.copter_id, text)
+                if self.bus is not None:
+                    self.bus.publish_event(v.copter_id, t, text, level)
 
     def _publish_poses(self, t: float) -> None:
         for v in self.vehicles:
@@ -248,6 +265,7 @@ class SimRuntime:
                 self._collision_s = w.time_s
             for v in self.vehicles:
                 v.update(w.time_s)
+            self._publish_events(w.time_s)
 
     def _receive(self, timeout_s: float) -> None:
         try:

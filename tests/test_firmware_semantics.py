@@ -284,3 +284,46 @@ def test_stock_firmware_companion_link_names_follow_the_firmware(ref3, mission):
             assert time.monotonic() < end, "the vehicle never counted the agent's heartbeat"
             c0.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             time.sleep(0.1)
+
+
+def test_gcs_id_and_heartbeat_loss_follow_ardupilot():
+    """GCS::sysid_is_gcs (GCS.cpp, 4.7): the GCS id, or the range up to MAV_GCS_SYSID_HI when that is above it;
+    the failsafe's loss is judged on both clocks (the vehicle's sim time and the heartbeat sender's wall time)."""
+    from sim_bridge.mavlink.ardupilot import gcs_heartbeat_lost, is_gcs_sysid
+
+    old = {"SYSID_MYGCS": 3}
+    assert is_gcs_sysid(old, "SYSID_MYGCS", 3) and not is_gcs_sysid(old, "SYSID_MYGCS", 255)
+    assert is_gcs_sysid({}, "SYSID_MYGCS", 255)  # ArduPilot's default: a ground station
+    new = {"MAV_GCS_SYSID": 3, "MAV_GCS_SYSID_HI": 0}
+    assert [s for s in (1, 2, 3, 4, 255) if is_gcs_sysid(new, "MAV_GCS_SYSID", s)] == [3]
+    wide = {"MAV_GCS_SYSID": 3, "MAV_GCS_SYSID_HI": 5}
+    assert [s for s in (2, 3, 4, 5, 6) if is_gcs_sysid(wide, "MAV_GCS_SYSID", s)] == [3, 4, 5]
+    assert not gcs_heartbeat_lost(8.0, 1.0, 5.0)  # --speed 8: 1 s of wall time between MAVSDK's beats
+    assert not gcs_heartbeat_lost(1.0, 8.0, 5.0)  # a stalled world: its sim time stood still
+    assert gcs_heartbeat_lost(5.1, 5.1, 5.0)
+
+
+def test_stock_copter_watches_only_its_own_agents_heartbeats(ref3, mission):
+    """Copter 3 of a fleet (`--sysids 3`), stock copter-4.5 file: SYSID_MYGCS = 3 = its agent (component 191).
+    Heartbeats of a ground station (QGC, system 255) and of another copter's agent (system 1, MAVSDK's old
+    companion preset) never arm or feed its GCS failsafe; its own agent's do (GCS_Common.cpp handle_heartbeat)."""
+    with vehicles(ref3, mission, 255, streams_hz=None) as make:  # pymavlink as QGC
+        rt, (c0,) = make(n=1, firmware="copter-4.5", sysids=(3,))
+        v = rt.vehicles[0]
+        assert (v.sysid, v.params.get("SYSID_THISMAV"), v.params.get("SYSID_MYGCS")) == (3, 3, 3)
+        assert v.params.get("FS_GCS_ENABLE") == 5
+        other = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+        own = mav.MAVLink(None, srcSystem=3, srcComponent=191)
+        t_end = sim_time_s(c0, 3) + 2.0
+        while sim_time_s(c0, 3) < t_end:  # 2 s of sim time of strangers' heartbeats
+            c0.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            c0.write(other.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                     .pack(other))
+            time.sleep(0.1)
+        assert v._gcs_heartbeat_s is None  # the failsafe has not seen its GCS: none of these counted
+        end = time.monotonic() + 30.0
+        while v._gcs_heartbeat_s is None:
+            assert time.monotonic() < end, "the vehicle never counted its own agent's heartbeat"
+            c0.write(own.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                     .pack(own))
+            time.sleep(0.1)

@@ -252,3 +252,21 @@ def test_frozen_control_loop_while_mavsdk_streams_ends_in_hold(tmp_path):
     held = max(v for k, v in speeds if freeze_at_s + 4.5 <= t[k] <= freeze_at_s + 6.0)
     assert before > 1.0 and held < 0.3, (before, held)
     assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_fast_flight_outside_lockstep_trips_only_the_killed_agents_gcs_failsafe(tmp_path):
+    """Every copter's flight controller watches its own agent: SYSID_MYGCS = the agent's system id (MAVSDK speaks
+    as it, component 191). At --speed 8 without lockstep MAVSDK's 1 Hz wall-clock heartbeat is 8 sim s apart,
+    beyond FS_GCS_TIMEOUT (5 s), and no live copter's failsafe fires; killing an agent (its heartbeats stop)
+    lands its copter, and only that one, by the flight controller's GCS failsafe."""
+    r, out = fly(tmp_path, "--copters", 3, "--duration", 64, "--speed", 8, "--no-lockstep",
+                 "--fault", "kill-agent:1@2", timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    ev = [(e["source"], e["text"]) for e in summary_of(out)["events"]]
+    failsafes = [(src, t) for src, t in ev if "GCS failsafe" in t]
+    assert failsafes == [("copter 1", "flight controller: GCS failsafe, landing (no heartbeat from system 2 "
+                                      "for 5 s)")], failsafes
+    for i in (0, 2):
+        assert any(src == f"copter {i}" and t == "landed" for src, t in ev), i
+    assert leftovers(tmp_path) == []

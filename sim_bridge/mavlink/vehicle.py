@@ -18,6 +18,8 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from spoc_fleet.core.fc_params import sim_copter_sysid
+
 from . import ardupilot as ap
 from .identity import BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
 from .params import ParamTable
@@ -98,7 +100,7 @@ class MavlinkVehicle:
         self.vehicle = sim_vehicle
         self.identity = identity
         self.params = params
-        self.sysid = sysid if sysid is not None else copter_id + 1
+        self.sysid = sysid if sysid is not None else sim_copter_sysid(copter_id)
         self.home_ned = np.asarray(home_ned, float)
         self.origin_lla = origin_lla
         self.sensors = tuple(sensors)  # (genome index, yaw_rad, fov_rad, range_m) of each enabled sensor
@@ -136,6 +138,7 @@ class MavlinkVehicle:
         self._gcs_heartbeat_s: float | None = None  # last HEARTBEAT from SYSID_MYGCS (GCS failsafe)
         self._gcs_heartbeat_wall_s = 0.0
         self._gcs_failsafe = False
+        self.events: list[tuple[str, str]] = []  # (text, level) for the run's event log; the runtime publishes them
         self._proximity_ever_valid: set[int] = set()
         self._accel_target = np.zeros(3)  # what GUIDED is applying now (POSITION_TARGET_LOCAL_NED)
         self.lockstep = False  # set by the runtime: setpoints act only as a tick's answer (see answered())
@@ -232,8 +235,8 @@ class MavlinkVehicle:
         return True
 
     def _on_heartbeat(self, m) -> None:
-        if self.ardupilot and m.get_srcSystem() == int(self.params.get(self.gcs_sysid_param) or 255):
-            self._gcs_heartbeat_s = self.time_s  # GCS::sysid_myggcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
+        if self.ardupilot and ap.is_gcs_sysid(self.params, self.gcs_sysid_param, m.get_srcSystem()):
+            self._gcs_heartbeat_s = self.time_s  # GCS::sysid_mygcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
             self._gcs_heartbeat_wall_s = time.monotonic()
 
     def _on_command_long(self, m) -> None:
@@ -665,18 +668,16 @@ class MavlinkVehicle:
         if not enable or self._gcs_heartbeat_s is None:
             return
         timeout_s = float(self.params.get("FS_GCS_TIMEOUT") or 5.0)
-        # The companion's MAVSDK sends its HEARTBEAT at 1 Hz of wall time. In lockstep the sim clock runs at
-        # whatever pace the tick answers allow (several times real time at --speed 0), so there the loss is
-        # judged on the wall clock: a live agent must never look silent because the world ran fast.
-        if self.lockstep:
-            lost = time.monotonic() - self._gcs_heartbeat_wall_s > timeout_s
-        else:
-            lost = self.time_s - self._gcs_heartbeat_s > timeout_s
+        lost = ap.gcs_heartbeat_lost(self.time_s - self._gcs_heartbeat_s,
+                                     time.monotonic() - self._gcs_heartbeat_wall_s, timeout_s)
         if lost and not self._gcs_failsafe and st.armed and not st.on_ground and self.mode != LAND:
             self._gcs_failsafe = True
             self.stats["gcs_failsafes"] += 1
             self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_CRITICAL, b"GCS Failsafe"))
             self._set_mode(LAND)
+            gcs = int(self.params.get(self.gcs_sysid_param) or 255)
+            self.events.append((f"flight controller: GCS failsafe, landing (no heartbeat from system {gcs} "
+                                f"for {timeout_s:g} s)", "error"))
         elif not lost:
             self._gcs_failsafe = False
 

@@ -156,6 +156,9 @@ def register(app: typer.Typer) -> None:
         connection: Optional[str] = typer.Option(None, "--connection", help="MAVLink URL: udpin://0.0.0.0:14540, "
                                                  "serial:///dev/ttyAMA0:921600"),
         copter_id: Optional[int] = typer.Option(None, "--copter-id", help="this copter's id in the fleet"),
+        sysid: Optional[int] = typer.Option(None, "--sysid", help="the flight controller's MAVLink system id, 1..255 "
+                                            "(the agent speaks as it, component 191: the exported SYSID_MYGCS); "
+                                            "default the --config's copter id, else --copter-id + 1 (fly --sim)"),
         genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file"),
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
         fleet: str = typer.Option("sim", "--fleet", help="fleet name (Zenoh keys spoc/<fleet>/...)"),
@@ -187,10 +190,12 @@ def register(app: typer.Typer) -> None:
         if not (math.isfinite(watchdog) and 0.1 <= watchdog <= 60.0):
             raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
         extra = dict(firmware=firmware or "spoc-fork", watchdog_s=watchdog, test_faults=test_faults)
+        if sysid is not None and not 1 <= sysid <= 255:
+            raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
         if config is not None:
-            if connection or copter_id is not None or genome or lockstep:
-                raise SpocInputError("--config", "give either --config (a real copter) or --connection/--copter-id/"
-                                     "--genome [--lockstep]")
+            if connection or copter_id is not None or genome or lockstep or sysid is not None:
+                raise SpocInputError("--config", "give either --config (a real copter; its copter id is the system "
+                                     "id) or --connection/--copter-id/--genome [--sysid] [--lockstep]")
             from spoc_fleet.core.fleet import read_secret, security_gaps
 
             from .fleet_cmd import warn_insecure
@@ -207,7 +212,7 @@ def register(app: typer.Typer) -> None:
                                      fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
                                      zenoh_base=str(config.resolve().parent),
                                      ranges_source=ranges or cfg.ranges_source, speed=speed,
-                                     publish_pose=True, home_ne_m=cfg.home_ne_m, **extra)
+                                     publish_pose=True, home_ne_m=cfg.home_ne_m, sysid=cfg.copter_id, **extra)
         else:
             if not connection or copter_id is None or genome is None:
                 raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
@@ -219,6 +224,13 @@ def register(app: typer.Typer) -> None:
                 raise SpocInputError("--connection", str(exc)) from None
             if not 0 <= copter_id <= 65535:
                 raise SpocInputError("--copter-id", f"must lie in [0, 65535] (got {copter_id})")
+            if sysid is None:
+                from spoc_fleet.core.fc_params import sim_copter_sysid
+
+                sysid = sim_copter_sysid(copter_id)
+                if sysid > 255:
+                    raise SpocInputError("--sysid", f"missing: copter {copter_id} has no default system id "
+                                                    "(copter id + 1 must lie in 1..255); give --sysid")
             check_fleet_name(fleet)
             from spoc_fleet.core.bus import check_endpoint
 
@@ -236,7 +248,7 @@ def register(app: typer.Typer) -> None:
             settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
                                      zenoh_connect=tuple(zenoh_connect), zenoh_listen=tuple(zenoh_listen),
                                      ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose,
-                                     **extra, lockstep=lockstep)
+                                     **extra, lockstep=lockstep, sysid=sysid)
         if settings.ranges_source not in ("zenoh", "mavlink"):
             raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
         agent_app = Agent(settings)

@@ -37,6 +37,8 @@ def sim(
     firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="ArduPilot identity: serve the stock "
                                       "FINken file of this firmware (as spoc-export params --flavour ardupilot)"),
     base_port: int = typer.Option(14540, "--base-port", help="copter i sends MAVLink to UDP base-port + i"),
+    sysids: str = typer.Option("", "--sysids", help="MAVLink system id of each copter, comma-separated, e.g. 3,5,7 "
+                               "(a real fleet's copter ids); default copter i is system i + 1"),
     speed: float = typer.Option(1.0, "--speed", help="sim time per wall time (0 = as fast as possible)"),
     fleet: str = typer.Option("sim", "--fleet", help="fleet name in the Zenoh keys spoc/<fleet>/copter/<id>/..."),
     zenoh_listen: list[str] = typer.Option([], "--zenoh-listen", help="Zenoh endpoint to listen on, "
@@ -85,6 +87,7 @@ def sim(
         raise SpocInputError("--lockstep", "needs Zenoh: cannot be combined with --no-zenoh")
     if no_zenoh and (zenoh_listen or zenoh_connect):
         raise SpocInputError("--no-zenoh", "cannot be combined with --zenoh-listen / --zenoh-connect")
+    ids = parse_sysids(sysids, copters)
     m = load_mission(mission)
     g = load_genome(genome, m.sensors)
     overrides = []
@@ -101,7 +104,7 @@ def sim(
                     speed=speed, fleet=fleet,
                     zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
                     seed=seed, lockstep=lockstep, lockstep_grace_s=lockstep_grace,
-                    lockstep_coordinator=not lockstep_no_coordinator, firmware=firmware)
+                    lockstep_coordinator=not lockstep_no_coordinator, firmware=firmware, sysids=ids)
     rt = SimRuntime(g, m, cfg)
     stopping = []
 
@@ -130,3 +133,17 @@ def sim(
 from . import sim_stepresponse_cmd  # noqa: E402  (spoc-fleet sim stepresponse)
 
 sim_stepresponse_cmd.register(app)
+
+
+def parse_sysids(text: str, copters: int) -> tuple[int, ...]:
+    """`--sysids 3,5,7`: one distinct MAVLink system id in 1..255 per copter ("" = the sim's rule)."""
+    if not text.strip():
+        return ()
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise SpocInputError("--sysids", f"must be comma-separated integers like 3,5,7 (got {text!r})") from None
+    if len(ids) != copters or len(set(ids)) != len(ids) or not all(1 <= i <= 255 for i in ids):
+        raise SpocInputError("--sysids", f"must give {copters} distinct MAVLink system ids in 1..255, one per copter "
+                                         f"(got {text!r})")
+    return ids

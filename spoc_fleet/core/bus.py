@@ -18,8 +18,8 @@ import zenoh
 
 from .errors import SpocInputError
 from .fleet import Zenoh
-from .messages import (BusDecoder, PoseMessage, RangesMessage, copter_key, pose_key, ranges_key,
-                       sim_control_key)
+from .messages import (BusDecoder, EventMessage, PoseMessage, RangesMessage, copter_key, event_key, pose_key,
+                       ranges_key, sim_control_key)
 
 log = logging.getLogger("spoc_fleet.core.bus")
 
@@ -215,6 +215,12 @@ class FleetPublisher:
 
     def publish_pose(self, msg: PoseMessage) -> None:
         self._pose[msg.copter_id].put(msg.to_bytes())
+        self.published += 1
+
+    def publish_event(self, copter_id: int, time_s: float, text: str, level: str = "info") -> None:
+        """An event of copter `copter_id`'s simulated flight controller, on that copter's event key."""
+        self.session.put(event_key(self.fleet, copter_id), EventMessage(
+            copter_id=copter_id, time_s=max(time_s, 0.0), source=self.source, text=text[:500], level=level).to_bytes())
         self.published += 1
 
     def close(self) -> None:

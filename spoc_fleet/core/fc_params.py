@@ -56,10 +56,21 @@ def check_stock_firmware(firmware: str, field: str = "--firmware") -> str:
     return check_firmware(firmware, field, STOCK_FIRMWARES)
 
 
-def agent_system_id(copter_sysid: int) -> int:
-    """The companion agent's MAVLink system id: the copter's own (component COMPANION_COMPONENT_ID).
+def sim_copter_sysid(index: int) -> int:
+    """The one rule of a simulated fleet: the world's copter `index` (0-based, its Zenoh copter id) is MAVLink system
+    id index + 1. The world's vehicles, `fly --sim`'s agents (`agent --sysid`), the coordinator's expected files and
+    the export (`--sysid`) all take it from here. A real fleet's copter id is its system id (`[[copter]] id`)."""
+    return int(index) + 1
 
-    `SYSID_MYGCS` / `MAV_GCS_SYSID` is set to it, so the GCS failsafe watches the agent's heartbeats.
+
+def agent_system_id(copter_sysid: int) -> int:
+    """The companion agent's MAVLink system id: the copter's own (component COMPANION_COMPONENT_ID, as a companion
+    computer on the vehicle; MAVSDK `Configuration.create_manual(id, 191, True)` in the agent).
+
+    `SYSID_MYGCS` / `MAV_GCS_SYSID` is set to it, so the GCS failsafe watches this copter's agent's heartbeats and
+    nobody else's: ArduPilot counts a HEARTBEAT for the failsafe only when its source system is the GCS id
+    (GCS_Common.cpp handle_heartbeat -> GCS::sysid_is_gcs), so a ground station (QGC, system 255) never keeps it
+    quiet, and no other copter's agent does either.
     """
     return int(copter_sysid)
 

@@ -73,6 +73,17 @@ class AgentSettings:
     watchdog_s: float = 1.0  # mission time without a control-loop tick (while offboard) before the agent holds
     test_faults: bool = False  # simulation only: SIGUSR1 freezes the control loop (fault `freeze-agent`)
     lockstep: bool = False  # simulation: sim time from the world's ticks, one answer per tick (fly --sim)
+    sysid: int = 1  # the copter's MAVLink system id: the agent speaks as agent_system_id(sysid), component 191, the
+    #                 id the exported SYSID_MYGCS / MAV_GCS_SYSID names, so the GCS failsafe watches this agent
+
+
+def companion_configuration(configuration_cls, copter_sysid: int):
+    """MAVSDK as this copter's companion computer: system id `agent_system_id(copter_sysid)` (the exported
+    SYSID_MYGCS / MAV_GCS_SYSID), component MAV_COMP_ID_ONBOARD_COMPUTER, heartbeats always on (1 Hz, what the
+    flight controller's GCS failsafe watches). MAVSDK's own companion preset is system 1 for every copter."""
+    from spoc_fleet.core.fc_params import COMPANION_COMPONENT_ID, agent_system_id
+
+    return configuration_cls.create_manual(agent_system_id(copter_sysid), COMPANION_COMPONENT_ID, True)
 
 
 @dataclass
@@ -296,7 +307,7 @@ class Agent:
     # ---- the flight --------------------------------------------------------------------------
     async def run(self) -> int:
         """Fly one mission; returns the process exit status (0 = landed or aborted on the ground)."""
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio import Configuration, Mavsdk
 
         loop = asyncio.get_running_loop()
         self.session = open_bus(self.s.zenoh, self.s.zenoh_listen, self.s.zenoh_connect, self.s.zenoh_password,
@@ -318,7 +329,7 @@ class Agent:
         self._tasks.append(asyncio.create_task(self._status_task()))
         if self.s.test_faults:
             signal.signal(signal.SIGUSR1, lambda *_: time.sleep(TEST_FREEZE_WALL_S))  # blocks the event loop
-        mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        mavsdk = Mavsdk(companion_configuration(Configuration, self.s.sysid))
         try:
             return await self._fly(mavsdk)
         except asyncio.CancelledError:

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
+from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
@@ -181,14 +181,19 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
-def expected_sim_params(cfg: SimFlight):
-    """What preflight expects of each simulated copter: the whole exported file (copter i has system id i + 1)."""
+def expected_sim_params(cfg: SimFlight, sysids: dict[int, int] | None = None):
+    """What preflight expects of each simulated copter: the whole exported file for its system id.
+
+    `sysids`: coordinator copter id -> MAVLink system id (a rehearsal: the fleet's ids); default the sim's rule,
+    copter i is `sim_copter_sysid(i)`."""
     from genome_export.params import genome_parameters
 
     if cfg.autopilot == "px4" or cfg.firmware == "spoc-fork":
         return genome_parameters(cfg.genome, cfg.mission, "spoc-fork")
-    return {i: genome_parameters(cfg.genome, cfg.mission, "ardupilot", cfg.firmware, sysid=i + 1)
-            for i in range(cfg.copters)}
+    if sysids is None:
+        sysids = {i: sim_copter_sysid(i) for i in range(cfg.copters)}
+    return {cid: genome_parameters(cfg.genome, cfg.mission, "ardupilot", cfg.firmware, sysid=sysid)
+            for cid, sysid in sysids.items()}
 
 
 async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, on_pose=None):
@@ -216,7 +221,8 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
                  + (" (lockstep)" if cfg.lockstep else ""))
         await _wait_world(world, n, 120.0)
         for i in range(n):
-            args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i, "--genome",
+            args = ["agent", "--connection", f"udpin://0.0.0.0:{base + i}", "--copter-id", i,
+                    "--sysid", sim_copter_sysid(i), "--genome",
                     cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub,
                     "--speed", 1 if cfg.lockstep else cfg.speed,  # lockstep: the world's ticks are the clock
                     "--ranges", cfg.ranges_source] + (["--lockstep"] if cfg.lockstep else []) + ["--test-faults"] \
@@ -372,7 +378,7 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         progress(await _router_ready(router, 60.0))
         world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", udp, "--speed", 1,
                       "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission", cfg.mission_path,
-                      "--firmware", cfg.firmware]
+                      "--firmware", cfg.firmware, "--sysids", ",".join(map(str, ids))]  # each copter its fleet id
         for o in cfg.param_overrides:  # fleet copter id -> the world's index
             cid, rest = o.split(":", 1)
             world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
@@ -404,9 +410,7 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
                            mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False,
                            autopilot=cfg.autopilot, firmware=cfg.firmware)
-        expected = expected_sim_params(flight)  # per world index (system id index + 1) -> per fleet copter id
-        if isinstance(expected, dict) and set(expected) == set(range(n)):
-            expected = {cid: expected[j] for j, cid in enumerate(ids)}
+        expected = expected_sim_params(flight, {cid: cid for cid in ids})  # a fleet's copter id is its system id
         coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
                             leader_id=ids[0], expected_params=expected, progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
