@@ -29,8 +29,7 @@ from spoc_fleet.core.episode import collided_now
 
 from .batch.simulator import formation
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
-from .mavlink.ardupilot import firmware_params
-from .mavlink.params import ardupilot_identity_params, genome_params, px4_params, stock_params
+from .mavlink.params import genome_params, stock_params
 from .ranges import RangeService
 
 log = logging.getLogger("sim_bridge.runtime")
@@ -96,11 +95,12 @@ class SimRuntime:
         sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
                    for i, s in enumerate(genome.sensors) if s.enabled]
         check_firmware(config.firmware)
-        stock = identity.name == "ardupilot" and config.firmware != "spoc-fork"
+        fw = config.firmware if identity.firmwares else "spoc-fork"  # PX4 always serves the fork's file
+        stock = fw != "spoc-fork"
         fork = None if stock else genome_params(genome, mission)
-        # spoc-fork firmware: ArduPilot's own defaults first, so the exported parameters and the identity's override them
-        firmware = firmware_params() if identity.name == "ardupilot" and not stock else []
-        instances = rangefinder_instances(genome, config.firmware if identity.name == "ardupilot" else "spoc-fork")
+        # spoc-fork firmware: the firmware's own defaults first, so the exported parameters and the identity's override them
+        firmware = [] if stock else identity.firmware_defaults()
+        instances = rangefinder_instances(genome, fw)
         alt = mission.scenario.takeoff_altitude_m
         self.vehicles: list[MavlinkVehicle] = []
         self.session = None
@@ -113,10 +113,8 @@ class SimRuntime:
                 sysid = config.sysid(i)
                 if stock:  # exactly the file `spoc-export params --flavour ardupilot --firmware F --sysid ID` writes
                     entries = stock_params(genome, mission, config.firmware, sysid)
-                elif identity.name == "px4":
-                    entries = fork + px4_params(sysid, alt)
                 else:
-                    entries = firmware + fork + ardupilot_identity_params(sysid, alt)
+                    entries = firmware + fork + identity.identity_params(sysid, alt)
                 params = ParamTable(entries, identity.param_bytewise)
                 for cid, name, value in config.param_overrides:
                     if cid == i:
@@ -128,7 +126,7 @@ class SimRuntime:
                     bind_host=config.bind_host, home_ned=np.asarray(sv.state().position_ned, float),
                     sensors=sensors, sonar_interval_s=self.ranges.interval_s,
                     min_distance_m=mission.sensors.min_reading_m, takeoff_alt_m=alt, instances=instances,
-                    firmware=config.firmware if identity.name == "ardupilot" else "spoc-fork"))
+                    firmware=fw))
             if config.zenoh:
                 from spoc_fleet.core.bus import FleetPublisher, open_session
 

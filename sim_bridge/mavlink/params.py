@@ -17,8 +17,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 
-from .identity import Identity
-
 log = logging.getLogger("sim_bridge.mavlink")
 
 INT_TYPES = {mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16, mav.MAV_PARAM_TYPE_INT16,

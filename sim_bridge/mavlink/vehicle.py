@@ -2,7 +2,7 @@
 
 As PX4 SITL, vehicle i sends to 127.0.0.1:(base_port + i) — a client listens with
 `udpin://0.0.0.0:<port>` — and answers whoever talks to it. It wears one of two identities
-(`identity.py`). The vehicle is driven by the runtime's single loop: `receive()` when its socket
+(`identity.py`: every PX4/ArduPilot difference is a field there, read here). The vehicle is driven by the runtime's single loop: `receive()` when its socket
 is readable, `update(time_s)` after every physics step; it never blocks and never raises on what
 a peer sends (bad frames, unknown messages, wrong values are counted in `stats`).
 """
@@ -21,12 +21,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from spoc_fleet.core.fc_params import sim_copter_sysid
 
 from . import ardupilot as ap
-from .identity import BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
+from .identity import APM_EXTRA_MESSAGES, BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
 from .params import ParamTable
 
 log = logging.getLogger("sim_bridge.mavlink")
 
-SETPOINT_TIMEOUT_S = 0.5  # PX4 identity: no setpoint for this long while following them -> hold (ArduPilot: GUID_TIMEOUT)
 ALTITUDE_SONAR_MAX_M = 7.0  # chosen: the downward MaxBotix I2CXL (MB1242) reads to about 7 m
 PEER_TIMEOUT_S = 10.0
 FORCE_DISARM_MAGIC = 21196
@@ -52,8 +51,8 @@ DEFAULT_INTERVALS_S = {
     mav.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
     mav.MAVLINK_MSG_ID_DISTANCE_SENSOR: None,  # the sonar update rate, set by the vehicle
 }
-# messages only the ArduPilot identity sends (MAVSDK asks ArduPilot for EKF_STATUS_REPORT with set_rate_health)
-ON_REQUEST_ONLY = (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT)
+# messages not in the default set: only an identity's extra_messages sends them, when asked
+ON_REQUEST_ONLY = APM_EXTRA_MESSAGES
 EKF_HEALTHY = (mav.EKF_ATTITUDE | mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT | mav.EKF_POS_HORIZ_REL
                | mav.EKF_POS_HORIZ_ABS | mav.EKF_POS_VERT_ABS | mav.EKF_PRED_POS_HORIZ_REL | mav.EKF_PRED_POS_HORIZ_ABS)
 MIN_INTERVAL_S = 0.002  # streams faster than 500 Hz are clamped
@@ -106,7 +105,6 @@ class MavlinkVehicle:
         self.sensors = tuple(sensors)  # (genome index, yaw_rad, fov_rad, range_m) of each enabled sensor
         # ArduPilot: the flight controller's rangefinder instances (spoc_fleet.core.rangefinders), altitude sonar first
         self.instances = tuple(instances)
-        self.ardupilot = identity.name == "ardupilot"
         # the firmware's spelling of the companion link's stream rates and of the GCS id (SR2_/SYSID_MYGCS up
         # to 4.6 and in the fork, MAV3_/MAV_GCS_SYSID in 4.7)
         self.stream_prefix, self.gcs_sysid_param = ap.companion_names(firmware)
@@ -235,7 +233,7 @@ class MavlinkVehicle:
         return True
 
     def _on_heartbeat(self, m) -> None:
-        if self.ardupilot and ap.is_gcs_sysid(self.params, self.gcs_sysid_param, m.get_srcSystem()):
+        if self.identity.gcs_failsafe and ap.is_gcs_sysid(self.params, self.gcs_sysid_param, m.get_srcSystem()):
             self._gcs_heartbeat_s = self.time_s  # GCS::sysid_mygcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
             self._gcs_heartbeat_wall_s = time.monotonic()
 
@@ -276,17 +274,18 @@ class MavlinkVehicle:
                                                m.get_srcComponent()))
 
     def _on_set_position_target_local_ned(self, m) -> None:
-        if self.ardupilot and self.mode not in (GUIDED, TAKEOFF):
+        checks = self.identity.guided_setpoint_checks
+        if checks and self.mode not in (GUIDED, TAKEOFF):
             # GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned: "exit if vehicle is not in Guided mode"
             self.stats["setpoints_outside_guided"] += 1
             return
         if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
             self.stats["setpoints_unsupported_frame"] += 1
-            if self.ardupilot:
+            if checks:
                 self._guided_stop()  # same handler: unsupported frame -> mode_guided.init(true): stop at once
             return
         mask = int(m.type_mask)
-        if self.ardupilot and mask & MASK_FORCE and not mask & MASK_ACC:
+        if checks and mask & MASK_FORCE and not mask & MASK_ACC:
             self.stats["setpoints_unsupported_mask"] += 1
             self._guided_stop()  # force-set acceleration is not supported: input not valid -> stop
             return
@@ -351,7 +350,7 @@ class MavlinkVehicle:
 
     def _on_request_data_stream(self, m) -> None:
         """GCS_MAVLINK::handle_request_data_stream: set a stream group's rate (all groups for id 0); stop = 0 Hz."""
-        if not self.ardupilot:
+        if not self.identity.stream_groups:
             self.stats["unhandled_messages"] += 1
             return
         rate = int(m.req_message_rate) if m.start_stop else 0
@@ -395,12 +394,11 @@ class MavlinkVehicle:
         return mav.MAV_RESULT_DENIED
 
     def _cmd_takeoff(self, p) -> int:
-        if self.identity.name == "ardupilot":
-            if self.mode != GUIDED:
-                return self._deny("Takeoff: switch to GUIDED first")
-            alt = p[6]
-        else:  # PX4: param 7 is AMSL; NaN means "use MIS_TAKEOFF_ALT"
-            alt = p[6] - self.origin_lla[2] + self.home_ned[2] if math.isfinite(p[6]) else math.nan
+        if self.identity.takeoff_needs_guided and self.mode != GUIDED:
+            return self._deny("Takeoff: switch to GUIDED first")
+        alt = p[6]
+        if self.identity.takeoff_alt_amsl:  # PX4: param 7 is AMSL; NaN means "use MIS_TAKEOFF_ALT"
+            alt = alt - self.origin_lla[2] + self.home_ned[2] if math.isfinite(alt) else math.nan
         if not (math.isfinite(alt) and alt > 0):
             alt = self.takeoff_alt_m
         return self._takeoff(alt)
@@ -435,7 +433,7 @@ class MavlinkVehicle:
         if not math.isfinite(interval_us):
             return mav.MAV_RESULT_DENIED
         if mid not in self._next_due or (mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors) or \
-                (mid in ON_REQUEST_ONLY and not self.ardupilot):
+                (mid in ON_REQUEST_ONLY and mid not in self.identity.extra_messages):
             return mav.MAV_RESULT_UNSUPPORTED
         if interval_us < 0:
             self._interval_override[mid] = None
@@ -450,7 +448,7 @@ class MavlinkVehicle:
     def _default_interval(self, mid: int) -> float | None:
         if mid == mav.MAVLINK_MSG_ID_DISTANCE_SENSOR and not self.sensors:
             return None
-        if not self.ardupilot:  # PX4 streams its default set on every link
+        if not self.identity.stream_groups:  # PX4 streams its default set on every link
             if mid in ON_REQUEST_ONLY:
                 return None
             d = DEFAULT_INTERVALS_S[mid]
@@ -506,7 +504,7 @@ class MavlinkVehicle:
         v = self.params.get(self.identity.takeoff_param)
         if v is None:
             return self.default_takeoff_alt_m
-        return v / 100.0 if self.identity.name == "ardupilot" else v
+        return v * self.identity.takeoff_param_to_m
 
     def _set_mode(self, wanted: str | None) -> bool:
         """Switch the flight mode; False when the vehicle refuses it in its state."""
@@ -520,9 +518,10 @@ class MavlinkVehicle:
         elif wanted == TAKEOFF:  # PX4 AUTO.TAKEOFF asked as a mode
             return self._takeoff(self.takeoff_alt_m) == mav.MAV_RESULT_ACCEPTED
         elif wanted == GUIDED:
-            if self.ardupilot:
+            if self.identity.guided_entry_clears_targets:
                 self._pending_setpoint = None  # ModeGuided::init: zero velocity and acceleration targets
-            if self.identity.name == "px4" and self.time_s - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
+            if self.identity.offboard_needs_setpoints and \
+                    self.time_s - self._last_setpoint_s > self.setpoint_timeout_s:
                 self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Offboard: no setpoints"))
                 return False
             self.mode = GUIDED
@@ -545,7 +544,7 @@ class MavlinkVehicle:
     @property
     def setpoint_timeout_s(self) -> float:
         """How long a velocity/acceleration target is kept without a new one: GUID_TIMEOUT (ArduPilot) or 0.5 s."""
-        return ap.guided_timeout_s(self.params) if self.ardupilot else SETPOINT_TIMEOUT_S
+        return self.identity.setpoint_timeout_s(self.params)
 
     def _guided_stop(self) -> None:
         """ModeGuided::init(true): zero the targets; the copter stops and holds, still in GUIDED."""
@@ -557,7 +556,7 @@ class MavlinkVehicle:
 
     def _auto_yaw(self, yaw):
         """ArduPilot's heading when the setpoint ignores yaw (ardupilot.auto_yaw_target); None holds it."""
-        if yaw is not None or not self.ardupilot:
+        if yaw is not None or not self.identity.auto_yaw:
             return yaw
         st = self._st()
         return ap.auto_yaw_target(int(self.params.get("WP_YAW_BEHAVIOR") or 0), st.velocity_ned,
@@ -635,10 +634,10 @@ class MavlinkVehicle:
             self._following = False
         self._was_armed = st.armed
         if self.mode == TAKEOFF and st.mode != "takeoff":
-            self.mode = GUIDED if self.identity.name == "ardupilot" else HOLD
+            self.mode = self.identity.mode_after_takeoff
         if self._following and time_s - self._last_setpoint_s > self.setpoint_timeout_s:
             self.stats["setpoint_timeouts"] += 1
-            if self.ardupilot:
+            if self.identity.setpoint_timeout_mode == GUIDED:
                 # ModeGuided::accel_control_run: after get_timeout_ms() the velocity and acceleration targets are
                 # zeroed: the copter stops and stays in GUIDED, silently
                 self._guided_stop()
@@ -647,10 +646,10 @@ class MavlinkVehicle:
                 self.vehicle.hold()
                 self.mode = HOLD
                 self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, b"Setpoint timeout: holding"))
-        elif self._following and self.ardupilot and self._pending_setpoint is not None \
+        elif self._following and self.identity.auto_yaw and self._pending_setpoint is not None \
                 and self._pending_setpoint[2] is None:
             self._apply_setpoint()  # the auto-yaw target follows the velocity (WP_YAW_BEHAVIOR)
-        if self.ardupilot:
+        if self.identity.gcs_failsafe:
             self._gcs_failsafe_check(st)
         for mid, interval in self._intervals.items():
             if interval is None or time_s + 1e-9 < self._next_due[mid]:
@@ -683,7 +682,7 @@ class MavlinkVehicle:
 
     def _position_target_local_ned(self):
         """GCS_MAVLINK_Copter::send_position_target_local_ned in GUIDED acceleration control: the target applied."""
-        if not self.ardupilot or self.mode != GUIDED:
+        if mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED not in self.identity.extra_messages or self.mode != GUIDED:
             return []
         ax, ay, az = (float(a) for a in self._accel_target)
         mask = MASK_POS | MASK_VEL | MASK_YAW | (1 << 11)
@@ -692,7 +691,7 @@ class MavlinkVehicle:
 
     def _ekf_status_report(self):
         """AP_NavEKF3 send_status_report: the EKF's solution flags; the sim's estimate is its truth, always good."""
-        if not self.ardupilot:
+        if mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT not in self.identity.extra_messages:
             return []
         return [self.mav.ekf_status_report_encode(EKF_HEALTHY, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)]
 
@@ -765,8 +764,7 @@ class MavlinkVehicle:
                                               int(self.time_s * 1e6))]
 
     def _autopilot_version(self):
-        sw = (4 << 24) | (5 << 16) | (7 << 8) | 255 if self.identity.name == "ardupilot" else \
-            (1 << 24) | (15 << 16) | (0 << 8) | 255
+        sw = self.identity.flight_sw_version
         uid = (0x5350_4F43 << 16) | self.sysid  # "SPOC" + system id
         return [self.mav.autopilot_version_encode(self.identity.capabilities, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                   0, 0, uid, [0] * 18)]
@@ -774,7 +772,7 @@ class MavlinkVehicle:
     def _distance_sensors(self):
         if self.ranges_m is None:
             return []
-        if self.ardupilot and self.instances:
+        if self.identity.rangefinder_instances and self.instances:
             return self._ardupilot_distance_sensors()
         out = []
         boot = self._boot_ms()
