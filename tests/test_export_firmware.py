@@ -58,15 +58,26 @@ def analog_genome() -> Genome:
 
 
 def test_facts_files_name_their_source_and_hold_every_written_name():
+    """Each firmware's metadata from a release tag of its own: 4.5 the Copter-4.5.3 pdef, 4.6 and 4.7
+    ArduPilot/ParameterRepository's (param_parse.py at the release line's tag) at a named commit; defaults from
+    files boards running 4.6.3 / 4.7.1 reported."""
+    where = {"copter-4.5": ("Copter-4.5.3", "ArduCopter/Chimera7/00_default.param"),
+             "copter-4.6": ("ParameterRepository@7f1915caa09a015c1f7838c68d3e434131c596b4:Copter-4.6/",
+                            "ArduCopter 4.6.3"),
+             "copter-4.7": ("ParameterRepository@194a9e6548b35dd3cecd8745b4a4f2755109cad6:Copter-4.7/",
+                            "ArduCopter 4.7.1")}
     for fw in FIRMWARES:
         facts = load_facts(fw)
-        assert facts["firmware"] == fw and "Copter-4.5.3" in facts["source"]["pdef"]
+        pdef, board = where[fw]
+        assert facts["firmware"] == fw and pdef in facts["source"]["pdef"] and board in facts["source"]["defaults"]
         names = set(all_parameter_names(fw))
         assert names == set(facts["params"])  # small: only what the project writes or serves
         for name, f in facts["params"].items():
             assert f["type"] in ("INT8", "INT16", "INT32", "REAL32") and f["default"] is not None, name
-    assert load_facts("copter-4.7")["source"]["source_files"].count("@") >= 2  # commits named
+            assert f["source"].startswith("apm.pdef.xml (") and pdef in facts["source"]["pdef"], name
     assert "RNGFND2_MIN_CM" in load_facts("copter-4.6")["params"] and "RNGFND2_MIN" in load_facts("copter-4.7")["params"]
+    # 4.7 renamed the take-off altitude (PILOT_TKO_ALT_M, metres): the name a 4.7.1 board reports
+    assert "PILOT_TKO_ALT_M" in load_facts("copter-4.7")["params"] and "PILOT_TKOFF_ALT" in load_facts("copter-4.6")["params"]
 
 
 @pytest.mark.parametrize("firmware", FIRMWARES)
@@ -269,3 +280,26 @@ def test_make_facts_reads_pdef_fields_and_source_param_blocks(tmp_path):
     assert facts["MAX"]["units"] == "m" and facts["MAX"]["default"] == 7.0 and facts["MAX"]["increment"] == 0.01
     assert facts["ORIENT"]["values"] == {"0": "Forward", "1": "Forward-Right", "25": "Down"}
     assert facts["ORIENT"]["default"] == 25.0  # through the file's #define and the given header macro
+
+
+def test_make_facts_reads_a_wheels_board_defaults_with_the_firmware_they_came_from(tmp_path):
+    """`--defaults WHEEL.whl:MEMBER`: a board's 00_default.param, named with the firmware in the
+    vehicle_components.json beside it; a rangefinder instance without its own value takes RNGFND1's (one
+    AP_RangeFinder_Params group declares every instance)."""
+    import zipfile
+
+    from genome_export.firmware.make_facts import _pdef_default, read_defaults
+
+    whl = tmp_path / "amc-1.0-py3-none-any.whl"
+    t = "pkg/vehicle_templates/ArduCopter/Hex"
+    with zipfile.ZipFile(whl, "w") as z:
+        z.writestr(f"{t}/00_default.param", "RNGFND1_ORIENT,25\nRNGFND1_MIN_CM,20\nFS_GCS_ENABLE,0\n")
+        z.writestr(f"{t}/vehicle_components.json",
+                   json.dumps({"Components": {"Flight Controller": {"Firmware": {"Type": "ArduCopter",
+                                                                                  "Version": "4.6.2 official"}}}}))
+    values, src = read_defaults(f"{whl}:{t}/00_default.param")
+    assert values == {"RNGFND1_ORIENT": 25.0, "RNGFND1_MIN_CM": 20.0, "FS_GCS_ENABLE": 0.0}
+    assert src.startswith(f"{whl.name}:{t}/00_default.param") and "ArduCopter 4.6.2 official" in src
+    assert _pdef_default("RNGFND4_ORIENT", [(values, src)], {}) == (25.0, src + " (RNGFND1_ORIENT: the same declaration)")
+    assert _pdef_default("FS_GCS_ENABLE", [({}, "a"), (values, src)], {}) == (0.0, src)  # the first that has it
+    assert _pdef_default("GUID_TIMEOUT", [(values, src)], {}) == (None, None)

@@ -62,9 +62,10 @@ def test_params_are_exactly_the_exported_stock_file(quiet_sim, ref3, mission, fi
     c0.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
     m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT")
     assert m.param_value == pytest.approx(1.0)
-    c0.mav.param_set_send(1, 1, b"PILOT_TKOFF_ALT", 250.0, mav.MAV_PARAM_TYPE_REAL32)
-    m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == "PILOT_TKOFF_ALT")
-    assert m.param_value == 250.0 and rt.vehicles[0].takeoff_alt_m == pytest.approx(2.5)
+    name, value = ("PILOT_TKO_ALT_M", 2.5) if firmware == "copter-4.7" else ("PILOT_TKOFF_ALT", 250.0)  # m / cm
+    c0.mav.param_set_send(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+    m = recv(c0, "PARAM_VALUE", cond=lambda m: m.param_id == name)
+    assert m.param_value == value and rt.vehicles[0].takeoff_alt_m == pytest.approx(2.5)
     c0.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mav.MAV_PARAM_TYPE_REAL32)
     time.sleep(0.3)
     assert rt.vehicles[0].stats["params_unknown"] == 1

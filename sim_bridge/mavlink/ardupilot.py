@@ -30,6 +30,17 @@ def companion_names(firmware: str) -> tuple[str, str]:
     return n.stream_prefix(COMPANION_SERIAL), n.gcs_sysid
 
 
+def takeoff_param(firmware: str, identity) -> tuple[str, float]:
+    """(parameter, its unit in m) of the take-off altitude a NAV_TAKEOFF without one climbs to
+    (ModeGuided::do_user_takeoff_start via g.pilot_takeoff_alt): the identity's (PILOT_TKOFF_ALT in cm), except
+    that stock 4.7 spells it PILOT_TKO_ALT_M, in m (Naming.takeoff_alt)."""
+    from spoc_fleet.core.fc_params import STOCK_FIRMWARES, Naming
+
+    if firmware in STOCK_FIRMWARES and Naming(firmware).metres:
+        return Naming(firmware).takeoff_alt, 1.0
+    return identity.takeoff_param, identity.takeoff_param_to_m
+
+
 # Firmware defaults the behaviour below depends on; the exported parameters (served after these) override them.
 # (name, default, type, where ArduPilot defines it)
 FIRMWARE_DEFAULTS: tuple[tuple[str, float, int, str], ...] = (

@@ -108,6 +108,7 @@ class MavlinkVehicle:
         # the firmware's spelling of the companion link's stream rates and of the GCS id (SR2_/SYSID_MYGCS up
         # to 4.6 and in the fork, MAV3_/MAV_GCS_SYSID in 4.7)
         self.stream_prefix, self.gcs_sysid_param = ap.companion_names(firmware)
+        self.takeoff_param, self.takeoff_param_to_m = ap.takeoff_param(firmware, identity)
         self.min_distance_m = min_distance_m
         self.ranges_m: np.ndarray | None = None  # latest readings per genome sensor, set by the runtime
         self.default_takeoff_alt_m = takeoff_alt_m
@@ -501,10 +502,10 @@ class MavlinkVehicle:
     # ---- modes -----------------------------------------------------------------------------
     @property
     def takeoff_alt_m(self) -> float:
-        v = self.params.get(self.identity.takeoff_param)
+        v = self.params.get(self.takeoff_param)
         if v is None:
             return self.default_takeoff_alt_m
-        return v * self.identity.takeoff_param_to_m
+        return v * self.takeoff_param_to_m
 
     def _set_mode(self, wanted: str | None) -> bool:
         """Switch the flight mode; False when the vehicle refuses it in its state."""

@@ -11,6 +11,7 @@ own metadata and source) decide the spelling per firmware:
 | rangefinder limits | `RNGFNDn_MIN_CM` / `_MAX_CM` (cm, INT16) | `RNGFNDn_MIN` / `_MAX` (m, REAL32; PR #27886) |
 | system id, GCS id | `SYSID_THISMAV`, `SYSID_MYGCS` | `MAV_SYSID`, `MAV_GCS_SYSID` |
 | tilt limit | `ANGLE_MAX` (cdeg) | `ATC_ANGLE_MAX` (deg) |
+| take-off altitude | `PILOT_TKOFF_ALT` (cm) | `PILOT_TKO_ALT_M` (m) |
 | companion stream rates | `SRn_*` (n = MAVLink channel) | `MAVm_*` (m = channel + 1) |
 
 Instances come from the one table, `spoc_fleet.core.rangefinders.rangefinder_instances`: RNGFND1 is the
@@ -99,6 +100,16 @@ class Naming:
 
     def angle_max_value(self, deg: float) -> tuple[float, int]:
         return (float(deg), REAL32) if self.metres else (float(round(deg * 100)), INT16)
+
+    @property
+    def takeoff_alt(self) -> str:
+        """The take-off altitude a take-off without one climbs to: PILOT_TKOFF_ALT (cm) up to 4.6, PILOT_TKO_ALT_M
+        (m) in 4.7 (ArduPilot/ParameterRepository Copter-4.7 metadata; what a 4.7.1 board reports)."""
+        return "PILOT_TKO_ALT_M" if self.metres else "PILOT_TKOFF_ALT"
+
+    @property
+    def takeoff_alt_per_m(self) -> float:
+        return 1.0 if self.metres else 100.0
 
     def stream_prefix(self, serial_port: int) -> str:
         """Stream-rate group of SERIALn's MAVLink channel (assumes SERIAL0..n-1 all speak MAVLink, the default)."""
@@ -246,8 +257,9 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
     add("FENCE_RADIUS", sf.geofence_radius_m, REAL32, "mission [safety].geofence_radius_m")
     add("FENCE_ALT_MAX", sf.geofence_max_altitude_m, REAL32, "mission [safety].geofence_max_altitude_m")
     add("FRAME_CLASS", FRAME_CLASS_QUAD, INT8, "the FINken is a quad")
-    add("PILOT_TKOFF_ALT", round(mission.scenario.takeoff_altitude_m * 100.0), REAL32,
-        "take-off altitude (cm) of the mission, for a take-off that names none")
+    unit = "m" if names.metres else "cm"
+    add(names.takeoff_alt, round(mission.scenario.takeoff_altitude_m * names.takeoff_alt_per_m, 2), REAL32,
+        f"take-off altitude ({unit}) of the mission, for a take-off that names none")
     not_held = tuple(i for i, s in enumerate(genome.sensors) if s.enabled and i not in held)
     return StockFile(firmware, tuple(out), tuple(table), not_held)
 
@@ -266,7 +278,7 @@ def all_parameter_names(firmware: str, fc: FlightController | None = None) -> li
     out += [names.stream_prefix(port) + s for s, _hz, _w in COMPANION_STREAMS]
     out += [names.sysid, names.gcs_sysid, "FS_GCS_ENABLE", "GUID_TIMEOUT", "WP_YAW_BEHAVIOR", names.angle_max,
             "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS", "FENCE_ALT_MAX", "FRAME_CLASS",
-            "PILOT_TKOFF_ALT"]
+            names.takeoff_alt]
     return out
 
 
