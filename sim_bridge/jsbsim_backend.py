@@ -63,7 +63,8 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
     if rate > 5000.0:
         raise SpocInputError("simulator.control_rate_hz", f"at most 5000 Hz on the jsbsim backend "
                                                           f"(got {mission.simulator.control_rate_hz:g})")
-    lift_n = params.rotor_count * params.motors.max_thrust_per_motor_n * math.cos(math.radians(30.0))
+    tilt_deg = mission.vehicle.lift_check_tilt_deg
+    lift_n = params.rotor_count * params.motors.max_thrust_per_motor_n * math.cos(math.radians(tilt_deg))
     for i, g in enumerate(genomes):
         if len(g.sensors) > SONAR_SLOTS:
             raise SpocInputError(f"genome[{i}].sensors", f"the JSBSim FINken carries at most {SONAR_SLOTS} sonars "
@@ -72,7 +73,8 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
         if weight_n > lift_n:
             raise SpocInputError(
                 f"genome[{i}]", f"weighs {weight_n / GRAVITY_MPS2:.2f} kg with {g.n_enabled} sonars; the FINken's rotors "
-                                f"hold at most {lift_n / GRAVITY_MPS2:.2f} kg at a 30 deg tilt, so it cannot fly")
+                                f"hold at most {lift_n / GRAVITY_MPS2:.2f} kg at a {tilt_deg:g} deg tilt "
+                                f"(vehicle.lift_check_tilt_deg), so it cannot fly")
 
 
 def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],

@@ -42,3 +42,48 @@ def test_model_swarm_caps():
     with pytest.raises(Exception, match="copter_id"):
         AgentConfig.model_validate({"schema": "spoc.agent/1", "copter_id": MAX_MAVLINK_COPTERS + 1, "fleet": "f",
                                     "connection": "udpin://0.0.0.0:14540", "genome": "g", "mission": "m"})
+
+
+THRESHOLDS = {"vehicle": ["lift_check_tilt_deg"],
+              "safety": ["agent_connect_timeout_s", "agent_health_timeout_s", "agent_command_timeout_s",
+                         "agent_takeoff_timeout_s", "landing_timeout_s", "landed_height_m", "coordinator_swarm_slack_s",
+                         "coordinator_wall_factor", "coordinator_wall_slack_s", "coordinator_landing_s",
+                         "coordinator_landing_wall_slack_s"]}
+
+
+def test_thresholds_are_mission_fields_with_their_reason_in_both_shipped_missions():
+    from spoc_fleet.core.mission import Mission, default_mission_path
+
+    for section, names in THRESHOLDS.items():
+        model = type(getattr(Mission(), section))
+        for name in names:
+            assert (model.model_fields[name].description or "").startswith(("chosen:", "thesis")), name
+    for path in (default_mission_path(), default_mission_path().with_name("thesis-aggregation-calibrated.toml")):
+        m = load_mission(path)
+        assert m.safety.landing_timeout_s == 60.0 and m.vehicle.lift_check_tilt_deg == 30.0
+        text = path.read_text()
+        assert all(f"\n{n} = " in text for names in THRESHOLDS.values() for n in names), path
+
+
+@pytest.mark.parametrize("patch, field", [
+    ({"safety": {"landing_timeout_s": 0.0}}, "safety.landing_timeout_s"),
+    ({"safety": {"landed_height_m": -1.0}}, "safety.landed_height_m"),
+    ({"safety": {"coordinator_wall_factor": 0.5}}, "safety.coordinator_wall_factor"),
+    ({"vehicle": {"lift_check_tilt_deg": 90.0}}, "vehicle.lift_check_tilt_deg"),
+    ({"safety": {"landed_height_m": 2.5}}, "safety"),  # at or above the fence floor
+    ({"safety": {"coordinator_landing_s": 30.0}}, "safety"),  # the agents' landing timeout must be heard first
+])
+def test_bad_thresholds_name_the_field(patch, field):
+    with pytest.raises(SpocInputError) as e:
+        load_mission().with_changes(**patch)
+    assert e.value.field == field, e.value
+
+
+def test_the_lift_check_reads_its_tilt_from_the_mission():
+    from sim_bridge.jsbsim_backend import validate
+    from spoc_fleet.core.genome import reference_genome
+
+    m = load_mission()
+    validate([reference_genome("III")], m)  # the thesis genome flies at the 30 deg default
+    with pytest.raises(SpocInputError, match=r"at a 89 deg tilt \(vehicle.lift_check_tilt_deg\)"):
+        validate([reference_genome("III")], m.with_changes(vehicle={"lift_check_tilt_deg": 89.0}))

@@ -73,6 +73,9 @@ class Vehicle(_Section):
     rotor_count: int = Field(4, ge=3, le=8)
     frame_radius_m: float = Field(0.18, gt=0, le=2)
     collision_distance_m: float = Field(0.45, ge=0)
+    lift_check_tilt_deg: float = Field(30.0, ge=0, lt=90, description=(
+        "chosen: a genome's copter must hold its weight with its rotors tilted this far (thrust x cos tilt), else "
+        "the JSBSim backend refuses it: ArduPilot's ANGLE_MAX default (30 deg), the tilt its controller may use"))
 
     @property
     def bare_mass_kg(self) -> float:
@@ -167,11 +170,47 @@ class Safety(_Section):
     hold_kd_per_s: float = Field(1.8, ge=0)
     ready_altitude_m: float = Field(0.25, gt=0)
     ready_climb_mps: float = Field(0.25, gt=0)
+    # the agent's time budgets and its landing test (spoc-fleet agent); wall = wall-clock s, else mission s
+    agent_connect_timeout_s: float = Field(30.0, gt=0, description=(
+        "chosen: wall s for MAVSDK to find the autopilot on its link; seconds when it is up, 30 s covers a flight "
+        "controller still booting"))
+    agent_health_timeout_s: float = Field(60.0, gt=0, description=(
+        "chosen: wall s for the flight controller to report a good position estimate before the agent gives up"))
+    agent_command_timeout_s: float = Field(300.0, gt=0, description=(
+        "chosen: wall s the agent waits in preflight for the coordinator's take-off command (time to start it)"))
+    agent_takeoff_timeout_s: float = Field(60.0, gt=0, description=(
+        "chosen: mission s for the take-off to reach the ready barrier; a working climb takes seconds "
+        "(5 m at 1 m/s), past this it is stuck"))
+    landing_timeout_s: float = Field(60.0, gt=0, description=(
+        "chosen: mission s a copter may still be in the air after its land command before the agent reports an "
+        "error; 3x a descent from the 10 m fence ceiling at ArduPilot's LAND_SPEED (50 cm/s)"))
+    landed_height_m: float = Field(0.3, gt=0, description=(
+        "chosen: a copter not in the air (MAVSDK) and lower than this above home has landed; above the FINken's "
+        "feet and the height estimate's noise, below the fence floor"))
+    # the coordinator's time budgets (spoc-fleet fly, fly --sim)
+    coordinator_swarm_slack_s: float = Field(5.0, ge=0, description=(
+        "chosen: lockstep: sim s past the swarm phase's end for every copter's last pose to arrive (10 Hz poses)"))
+    coordinator_wall_factor: float = Field(2.0, ge=1, description=(
+        "chosen: without lockstep the swarm phase may take this many times its wall time (duration / speed) "
+        "on a loaded host ..."))
+    coordinator_wall_slack_s: float = Field(30.0, ge=0, description=(
+        "chosen: ... plus this many wall s, before the coordinator gives up and lands the fleet"))
+    coordinator_landing_s: float = Field(90.0, gt=0, description=(
+        "chosen: mission s the coordinator waits after land-all for every copter to report landed: the agents' "
+        "landing_timeout_s plus 30 s for the command and the disarm (so an agent's own timeout is heard first)"))
+    coordinator_landing_wall_slack_s: float = Field(10.0, ge=0, description=(
+        "chosen: without lockstep, wall s added to coordinator_landing_s / speed for the agents to report"))
 
     @model_validator(mode="after")
     def _band(self):
         if self.geofence_min_altitude_m >= self.geofence_max_altitude_m:
             raise ValueError("geofence_min_altitude_m must be below geofence_max_altitude_m")
+        if self.landed_height_m >= self.geofence_min_altitude_m:
+            raise ValueError("landed_height_m must be below geofence_min_altitude_m (a landed copter is under "
+                             "the fence floor)")
+        if self.coordinator_landing_s < self.landing_timeout_s:
+            raise ValueError("coordinator_landing_s must be at least landing_timeout_s (the agents time out first "
+                             "and say why)")
         return self
 
 

@@ -65,10 +65,6 @@ class AgentSettings:
     speed: float = 1.0
     publish_pose: bool = False  # real fleets: the agent publishes its pose (the sim world does it in simulation)
     home_ne_m: tuple[float, float] = (0.0, 0.0)  # take-off place in the fleet's frame: published poses are in it
-    connect_timeout_s: float = 30.0
-    health_timeout_s: float = 60.0
-    takeoff_timeout_s: float = 60.0  # mission time
-    command_timeout_s: float = 300.0  # wall: how long to wait in preflight for the coordinator
     firmware: str = "spoc-fork"  # which rangefinder instance table the flight controller holds (the export's flavour)
     watchdog_s: float = 1.0  # mission time without a control-loop tick (while offboard) before the agent holds
     test_faults: bool = False  # simulation only: SIGUSR1 freezes the control loop (fault `freeze-agent`)
@@ -370,10 +366,11 @@ class Agent:
 
         s = self.s
         await self._call(mavsdk.add_any_connection(s.connection), f"connect {s.connection}")
-        system = await self._call(mavsdk.first_autopilot(timeout_s=s.connect_timeout_s),
-                                  f"discover an autopilot on {s.connection}", s.connect_timeout_s + 2)
+        sf = s.mission.safety  # the time budgets, each with its reason
+        system = await self._call(mavsdk.first_autopilot(timeout_s=sf.agent_connect_timeout_s),
+                                  f"discover an autopilot on {s.connection}", sf.agent_connect_timeout_s + 2)
         if system is None:
-            raise TimeoutError(f"no autopilot on {s.connection} within {s.connect_timeout_s:.0f} s")
+            raise TimeoutError(f"no autopilot on {s.connection} within {sf.agent_connect_timeout_s:.0f} s")
         self._event(f"connected to the flight controller on {s.connection}")
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         for task in (self._position_task(tel), self._attitude_task(tel), self._armed_task(tel),
@@ -386,10 +383,10 @@ class Agent:
         asked = await request_message_rates(tel, s.ranges_source == "mavlink")
         self._event("asked the flight controller for " + ", ".join(asked))
 
-        end = time.monotonic() + s.health_timeout_s
+        end = time.monotonic() + sf.agent_health_timeout_s
         while not await self._call(tel.health_all_ok(), "read health"):
             if time.monotonic() > end:
-                raise TimeoutError(f"the flight controller is not healthy after {s.health_timeout_s:.0f} s")
+                raise TimeoutError(f"the flight controller is not healthy after {sf.agent_health_timeout_s:.0f} s")
             await asyncio.sleep(0.2)
         if self.latest.in_air or await self._call(tel.in_air(), "read in-air state"):
             # restarted (systemd) while flying: do not wait for a take-off that already happened
@@ -397,12 +394,13 @@ class Agent:
             self._event("started while the copter is in the air: landing it", "warning")
             await self._call(act.land(), "land")
             return await self._wait_landed(act)
-        all_params = await self._call(ParamAsync(system).get_all_params(), "read parameters", 30.0)
+        all_params = await self._call(ParamAsync(system).get_all_params(), "read parameters",
+                                      sf.agent_connect_timeout_s)
         self._params = {p.name: float(p.value) for p in list(all_params.int_params) + list(all_params.float_params)}
         self.phase = "preflight"
         self._event(f"healthy; {len(self._params)} parameters read; waiting for the coordinator")
 
-        cmd = await self._wait_command(("takeoff", "abort", "kill", "land"), s.command_timeout_s)
+        cmd = await self._wait_command(("takeoff", "abort", "kill", "land"), sf.agent_command_timeout_s)
         if cmd != "takeoff":
             self.phase = "landed"
             self._event(f"{cmd or 'no command'} before take-off: staying on the ground")
@@ -413,8 +411,8 @@ class Agent:
         await self._vehicle_action(act.arm(), "arm")
         await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
-        end = time.monotonic() + s.takeoff_timeout_s / s.speed
-        t_end = self.mission_now_s() + s.takeoff_timeout_s
+        end = time.monotonic() + sf.agent_takeoff_timeout_s / s.speed
+        t_end = self.mission_now_s() + sf.agent_takeoff_timeout_s
         while True:
             if self.clock is not None:
                 await self._next_tick()  # the first tick answered is the join
@@ -422,7 +420,7 @@ class Agent:
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
             if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
-                raise TimeoutError(f"not at {alt} m after {s.takeoff_timeout_s:.0f} s")
+                raise TimeoutError(f"not at {alt} m after {sf.agent_takeoff_timeout_s:.0f} s")
             if self.clock is None:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
@@ -596,11 +594,12 @@ class Agent:
         return await self._wait_landed(act)
 
     async def _wait_landed(self, act) -> int:
-        end = time.monotonic() + 60.0 / self.s.speed
-        t_end = self.mission_now_s() + 60.0
-        while self.latest.in_air or self.latest.position_ned[2] < -0.3:
+        sf = self.s.mission.safety
+        end = time.monotonic() + sf.landing_timeout_s / self.s.speed
+        t_end = self.mission_now_s() + sf.landing_timeout_s
+        while self.latest.in_air or self.latest.position_ned[2] < -sf.landed_height_m:
             if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
-                raise TimeoutError("still in the air 60 s after the land command")
+                raise TimeoutError(f"still in the air {sf.landing_timeout_s:g} s after the land command")
             if not self.latest.link_ok:
                 raise ConnectionError("MAVLink link lost while landing")
             if self.clock is not None:

@@ -264,7 +264,8 @@ class Coordinator:
         self.command("start", leader_id=self.leader_id)
         self.log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
         end_sim = start_sim + self.duration_s
-        budget_wall = self.duration_s / self.speed * 2 + 30
+        sf = self.mission.safety
+        budget_wall = self.duration_s / self.speed * sf.coordinator_wall_factor + sf.coordinator_wall_slack_s
 
         def done():
             return all(t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values())
@@ -276,7 +277,9 @@ class Coordinator:
             self.command("land")
         try:
             await self._until(lambda: all(t.lost or (t.status and t.status.phase in ("landed", "error"))
-                                          for t in tr.values()), 90.0 / self.speed + 10, "landing", self._phases)
+                                          for t in tr.values()),
+                              sf.coordinator_landing_s / self.speed + sf.coordinator_landing_wall_slack_s, "landing",
+                              self._phases)
         except FleetNotReady as exc:
             self.log_event("coordinator", str(exc), "warning")
         return self.record(start_sim)
@@ -341,13 +344,14 @@ class Coordinator:
         self._window = (start_sim, end_sim)
         try:
             await self._ticks_until(lambda: self.clock.now_s >= end_sim - 1e-6 and all(
-                t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values()), self.duration_s + 5.0,
-                "swarm phase")
+                t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values()),
+                self.duration_s + self.mission.safety.coordinator_swarm_slack_s, "swarm phase")
         finally:
             self.command("land")
         try:
             await self._ticks_until(lambda: all(t.lost or self._phase(i) in ("landed", "error", "left")
-                                                for i, t in tr.items()), 90.0, "landing")
+                                                for i, t in tr.items()), self.mission.safety.coordinator_landing_s,
+                                    "landing")
         except FleetNotReady as exc:
             self.log_event("coordinator", str(exc), "warning")
         return self.record(start_sim)
