@@ -289,7 +289,8 @@ def test_stock_firmware_companion_link_names_follow_the_firmware(ref3, mission):
 def test_gcs_id_and_heartbeat_loss_follow_ardupilot():
     """GCS::sysid_is_gcs (GCS.cpp, 4.7): the GCS id, or the range up to MAV_GCS_SYSID_HI when that is above it;
     the failsafe's loss is judged on both clocks (the vehicle's sim time and the heartbeat sender's wall time)."""
-    from sim_bridge.mavlink.ardupilot import gcs_heartbeat_lost, is_gcs_sysid
+    from sim_bridge.mavlink.ardupilot import gcs_heartbeat_lost
+    from spoc_fleet.core.fc_params import is_gcs_sysid
 
     old = {"SYSID_MYGCS": 3}
     assert is_gcs_sysid(old, "SYSID_MYGCS", 3) and not is_gcs_sysid(old, "SYSID_MYGCS", 255)
@@ -327,3 +328,14 @@ def test_stock_copter_watches_only_its_own_agents_heartbeats(ref3, mission):
             c0.write(own.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                      .pack(own))
             time.sleep(0.1)
+
+
+def test_agent_names_a_flight_controller_whose_failsafe_would_not_watch_it():
+    """The agent's preflight check on the parameters it read: the GCS id must be the agent's own."""
+    from spoc_fleet.fly.agent import gcs_failsafe_mismatch
+
+    assert gcs_failsafe_mismatch({"FS_GCS_ENABLE": 5, "SYSID_MYGCS": 3}, 3) == ""
+    assert gcs_failsafe_mismatch({"FS_GCS_ENABLE": 5, "MAV_GCS_SYSID": 2, "MAV_GCS_SYSID_HI": 4}, 3) == ""
+    assert gcs_failsafe_mismatch({"FS_GCS_ENABLE": 0, "SYSID_MYGCS": 255}, 3) == ""  # no failsafe to watch it
+    why = gcs_failsafe_mismatch({"FS_GCS_ENABLE": 5, "SYSID_MYGCS": 255}, 3)
+    assert "watches system 255" in why and "speaks as system 3" in why and "--sysid 255" in why

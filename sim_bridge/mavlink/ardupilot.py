@@ -83,20 +83,6 @@ def firmware_params() -> list[ParamEntry]:
     return [ParamEntry(name, float(value), mav_type) for name, value, mav_type, _src in FIRMWARE_DEFAULTS]
 
 
-def is_gcs_sysid(params, gcs_param: str, sysid: int) -> bool:
-    """GCS::sysid_is_gcs: does a message from system `sysid` come from "our GCS" (whose HEARTBEATs keep the GCS
-    failsafe quiet, GCS_Common.cpp GCS_MAVLINK::handle_heartbeat -> sysid_mygcs_seen)? The GCS id parameter
-    (`gcs_param`: SYSID_MYGCS up to 4.6, MAV_GCS_SYSID in 4.7; default 255), or in 4.7 the range up to
-    MAV_GCS_SYSID_HI when that is above it (default 0: the one id). Any component of that system counts; the
-    source system alone decides (ArduPilot/ardupilot GCS_Common.cpp @ 0009b323, GCS.cpp sysid_is_gcs)."""
-    lo = params.get(gcs_param)
-    lo = 255 if lo is None else int(lo)
-    hi = params.get(gcs_param + "_HI")
-    if hi is not None and int(hi) > lo:
-        return lo <= int(sysid) <= int(hi)
-    return int(sysid) == lo
-
-
 def gcs_heartbeat_lost(sim_age_s: float, wall_age_s: float, timeout_s: float) -> bool:
     """Copter::failsafe_gcs_check: no heartbeat from our GCS for FS_GCS_TIMEOUT. ArduPilot measures it on its own
     clock (AP_HAL::millis, the sim's time here); the agent's MAVSDK beats at 1 Hz of wall time. A simulated

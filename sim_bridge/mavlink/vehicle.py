@@ -18,7 +18,7 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from spoc_fleet.core.fc_params import sim_copter_sysid
+from spoc_fleet.core.fc_params import is_gcs_sysid, sim_copter_sysid
 
 from . import ardupilot as ap
 from .identity import APM_EXTRA_MESSAGES, BRAKE, GUIDED, HOLD, IDLE, LAND, TAKEOFF, Identity
@@ -234,7 +234,7 @@ class MavlinkVehicle:
         return True
 
     def _on_heartbeat(self, m) -> None:
-        if self.identity.gcs_failsafe and ap.is_gcs_sysid(self.params, self.gcs_sysid_param, m.get_srcSystem()):
+        if self.identity.gcs_failsafe and is_gcs_sysid(self.params, self.gcs_sysid_param, m.get_srcSystem()):
             self._gcs_heartbeat_s = self.time_s  # GCS::sysid_mygcs_seen (only SYSID_MYGCS / MAV_GCS_SYSID counts)
             self._gcs_heartbeat_wall_s = time.monotonic()
 

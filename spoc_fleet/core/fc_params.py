@@ -76,6 +76,20 @@ def agent_system_id(copter_sysid: int) -> int:
     return int(copter_sysid)
 
 
+def is_gcs_sysid(params, gcs_param: str, sysid: int) -> bool:
+    """GCS::sysid_is_gcs: does a message from system `sysid` come from "our GCS" (whose HEARTBEATs keep the GCS
+    failsafe quiet, GCS_Common.cpp GCS_MAVLINK::handle_heartbeat -> sysid_mygcs_seen)? The GCS id parameter
+    (`gcs_param`: SYSID_MYGCS up to 4.6, MAV_GCS_SYSID in 4.7; default 255), or in 4.7 the range up to
+    MAV_GCS_SYSID_HI when that is above it (default 0: the one id). Any component of that system counts; the
+    source system alone decides (ArduPilot/ardupilot GCS_Common.cpp @ 0009b323, GCS.cpp sysid_is_gcs)."""
+    lo = params.get(gcs_param)
+    lo = 255 if lo is None else int(lo)
+    hi = params.get(gcs_param + "_HI")
+    if hi is not None and int(hi) > lo:
+        return lo <= int(sysid) <= int(hi)
+    return int(sysid) == lo
+
+
 @dataclass(frozen=True)
 class Naming:
     """How one firmware spells the parameters the FINken file writes."""

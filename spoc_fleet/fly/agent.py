@@ -82,6 +82,23 @@ def companion_configuration(configuration_cls, copter_sysid: int):
     return configuration_cls.create_manual(agent_system_id(copter_sysid), COMPANION_COMPONENT_ID, True)
 
 
+def gcs_failsafe_mismatch(params: dict[str, float], copter_sysid: int) -> str:
+    """Why the flight controller's GCS failsafe would not watch this agent ("" when it does or is off): it
+    counts only heartbeats from its GCS id (SYSID_MYGCS, MAV_GCS_SYSID in 4.7), and this agent speaks as
+    agent_system_id(copter_sysid)."""
+    from spoc_fleet.core.fc_params import agent_system_id, is_gcs_sysid
+
+    name = next((n for n in ("MAV_GCS_SYSID", "SYSID_MYGCS") if n in params), None)
+    if name is None or not params.get("FS_GCS_ENABLE"):
+        return ""
+    me, gcs = agent_system_id(copter_sysid), params[name]
+    if is_gcs_sysid(params, name, me):
+        return ""
+    return (f"the flight controller's GCS failsafe watches system {int(gcs)}, this agent speaks as system {me}: "
+            f"it would not land this copter if the agent died (start the agent with --sysid {int(gcs)}, or fix the "
+            "flight controller's file)")
+
+
 @dataclass
 class _Latest:
     """What the agent knows now; written by the telemetry and bus tasks, read by the control loop."""
@@ -399,6 +416,9 @@ class Agent:
         self._params = {p.name: float(p.value) for p in list(all_params.int_params) + list(all_params.float_params)}
         self.phase = "preflight"
         self._event(f"healthy; {len(self._params)} parameters read; waiting for the coordinator")
+        unwatched = gcs_failsafe_mismatch(self._params, self.s.sysid)
+        if unwatched:
+            self._event(unwatched, "warning")
 
         cmd = await self._wait_command(("takeoff", "abort", "kill", "land"), sf.agent_command_timeout_s)
         if cmd != "takeoff":
