@@ -15,7 +15,7 @@ from typing import Optional
 
 import typer
 
-from spoc_fleet.core.cli import EXIT_CODES_HELP, choice, console, err_console, guarded, run_app, version_option
+from spoc_fleet.core.cli import choice, console, err_console, guarded, new_app, run_app
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomic
 from spoc_fleet.core.genome import load_genome
@@ -24,20 +24,8 @@ from spoc_fleet.core.mission import Mission, load_mission
 from .params import DEFAULT_FIRMWARE, FIRMWARES, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
 from .sheet import PAPERS_MM
 
-app = typer.Typer(
-    name="spoc-export",
-    help="Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, a deployment bundle.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,  # plain help, as spoc-fleet: rich's help renderer costs more than typer's import
-    epilog=EXIT_CODES_HELP,
-)
-
-
-@app.callback()
-def _root(version: bool = version_option("spoc-export")) -> None:
-    """Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, a deployment bundle."""
+app = new_app("spoc-export", "Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, "
+              "a deployment bundle.")
 
 Flavour, Firmware, Paper = choice(*FLAVOURS), choice(*FIRMWARES), choice(*PAPERS_MM)  # option types
 MISSION_HELP = "mission file (comfort distance, frame radius, sensor bounds); default: the thesis mission"

@@ -201,35 +201,27 @@ class SimVehicle:
         ctl.climb_limit[i] = ctl.gains.max_speed_up_mps
         return True
 
-    def set_position_target(self, ned, yaw_rad=None) -> bool:
-        """Fly to a NED position (speed- and acceleration-limited). False (ignored) when disarmed."""
-        p = _vec3(ned, "position_ned")
+    def _set_target(self, kind: int, ned, field: str, yaw_rad) -> bool:
+        """Guided, both axis groups of `kind` (POS, VEL, ACC) to the NED target `ned`; False when disarmed."""
+        v = _vec3(ned, field)
         if not self._guided(yaw_rad):
             return False
         ctl, i = self._world.controller, self._i
-        ctl.set_kind(i, POS, POS)
-        ctl.p_target[i] = p
+        ctl.set_kind(i, kind, kind)
+        {POS: ctl.p_target, VEL: ctl.v_target, ACC: ctl.a_target}[kind][i] = v
         return True
+
+    def set_position_target(self, ned, yaw_rad=None) -> bool:
+        """Fly to a NED position (speed- and acceleration-limited). False (ignored) when disarmed."""
+        return self._set_target(POS, ned, "position_ned", yaw_rad)
 
     def set_velocity_target(self, ned, yaw_rad=None) -> bool:
         """Fly at a NED velocity (limited). False (ignored) when disarmed."""
-        v = _vec3(ned, "velocity_ned")
-        if not self._guided(yaw_rad):
-            return False
-        ctl, i = self._world.controller, self._i
-        ctl.set_kind(i, VEL, VEL)
-        ctl.v_target[i] = v
-        return True
+        return self._set_target(VEL, ned, "velocity_ned", yaw_rad)
 
     def set_acceleration_target(self, ned, yaw_rad=None) -> bool:
         """Guided acceleration (MAVSDK set_acceleration_ned): track this NED acceleration within the limits."""
-        a = _vec3(ned, "acceleration_ned")
-        if not self._guided(yaw_rad):
-            return False
-        ctl, i = self._world.controller, self._i
-        ctl.set_kind(i, ACC, ACC)
-        ctl.a_target[i] = a
-        return True
+        return self._set_target(ACC, ned, "acceleration_ned", yaw_rad)
 
     def set_attitude_target(self, roll_rad: float, pitch_rad: float, yaw_rad=None) -> bool:
         """Hold a roll/pitch attitude (tilt-limited) at the current altitude; for step responses and SET_ATTITUDE_TARGET."""

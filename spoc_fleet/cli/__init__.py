@@ -14,7 +14,7 @@ from difflib import get_close_matches
 import typer
 from typer.core import TyperGroup
 
-from ..core.cli import EXIT_CODES_HELP, run_app, version_option
+from ..core.cli import new_app, run_app
 
 # name -> (module in spoc_fleet.cli, how it adds itself, the one-line help `spoc-fleet --help` shows).
 # "app": the module's own typer app is the group; "register": module.register(app) adds the command.
@@ -95,21 +95,7 @@ class LazyGroup(TyperGroup):
             raise
 
 
-app = typer.Typer(
-    name="spoc-fleet",
-    help="Evolve, simulate, fly and evaluate SPOC quadcopter swarms.",
-    cls=LazyGroup,
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,
-    epilog=EXIT_CODES_HELP,
-)
-
-
-@app.callback()
-def _root(version: bool = version_option("spoc-fleet")) -> None:
-    """Evolve, simulate, fly and evaluate SPOC quadcopter swarms."""
+app = new_app("spoc-fleet", "Evolve, simulate, fly and evaluate SPOC quadcopter swarms.", cls=LazyGroup)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -116,6 +116,21 @@ def version_option(prog: str):
     return typer.Option(False, "--version", callback=show, is_eager=True, help="print the version and exit")
 
 
+def new_app(prog: str, help: str, **kw) -> typer.Typer:
+    """A top-level CLI (spoc-fleet, spoc-export) with the project's conventions: help when run bare, plain help
+    text (rich's help renderer costs more than typer's import), no completion or pretty tracebacks, the exit codes
+    as the epilog, and `--version`."""
+    app = typer.Typer(name=prog, help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                      rich_markup_mode=None, epilog=EXIT_CODES_HELP, **kw)
+
+    def root(version: bool = version_option(prog)) -> None:
+        pass
+
+    root.__doc__ = help
+    app.callback()(root)
+    return app
+
+
 def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
     """Validate a string option against a fixed set, with the CLI's usual error."""
     if value not in allowed:

@@ -32,27 +32,28 @@ def read_toml(path: str | Path, what: str) -> dict:
 def check_empty_folder(out_dir: str | Path, field: str = "--output") -> Path:
     """An output folder that may be created: absent or empty, in a writable parent (checked before any work)."""
     out_dir = Path(out_dir)
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise SpocInputError(field, f"{out_dir} exists and is not an empty folder; remove it or choose another")
-    if not parent.is_dir():
-        raise SpocInputError(field, f"folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise SpocInputError(field, f"folder {parent} is not writable")
+    _check_parent(out_dir, field)
     return out_dir
 
 
 def check_writable(path: Path, field: str = "output") -> Path:
     """Fail early, before any work, if `path` cannot be written."""
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
         raise SpocInputError(field, f"{path} is a directory; give a file name")
-    if not parent.exists():
+    _check_parent(path, field)
+    return path
+
+
+def _check_parent(path: Path, field: str) -> None:
+    """The folder `path` goes into exists and may be written."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
         raise SpocInputError(field, f"folder {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise SpocInputError(field, f"folder {parent} is not writable")
-    return path
 
 
 @contextlib.contextmanager

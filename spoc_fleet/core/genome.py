@@ -105,21 +105,14 @@ class Genome(BaseModel):
             raise SpocInputError(
                 "sensors", f"at most {catalogue.max_sensors} sensors (got {len(self.sensors)})", source
             )
+        bounds = (("fov_deg", catalogue.fov_deg_min, catalogue.fov_deg_max, "deg"),
+                  ("range_m", catalogue.range_m_min, catalogue.range_m_max, "m"))
         for i, s in enumerate(self.sensors):
-            if not catalogue.fov_deg_min <= s.fov_deg <= catalogue.fov_deg_max:
-                raise SpocInputError(
-                    f"sensors[{i}].fov_deg",
-                    f"must lie in the catalogue's [{catalogue.fov_deg_min}, {catalogue.fov_deg_max}] deg "
-                    f"(got {s.fov_deg})",
-                    source,
-                )
-            if not catalogue.range_m_min <= s.range_m <= catalogue.range_m_max:
-                raise SpocInputError(
-                    f"sensors[{i}].range_m",
-                    f"must lie in the catalogue's [{catalogue.range_m_min}, {catalogue.range_m_max}] m "
-                    f"(got {s.range_m})",
-                    source,
-                )
+            for gene, lo, hi, unit in bounds:
+                v = getattr(s, gene)
+                if not lo <= v <= hi:
+                    raise SpocInputError(f"sensors[{i}].{gene}", f"must lie in the catalogue's [{lo}, {hi}] {unit} "
+                                                                 f"(got {v})", source)
         return self
 
 
