@@ -76,6 +76,12 @@ def test_facts_files_name_their_source_and_hold_every_written_name():
             assert f["type"] in ("INT8", "INT16", "INT32", "REAL32") and f["default"] is not None, name
             assert f["source"].startswith("apm.pdef.xml (") and pdef in facts["source"]["pdef"], name
     assert "RNGFND2_MIN_CM" in load_facts("copter-4.6")["params"] and "RNGFND2_MIN" in load_facts("copter-4.7")["params"]
+    # the evidence recorded with each: what boards running the release reported is declared by its metadata
+    # (4.6: all but a Lua script's MAGH_* parameters; a master or other-release pdef misses renamed names)
+    for fw in FIRMWARES:
+        for c in load_facts(fw)["source"]["board_coverage"]:
+            assert c["names"] > 900 and all(m.startswith("MAGH_") for m in c["missing"]), (fw, c["defaults"])
+            assert c["in_pdef"] == c["names"] - len(c["missing"])
     # 4.7 renamed the take-off altitude (PILOT_TKO_ALT_M, metres): the name a 4.7.1 board reports
     assert "PILOT_TKO_ALT_M" in load_facts("copter-4.7")["params"] and "PILOT_TKOFF_ALT" in load_facts("copter-4.6")["params"]
 

@@ -268,9 +268,17 @@ def build(args) -> dict:
                    "defaults": "; ".join(src for _d, src in tables) or None,
                    "defaults_from_source": args.source_ref if args.defaults_from else None,
                    "source_files": args.source_ref if args.source_dir else None, "defines": args.define or None,
-                   "evidence": args.evidence or None},
+                   "evidence": args.evidence or None,
+                   "board_coverage": [coverage(values, src, pdef) for values, src in tables] or None},
         "params": params,
     }
+
+
+def coverage(values: dict[str, float], source: str, pdef: dict[str, dict]) -> dict:
+    """How much of what a board running the firmware reported the metadata declares: evidence that the pdef is
+    that release's (a master or other-release pdef misses the renamed and the new names)."""
+    missing = sorted(set(values) - set(pdef))
+    return {"defaults": source, "names": len(values), "in_pdef": len(values) - len(missing), "missing": missing}
 
 
 def _source_facts(folder: str, defines: dict[str, str]) -> dict[str, tuple[dict, str]]:
