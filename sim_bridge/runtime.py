@@ -95,7 +95,7 @@ class SimRuntime:
         sensors = [(i, s.yaw_rad, math.radians(s.fov_deg), s.range_m)
                    for i, s in enumerate(genome.sensors) if s.enabled]
         check_firmware(config.firmware)
-        fw = config.firmware if identity.firmwares else "spoc-fork"  # PX4 always serves the fork's file
+        fw = identity.flown_firmware(config.firmware)  # PX4 always serves the fork's file
         stock = fw != "spoc-fork"
         fork = None if stock else genome_params(genome, mission)
         # spoc-fork firmware: the firmware's own defaults first, so the exported parameters and the identity's override them

@@ -85,6 +85,11 @@ class Identity:
     identity_params: Callable[[int, float], list[ParamEntry]]  # (system id, take-off altitude m)
     extra_params: tuple[tuple[str, float, int, str], ...] = field(default=())
 
+    def flown_firmware(self, firmware: str) -> str:
+        """The firmware whose parameters the copters serve when `firmware` is asked for: the choice itself where it
+        applies (ArduPilot), else the fork's file (PX4). The one rule for the world, fly --sim and rehearse."""
+        return firmware if self.firmwares else "spoc-fork"
+
     def custom_mode(self, mode: FlightMode) -> int:
         return self.mode_to_custom[mode]
 

@@ -391,7 +391,7 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
                                              {c.id: genome_parameters(g, m, "ardupilot", firmware, sysid=c.id,
                                                                       fc=fl.flight_controller) for c in fl.copter}),
                             progress=lambda s: console.print(f"  {s}", highlight=False))
-        record = _guard_flight(lambda: _run_async(coord.fly(ready_timeout_s=300.0)))
+        record = _guard_flight(lambda: _run_async(coord.fly(ready_timeout_s=m.safety.coordinator_ready_fleet_s)))
     finally:
         session.close()
     summary = write_run_folder(out, record, g, m, genome_path=str(gp), mission_path=str(mission_path or fl.mission

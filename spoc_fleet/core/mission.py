@@ -187,7 +187,15 @@ class Safety(_Section):
     landed_height_m: float = Field(0.3, gt=0, description=(
         "chosen: a copter not in the air (MAVSDK) and lower than this above home has landed; above the FINken's "
         "feet and the height estimate's noise, below the fence floor"))
-    # the coordinator's time budgets (spoc-fleet fly, fly --sim)
+    # the coordinator's time budgets (spoc-fleet fly, fly --sim, rehearse)
+    coordinator_ready_s: float = Field(120.0, gt=0, description=(
+        "chosen: s for every copter to report, pass preflight, take off and reach the ready barrier (fly --sim)"))
+    coordinator_ready_rehearsal_s: float = Field(180.0, gt=0, description=(
+        "chosen: the same for a rehearsal, whose router, TLS sessions, serial links and agents start too"))
+    coordinator_ready_fleet_s: float = Field(300.0, gt=0, description=(
+        "chosen: the same for a real fleet: flight controllers boot and find their position estimate"))
+    copter_lost_after_s: float = Field(2.0, gt=0, description=(
+        "chosen: mission s without a copter's status (sent every 0.25 s) before the coordinator counts it lost"))
     coordinator_swarm_slack_s: float = Field(5.0, ge=0, description=(
         "chosen: lockstep: sim s past the swarm phase's end for every copter's last pose to arrive (10 Hz poses)"))
     coordinator_wall_factor: float = Field(2.0, ge=1, description=(

@@ -33,7 +33,6 @@ from ..core.bus import Inbox, Publisher
 log = logging.getLogger("spoc_fleet.coordinator")
 
 HEARTBEAT_PERIOD_S = 0.1  # wall
-LOST_AFTER_S = 2.0  # mission seconds without a status message
 
 
 class PreflightRefused(RuntimeError):
@@ -161,11 +160,12 @@ class Coordinator:
             await asyncio.sleep(HEARTBEAT_PERIOD_S)
 
     def _check_lost(self) -> None:
+        lost_after_s = self.mission.safety.copter_lost_after_s
         for tr in self.tracks.values():
             if tr.status is not None and not tr.lost and tr.status.phase not in ("landed", "error") and \
-                    (time.monotonic() - tr.status_wall_s) * self.speed > LOST_AFTER_S:
+                    (time.monotonic() - tr.status_wall_s) * self.speed > lost_after_s:
                 tr.lost = True
-                self.log_event(f"copter {tr.copter_id}", f"lost: no status for {LOST_AFTER_S:.0f} s", "error")
+                self.log_event(f"copter {tr.copter_id}", f"lost: no status for {lost_after_s:g} s", "error")
 
     # ---- phases ------------------------------------------------------------------------------
     async def _until(self, ok, timeout_wall_s: float, what: str, describe) -> None:
@@ -210,8 +210,11 @@ class Coordinator:
             raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
         self.log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
 
-    async def fly(self, ready_timeout_s: float = 120.0) -> FlightRecord:
-        """The whole mission. Raises PreflightRefused / FleetNotReady (after commanding abort or land)."""
+    async def fly(self, ready_timeout_s: float | None = None) -> FlightRecord:
+        """The whole mission. Raises PreflightRefused / FleetNotReady (after commanding abort or land).
+        `ready_timeout_s`: the take-off budget (default: the mission's safety.coordinator_ready_s)."""
+        if ready_timeout_s is None:
+            ready_timeout_s = self.mission.safety.coordinator_ready_s
         loop = asyncio.get_running_loop()
         self.pub = Publisher(self.session)
         self.inbox = Inbox(self.session, self.fleet, loop)

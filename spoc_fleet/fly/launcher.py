@@ -181,6 +181,13 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
+def flown_firmware(cfg) -> str:
+    """The firmware the simulated copters of `cfg` (its autopilot and firmware) serve: the identity's rule."""
+    from sim_bridge.mavlink.identity import IDENTITIES
+
+    return IDENTITIES[cfg.autopilot].flown_firmware(cfg.firmware)
+
+
 def expected_sim_params(cfg: SimFlight, sysids: dict[int, int] | None = None):
     """What preflight expects of each simulated copter: the whole exported file for its system id.
 
@@ -188,7 +195,7 @@ def expected_sim_params(cfg: SimFlight, sysids: dict[int, int] | None = None):
     copter i is `sim_copter_sysid(i)`."""
     from genome_export.params import genome_parameters
 
-    if cfg.autopilot == "px4" or cfg.firmware == "spoc-fork":
+    if flown_firmware(cfg) == "spoc-fork":
         return genome_parameters(cfg.genome, cfg.mission, "spoc-fork")
     if sysids is None:
         sysids = {i: sim_copter_sysid(i) for i in range(cfg.copters)}
@@ -226,7 +233,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
                     cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub,
                     "--speed", 1 if cfg.lockstep else cfg.speed,  # lockstep: the world's ticks are the clock
                     "--ranges", cfg.ranges_source] + (["--lockstep"] if cfg.lockstep else []) + ["--test-faults"] \
-                + ["--firmware", cfg.firmware if cfg.autopilot == "ardupilot" else "spoc-fork"]
+                + ["--firmware", flown_firmware(cfg)]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
@@ -398,7 +405,7 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
             bdir = work / f"bundle-{cid}"
             write_bundle(cfg.genome, cfg.mission, local, cid, bdir, source=str(cfg.genome_path), date="rehearsal",
                          install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir,
-                         firmware=cfg.firmware if cfg.autopilot == "ardupilot" else "spoc-fork")
+                         firmware=flown_firmware(cfg))
             argv, cwd = systemd_argv((bdir / FILES["unit"]).read_text())
             kids.start(f"agent-{cid}", [*_spoc(), *argv[1:]], cwd=cwd)  # this interpreter for the unit's binary
         progress(f"agents: {n} processes, each `spoc-fleet agent --config <its bundle>/agent.toml` (TLS, auth)")
@@ -415,7 +422,7 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
                             leader_id=ids[0], expected_params=expected, progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
         try:
-            record = await coord.fly(ready_timeout_s=180.0)
+            record = await coord.fly(ready_timeout_s=cfg.mission.safety.coordinator_ready_rehearsal_s)
         finally:
             watcher.cancel()
             await asyncio.gather(watcher, return_exceptions=True)
