@@ -21,7 +21,7 @@ import numpy as np
 
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
-from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.genome import Genome, copter_genes, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.episode import at_altitude, collided_now, sense
 from spoc_fleet.core.constants import GRAVITY_MPS2, MAX_JSBSIM_SWARM, check_swarm
@@ -134,6 +134,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
                 raise RuntimeError(f"copter {i} could not take off: {why}")
 
     genes = genome_arrays([genome], mission)
+    own = copter_genes(genome, mission)  # the agent's form of the same genes, for its control law
     s = genes.yaw_rad.shape[1]
     ticks = int(round(sc.swarm_phase_s * sim.control_rate_hz))
     per_tick = int(round(world.physics_rate_hz / cat.update_rate_hz))
@@ -167,7 +168,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
                     phase[i] = "ready"
                 continue
             if swarming:
-                a_ne = swarm_acceleration(genes, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
+                a_ne = swarm_acceleration(own, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
             else:
                 if anchor[i] is None:
                     anchor[i] = pos[i, :2].copy()

@@ -47,16 +47,21 @@ def test_commands_import_only_what_they_use(tmp_path, argv, also_absent):
     assert not mods & (HEAVY | also_absent), sorted(mods & (HEAVY | also_absent))
 
 
+# what the agent's process must not hold either, though the base install has it: numpy (~13 MB of a companion's
+# memory; the agent's control law is plain Python on behaviour's scalar kernels, spoc_fleet.core.control)
+AGENT_ABSENT = HEAVY | {"numpy"}
+
+
 def test_agent_start_up_imports_only_the_base_set(tmp_path):
     """The agent as it starts (imports, genome, mission, then its Zenoh session, which here has no router to reach,
-    so it stops with exit 2 there): nothing of the simulators, evolution or plots."""
+    so it stops with exit 2 there): nothing of the simulators, evolution or plots, and no numpy."""
     g = tmp_path / "g.json"
     subprocess.run([sys.executable, "-m", "spoc_fleet", "genome", "new", "--reference", "-o", str(g)], check=True,
                    capture_output=True)
     mods = imported(["-m", "spoc_fleet", "agent", "--connection", "udpin://127.0.0.1:45991", "--copter-id", "0",
                      "--genome", str(g), "--zenoh-connect", "tcp/127.0.0.1:1"], tmp_path, ok=(2,))
-    assert {"spoc_fleet.fly.agent", "mavsdk", "zenoh", "numpy"} <= mods
-    assert not mods & HEAVY, sorted(mods & HEAVY)
+    assert {"spoc_fleet.fly.agent", "spoc_fleet.core.control", "mavsdk", "zenoh", "pydantic"} <= mods
+    assert not mods & AGENT_ABSENT, sorted(mods & AGENT_ABSENT)
 
 
 def test_the_table_names_every_command_each_module_registers():

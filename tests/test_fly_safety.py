@@ -7,7 +7,7 @@ import pytest
 
 from spoc_fleet.core.control import altitude_acceleration, hold_acceleration, readings_vector, setpoint, swarm_acceleration
 from spoc_fleet.fly.safety import Inputs, SafetyLayer
-from spoc_fleet.core.genome import genome_arrays, reference_genome
+from spoc_fleet.core.genome import copter_genes, genome_arrays, random_genome, reference_genome
 
 
 def inp(t, pos=(0.0, 0.0, -5.0), ranges_age=0.0, coord_age=0.0, link=True, cmd=None):
@@ -84,7 +84,7 @@ def test_commands_and_link_loss(mission):
 
 def test_swarm_acceleration_is_the_behaviour_over_mass(mission):
     g = reference_genome("I")
-    genes = genome_arrays([g], mission)
+    genes = copter_genes(g, mission)
     readings, det = readings_vector(genes, [4], [2.0])  # sensor 4 at 90 deg sees a copter 2 m east
     a = swarm_acceleration(genes, readings, det, 0.0, False, mission)
     f = 2.0 * 2.0 - 1.0 / 2.0  # AR I: Pa r - Pb / r
@@ -97,13 +97,37 @@ def test_swarm_acceleration_is_the_behaviour_over_mass(mission):
     assert a_e[0] < 0 and abs(a_e[1]) < 1e-9
 
 
+@pytest.mark.parametrize("ar", ["I", "II", "III"])
+def test_the_agents_law_is_the_batched_algorithm_1(mission, ar):
+    """The agent's plain-Python law (scalar kernels, no numpy) and the simulators' batched numpy Algorithm 1 give
+    the same acceleration: random genomes and readings, the leader, AR III's Pc limits (Pa = 0, Pa = Pb)."""
+    from spoc_fleet.core.behaviour import acceleration_command, swarm_force, world_bearing
+
+    rng = np.random.default_rng(7)
+    genomes = [random_genome(rng, mission.sensors, ar) for _ in range(20)]
+    if ar == "III":
+        genomes += [genomes[0].model_copy(update={"pa": 0.0}), genomes[1].model_copy(update={"pa": genomes[1].pb})]
+    for k, g in enumerate(genomes):
+        own, batch = copter_genes(g, mission), genome_arrays([g], mission)
+        assert own.pc == batch.pc[0] or math.isinf(own.pc) and math.isinf(batch.pc[0])
+        readings = rng.uniform(0.2, 8.0, len(own.range_m))
+        detected = (readings < np.asarray(own.range_m)) & np.asarray(own.enabled)
+        yaw, leader = rng.uniform(-math.pi, math.pi), k % 3 == 0
+        a = swarm_acceleration(own, readings.tolist(), detected.tolist(), yaw, leader, mission)
+        force = swarm_force(batch.ar_id, batch.pa, batch.pb, batch.pc, readings[None, None], detected[None, None],
+                            world_bearing(np.array([[yaw]]), batch.yaw_rad),
+                            np.array(mission.leader_force_ne if leader else (0.0, 0.0))[None, None])
+        want = acceleration_command(force, batch.mass_kg, mission.simulator.max_accel_mps2)[0, 0]
+        np.testing.assert_allclose(a, want, rtol=1e-12, atol=1e-12)
+
+
 def test_readings_vector_ignores_unknown_and_disabled_sensors(mission):
     g = reference_genome("III")
     s = list(g.sensors)
     s[2] = s[2].model_copy(update={"yaw_rad": -1.0})
-    genes = genome_arrays([g.model_copy(update={"sensors": tuple(s)})], mission)
+    genes = copter_genes(g.model_copy(update={"sensors": tuple(s)}), mission)
     r, d = readings_vector(genes, [2, 3, 99, 5], [1.0, 2.0, 3.0, 7.0])
-    assert d.tolist().count(True) == 1 and d[3] and r[3] == 2.0
+    assert d.count(True) == 1 and d[3] and r[3] == 2.0
     assert not d[5]  # reads its max range: nothing
 
 

@@ -1,13 +1,19 @@
 """Thesis Algorithm 1: attraction-repulsion (AR) forces from sonar readings. The one implementation.
 
-Every simulator and the real-copter agent call these functions; the agent with a batch of one.
+Two layers, one source. The scalar kernels (`ar_i`, `ar_ii`, `ar_iii`, `ar_magnitude`, `acceleration_scalar`)
+are plain Python on floats (`math`): numba compiles them for the batch episode, and the companion agent runs
+them as they are (`spoc_fleet.core.control`: 16 sensors, one copter, no numpy in its process). The batched
+numpy API (`ar_force`, `swarm_force`, ...) runs the same kernels on arrays (`ar_iii` with numpy's exp, see
+`_on_arrays`) and imports numpy only when called, so importing this module costs a companion nothing.
 Arrays are batch first: (B, C, S) = runs, copters, sensors. Frames: NED, yaw clockwise from north,
 forces as (north, east) in newtons. A positive AR magnitude attracts towards the sensed copter.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import types
+from functools import lru_cache
+from math import exp, sqrt
 
 AR_I, AR_II, AR_III = 0, 1, 2
 
@@ -23,26 +29,50 @@ def ar_ii(r, pa, pb):
 
 
 def ar_iii(r, pa, pb, pc):
-    """AR III, Gazi-Passino (Eq. 4.3): r (Pa - Pb exp(-r^2/Pc)); Pc = inf and Pc = 0 are its limits."""
-    return r * (pa - pb * np.exp(-(r * r) / pc))
+    """AR III, Gazi-Passino (Eq. 4.3): r (Pa - Pb exp(-r^2/Pc)); Pc = inf and Pc = 0 are its limits.
+    Scalars (math's exp); `ar_force` runs this code on arrays with numpy's exp."""
+    return r * (pa - pb * exp(-(r * r) / pc))
 
 
 def ar_magnitude(ar_id, r, pa, pb, pc):
-    """AR magnitude F(r) of one reading (scalars; numba compiles it for the batch episode)."""
+    """AR magnitude F(r) of one reading (scalars: numba compiles it for the batch episode, the agent runs it)."""
     if ar_id == AR_I:
         return ar_i(r, pa, pb)
     if ar_id == AR_II:
         return ar_ii(r, pa, pb)
+    if pc == 0.0:  # the Pa = 0 limit, exp(-r^2/0) = 0, which numpy and numba reach by IEEE division; plain
+        return r * pa  # Python raises ZeroDivisionError instead
     return ar_iii(r, pa, pb, pc)
+
+
+def acceleration_scalar(fx, fy, mass_kg, max_accel_mps2):
+    """`acceleration_command` for one copter's force (north, east): scalars (the compiled batch episode, the agent)."""
+    ax, ay = fx / mass_kg, fy / mass_kg
+    norm = sqrt(ax * ax + ay * ay)
+    if norm > max_accel_mps2:
+        return ax * (max_accel_mps2 / norm), ay * (max_accel_mps2 / norm)
+    return ax, ay
+
+
+@lru_cache(maxsize=None)
+def _on_arrays(kernel):
+    """A scalar kernel's own code with numpy's exp and sqrt in place of math's: the batched API evaluates the one
+    formula on arrays (as numba compiles it for scalars), so no formula is written twice."""
+    import numpy as np
+
+    env = dict(kernel.__globals__, exp=np.exp, sqrt=np.sqrt)
+    return types.FunctionType(kernel.__code__, env, kernel.__name__, kernel.__defaults__, kernel.__closure__)
 
 
 def ar_force(ar_id, r_m, pa, pb, pc):
     """AR magnitude F(r) (thesis Eqs. 4.1-4.3, `ar_i`, `ar_ii`, `ar_iii`); all arguments broadcast together."""
+    import numpy as np
+
     r = np.asarray(r_m, dtype=float)
     ar_id = np.asarray(ar_id)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return np.where(ar_id == AR_I, ar_i(r, pa, pb), np.where(ar_id == AR_II, ar_ii(r, pa, pb),
-                                                                   ar_iii(r, pa, pb, pc)))
+                                                                   _on_arrays(ar_iii)(r, pa, pb, pc)))
 
 
 def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):
@@ -51,6 +81,8 @@ def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):
     The Gazi-Passino force r (Pa - Pb exp(-r^2/Pc)) is zero at r = 0 and at the comfort distance and most
     negative in between; below that peak the repulsion fades, so copters that come close push apart less.
     """
+    import numpy as np
+
     frac = np.linspace(0.0, 1.0, 1025)[1:-1]
     r = np.asarray(comfort_m, float)[..., None] * frac
     f = ar_force(AR_III, r, np.asarray(pa, float)[..., None], np.asarray(pb, float)[..., None],
@@ -61,6 +93,8 @@ def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):
 
 def world_bearing(copter_yaw_rad, sensor_yaw_rad):
     """World bearing of each sensor axis, (B, C) + (B, S) -> (B, C, S), radians clockwise from north."""
+    import numpy as np
+
     return np.asarray(copter_yaw_rad)[..., :, None] + np.asarray(sensor_yaw_rad)[..., None, :]
 
 
@@ -72,6 +106,8 @@ def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_for
     (zero for followers); axes: (cos, sin) of bearing_rad if already known; min_reading_m: (B,) or None, readings
     below it count as it (the ablation's "held-at-peak" AR III). Returns (B, C, 2) force north/east in N.
     """
+    import numpy as np
+
     shape = (-1,) + (1,) * (np.ndim(readings_m) - 1)
     if min_reading_m is not None:
         readings_m = np.maximum(readings_m, np.reshape(min_reading_m, shape))
@@ -88,6 +124,8 @@ def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_for
 
 def limit_norm(vec, max_norm):
     """Scale vectors (..., D) down to at most `max_norm` in length, keeping their direction."""
+    import numpy as np
+
     norm = np.linalg.norm(vec, axis=-1, keepdims=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(norm > max_norm, max_norm / norm, 1.0)
@@ -96,14 +134,8 @@ def limit_norm(vec, max_norm):
 
 def acceleration_command(force_ne, mass_kg, max_accel_mps2):
     """Acceleration = force / the genome's mass, limited in magnitude: (B, C, 2), (B,) -> (B, C, 2)."""
+    import numpy as np
+
     accel = force_ne / np.reshape(mass_kg, (-1,) + (1,) * (np.ndim(force_ne) - 1))
     return limit_norm(accel, max_accel_mps2)
 
-
-def acceleration_scalar(fx, fy, mass_kg, max_accel_mps2):
-    """`acceleration_command` for one copter's force (north, east): scalars, for the compiled batch episode."""
-    ax, ay = fx / mass_kg, fy / mass_kg
-    norm = np.sqrt(ax * ax + ay * ay)
-    if norm > max_accel_mps2:
-        return ax * (max_accel_mps2 / norm), ay * (max_accel_mps2 / norm)
-    return ax, ay

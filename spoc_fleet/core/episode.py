@@ -4,21 +4,21 @@ the swarm has collided.
 Batch first: positions (B, C, 3) NED, headings (B, C). The primitives are Algorithm 3 (`sensing`) and the
 world bearing (`behaviour`); this module is the glue between them and the genome's arrays, written once so
 that the batch simulator, the JSBSim backend, the MAVLink world, the recordings and the ablation all sense
-and judge a collision the same way.
+and judge a collision the same way. numpy loads on first use: the agent imports this module for the ready
+barrier (`at_altitude`) only.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
 from .behaviour import world_bearing
 from .genome import GenomeArrays
 from .mission import Mission
-from .sensing import cone_ranges, sonar_noise
 
 
 def sensor_bearings(yaws_rad, genes: GenomeArrays):
     """World bearing of every sensor: headings (B, C), genes of one genome or of B -> (B, C, S)."""
+    import numpy as np
+
     yaw = np.asarray(yaws_rad, float)
     return world_bearing(yaw, np.broadcast_to(genes.yaw_rad, (yaw.shape[0], genes.yaw_rad.shape[-1])))
 
@@ -30,6 +30,10 @@ def sense(positions_ned, yaws_rad, genes: GenomeArrays, mission: Mission, normal
     positions (B, C, 3), headings (B, C); `genes` of one genome (shared by every run) or of B genomes.
     Returns (readings_m, detected, bearing_rad), each (B, C, S); a sensor that sees nothing reads its range.
     """
+    import numpy as np
+
+    from .sensing import cone_ranges, sonar_noise
+
     pos = np.asarray(positions_ned, float)
     bearing = sensor_bearings(yaws_rad, genes)
     half_fov, range_m, enabled = (x[:, None, :] for x in (genes.half_fov_rad, genes.range_m, genes.enabled))
@@ -50,6 +54,8 @@ def at_altitude(down_m: float, velocity_down_mps: float, mission: Mission) -> bo
 def collisions(positions_ned, mission: Mission):
     """Thesis 6.1 at each instant of a batch: two centres closer (horizontally) than the collision distance, or
     a copter below the minimum altitude. positions (..., C, 3) -> bool (...)."""
+    import numpy as np
+
     p = np.asarray(positions_ned, float)
     d = p[..., :, None, :2] - p[..., None, :, :2]
     c = p.shape[-2]
@@ -65,6 +71,8 @@ def collided_now(positions_ned, mission: Mission) -> bool:
 
 def first_collision(times_s, positions_ned, mission: Mission) -> tuple[bool, float | None]:
     """On a record (T, C, 3) at times (T,): whether the swarm collided, and the first time it did."""
+    import numpy as np
+
     hit = collisions(positions_ned, mission)
     if not hit.any():
         return False, None

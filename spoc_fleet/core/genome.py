@@ -11,13 +11,15 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .errors import SpocInputError, validate_file
 from .mission import Behaviour, Mission, SensorCatalogue, Vehicle
+
+if TYPE_CHECKING:
+    import numpy as np
 
 GENOME_SCHEMA = "spoc.genome/1"
 AR_FUNCTIONS = ("I", "II", "III")
@@ -65,12 +67,15 @@ class Genome(BaseModel):
 
     # ---- derived -----------------------------------------------------------------------
     @property
-    def enabled(self) -> np.ndarray:
+    def enabled(self):
+        """(S,) bool array: which sensors are enabled."""
+        import numpy as np
+
         return np.array([s.enabled for s in self.sensors], dtype=bool)
 
     @property
     def n_enabled(self) -> int:
-        return int(self.enabled.sum())
+        return sum(s.enabled for s in self.sensors)
 
     def mass_kg(self, vehicle: Vehicle, catalogue: SensorCatalogue) -> float:
         """Table 2.1 masses plus one sonar per enabled sensor."""
@@ -116,15 +121,12 @@ class Genome(BaseModel):
         return self
 
 
-def ar3_pc(pa, pb, comfort_distance_m):
+def ar3_pc(pa: float, pb: float, comfort_distance_m: float) -> float:
     """Pc = d^2 / ln(Pb/Pa), so that F_III(d) = 0; inf when Pa == Pb, 0 when Pa == 0 (both limits of F)."""
-    pa = np.asarray(pa, dtype=float)
-    pb = np.asarray(pb, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_ratio = np.log(pb / pa)
-        pc = np.where(log_ratio > 0, comfort_distance_m**2 / np.where(log_ratio > 0, log_ratio, 1.0), np.inf)
-        pc = np.where(pa == 0, 0.0, pc)
-    return pc if pc.ndim else float(pc)
+    if pa == 0:
+        return 0.0
+    log_ratio = math.log(pb / pa) if pb > 0 else -math.inf
+    return comfort_distance_m**2 / log_ratio if log_ratio > 0 else math.inf
 
 
 # ---- construction ------------------------------------------------------------------------
@@ -136,7 +138,7 @@ def reference_genome(ar_function: str = "III", n_sensors: int = 16, range_m: flo
 
 
 def random_genome(
-    rng: np.random.Generator,
+    rng,
     catalogue: SensorCatalogue,
     ar_function: str = "III",
     init_range: float = 10.0,
@@ -179,10 +181,47 @@ def load_genome(path: str | Path, catalogue: SensorCatalogue | None = None) -> G
     return parse_genome(data, str(p), catalogue)
 
 
-# ---- arrays for the batched math ----------------------------------------------------------
+# ---- the genes as numbers: one copter (plain Python), a batch (numpy) ------------------------
+@dataclass(frozen=True)
+class CopterGenes:
+    """One genome's genes as floats and tuples, sensors padded to the mission's `max_sensors` (a padded sensor is
+    disabled): what the agent's per-tick control law reads (no numpy in a companion's process), and the row
+    `genome_arrays` stacks for the batched math."""
+
+    ar_id: int  # 0 = I, 1 = II, 2 = III
+    pa: float
+    pb: float
+    pc: float  # AR III only (inf/0 limits elsewhere)
+    yaw_rad: tuple[float, ...]  # (S,)
+    half_fov_rad: tuple[float, ...]  # (S,)
+    range_m: tuple[float, ...]  # (S,)
+    enabled: tuple[bool, ...]  # (S,)
+    mass_kg: float
+
+
+def copter_genes(genome: Genome, mission: Mission) -> CopterGenes:
+    s = mission.sensors.max_sensors
+    pad = s - len(genome.sensors)
+    yaw = tuple(x.yaw_rad for x in genome.sensors) + (-1.0,) * pad
+    fov = tuple(x.fov_deg for x in genome.sensors) + (1.0,) * pad
+    enabled = tuple(0.0 <= y < TWO_PI for y in yaw)
+    return CopterGenes(
+        ar_id=AR_FUNCTIONS.index(genome.ar_function),
+        pa=float(genome.pa),
+        pb=float(genome.pb),
+        pc=ar3_pc(genome.pa, genome.pb, mission.behaviour.comfort_distance_m),
+        yaw_rad=yaw,
+        half_fov_rad=tuple(math.radians(f) / 2.0 for f in fov),
+        range_m=tuple(x.range_m for x in genome.sensors) + (1.0,) * pad,
+        enabled=enabled,
+        mass_kg=mission.vehicle.bare_mass_kg + mission.sensors.sensor_kg * sum(enabled),
+    )
+
+
 @dataclass(frozen=True)
 class GenomeArrays:
-    """A batch of genomes as arrays (batch first), sensors padded to `max_sensors` and masked."""
+    """A batch of genomes as arrays (batch first), sensors padded to `max_sensors` and masked: the rows are
+    `copter_genes`."""
 
     ar_id: np.ndarray  # (B,) int: 0 = I, 1 = II, 2 = III
     pa: np.ndarray  # (B,)
@@ -204,25 +243,15 @@ class GenomeArrays:
 
 
 def genome_arrays(genomes: list[Genome], mission: Mission) -> GenomeArrays:
+    import numpy as np
+
+    rows = [copter_genes(g, mission) for g in genomes]
     s = mission.sensors.max_sensors
-    b = len(genomes)
-    yaw = np.full((b, s), -1.0)
-    fov = np.full((b, s), 1.0)
-    rng_m = np.full((b, s), 1.0)
-    for i, g in enumerate(genomes):
-        for j, sensor in enumerate(g.sensors):
-            yaw[i, j], fov[i, j], rng_m[i, j] = sensor.yaw_rad, sensor.fov_deg, sensor.range_m
-    enabled = (yaw >= 0.0) & (yaw < TWO_PI)
-    pa = np.array([g.pa for g in genomes], dtype=float)
-    pb = np.array([g.pb for g in genomes], dtype=float)
-    return GenomeArrays(
-        ar_id=np.array([AR_FUNCTIONS.index(g.ar_function) for g in genomes], dtype=np.int64),
-        pa=pa,
-        pb=pb,
-        pc=np.atleast_1d(ar3_pc(pa, pb, mission.behaviour.comfort_distance_m)),
-        yaw_rad=yaw,
-        half_fov_rad=np.radians(fov) / 2.0,
-        range_m=rng_m,
-        enabled=enabled,
-        mass_kg=mission.vehicle.bare_mass_kg + mission.sensors.sensor_kg * enabled.sum(axis=1),
-    )
+
+    def col(name: str, dtype=float) -> np.ndarray:
+        a = np.array([getattr(r, name) for r in rows], dtype=dtype)
+        return a.reshape(-1, s) if name in ("yaw_rad", "half_fov_rad", "range_m", "enabled") else a
+
+    return GenomeArrays(ar_id=col("ar_id", np.int64), pa=col("pa"), pb=col("pb"), pc=col("pc"), yaw_rad=col("yaw_rad"),
+                        half_fov_rad=col("half_fov_rad"), range_m=col("range_m"), enabled=col("enabled", bool),
+                        mass_kg=col("mass_kg"))

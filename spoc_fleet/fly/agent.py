@@ -24,10 +24,8 @@ import signal
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from spoc_fleet.core.fleet import Zenoh
-from spoc_fleet.core.genome import Genome, genome_arrays
+from spoc_fleet.core.genome import Genome, copter_genes
 from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
                                  StatusMessage, command_key, event_key, heartbeat_key, pose_key, ranges_key,
                                  status_key)
@@ -47,6 +45,14 @@ STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
 WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
 TEST_FREEZE_WALL_S = 6.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-th percentile of sorted values, linearly interpolated (numpy's default method)."""
+    pos = (len(sorted_values) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(sorted_values) - 1)
+    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (pos - lo)
 
 
 @dataclass
@@ -110,8 +116,8 @@ class _Latest:
     armed: bool = False
     in_air: bool = False
     link_ok: bool = True
-    readings: np.ndarray | None = None
-    detected: np.ndarray | None = None
+    readings: list[float] | None = None  # (S,) every genome sensor's latest reading
+    detected: list[bool] | None = None
     ranges_wall_s: float = -math.inf
     heartbeat_wall_s: float = -math.inf
     commands: list = field(default_factory=list)  # (sim time stamp, command); local ones stamped -inf
@@ -125,7 +131,7 @@ class _Latest:
 class Agent:
     def __init__(self, settings: AgentSettings):
         self.s = settings
-        self.genes = genome_arrays([settings.genome], settings.mission)
+        self.genes = copter_genes(settings.genome, settings.mission)
         self.latest = _Latest()
         self.phase = "connecting"
         self.safety: SafetyLayer | None = None
@@ -164,8 +170,8 @@ class Agent:
     def _status(self) -> StatusMessage:
         lat = None
         if self.latencies_ms:
-            a = np.asarray(self.latencies_ms)
-            lat = (float(np.percentile(a, 50)), float(np.percentile(a, 99)))
+            a = sorted(self.latencies_ms)
+            lat = (percentile(a, 50), percentile(a, 99))
         la = self.latest
         return StatusMessage(
             copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0), phase=self.phase,
@@ -294,7 +300,7 @@ class Agent:
 
         direct = MavlinkDirectAsync(system)
         sensor_map = DistanceSensorMap(self.s.genome, self.s.firmware)
-        readings = self.genes.range_m[0].copy()
+        readings = list(self.genes.range_m)
         async for m in direct.subscribe_message("DISTANCE_SENSOR"):
             try:
                 f = json.loads(m.fields_json)
@@ -302,13 +308,14 @@ class Agent:
                 cur, mx = float(f["current_distance"]) / 100.0, float(f["max_distance"]) / 100.0
             except (ValueError, KeyError, TypeError):
                 continue
-            genes = [g for g in sensor_map.genes(i, orient, kind) if self.genes.enabled[0, g]]
+            genes = [g for g in sensor_map.genes(i, orient, kind) if self.genes.enabled[g]]
             if not genes:
                 continue
             for g in genes:
-                readings[g] = min(cur, mx, self.genes.range_m[0, g])
-            det = readings < self.genes.range_m[0]
-            self.latest.readings, self.latest.detected = readings.copy(), det & self.genes.enabled[0]
+                readings[g] = min(cur, mx, self.genes.range_m[g])
+            self.latest.readings = list(readings)
+            self.latest.detected = [r < rmax and on for r, rmax, on in zip(readings, self.genes.range_m,
+                                                                           self.genes.enabled)]
             self.latest.ranges_wall_s = time.monotonic()
             self.latest.ranges_time_s = float(f.get("time_boot_ms", 0)) / 1000.0  # the vehicle's sim time
             self._ranges_event.set()
@@ -445,7 +452,7 @@ class Agent:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
         self.safety = SafetyLayer(s.mission, home_ne=(0.0, 0.0))
-        await self._send(off, self._hold_setpoint(np.asarray(self.latest.position_ned[:2])))
+        await self._send(off, self._hold_setpoint(self.latest.position_ned[:2]))
         if self.clock is None:  # lockstep: a stalled agent stalls the world, which leaves it out (and it holds)
             self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
                                              lambda age: self._on_stall(act, off, age))
@@ -472,9 +479,9 @@ class Agent:
 
     def _hold_setpoint(self, anchor_ne) -> tuple[float, float, float]:
         la = self.latest
-        a_ne = hold_acceleration(np.asarray(la.position_ned[:2]), np.asarray(la.velocity_ned[:2]), anchor_ne,
+        a_ne = hold_acceleration(la.position_ned[:2], la.velocity_ned[:2], anchor_ne,
                                  self.s.mission)
-        return setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), self.s.mission)
+        return setpoint(a_ne, la.position_ned[2], la.velocity_ned, self.s.mission)
 
     async def _vehicle_action(self, coro, what: str):
         """A vehicle command that the flight controller may refuse: a refusal is one clear error event (with the
@@ -495,17 +502,17 @@ class Agent:
     async def _send(self, off, accel_ned) -> None:
         from mavsdk.asyncio.plugins.offboard import AccelerationNed
 
-        a = np.asarray(accel_ned, float)
-        if not np.all(np.isfinite(a)):
+        a = tuple(float(x) for x in accel_ned)
+        if not all(map(math.isfinite, a)):
             # ArduPilot would fly a NaN acceleration (it does not filter it): never send one, hold instead
             self.setpoints_filtered += 1
             if self.setpoints_filtered == 1:
-                self._event(f"non-finite setpoint {a.tolist()} filtered: holding", "error")
+                self._event(f"non-finite setpoint {list(a)} filtered: holding", "error")
             la = self.latest
-            a = np.asarray(self._hold_setpoint(np.asarray(la.position_ned[:2])), float)
-            if not np.all(np.isfinite(a)):
-                a = np.zeros(3)
-        await self._call(off.set_acceleration_ned(AccelerationNed(*a.tolist())), "send a setpoint", 1.0)
+            a = self._hold_setpoint(la.position_ned[:2])
+            if not all(map(math.isfinite, a)):
+                a = (0.0, 0.0, 0.0)
+        await self._call(off.set_acceleration_ned(AccelerationNed(*a)), "send a setpoint", 1.0)
         self.setpoints += 1
         if self.clock is not None:  # the tick's answer names it; one per tick
             self.clock.setpoint_ned = tuple(float(x) for x in accel_ned)
@@ -576,12 +583,12 @@ class Agent:
                 self.phase = "flying"
             if d.action == "swarm":
                 if la.readings is None:
-                    a_ne = hold_acceleration(np.asarray(la.position_ned[:2]), np.asarray(la.velocity_ned[:2]),
+                    a_ne = hold_acceleration(la.position_ned[:2], la.velocity_ned[:2],
                                              d.anchor_ne, s.mission)
                 else:
                     a_ne = swarm_acceleration(self.genes, la.readings, la.detected, la.yaw_rad,
                                               la.leader_id == s.copter_id, s.mission)
-                await self._send(off, setpoint(a_ne, la.position_ned[2], np.asarray(la.velocity_ned), s.mission))
+                await self._send(off, setpoint(a_ne, la.position_ned[2], la.velocity_ned, s.mission))
                 if fresh:
                     self.latencies_ms.append((time.monotonic() - rx_wall) * 1000.0)
             elif d.action == "hold":

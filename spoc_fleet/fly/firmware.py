@@ -14,8 +14,7 @@
 from __future__ import annotations
 
 import logging
-
-import numpy as np
+import math
 
 from spoc_fleet.core.rangefinders import rangefinder_instances
 
@@ -84,7 +83,7 @@ def heading_problem(params: dict[str, float] | None) -> str | None:
     if not params or HEADING_PARAM not in params:
         return None
     v = params[HEADING_PARAM]
-    if v is not None and np.isfinite(v) and int(round(v)) == HEADING_HOLD:
+    if v is not None and math.isfinite(v) and int(round(v)) == HEADING_HOLD:
         return None
     return (f"{HEADING_PARAM}: copter has {v:g}, must be {HEADING_HOLD}: the agent's acceleration setpoints carry no "
             f"yaw (type_mask 3135), so ArduPilot would turn the copter along its velocity and swing the "

@@ -10,8 +10,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from spoc_fleet.core.mission import Mission
 
 # what the agent does in each mode
@@ -60,7 +58,7 @@ class Inputs:
 class Decision:
     mode: str
     action: str  # "hold", "swarm", "land", "kill", "stop"
-    anchor_ne: np.ndarray
+    anchor_ne: tuple[float, float]
     events: list[Transition] = field(default_factory=list)
 
 
@@ -70,11 +68,11 @@ class SafetyLayer:
     def __init__(self, mission: Mission, home_ne=(0.0, 0.0), sensor_period_s: float | None = None):
         self.mission = mission
         self.sf = mission.safety
-        self.home_ne = np.asarray(home_ne, float)
+        self.home_ne = (float(home_ne[0]), float(home_ne[1]))
         period = sensor_period_s or 1.0 / mission.sensors.update_rate_hz
         self.stale_after_s = self.sf.stale_range_periods * period
         self.mode = "wait"
-        self.anchor_ne: np.ndarray | None = None
+        self.anchor_ne: tuple[float, float] | None = None
         self._since_s = 0.0
         self._resume = "wait"
 
@@ -83,12 +81,12 @@ class SafetyLayer:
         self.mode = mode
         self._since_s = inp.now_s
         if anchor:
-            self.anchor_ne = np.asarray(inp.position_ned[:2], float)
+            self.anchor_ne = (float(inp.position_ned[0]), float(inp.position_ned[1]))
 
     def step(self, inp: Inputs) -> Decision:
         events: list[Transition] = []
         if self.anchor_ne is None:
-            self.anchor_ne = np.asarray(inp.position_ned[:2], float)
+            self.anchor_ne = (float(inp.position_ned[0]), float(inp.position_ned[1]))
         m = self.mode
         if m not in TERMINAL:
             if not inp.link_ok:
@@ -100,7 +98,7 @@ class SafetyLayer:
                 self._go("land", "land command from the coordinator", inp, events)
             else:
                 self._guard(inp, events)
-        return Decision(self.mode, ACTIONS[self.mode], self.anchor_ne.copy(), events)
+        return Decision(self.mode, ACTIONS[self.mode], self.anchor_ne, events)
 
     def _guard(self, inp: Inputs, events: list[Transition]) -> None:
         sf = self.sf
