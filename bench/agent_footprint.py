@@ -4,8 +4,10 @@ Flies `fly --sim` with one copter (the JSBSim world, the coordinator and one `sp
 the launcher starts them) and watches the agent from outside through /proc:
 - start-up: from the agent process's start (/proc/<pid>/stat) to its first status message on Zenoh (imports,
   config and genome checks, the Zenoh session; the MAVLink connection comes after);
-- RSS: the agent's peak resident set (VmHWM) over the flight, and its mavsdk_server child's, which a
-  Raspberry Pi holds as well;
+- RSS: the agent's peak resident set (VmHWM) over the flight: the Python agent process only (MAVSDK 4 runs
+  inside it, so there is no mavsdk_server; were there one, its peak is printed beside, not added); and which
+  libraries of note are mapped into the process at the end of the flight (numpy must not be: the agent's
+  control law is plain Python);
 - CPU per control tick: the agent's CPU time (utime + stime) over the swarm phase divided by the nominal
   control ticks (control_rate_hz x swarm-phase wall seconds), and the same for mavsdk_server.
 Baseline in the same run: a bare `python -c 'import mavsdk, zenoh'` (best of 5): its wall time, peak RSS and
@@ -63,6 +65,19 @@ def hwm_mb(pid: int) -> float:
     return mem_mb(pid).get("VmHWM", 0.0)
 
 
+NOTABLE = ("numpy", "pydantic_core", "zenoh", "mavsdk", "cryptography", "libcrypto", "numba", "llvmlite", "jsbsim")
+
+
+def mapped(pid: int) -> list[str]:
+    """Which NOTABLE libraries (shared objects) are mapped into the process now."""
+    try:
+        paths = {line.split()[-1] for line in Path(f"/proc/{pid}/maps").read_text().splitlines()
+                 if len(line.split()) >= 6}
+    except OSError:
+        return []
+    return [n for n in NOTABLE if any(f"/{n}" in p for p in paths)]
+
+
 def children(pid: int) -> list[int]:
     try:
         return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
@@ -103,6 +118,7 @@ class Watch:
         self.agent_hwm = self.server_hwm = 0.0
         self.agent_at_peak: dict[str, float] = {}  # the RSS parts when VmRSS was highest
         self.marks: dict[str, tuple[float, float, float]] = {}  # phase -> (wall, agent cpu, server cpu)
+        self.libraries: list[str] = []  # NOTABLE libraries mapped into the agent when the land command went out
         self._session = None
 
     def progress(self, text: str) -> None:
@@ -110,6 +126,8 @@ class Watch:
         for phase in ("start", "land"):
             if f"command {phase}" in text and phase not in self.marks and self.agent:
                 self.marks[phase] = (time.monotonic(), cpu_s(self.agent), cpu_s(self.server) if self.server else 0.0)
+                if phase == "land":
+                    self.libraries = mapped(self.agent)
 
     def _find(self) -> None:
         for pid in children(os.getpid()):
@@ -187,6 +205,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=30.0, help="swarm phase, s (speed 1)")
     ap.add_argument("--agent-python", default=None, help="interpreter the agent runs with (default: this one)")
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
     y0 = yardstick_evals_per_s()
     bare = bare_baseline()
     watch = Watch()
@@ -203,17 +222,19 @@ def main() -> None:
     a_ms, s_ms = (a1 - a0) / ticks * 1e3, (s1 - s0) / ticks * 1e3
     bare_ms = bare["cpu_s"] * 1e3
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"load average {os.getloadavg()[0]:.2f}; agent interpreter {args.agent_python or sys.executable}")
+          f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; agent interpreter {args.agent_python or sys.executable}")
     print(f"baseline: python -c 'import mavsdk, zenoh': {bare['wall_s']:.3f} s, {bare['rss_mb']:.1f} MB RSS, "
           f"{bare_ms:.0f} ms CPU (best of 5)")
     print(f"agent_startup_s={startup:.3f} s  ratio_to_bare={startup / bare['wall_s']:.2f}  "
           "(process start -> first status on Zenoh)")
     print(f"agent_rss_mb={watch.agent_hwm:.1f} MB  ratio_to_bare={watch.agent_hwm / bare['rss_mb']:.2f}  "
-          f"(peak VmHWM of the agent's process; target <= 70 MB; at the highest VmRSS sample "
+          f"(peak VmHWM of the Python agent process; target <= 70 MB; at the highest VmRSS sample "
           f"{watch.agent_at_peak.get('VmRSS', 0):.1f} MB = {watch.agent_at_peak.get('RssAnon', 0):.1f} MB own "
           f"(RssAnon) + {watch.agent_at_peak.get('RssFile', 0):.1f} MB mapped files, shared libraries (RssFile))"
           + (f"  mavsdk_server child {watch.server_hwm:.1f} MB" if watch.server else
              "  (MAVSDK runs in the agent's process: no mavsdk_server child)"))
+    print(f"agent libraries mapped: {', '.join(watch.libraries) or '(none read)'}; numpy "
+          f"{'LOADED' if 'numpy' in watch.libraries else 'not loaded'}")
     print(f"agent_cpu_per_tick_ms={a_ms:.3f} ms  ratio_to_bare={a_ms / bare_ms:.4f}  "
           f"({(a1 - a0) / (w1 - w0) * 100:.1f} % of one core over {w1 - w0:.1f} s, {ticks:.0f} ticks at "
           f"{rate_hz:g} Hz)" + (f"  mavsdk_server {s_ms:.3f} ms/tick ({(s1 - s0) / (w1 - w0) * 100:.1f} %)"
