@@ -14,7 +14,7 @@ from spoc_fleet.core.constants import MAX_MAVLINK_COPTERS, check_swarm
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import check_writable, write_text_atomic
 
-from ..core.cli import console, guarded
+from ..core.cli import console, guarded, warn_insecure
 
 app = typer.Typer(help="Make a secure fleet (init), check a fleet file, render the ground router's Zenoh config (TLS + auth + ACL).",
                   no_args_is_help=True)
@@ -178,15 +178,3 @@ def register(root: typer.Typer) -> None:
         raise typer.Exit(serve(cfg, stop, ready=lambda s: print(s, flush=True)))
 
 
-def warn_insecure(gaps: list[str], insecure: bool, what: str) -> None:
-    """Refuse an insecure bus (exit 2 naming what is missing) unless --insecure; then say so on every start."""
-    if not gaps:
-        return
-    if not insecure:
-        raise SpocInputError("--fleet" if what != "agent" else "--config",
-                             f"the fleet's bus is not secure: missing {'; '.join(gaps)}. Make a secure fleet with "
-                             "`spoc-fleet fleet init`, or give --insecure to run anyway")
-    from ..core.cli import err_console
-
-    err_console.print(f"[bold yellow]WARNING: INSECURE {what}:[/] missing {escape('; '.join(gaps))} (--insecure)",
-                      highlight=False, soft_wrap=True)

@@ -24,7 +24,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from ..core.cli import choice, console, err_console, guarded
+from ..core.cli import choice, console, err_console, guarded, warn_insecure
 
 Autopilot, Firmware, Ranges = choice("ardupilot", "px4"), choice(*FIRMWARES), choice("zenoh", "mavlink")
 
@@ -198,8 +198,6 @@ def register(app: typer.Typer) -> None:
                                      "id) or --connection/--copter-id/--genome [--sysid] [--lockstep]")
             from spoc_fleet.core.fleet import read_secret, security_gaps
 
-            from .fleet_cmd import warn_insecure
-
             cfg = load_agent_config(config)
             extra["firmware"] = firmware or cfg.firmware
             warn_insecure(security_gaps(cfg.zenoh), insecure, "agent")
@@ -238,8 +236,6 @@ def register(app: typer.Typer) -> None:
                 check_endpoint(e, "--zenoh-connect")
             for e in zenoh_listen:
                 check_endpoint(e, "--zenoh-listen")
-            from .fleet_cmd import warn_insecure
-
             if not all(_loopback(e) for e in list(zenoh_connect) + list(zenoh_listen)):
                 warn_insecure(["TLS and authentication (--zenoh-connect/--zenoh-listen endpoints leave this machine; "
                                "use --config with a bundle's agent.toml)"], insecure, "agent")
@@ -364,8 +360,6 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
     from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
 
     from spoc_fleet.core.fleet import fleet_security_gaps, read_secret
-
-    from .fleet_cmd import warn_insecure
 
     fl = load_fleet(fleet_file)
     warn_insecure(fleet_security_gaps(fl), insecure, "fleet")

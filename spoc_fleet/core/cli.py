@@ -58,6 +58,20 @@ def fail_missing_extra(exc: ImportError) -> None:
     raise SystemExit(2)
 
 
+def warn_insecure(gaps: list[str], insecure: bool, what: str) -> None:
+    """Refuse an insecure bus (exit 2 naming what is missing) unless --insecure; then say so on every start."""
+    if not gaps:
+        return
+    if not insecure:
+        raise SpocInputError("--fleet" if what != "agent" else "--config",
+                             f"the fleet's bus is not secure: missing {'; '.join(gaps)}. Make a secure fleet with "
+                             "`spoc-fleet fleet init`, or give --insecure to run anyway")
+    from rich.markup import escape
+
+    err_console.print(f"[bold yellow]WARNING: INSECURE {what}:[/] missing {escape('; '.join(gaps))} (--insecure)",
+                      highlight=False, soft_wrap=True)
+
+
 def run_app(app: typer.Typer, argv: list[str] | None = None) -> None:
     """Run a typer app so that SpocInputError becomes exit 2 with its message, not a traceback, and so does
     a command whose optional extra is not installed (every CLI entry point runs through here)."""
@@ -139,4 +153,4 @@ def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
 
 
 __all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "fail_missing_extra", "choice",
-           "version_option", "EXIT_CODES_HELP", "sys"]
+           "version_option", "warn_insecure", "EXIT_CODES_HELP", "sys"]
