@@ -103,6 +103,18 @@ def test_bad_input_exits_2_and_flies_nothing(tmp_path):
     assert r.returncode == 2 and "--sim/--fleet" in r.stderr
 
 
+@pytest.mark.parametrize("args,field", [
+    (["--connection", "udpin://127.0.0.1:45991", "--copter-id", 0, "--genome", REFERENCE, "--sysid", 0], "--sysid"),
+    (["--connection", "udpin://127.0.0.1:45991", "--copter-id", 0, "--genome", REFERENCE, "--sysid", 256], "--sysid"),
+    (["--connection", "udpin://127.0.0.1:45991", "--copter-id", 255, "--genome", REFERENCE], "--sysid"),  # no default
+    (["--config", "agent.toml", "--sysid", 3], "--config"),  # a bundle's copter id is its system id
+])
+def test_agent_system_id_bad_input_exits_2(tmp_path, args, field):
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "agent", *map(str, args)],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("override", ["1:GUID_TIMEOUT=3", "1:WP_YAW_BEHAVIOR=2"])
 def test_preflight_refuses_a_copter_whose_parameters_differ(tmp_path, override):

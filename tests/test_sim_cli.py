@@ -60,6 +60,10 @@ def test_sim_prints_urls_serves_mavlink_and_stops_cleanly(genome_file, sig):
     (["--zenoh-listen", "localhost"], "--zenoh-listen"),
     (["--lockstep-grace", "0"], "--lockstep-grace"),
     (["--lockstep", "--no-zenoh"], "--lockstep"),
+    (["--copters", "2", "--sysids", "3,3"], "--sysids"),  # one distinct MAVLink system id per copter
+    (["--copters", "2", "--sysids", "3"], "--sysids"),
+    (["--copters", "2", "--sysids", "3,256"], "--sysids"),
+    (["--copters", "2", "--sysids", "3,five"], "--sysids"),
 ])
 def test_sim_bad_input_exits_2_with_the_field(genome_file, args, field):
     r = subprocess.run(SPOC + ["sim", "--genome", str(genome_file), "--duration", "0.1"] + args,
