@@ -39,7 +39,7 @@ def test_help_imports_typer_and_nothing_of_the_domain(tmp_path):
     (["-m", "spoc_fleet", "genome", "new", "--reference", "-o", "g.json"], {"zenoh", "mavsdk", "sim_bridge"}),
     (["-m", "spoc_fleet", "genome", "--help"], {"zenoh", "mavsdk", "sim_bridge"}),
     (["-m", "spoc_fleet", "fleet", "check", str(ROOT / "missions/fleets/finken.toml")], {"mavsdk", "sim_bridge"}),
-    (["-m", "spoc_fleet", "agent", "--help"], {"zenoh", "mavsdk", "sim_bridge"}),
+    (["-m", "spoc_fleet", "agent", "--help"], {"zenoh", "mavsdk", "sim_bridge", "numpy", "typer", "click", "rich"}),
     (["-c", "from genome_export.cli import main; main(['params', '--help'])"], {"zenoh", "mavsdk", "sim_bridge"}),
 ])
 def test_commands_import_only_what_they_use(tmp_path, argv, also_absent):
@@ -48,8 +48,9 @@ def test_commands_import_only_what_they_use(tmp_path, argv, also_absent):
 
 
 # what the agent's process must not hold either, though the base install has it: numpy (~13 MB of a companion's
-# memory; the agent's control law is plain Python on behaviour's scalar kernels, spoc_fleet.core.control)
-AGENT_ABSENT = HEAVY | {"numpy"}
+# memory; the agent's control law is plain Python on behaviour's scalar kernels, spoc_fleet.core.control), and
+# typer/click (~3 MB; `agent` is an argparse command, spoc_fleet.cli.agent_cmd); rich only to print an error
+AGENT_ABSENT = HEAVY | {"numpy", "typer", "click"}
 
 
 def test_agent_start_up_imports_only_the_base_set(tmp_path):
@@ -109,3 +110,24 @@ def test_missing_extra_is_one_line_and_exit_2(tmp_path, mod, extra, entry, argv)
     assert "Traceback" not in r.stderr
     assert f"[{extra}] extra ({mod} is not installed)" in r.stderr and f"spoc-fleet[{extra}]" in r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_agent_help_and_usage_errors_without_typer(tmp_path):
+    """`spoc-fleet agent` runs on argparse: --help lists every option and the exit codes; a bad option or value is
+    exit 2 naming it, as everywhere in the CLI; the console entry point and `python -m spoc_fleet` both get it."""
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "agent", "--help"], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for opt in ("--config", "--connection", "--copter-id", "--sysid", "--genome", "--mission", "--fleet",
+                "--zenoh-connect", "--zenoh-listen", "--ranges", "--speed", "--publish-pose", "--firmware", "--watchdog",
+                "--lockstep", "--verbose", "--insecure", "copter-4.7", "Exit status: 0 done", "130 interrupted"):
+        assert opt in " ".join(r.stdout.split()), opt
+    assert "--test-faults" not in r.stdout  # the simulation's hidden hook
+    for argv, says in ((["--firmware", "copter-9"], "argument --firmware: invalid choice"),
+                       (["--copter-id", "x"], "argument --copter-id: invalid int value"),
+                       (["--bogus"], "unrecognized arguments: --bogus"),
+                       (["--watchdog", "100"], "--watchdog: must lie in [0.1, 60] s"),
+                       ([], "--connection/--copter-id/--genome: give all three (or --config)")):
+        r = subprocess.run([sys.executable, "-c", "from spoc_fleet.cli import main; main()", "agent", *argv],
+                           capture_output=True, text=True, cwd=tmp_path, timeout=120)
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, (argv, r.stderr)

@@ -1,23 +1,20 @@
 """`spoc-fleet`: the command line. Each concern has its own module; this file only assembles them.
 
-The modules load lazily: `spoc-fleet --help` imports typer and this file, `spoc-fleet genome ...` only the
-genome commands, `spoc-fleet agent` only the fly commands (no simulator, no evolution, no plots), so a
-companion computer with the base install starts the agent fast and small. A command whose optional
-extra is missing says which one to install (`spoc_fleet.core.extras`, in `run_app`).
+The modules load lazily: `spoc-fleet --help` imports typer and the table below, `spoc-fleet genome ...` only the
+genome commands, and `spoc-fleet agent` neither typer nor any other command (`agent_cmd`, on argparse: no
+simulator, evolution, plots, numpy, typer, click or rich), so a companion computer with the base install starts
+the agent fast and small. The typer app is `typer_app`. A command whose optional extra is missing says which
+one to install (`spoc_fleet.core.extras`, in `run_app`).
 """
 
 from __future__ import annotations
 
 import importlib
-from difflib import get_close_matches
-
-import typer
-from typer.core import TyperGroup
-
-from ..core.cli import new_app, run_app
+import sys
 
 # name -> (module in spoc_fleet.cli, how it adds itself, the one-line help `spoc-fleet --help` shows).
-# "app": the module's own typer app is the group; "register": module.register(app) adds the command.
+# "app": the module's own typer app is the group; "register": module.register(app) adds the command;
+# "argparse": the module's main(argv) is the command, run without typer (the agent, which a companion runs).
 # tests/test_cli_startup.py checks each line against the loaded command's own help.
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "genome": ("genome_cmd", "app", "Make and inspect genome files (spoc.genome/1)."),
@@ -41,7 +38,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                                                "responses; print the fit error."),
     "fly": ("fly_cmd", "register", "Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, "
                                    "run folder."),
-    "agent": ("fly_cmd", "register", "The companion-computer app: fly one copter of the swarm under the coordinator."),
+    "agent": ("agent_cmd", "argparse", "The companion-computer app: fly one copter of the swarm under the coordinator."),
     "fleet": ("fleet_cmd", "app", "Make a secure fleet (init), check a fleet file, render the ground router's "
                                   "Zenoh config (TLS + auth + ACL)."),
     "router": ("fleet_cmd", "register", "Run the fleet's ground router (Zenoh router mode, TLS + auth + ACL) until "
@@ -53,50 +50,23 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
-def load_command(name: str):
-    """The click command `name`, importing only the module that defines it."""
-    module, how, _ = COMMANDS[name]
-    mod = importlib.import_module(f"{__name__}.{module}")
-    holder = typer.Typer(rich_markup_mode=None, add_completion=False)  # plain help: rich's help renderer
-    if how == "app":                                                   # alone costs more than typer's import
-        mod.app.rich_markup_mode = None
-        holder.add_typer(mod.app, name=name)
-    else:
-        mod.register(holder)
-    group = typer.main.get_command(holder)
-    return group.commands[name] if hasattr(group, "commands") else group
-
-
-class LazyGroup(TyperGroup):
-    """The top-level group: lists COMMANDS without importing them; loads a command when it is run."""
-
-    def list_commands(self, ctx) -> list[str]:
-        return list(COMMANDS)
-
-    def get_command(self, ctx, cmd_name: str):
-        if cmd_name not in self.commands and cmd_name in COMMANDS:
-            self.commands[cmd_name] = load_command(cmd_name)
-        return self.commands.get(cmd_name)
-
-    def format_commands(self, ctx, formatter) -> None:
-        limit = formatter.width - 6 - max(map(len, COMMANDS))
-        rows = [(name, typer.core._click.utils.make_default_short_help(text, limit))
-                for name, (_, _, text) in COMMANDS.items()]
-        with formatter.section("Commands"):
-            formatter.write_dl(rows)
-
-    def resolve_command(self, ctx, args):
-        try:
-            return self._click_resolve_command(ctx, args)
-        except typer.core._click.exceptions.UsageError as e:
-            matches = get_close_matches(args[0], list(COMMANDS)) if args else []
-            if matches:
-                e.message = f"{e.message.rstrip('.')}. Did you mean {', '.join(map(repr, matches))}?"
-            raise
-
-
-app = new_app("spoc-fleet", "Evolve, simulate, fly and evaluate SPOC quadcopter swarms.", cls=LazyGroup)
-
 
 def main(argv: list[str] | None = None) -> None:
+    """The `spoc-fleet` console script: `agent` goes straight to its argparse command, the rest to the typer app."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args and args[0] in COMMANDS and COMMANDS[args[0]][1] == "argparse":
+        importlib.import_module(f"{__name__}.{COMMANDS[args[0]][0]}").main(args[1:])
+        return
+    from ..core.cli import run_app
+    from .typer_app import app
+
     run_app(app, argv)
+
+
+def __getattr__(name: str):
+    """`app`, `load_command`, `LazyGroup`: the typer side, loaded on first use."""
+    if name in ("app", "load_command", "LazyGroup"):
+        from . import typer_app
+
+        return getattr(typer_app, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

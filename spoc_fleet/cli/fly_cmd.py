@@ -1,14 +1,10 @@
-"""`spoc-fleet fly` (the coordinator, and in simulation everything) and `spoc-fleet agent` (one per copter)."""
+"""`spoc-fleet fly`: the coordinator, and in simulation everything (`spoc-fleet agent`, one per copter, is
+`agent_cmd`)."""
 
 from __future__ import annotations
 
-import asyncio
-import logging
-import math
 import os
 import shutil
-import signal
-import sys
 import tempfile
 import time
 from datetime import datetime, timezone
@@ -24,18 +20,12 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from ..core.cli import choice, console, err_console, guarded, warn_insecure
+from ..core.cli import choice, console, err_console, guarded, run_async, warn_insecure
+from .agent_cmd import check_speed
 
 Autopilot, Firmware, Ranges = choice("ardupilot", "px4"), choice(*FIRMWARES), choice("zenoh", "mavlink")
 
 EXIT_PREFLIGHT = 3
-
-
-def _check_speed(speed: float, sim: bool = False) -> float:
-    """(0, 20]; a simulated flight also takes 0 (as fast as lockstep allows)."""
-    if not (0 <= speed <= 20 if sim else 0 < speed <= 20):
-        raise SpocInputError("--speed", f"must lie in {'[0, 20]' if sim else '(0, 20]'} (got {speed})")
-    return speed
 
 
 def _print_summary(summary: dict, out: Path) -> None:
@@ -112,7 +102,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--genome/--reference", "give one of them")
         if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
             raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
-        _check_speed(speed, sim and lockstep)
+        check_speed(speed, sim and lockstep)
         if not 0 < lockstep_grace <= 600:
             raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
         if duration is not None and not duration > 0:
@@ -148,108 +138,6 @@ def register(app: typer.Typer) -> None:
         flight_run_folder(out, "fly", genome, ar, m, mission, n, logs, rerun, run,
                           lambda record: {"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock,
                                           "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults]})
-
-    @app.command("agent")
-    @guarded
-    def agent(
-        config: Optional[Path] = typer.Option(None, "--config", help="agent config (spoc.agent/1) from spoc-export bundle"),
-        connection: Optional[str] = typer.Option(None, "--connection", help="MAVLink URL: udpin://0.0.0.0:14540, "
-                                                 "serial:///dev/ttyAMA0:921600"),
-        copter_id: Optional[int] = typer.Option(None, "--copter-id", help="this copter's id in the fleet"),
-        sysid: Optional[int] = typer.Option(None, "--sysid", help="the flight controller's MAVLink system id, 1..255 "
-                                            "(the agent speaks as it, component 191: the exported SYSID_MYGCS); "
-                                            "default the --config's copter id, else --copter-id + 1 (fly --sim)"),
-        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file"),
-        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-        fleet: str = typer.Option("sim", "--fleet", help="fleet name (Zenoh keys spoc/<fleet>/...)"),
-        zenoh_connect: list[str] = typer.Option([], "--zenoh-connect", help="Zenoh endpoint, e.g. tcp/HOST:7447"),
-        zenoh_listen: list[str] = typer.Option([], "--zenoh-listen", help="Zenoh endpoint to listen on"),
-        ranges: str = typer.Option("", "--ranges", help="where ranges come from: zenoh (default) or mavlink"),
-        speed: float = typer.Option(1.0, "--speed", help="sim time per wall time of a sped-up simulation (1 real)"),
-        publish_pose: bool = typer.Option(False, "--publish-pose", help="publish this copter's pose (real fleets)"),
-        firmware: Optional[Firmware] = typer.Option(None, "--firmware", help="the flight controller's firmware "
-                                                    "(its rangefinder instance table); default the --config's, "
-                                                    "else spoc-fork"),
-        watchdog: float = typer.Option(1.0, "--watchdog", help="s without a control-loop tick before the agent holds"),
-        test_faults: bool = typer.Option(False, "--test-faults", hidden=True,
-                                         help="simulation: SIGUSR1 freezes the control loop (fault freeze-agent)"),
-        lockstep: bool = typer.Option(False, "--lockstep", help="simulation: sim time from the world's ticks, one "
-                                      "answer per tick (fly --sim starts agents so)"),
-        verbose: bool = typer.Option(False, "--verbose", "-v", help="log to stderr"),
-        insecure: bool = typer.Option(False, "--insecure", help="use a bus without mutual TLS and authentication "
-                                      "(refused otherwise, unless every endpoint is loopback)"),
-    ):
-        """The companion-computer app: fly one copter of the swarm under the coordinator."""
-        from spoc_fleet.core.fleet import load_agent_config
-        from spoc_fleet.fly.agent import Agent, AgentSettings
-        from spoc_fleet.core.messages import check_fleet_name
-
-        logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, stream=sys.stderr,
-                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
-        _check_speed(speed)
-        if not (math.isfinite(watchdog) and 0.1 <= watchdog <= 60.0):
-            raise SpocInputError("--watchdog", f"must lie in [0.1, 60] s (got {watchdog!r})")
-        extra = dict(firmware=firmware or "spoc-fork", watchdog_s=watchdog, test_faults=test_faults)
-        if sysid is not None and not 1 <= sysid <= 255:
-            raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
-        if config is not None:
-            if connection or copter_id is not None or genome or lockstep or sysid is not None:
-                raise SpocInputError("--config", "give either --config (a real copter; its copter id is the system "
-                                     "id) or --connection/--copter-id/--genome [--sysid] [--lockstep]")
-            from spoc_fleet.core.fleet import read_secret, security_gaps
-
-            cfg = load_agent_config(config)
-            extra["firmware"] = firmware or cfg.firmware
-            warn_insecure(security_gaps(cfg.zenoh), insecure, "agent")
-            m = load_mission(cfg.resolve(config, cfg.mission))
-            g = load_genome(cfg.resolve(config, cfg.genome), m.sensors)
-            pw = None
-            if cfg.zenoh.auth is not None and cfg.zenoh.auth.password_file:
-                pw = read_secret(cfg.resolve(config, cfg.zenoh.auth.password_file), "zenoh.auth.password_file")
-            settings = AgentSettings(copter_id=cfg.copter_id, connection=cfg.connection, genome=g, mission=m,
-                                     fleet=cfg.fleet, zenoh=cfg.zenoh, zenoh_password=pw,
-                                     zenoh_base=str(config.resolve().parent),
-                                     ranges_source=ranges or cfg.ranges_source, speed=speed,
-                                     publish_pose=True, home_ne_m=cfg.home_ne_m, sysid=cfg.copter_id, **extra)
-        else:
-            if not connection or copter_id is None or genome is None:
-                raise SpocInputError("--connection/--copter-id/--genome", "give all three (or --config)")
-            from spoc_fleet.core.fleet import _connection
-
-            try:
-                _connection(connection)
-            except ValueError as exc:
-                raise SpocInputError("--connection", str(exc)) from None
-            if not 0 <= copter_id <= 65535:
-                raise SpocInputError("--copter-id", f"must lie in [0, 65535] (got {copter_id})")
-            if sysid is None:
-                from spoc_fleet.core.fc_params import sim_copter_sysid
-
-                sysid = sim_copter_sysid(copter_id)
-                if sysid > 255:
-                    raise SpocInputError("--sysid", f"missing: copter {copter_id} has no default system id "
-                                                    "(copter id + 1 must lie in 1..255); give --sysid")
-            check_fleet_name(fleet)
-            from spoc_fleet.core.bus import check_endpoint
-
-            for e in zenoh_connect:
-                check_endpoint(e, "--zenoh-connect")
-            for e in zenoh_listen:
-                check_endpoint(e, "--zenoh-listen")
-            if not all(_loopback(e) for e in list(zenoh_connect) + list(zenoh_listen)):
-                warn_insecure(["TLS and authentication (--zenoh-connect/--zenoh-listen endpoints leave this machine; "
-                               "use --config with a bundle's agent.toml)"], insecure, "agent")
-            m = load_mission(mission)
-            g = load_genome(genome, m.sensors)
-            settings = AgentSettings(copter_id=copter_id, connection=connection, genome=g, mission=m, fleet=fleet,
-                                     zenoh_connect=tuple(zenoh_connect), zenoh_listen=tuple(zenoh_listen),
-                                     ranges_source=ranges or "zenoh", speed=speed, publish_pose=publish_pose,
-                                     **extra, lockstep=lockstep, sysid=sysid)
-        if settings.ranges_source not in ("zenoh", "mavlink"):
-            raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
-        agent_app = Agent(settings)
-        code = _run_async(agent_app.run(), first_signal=agent_app.request_land)
-        raise typer.Exit(code)
 
 
 def _progress(text: str) -> None:
@@ -292,7 +180,7 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
                 console.print(f"--rerun: no display here; open the recording later with `rerun {out / 'run.rrd'}`")
         t0 = time.monotonic()
         try:
-            record = _guard_flight(lambda: _run_async(run(g, gpath, mpath, log_dir, live.pose if live else None)))
+            record = _guard_flight(lambda: run_async(run(g, gpath, mpath, log_dir, live.pose if live else None)))
         finally:
             if live is not None:
                 live.close()
@@ -305,49 +193,6 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     _print_summary(summary, out)
-
-
-def _run_async(coro, first_signal=None):
-    """Run a coroutine; SIGTERM/SIGINT cancel it (the finally blocks tear down what it started).
-
-    With `first_signal`, the first signal calls it instead and, if it returns True (the agent lands
-    first), the coroutine goes on; a second signal cancels it.
-    """
-    async def main():
-        task = asyncio.ensure_future(coro)
-        loop = asyncio.get_running_loop()
-        seen = []
-
-        def on_signal():
-            seen.append(1)
-            if not (first_signal is not None and len(seen) == 1 and first_signal()):
-                task.cancel()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, on_signal)
-        try:
-            return await task
-        except asyncio.CancelledError:
-            err_console.print("interrupted: stopped every process this run started")
-            raise SystemExit(130) from None
-
-    return asyncio.run(main())
-
-
-def _loopback(endpoint: str) -> bool:
-    """A Zenoh locator on this machine only (tcp/127.0.0.1:7447, tcp/localhost:..., unixsock-stream/...)."""
-    import ipaddress
-
-    proto, _, rest = endpoint.partition("/")
-    if proto == "unixsock-stream":
-        return True
-    host = rest.rpartition(":")[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path],
@@ -385,7 +230,7 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
                                              {c.id: genome_parameters(g, m, "ardupilot", firmware, sysid=c.id,
                                                                       fc=fl.flight_controller) for c in fl.copter}),
                             progress=lambda s: console.print(f"  {s}", highlight=False))
-        record = _guard_flight(lambda: _run_async(coord.fly(ready_timeout_s=m.safety.coordinator_ready_fleet_s)))
+        record = _guard_flight(lambda: run_async(coord.fly(ready_timeout_s=m.safety.coordinator_ready_fleet_s)))
     finally:
         session.close()
     summary = write_run_folder(out, record, g, m, genome_path=str(gp), mission_path=str(mission_path or fl.mission

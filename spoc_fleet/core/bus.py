@@ -24,6 +24,22 @@ from .messages import (BusDecoder, EventMessage, PoseMessage, RangesMessage, cop
 log = logging.getLogger("spoc_fleet.core.bus")
 
 
+def is_loopback(endpoint: str) -> bool:
+    """A Zenoh locator on this machine only (tcp/127.0.0.1:7447, tcp/localhost:..., unixsock-stream/...)."""
+    import ipaddress
+
+    proto, _, rest = endpoint.partition("/")
+    if proto == "unixsock-stream":
+        return True
+    host = rest.rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def check_endpoint(endpoint: str, field: str = "--zenoh-listen") -> str:
     """A Zenoh locator such as tcp/127.0.0.1:7447 (protocol/host:port)."""
     proto, _, rest = endpoint.partition("/")

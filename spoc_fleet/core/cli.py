@@ -1,11 +1,16 @@
-"""What every command line of SPOC fleet shares: bad input -> one message and exit status 2."""
+"""What every command line of SPOC fleet shares: bad input -> one message and exit status 2.
+
+typer loads only where a typer app is built (`new_app`, `version_option`): `spoc-fleet agent` runs on argparse
+with these same conventions and never imports typer, click or rich (unless it has an error to print)."""
 
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-import typer
+if TYPE_CHECKING:
+    import typer
+
 
 from spoc_fleet.core.errors import SpocInputError
 
@@ -72,7 +77,37 @@ def warn_insecure(gaps: list[str], insecure: bool, what: str) -> None:
                       highlight=False, soft_wrap=True)
 
 
-def run_app(app: typer.Typer, argv: list[str] | None = None) -> None:
+def run_async(coro, first_signal=None):
+    """Run a coroutine; SIGTERM/SIGINT cancel it (the finally blocks tear down what it started), exit 130.
+
+    With `first_signal`, the first signal calls it instead and, if it returns True (the agent lands
+    first), the coroutine goes on; a second signal cancels it.
+    """
+    import asyncio
+    import signal
+
+    async def main():
+        task = asyncio.ensure_future(coro)
+        loop = asyncio.get_running_loop()
+        seen = []
+
+        def on_signal():
+            seen.append(1)
+            if not (first_signal is not None and len(seen) == 1 and first_signal()):
+                task.cancel()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal)
+        try:
+            return await task
+        except asyncio.CancelledError:
+            err_console.print("interrupted: stopped every process this run started")
+            raise SystemExit(EXIT_INTERRUPTED) from None
+
+    return asyncio.run(main())
+
+
+def run_app(app: "typer.Typer", argv: list[str] | None = None) -> None:
     """Run a typer app so that SpocInputError becomes exit 2 with its message, not a traceback, and so does
     a command whose optional extra is not installed (every CLI entry point runs through here)."""
     try:
@@ -122,18 +157,24 @@ def version_option(prog: str):
 
     def show(value: bool) -> None:
         if value:
+            import typer
+
             from . import __version__
 
             print(f"{prog} {__version__}")
             raise typer.Exit()
 
+    import typer
+
     return typer.Option(False, "--version", callback=show, is_eager=True, help="print the version and exit")
 
 
-def new_app(prog: str, help: str, **kw) -> typer.Typer:
+def new_app(prog: str, help: str, **kw) -> "typer.Typer":
     """A top-level CLI (spoc-fleet, spoc-export) with the project's conventions: help when run bare, plain help
     text (rich's help renderer costs more than typer's import), no completion or pretty tracebacks, the exit codes
     as the epilog, and `--version`."""
+    import typer
+
     app = typer.Typer(name=prog, help=help, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                       rich_markup_mode=None, epilog=EXIT_CODES_HELP, **kw)
 
@@ -153,4 +194,4 @@ def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
 
 
 __all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "fail_missing_extra", "choice",
-           "version_option", "warn_insecure", "EXIT_CODES_HELP", "sys"]
+           "version_option", "warn_insecure", "run_async", "EXIT_CODES_HELP", "sys"]
