@@ -118,7 +118,7 @@ class Naming:
     @property
     def takeoff_alt(self) -> str:
         """The take-off altitude a take-off without one climbs to: PILOT_TKOFF_ALT (cm) up to 4.6, PILOT_TKO_ALT_M
-        (m) in 4.7 (ArduPilot/ParameterRepository Copter-4.7 metadata; what a 4.7.1 board reports)."""
+        (m) in 4.7 (ArduPilot/ParameterRepository Copter-4.7 metadata; what a 4.7 board reports)."""
         return "PILOT_TKO_ALT_M" if self.metres else "PILOT_TKOFF_ALT"
 
     @property
