@@ -32,7 +32,6 @@ PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # SimVehicle.takeoff's limit
 READY_ALTITUDE_M = 0.05  # ready barrier: every copter within this of the mission altitude ...
 READY_SPEED_MPS = 0.05  # ... and slower than this
-READY_TIMEOUT_S = 60.0  # no take-off of 5 m takes this long; past it the model is broken, not the input
 
 
 def physics_rate_hz(mission: Mission) -> float:
@@ -95,14 +94,15 @@ def take_off(world, mission: Mission) -> float:
             if not ok:
                 raise RuntimeError(f"copter {i} could not take off: {why}")
     tick = max(1, int(round(world.physics_rate_hz / mission.simulator.control_rate_hz)))
-    while world.time_s < READY_TIMEOUT_S:
+    while world.time_s < mission.safety.takeoff_timeout_s:
         world.step(tick)
         pos, vel = world.positions_ned(), world.velocities_ned()
         if (all(v.mode == "hold" for v in world.vehicles) and np.all(np.abs(pos[:, 2] + alt) < READY_ALTITUDE_M)
                 and np.all(np.linalg.norm(vel, axis=1) < READY_SPEED_MPS)):
             world.drain_events()
             return world.time_s
-    raise RuntimeError(f"the copters were not all at {alt:g} m after {READY_TIMEOUT_S:g} s of take-off")
+    raise RuntimeError(f"the copters were not all at {alt:g} m after {mission.safety.takeoff_timeout_s:g} s of "
+                       "take-off (safety.takeoff_timeout_s)")
 
 
 def quantise(accel_ned) -> np.ndarray:
@@ -175,8 +175,9 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
                 a_ne = hold_acceleration(pos[i, :2], vel[i, :2], anchor[i], mission)
             v.set_acceleration_target(quantise(setpoint(a_ne, float(pos[i, 2]), vel[i], mission)))
         all_ready_before = all(p == "ready" for p in phase)
-        if start_tick is None and world.time_s > READY_TIMEOUT_S:
-            raise RuntimeError(f"the copters were not all at {alt:g} m after {READY_TIMEOUT_S:g} s of take-off")
+        if start_tick is None and world.time_s > mission.safety.takeoff_timeout_s:
+            raise RuntimeError(f"the copters were not all at {alt:g} m after {mission.safety.takeoff_timeout_s:g} s "
+                               "of take-off (safety.takeoff_timeout_s)")
         for step in range(per_tick):
             world.step(1)
             if swarming and not collided and collided_now(world.positions_ned(), mission):

@@ -46,7 +46,7 @@ def test_model_swarm_caps():
 
 THRESHOLDS = {"vehicle": ["lift_check_tilt_deg"],
               "safety": ["agent_connect_timeout_s", "agent_health_timeout_s", "agent_command_timeout_s",
-                         "agent_takeoff_timeout_s", "landing_timeout_s", "landed_height_m", "coordinator_ready_s",
+                         "takeoff_timeout_s", "agent_call_timeout_s", "landing_timeout_s", "landed_height_m", "coordinator_ready_s",
                          "coordinator_ready_rehearsal_s", "coordinator_ready_fleet_s", "copter_lost_after_s",
                          "coordinator_swarm_slack_s",
                          "coordinator_wall_factor", "coordinator_wall_slack_s", "coordinator_landing_s",

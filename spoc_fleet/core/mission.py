@@ -178,9 +178,12 @@ class Safety(_Section):
         "chosen: wall s for the flight controller to report a good position estimate before the agent gives up"))
     agent_command_timeout_s: float = Field(300.0, gt=0, description=(
         "chosen: wall s the agent waits in preflight for the coordinator's take-off command (time to start it)"))
-    agent_takeoff_timeout_s: float = Field(60.0, gt=0, description=(
-        "chosen: mission s for the take-off to reach the ready barrier; a working climb takes seconds "
-        "(5 m at 1 m/s), past this it is stuck"))
+    takeoff_timeout_s: float = Field(60.0, gt=0, description=(
+        "chosen: mission s for the take-off to reach the ready barrier (agent, the JSBSim backend); a working "
+        "climb takes seconds (5 m at 1 m/s), past this it is stuck"))
+    agent_call_timeout_s: float = Field(5.0, gt=0, description=(
+        "chosen: wall s for any single MAVSDK call (arm, take-off, mode, disarm) to answer; a live link answers "
+        "in milliseconds"))
     landing_timeout_s: float = Field(60.0, gt=0, description=(
         "chosen: mission s a copter may still be in the air after its land command before the agent reports an "
         "error; 3x a descent from the 10 m fence ceiling at ArduPilot's LAND_SPEED (50 cm/s)"))

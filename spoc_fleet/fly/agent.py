@@ -40,7 +40,6 @@ from .watchdog import ControlWatchdog
 
 log = logging.getLogger("spoc_fleet.agent")
 
-VEHICLE_TIMEOUT_S = 5.0  # any single MAVSDK call
 STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
 WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
@@ -376,7 +375,10 @@ class Agent:
             self.pub.close()
             self.session.close()
 
-    async def _call(self, coro, what: str, timeout_s: float = VEHICLE_TIMEOUT_S):
+    async def _call(self, coro, what: str, timeout_s: float | None = None):
+        """Await one MAVSDK call within `timeout_s` (default: the mission's safety.agent_call_timeout_s)."""
+        if timeout_s is None:
+            timeout_s = self.s.mission.safety.agent_call_timeout_s
         try:
             return await asyncio.wait_for(coro, timeout_s)
         except asyncio.TimeoutError:
@@ -438,8 +440,8 @@ class Agent:
         await self._vehicle_action(act.arm(), "arm")
         await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
-        end = time.monotonic() + sf.agent_takeoff_timeout_s / s.speed
-        t_end = self.mission_now_s() + sf.agent_takeoff_timeout_s
+        end = time.monotonic() + sf.takeoff_timeout_s / s.speed
+        t_end = self.mission_now_s() + sf.takeoff_timeout_s
         while True:
             if self.clock is not None:
                 await self._next_tick()  # the first tick answered is the join
@@ -447,7 +449,7 @@ class Agent:
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
             if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
-                raise TimeoutError(f"not at {alt} m after {sf.agent_takeoff_timeout_s:.0f} s")
+                raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s")
             if self.clock is None:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
@@ -613,7 +615,7 @@ class Agent:
         if self._watchdog is not None:
             self._watchdog.disarm()
         try:
-            await asyncio.wait_for(off.stop(), VEHICLE_TIMEOUT_S)
+            await asyncio.wait_for(off.stop(), self.s.mission.safety.agent_call_timeout_s)
         except Exception as exc:  # landing matters more than a clean offboard exit
             log.warning("offboard stop: %s", exc)
         await self._call(act.land(), "land")
@@ -637,7 +639,7 @@ class Agent:
         self._event("landed")
         if self.latest.armed:
             try:
-                await asyncio.wait_for(act.disarm(), VEHICLE_TIMEOUT_S)
+                await asyncio.wait_for(act.disarm(), self.s.mission.safety.agent_call_timeout_s)
             except Exception as exc:  # ArduPilot disarms by itself after landing
                 log.info("disarm: %s", exc)
         return 0
