@@ -14,7 +14,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import check_writable, write_json_atomic, write_text_atomic
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from ..core.cli import console, guarded
+from ..core.cli import check_workers, console, guarded
 
 GAP_SCHEMA = "spoc.reality-gap/1"
 MAX_GAP_GENOMES = 1000
@@ -46,8 +46,7 @@ def register(app: typer.Typer) -> None:
                                                   f"(got {reality_gap})")
         if repeats < 1:
             raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         if not reality_gap and sitl:
             raise SpocInputError("--sitl", "only with --reality-gap N")
         if not reality_gap and (figure is not None or gap_json is not None):

@@ -18,7 +18,7 @@ from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
-from ..core.cli import choice, console, guarded
+from ..core.cli import check_workers, choice, console, guarded
 
 Backend = choice(*BACKENDS)
 
@@ -45,8 +45,7 @@ def register(app: typer.Typer) -> None:
         """Evaluate a genome: objective means +- sd over repeats, flight paths, trajectory CSV."""
         if repeats < 1:
             raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         for p, name in ((plot, "--plot"), (trajectory_out, "--trajectory-out"), (rerun, "--rerun")):
             if p is not None:
                 check_writable(p, name)

@@ -13,7 +13,7 @@ from rich.text import Text
 
 from spoc_fleet.core.errors import SpocInputError
 
-from ..core.cli import console, guarded, option_choice
+from ..core.cli import check_workers, console, guarded, option_choice
 
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
@@ -148,8 +148,7 @@ def register(app: typer.Typer) -> None:
 
         given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, generations=generations,
                      population=population, seed=seed, cohesion_objective=cohesion, selection=selection)
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         if out.exists() and not out.is_dir():
             raise SpocInputError("--out", f"{out} is a file; give a folder")
         base = None
@@ -205,8 +204,7 @@ def register(app: typer.Typer) -> None:
 
         if generations is not None and generations < 1:
             raise SpocInputError("--generations", f"must be at least 1 (got {generations})")
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         camp = load_campaign(file)
         t0 = time.perf_counter()
         if per_experiment:
@@ -419,8 +417,7 @@ def register_baseline(app: typer.Typer) -> None:
         from spoc_fleet.evolution.distributed import Evaluator
         from spoc_fleet.evolution.ea import run_lockstep
 
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         if budget is not None and budget < 1:
             raise SpocInputError("--budget", f"must be at least 1 evaluation (got {budget})")
         templates = baselines.like(like)
@@ -487,8 +484,7 @@ def register_baseline(app: typer.Typer) -> None:
         from spoc_fleet.evolution.distributed import Evaluator
         from spoc_fleet.evolution.ea import run_lockstep
 
-        if workers < 0:
-            raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+        check_workers(workers)
         names = tuple(m.strip() for m in methods.split(",") if m.strip())
         t0 = time.perf_counter()
         with Evaluator(workers=workers, scheduler=scheduler) as ev:

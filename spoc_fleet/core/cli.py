@@ -186,6 +186,13 @@ def new_app(prog: str, help: str, **kw) -> "typer.Typer":
     return app
 
 
+def check_workers(workers: int) -> int:
+    """`--workers`: a process count, 0 = one per core (the one check every parallel command makes)."""
+    if workers < 0:
+        raise SpocInputError("--workers", f"must be >= 0 (got {workers})")
+    return workers
+
+
 def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
     """Validate a string option against a fixed set, with the CLI's usual error."""
     if value not in allowed:
