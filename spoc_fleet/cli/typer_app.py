@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib
 from difflib import get_close_matches
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -17,12 +16,14 @@ def load_command(name: str):
     """The click command `name`, importing only the module that defines it."""
     module, how, _ = COMMANDS[name]
     mod = importlib.import_module(f"spoc_fleet.cli.{module}")
-    if how == "argparse":  # its own parser: the click command hands every argument over
-        return click.Command(name, help=mod.parser().description, add_help_option=False, callback=lambda args: mod.main(list(args)),
-                             params=[click.Argument(["args"], nargs=-1, type=click.UNPROCESSED)],
-                             context_settings={"ignore_unknown_options": True})
     holder = typer.Typer(rich_markup_mode=None, add_completion=False)  # plain help: rich's help renderer
-    if how == "app":                                                   # alone costs more than typer's import
+    if how == "argparse":  # its own parser: this command hands every argument (--help too) over to it
+        def forward(ctx: typer.Context) -> None:
+            mod.main(list(ctx.args))
+
+        holder.command(name, help=mod.parser().description, add_help_option=False,
+                       context_settings={"ignore_unknown_options": True, "allow_extra_args": True})(forward)
+    elif how == "app":                                                 # alone costs more than typer's import
         mod.app.rich_markup_mode = None
         holder.add_typer(mod.app, name=name)
     else:
