@@ -30,8 +30,6 @@ from .batch.simulator import BatchResult, per_run_simulate
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # SimVehicle.takeoff's limit
-READY_ALTITUDE_M = 0.05  # ready barrier: every copter within this of the mission altitude ...
-READY_SPEED_MPS = 0.05  # ... and slower than this
 
 
 def physics_rate_hz(mission: Mission) -> float:
@@ -86,7 +84,8 @@ simulate.validate = validate  # spoc_fleet.evaluation checks the input in the ca
 
 
 def take_off(world, mission: Mission) -> float:
-    """Arm every copter, climb to the mission altitude, wait until all are there and still; returns the sim time."""
+    """Arm every copter, climb to the mission altitude, wait for the fleet's ready barrier (every copter holding and
+    `at_altitude`, mission [safety]); returns the sim time (bench/jsbsim_rtf.py's take-off time)."""
     alt = mission.scenario.takeoff_altitude_m
     for i, v in enumerate(world.vehicles):
         for action in (v.arm, lambda: v.takeoff(alt)):
@@ -97,8 +96,7 @@ def take_off(world, mission: Mission) -> float:
     while world.time_s < mission.safety.takeoff_timeout_s:
         world.step(tick)
         pos, vel = world.positions_ned(), world.velocities_ned()
-        if (all(v.mode == "hold" for v in world.vehicles) and np.all(np.abs(pos[:, 2] + alt) < READY_ALTITUDE_M)
-                and np.all(np.linalg.norm(vel, axis=1) < READY_SPEED_MPS)):
+        if all(v.mode == "hold" and at_altitude(p[2], w[2], mission) for v, p, w in zip(world.vehicles, pos, vel)):
             world.drain_events()
             return world.time_s
     raise RuntimeError(f"the copters were not all at {alt:g} m after {mission.safety.takeoff_timeout_s:g} s of "
