@@ -271,3 +271,35 @@ def test_compare_methods_reevaluates_each_front(tmp_path, short_mission_file, rn
     (e,) = res["experiments"]
     assert e["methods"]["spoc"]["runs"] == 2 and e["methods"]["spoc"]["evaluations"] == [20]
     assert all(r["final_hypervolume"] >= 0 and all("mean" in m for m in r["front"]) for r in res["runs"])
+
+
+PROBE_CHANGES = {  # probe file -> the settings it changes against the probes' control (and nothing else)
+    "population-30": {"population": 30, "generations": 50},
+    "sigma-0.1": {"mutation_scale": 0.1},
+    "sigma-0.5": {"mutation_scale": 0.5},
+    "penalty-strong": {},
+}
+
+
+@pytest.mark.parametrize("name", list(PROBE_CHANGES))
+def test_setting_probes_change_one_setting_at_the_thesis_budget(name):
+    """The shipped probes (README: which setting makes the difference) keep the full study's budget per run and
+    change only the setting they name; the penalty probe changes only the mission's collision penalty."""
+    from pathlib import Path
+
+    from spoc_fleet.evolution.experiment import load_campaign
+
+    probes = Path(__file__).parent.parent / "missions" / "experiments" / "probes"
+    control, probe = (load_campaign(probes / f"{n}.toml") for n in ("reference", name))
+    main = load_campaign(probes.parent / "thesis-main.toml").experiments()
+    budget = {e.evolution.evaluations for e in main}
+    assert {e.evolution.evaluations for e in probe.experiments()} == budget == {1500}
+    a, b = control.evolution.model_dump(), probe.evolution.model_dump()
+    assert {k: v for k, v in b.items() if a[k] != v} == PROBE_CHANGES[name]
+    assert [e.label for e in probe.experiments()] == ["ARI 7 10", "ARII 7 10", "ARIII 7 10"]
+    exp_c, exp_p = control.experiments()[0], probe.experiments()[0]
+    mc, mp = exp_c.load_mission(), exp_p.load_mission()
+    diff = {k: v for k, v in mp.scenario.model_dump().items() if mc.scenario.model_dump()[k] != v}
+    assert diff == ({"penalty_minimised": 4.0, "penalty_maximised": 0.05} if name == "penalty-strong" else {})
+    assert mc.model_dump(exclude={"scenario", "name", "description"}) == \
+        mp.model_dump(exclude={"scenario", "name", "description"})
