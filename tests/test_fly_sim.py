@@ -261,8 +261,11 @@ def test_frozen_control_loop_while_mavsdk_streams_ends_in_hold(tmp_path):
     speeds = [(k, ((ne[k + 1][0] - ne[k][0]) ** 2 + (ne[k + 1][1] - ne[k][1]) ** 2) ** 0.5 / (t[k + 1] - t[k]))
               for k in range(len(t) - 1)]
     before = max(v for k, v in speeds if freeze_at_s - 1.0 <= t[k] <= freeze_at_s)
-    held = max(v for k, v in speeds if freeze_at_s + 4.5 <= t[k] <= freeze_at_s + 6.0)
-    assert before > 1.0 and held < 0.3, (before, held)
+    # held: LOITER keeps it where it stopped; gusts and the hold loop move it a few decimetres (0.29 m seen on a
+    # quiet machine), whereas a copter still following the last setpoint would cover > 5 m in the same 1.5 s
+    window = [k for k in range(len(t)) if freeze_at_s + 4.5 <= t[k] <= freeze_at_s + 6.0]
+    drift = max(((ne[k][0] - ne[window[0]][0]) ** 2 + (ne[k][1] - ne[window[0]][1]) ** 2) ** 0.5 for k in window)
+    assert before > 1.0 and drift < 1.0, (before, drift)
     assert leftovers(tmp_path) == []
 
 
