@@ -66,7 +66,9 @@ class Evaluator:
         groups: dict[tuple, list] = {}
         keys: dict[int, str] = {}  # same mission content = same batch, whichever experiment asks
         for r in requests:
-            mk = keys.setdefault(id(r.mission), r.mission.model_dump_json())
+            if id(r.mission) not in keys:  # serialise each mission object once, not once per request
+                keys[id(r.mission)] = r.mission.model_dump_json()
+            mk = keys[id(r.mission)]
             groups.setdefault((r.backend, mk), []).append(r)
         size = min(max(math.ceil(len(requests) / (2 * self.workers)), 8), self.max_chunk)
         out = []
