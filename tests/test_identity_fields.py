@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_bridge.mavlink import ARDUPILOT, IDENTITIES, PX4
 from sim_helpers import command, recv, vehicles
+from spoc_fleet.core.rangefinders import STOCK_FIRMWARES
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,3 +53,17 @@ def test_one_field_changes_one_behaviour(ref3, mission, monkeypatch):
         assert command(conn, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
         assert command(conn, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0, timeout=10.0) == \
             mav.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize("firmware, release", [("copter-4.5", (4, 5, 3)), ("copter-4.6", (4, 6, 3)),
+                                               ("copter-4.7", (4, 7, 0))])
+def test_a_stock_firmware_reports_the_release_whose_parameters_it_serves(firmware, release, ref3, mission):
+    """AUTOPILOT_VERSION of a simulated stock copter says the release of its parameter facts (QGC, MAVSDK's info
+    and a log reader see that version), not the fork's."""
+    from sim_bridge.mavlink.ardupilot import STOCK_RELEASES
+
+    assert set(STOCK_RELEASES) == set(STOCK_FIRMWARES)
+    with vehicles(ref3, mission, 255, streams_hz=None) as make:
+        _rt, (conn,) = make("ardupilot", n=1, firmware=firmware)
+        sw = _version(conn, 1)
+    assert (sw >> 24, (sw >> 16) & 0xFF, (sw >> 8) & 0xFF, sw & 0xFF) == (*release, 255)

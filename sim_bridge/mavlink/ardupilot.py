@@ -41,6 +41,20 @@ def takeoff_param(firmware: str, identity) -> tuple[str, float]:
     return identity.takeoff_param, identity.takeoff_param_to_m
 
 
+# The release a stock firmware's simulated vehicle reports in AUTOPILOT_VERSION: the one whose parameter facts it
+# serves (genome_export/firmware/copter-4.x.json: Copter-4.5.3's apm.pdef.xml; 4.6 defaults from a 4.6.3 board
+# file; 4.7 from a 4.7.0 board file). The fork keeps its identity's version.
+STOCK_RELEASES = {"copter-4.5": (4, 5, 3), "copter-4.6": (4, 6, 3), "copter-4.7": (4, 7, 0)}
+
+
+def flight_sw_version(firmware: str, identity) -> int:
+    """AUTOPILOT_VERSION.flight_sw_version of a vehicle flying `firmware`: the stock release it stands for, else the
+    identity's."""
+    from .identity import _version  # identity.py reads this module's tables at import
+
+    return _version(*STOCK_RELEASES[firmware]) if firmware in STOCK_RELEASES else identity.flight_sw_version
+
+
 # Firmware defaults the behaviour below depends on; the exported parameters (served after these) override them.
 # (name, default, type, where ArduPilot defines it)
 FIRMWARE_DEFAULTS: tuple[tuple[str, float, int, str], ...] = (

@@ -109,6 +109,7 @@ class MavlinkVehicle:
         # to 4.6 and in the fork, MAV3_/MAV_GCS_SYSID in 4.7)
         self.stream_prefix, self.gcs_sysid_param = ap.companion_names(firmware)
         self.takeoff_param, self.takeoff_param_to_m = ap.takeoff_param(firmware, identity)
+        self.flight_sw_version = ap.flight_sw_version(firmware, identity)
         self.min_distance_m = min_distance_m
         self.ranges_m: np.ndarray | None = None  # latest readings per genome sensor, set by the runtime
         self.default_takeoff_alt_m = takeoff_alt_m
@@ -765,7 +766,7 @@ class MavlinkVehicle:
                                               int(self.time_s * 1e6))]
 
     def _autopilot_version(self):
-        sw = self.identity.flight_sw_version
+        sw = self.flight_sw_version
         uid = (0x5350_4F43 << 16) | self.sysid  # "SPOC" + system id
         return [self.mav.autopilot_version_encode(self.identity.capabilities, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                   0, 0, uid, [0] * 18)]
