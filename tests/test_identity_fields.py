@@ -5,6 +5,7 @@ fields it carries, and a field changed alone changes only its behaviour."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -56,13 +57,15 @@ def test_one_field_changes_one_behaviour(ref3, mission, monkeypatch):
 
 
 @pytest.mark.parametrize("firmware, release", [("copter-4.5", (4, 5, 3)), ("copter-4.6", (4, 6, 3)),
-                                               ("copter-4.7", (4, 7, 0))])
+                                               ("copter-4.7", (4, 7, 1))])
 def test_a_stock_firmware_reports_the_release_whose_parameters_it_serves(firmware, release, ref3, mission):
     """AUTOPILOT_VERSION of a simulated stock copter says the release of its parameter facts (QGC, MAVSDK's info
     and a log reader see that version), not the fork's."""
     from sim_bridge.mavlink.ardupilot import STOCK_RELEASES
 
     assert set(STOCK_RELEASES) == set(STOCK_FIRMWARES)
+    facts = json.loads((ROOT / "genome_export" / "firmware" / f"{firmware}.json").read_text())["source"]
+    assert ".".join(map(str, release)) in json.dumps(facts)  # the release the facts file names as its source
     with vehicles(ref3, mission, 255, streams_hz=None) as make:
         _rt, (conn,) = make("ardupilot", n=1, firmware=firmware)
         sw = _version(conn, 1)

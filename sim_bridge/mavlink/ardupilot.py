@@ -43,8 +43,8 @@ def takeoff_param(firmware: str, identity) -> tuple[str, float]:
 
 # The release a stock firmware's simulated vehicle reports in AUTOPILOT_VERSION: the one whose parameter facts it
 # serves (genome_export/firmware/copter-4.x.json: Copter-4.5.3's apm.pdef.xml; 4.6 defaults from a 4.6.3 board
-# file; 4.7 from a 4.7.0 board file). The fork keeps its identity's version.
-STOCK_RELEASES = {"copter-4.5": (4, 5, 3), "copter-4.6": (4, 6, 3), "copter-4.7": (4, 7, 0)}
+# file; 4.7 from a board file its vehicle_components.json names 4.7.1). The fork keeps its identity's version.
+STOCK_RELEASES = {"copter-4.5": (4, 5, 3), "copter-4.6": (4, 6, 3), "copter-4.7": (4, 7, 1)}
 
 
 def flight_sw_version(firmware: str, identity) -> int:
