@@ -15,13 +15,13 @@ from __future__ import annotations
 import hashlib
 import inspect
 import math
-import types
 from pathlib import Path
 
 import numba
 import numpy as np
 
 from spoc_fleet.core import behaviour, sensing
+from spoc_fleet.core.rebind import rebound
 
 from . import rng
 from .rng import STREAM_GUST, STREAM_SONAR, gust_draws, sonar_draws, stream_key
@@ -32,13 +32,9 @@ def compile_kernel(fn):
     The kernel's own code object is compiled with its module's globals, except that every function of that
     module it calls is replaced by that function compiled the same way, so the source stays the one numpy runs.
     """
-    env = dict(fn.__globals__)
-    for name in fn.__code__.co_names:
-        callee = env.get(name)
-        if inspect.isfunction(callee) and callee.__module__ == fn.__module__:
-            env[name] = compile_kernel(callee)
-    clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
-    clone.__module__, clone.__qualname__, clone.__doc__ = fn.__module__, fn.__qualname__, fn.__doc__
+    callees = {name: compile_kernel(callee) for name in fn.__code__.co_names
+               if inspect.isfunction(callee := fn.__globals__.get(name)) and callee.__module__ == fn.__module__}
+    clone = rebound(fn, **callees)
     return numba.njit(error_model="numpy")(clone)
 
 

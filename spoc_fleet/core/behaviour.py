@@ -11,9 +11,10 @@ forces as (north, east) in newtons. A positive AR magnitude attracts towards the
 
 from __future__ import annotations
 
-import types
 from functools import lru_cache
 from math import exp, sqrt
+
+from .rebind import rebound
 
 AR_I, AR_II, AR_III = 0, 1, 2
 
@@ -60,8 +61,7 @@ def _on_arrays(kernel):
     formula on arrays (as numba compiles it for scalars), so no formula is written twice."""
     import numpy as np
 
-    env = dict(kernel.__globals__, exp=np.exp, sqrt=np.sqrt)
-    return types.FunctionType(kernel.__code__, env, kernel.__name__, kernel.__defaults__, kernel.__closure__)
+    return rebound(kernel, exp=np.exp, sqrt=np.sqrt)
 
 
 def ar_force(ar_id, r_m, pa, pb, pc):

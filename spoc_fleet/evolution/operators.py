@@ -16,12 +16,12 @@ import contextlib
 import copy
 import random
 import threading
-import types
 from dataclasses import dataclass, field
 
 from deap import base, tools
 
 from spoc_fleet.core.genome import TWO_PI, Genome, Sensor
+from spoc_fleet.core.rebind import rebound
 from spoc_fleet.core.mission import SensorCatalogue
 
 PHASES = ("sensor", "ar")
@@ -62,8 +62,7 @@ _RANDOM = _ThreadRandom()
 
 def _own_random(fn):
     """A DEAP operator that looks up `random` in globals of its own, pointing at this thread's generator."""
-    env = dict(fn.__globals__, random=_RANDOM)
-    return types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
+    return rebound(fn, random=_RANDOM)
 
 
 cxTwoPoint, cxOnePoint, mutGaussian = (_own_random(f) for f in (tools.cxTwoPoint, tools.cxOnePoint, tools.mutGaussian))
