@@ -24,7 +24,6 @@ Units and choices (see docs/export.md):
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from spoc_fleet.core.rangefinders import (
 )
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.param_load import read_param_lines
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.sonar_catalogue import RNGFND_TYPE_SITL, Catalogue, suggest_part
 
@@ -245,28 +245,11 @@ def render(pset: ParamSet, header: list[str]) -> str:
     return render_qgc(pset, header) if pset.flavour.startswith("qgc") else render_param_file(pset, header)
 
 
-_QGC_LINE = re.compile(r"^\s*(\d+)\t(\d+)\t([A-Za-z0-9_]+)\t([^\t]+)\t(\d+)\s*$")
-
-
 def parse_param_text(text: str, source: str = "(params)") -> dict[str, tuple[float, int | None]]:
-    """Parse `.param` (NAME,VALUE or NAME VALUE) or QGC `.params` text: name -> (value, mav_type or None)."""
-    out: dict[str, tuple[float, int | None]] = {}
-    for n, raw in enumerate(text.splitlines(), 1):
-        line = raw.split("#")[0].rstrip()
-        if not line.strip():
-            continue
-        m = _QGC_LINE.match(line)
-        try:
-            if m:
-                out[m.group(3)] = (float(m.group(4)), int(m.group(5)))
-                continue
-            parts = line.replace(",", " ").split()
-            if len(parts) != 2:
-                raise ValueError
-            out[parts[0]] = (float(parts[1]), None)
-        except ValueError:
-            raise SpocInputError(f"line {n}", f"not NAME,VALUE nor a QGC line: {raw!r}", source) from None
-    return out
+    """Parse `.param` (NAME,VALUE or NAME VALUE) or QGC `.params` text: name -> (value, mav_type or None).
+
+    The one parser is the loader's (`spoc_fleet.core.param_load.read_param_lines`, file order kept)."""
+    return {p.name: (p.value, p.mav_type) for p in read_param_lines(text, source)}
 
 
 def read_param_file(path: str | Path) -> dict[str, float]:
