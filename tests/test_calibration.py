@@ -97,7 +97,7 @@ def test_calibrate_cli_writes_a_valid_mission_plot_and_reality_gap(tmp_path, mis
     assert "fit error" in r.stdout and "before" in r.stdout and "after" in r.stdout
     cal = load_mission(out)  # a valid mission
     data = tomllib.loads(out.read_text())
-    assert data["schema"] == "spoc.mission/1" and out.read_text().startswith("# Written by spoc-fleet")
+    assert data["schema"] == "spoc.mission/2" and out.read_text().startswith("# Written by spoc-fleet")
     assert cal.simulator.drag_per_s < mission.simulator.drag_per_s
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     gap = json.loads(js.read_text())

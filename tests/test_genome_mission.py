@@ -174,7 +174,7 @@ def test_mission_toml_round_trip(tmp_path, mission):
     p = tmp_path / "m.toml"
     p.write_text(mission.to_toml())
     assert load_mission(p) == mission
-    assert json.loads(json.dumps(mission.model_dump(by_alias=True)))["schema"] == "spoc.mission/1"
+    assert json.loads(json.dumps(mission.model_dump(by_alias=True)))["schema"] == "spoc.mission/2"
 
 
 @pytest.mark.parametrize("ar", ["I", "II", "III"])

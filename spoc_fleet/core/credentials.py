@@ -23,6 +23,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fleet import FLEET_SCHEMA
 
 SECRET_MODE = 0o600
 DEFAULT_DAYS = 825  # the longest validity browsers accept for a leaf; a fleet re-runs `fleet init` before
@@ -213,7 +214,7 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
         write_secret(tmp / "router" / "users.txt", "".join(f"{u}:{p}\n" for u, p in users.items()).encode())
         host = router_hosts[0]
         data = {
-            "schema": "spoc.fleet/1", "name": name,
+            "schema": FLEET_SCHEMA, "name": name,
             "description": f"{len(copter_ids)} copters, made by spoc-fleet fleet init (TLS, auth and ACL on)",
             "zenoh": {"mode": "client", "connect": [f"tls/{host}:{port}"], "listen": [], "multicast_scouting": False,
                       "tls": {"root_ca_certificate": "ca/ca.pem", "connect_certificate": "copters/{id}/copter.pem",

@@ -48,6 +48,9 @@ def validate_file(model, data, schema: str, source: str | None, what: str = "fil
         raise SpocInputError("(file)", f"a {what} is a table/object with \"schema\": \"{schema}\"", source)
     if "schema" not in data:
         raise SpocInputError("schema", f'missing; a {what} starts with schema = "{schema}"', source)
+    from .schema import migrate  # an older version of the same format is read (core.schema says how)
+
+    data = migrate(data, schema, source)
     if data["schema"] != schema:
         raise SpocInputError("schema", f"must be {schema!r} (got {data['schema']!r})", source)
     try:

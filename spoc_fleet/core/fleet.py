@@ -32,9 +32,10 @@ from .constants import MAX_MAVLINK_COPTERS
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
 from .fileio import read_toml
+from .schema import schema_name
 
-FLEET_SCHEMA = "spoc.fleet/1"
-AGENT_SCHEMA = "spoc.agent/1"
+FLEET_SCHEMA = schema_name("spoc.fleet")
+AGENT_SCHEMA = schema_name("spoc.agent")
 
 _NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,62}$")
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
@@ -244,7 +245,7 @@ class Copter(_Model):
 
 
 class Fleet(_Model):
-    schema_: Literal["spoc.fleet/1"] = Field(FLEET_SCHEMA, alias="schema")
+    schema_: Literal[FLEET_SCHEMA] = Field(FLEET_SCHEMA, alias="schema")
     name: str
     description: str = ""
     mission: str | None = Field(None, description="mission file relative to the fleet file; None = thesis mission")
@@ -367,7 +368,7 @@ def router_config(fleet: Fleet, base: str | Path, listen: list[str] | None = Non
 class AgentConfig(_Model):
     """What one companion agent needs; written by `spoc-export bundle`, read by `spoc-fleet agent --config`."""
 
-    schema_: Literal["spoc.agent/1"] = Field(AGENT_SCHEMA, alias="schema")
+    schema_: Literal[AGENT_SCHEMA] = Field(AGENT_SCHEMA, alias="schema")
     copter_id: int = Field(ge=1, le=MAX_MAVLINK_COPTERS)
     fleet: str
     connection: str

@@ -17,11 +17,12 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from .errors import SpocInputError, validate_file
 from .mission import Behaviour, Mission, SensorCatalogue, Vehicle
+from .schema import schema_name
 
 if TYPE_CHECKING:
     import numpy as np
 
-GENOME_SCHEMA = "spoc.genome/1"
+GENOME_SCHEMA = schema_name("spoc.genome")
 AR_FUNCTIONS = ("I", "II", "III")
 TWO_PI = 2.0 * math.pi
 
@@ -43,7 +44,7 @@ class Genome(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 
-    schema_: Literal["spoc.genome/1"] = Field(GENOME_SCHEMA, alias="schema")
+    schema_: Literal[GENOME_SCHEMA] = Field(GENOME_SCHEMA, alias="schema")
     ar_function: Literal["I", "II", "III"]
     pa: float = Field(ge=0)
     pb: float = Field(ge=0)

@@ -1,4 +1,4 @@
-"""Mission files (`spoc.mission/1`, TOML): the scenario, vehicle, sensor catalogue, behaviour and simulator.
+"""Mission files (`spoc.mission/2`, TOML; version 1 files are migrated: core.schema): the scenario, vehicle, sensor catalogue, behaviour and simulator.
 
 Validation lives here and only here; the rest of the code takes a `Mission` as correct.
 """
@@ -16,8 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from .constants import MAX_BATCH_SWARM
 from .errors import SpocInputError, validate_file
 from .fileio import read_toml
+from .schema import schema_name
 
-MISSION_SCHEMA = "spoc.mission/1"
+MISSION_SCHEMA = schema_name("spoc.mission")
 DEFAULT_MISSION = "thesis-aggregation"
 
 
@@ -228,7 +229,7 @@ class Safety(_Section):
 class Mission(_Section):
     """A whole mission file. Sections may be omitted; then the thesis defaults apply."""
 
-    schema_: Literal["spoc.mission/1"] = Field(MISSION_SCHEMA, alias="schema")
+    schema_: Literal[MISSION_SCHEMA] = Field(MISSION_SCHEMA, alias="schema")
     name: str = "unnamed"
     description: str = ""
     scenario: Scenario = Scenario()

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import spoc_fleet
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.schema import schema_name
 
-ARCHIVE_SCHEMA = "spoc.archive/1"
+ARCHIVE_SCHEMA = schema_name("spoc.archive")
 ARCHIVE_FILE = "archive.sqlite"
 
 SCHEMA_SQL = """

@@ -19,8 +19,9 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.objectives import score
+from spoc_fleet.core.schema import schema_name
 
-FLIGHT_SCHEMA = "spoc.flight/1"
+FLIGHT_SCHEMA = schema_name("spoc.flight")
 
 
 def check_out_dir(out: Path) -> Path:
