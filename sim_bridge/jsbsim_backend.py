@@ -26,7 +26,7 @@ from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.episode import at_altitude, collided_now, sense
 from spoc_fleet.core.constants import GRAVITY_MPS2, MAX_JSBSIM_SWARM, check_swarm
 
-from .batch.simulator import BatchResult, per_run_simulate
+from spoc_fleet.core.backend import PerRunBackend
 
 PHYSICS_RATE_HZ = 200.0  # the world's default and minimum (sim_bridge.world.MIN_PHYSICS_RATE_HZ)
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # SimVehicle.takeoff's limit
@@ -72,15 +72,6 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
                 f"genome[{i}]", f"weighs {weight_n / GRAVITY_MPS2:.2f} kg with {g.n_enabled} sonars; the FINken's rotors "
                                 f"hold at most {lift_n / GRAVITY_MPS2:.2f} kg at a {tilt_deg:g} deg tilt "
                                 f"(vehicle.lift_check_tilt_deg), so it cannot fly")
-
-
-def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
-             swarm_size: int | None = None) -> BatchResult:
-    """One JSBSim run per (genome, seed) pair: the backend the evaluation's backend table calls."""
-    return per_run_simulate(fly_run, validate, genomes, mission, seeds, swarm_size)
-
-
-simulate.validate = validate  # spoc_fleet.evaluation checks the input in the calling process
 
 
 def take_off(world, mission: Mission) -> float:
@@ -183,3 +174,6 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
         k += 1
     return rec, collided, first
 
+
+# core.backend's contract: one JSBSim run per (genome, seed) pair, the input checked in the calling process
+BACKEND = PerRunBackend(fly_run, validate)

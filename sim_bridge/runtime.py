@@ -27,7 +27,7 @@ from spoc_fleet.core.messages import PoseMessage, check_fleet_name
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.episode import collided_now
 
-from .batch.simulator import formation
+from spoc_fleet.core.episode import formation
 from .mavlink import IDENTITIES, MavlinkVehicle, ParamTable
 from .mavlink.params import genome_params, stock_params
 from .ranges import RangeService

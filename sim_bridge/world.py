@@ -18,7 +18,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 
-from .batch import formation
+from spoc_fleet.core.episode import formation
 from .control import MODES, ControllerGains, FlightController, Mixer, VehicleModel
 from .control.controller import ACC, ATT, GUIDED, HOLD, IDLE, LAND, POS, TAKEOFF, VEL, GRAVITY
 from .jsbsim.fdm import FinkenFDM

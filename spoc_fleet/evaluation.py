@@ -9,10 +9,11 @@ from __future__ import annotations
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, Protocol, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from .core.backend import BACKENDS, backend as get_backend
 from .core.errors import SpocInputError
 from .core.genome import Genome
 from .core.mission import Mission
@@ -24,45 +25,6 @@ def run_seed(seed: int, repeat: int, unit: int | None = None) -> int:
     numbers) unless `unit` names the genome, which then meets seeds of its own (compare's independent scheme)."""
     entropy = [int(seed), int(repeat)] if unit is None else [int(seed), int(repeat), int(unit) + 1, 0x1D]
     return int(np.random.SeedSequence(entropy).generate_state(1, np.uint64)[0] >> 1)
-
-
-class Backend(Protocol):
-    """A simulator: `backend(genomes, mission, seeds, swarm_size=None)` -> a BatchResult-like record with
-    per-run `aggregation`, `motion`, `cohesion`, `collided` (and trajectories); `validate` checks the input
-    in the calling process before any work starts."""
-
-    def __call__(self, genomes, mission, seeds, swarm_size=None): ...
-
-    def validate(self, genomes, mission, swarm_size=None) -> None: ...
-
-
-class _LazyBackend:
-    """A backend whose module is imported on first use (keeps jsbsim out of the batch path)."""
-
-    def __init__(self, module: str, attr: str = "simulate"):
-        self.module, self.attr = module, attr
-
-    def _fn(self) -> Callable:
-        import importlib
-
-        return getattr(importlib.import_module(self.module), self.attr)
-
-    def __call__(self, genomes, mission, seeds, swarm_size=None):
-        return self._fn()(genomes, mission, seeds, swarm_size=swarm_size)
-
-    def validate(self, genomes, mission, swarm_size=None) -> None:
-        check = getattr(self._fn(), "validate", None)
-        if check is not None:
-            check(genomes, mission, swarm_size)
-
-
-# The backend table: the one place that names the simulators (they do not register themselves).
-BACKENDS: dict[str, Backend] = {
-    "batch": _LazyBackend("sim_bridge.batch"),
-    "jsbsim": _LazyBackend("sim_bridge.jsbsim_backend"),
-    # the whole fleet stack (world process + one agent process per copter + coordinator) in lockstep, speed 0
-    "sitl": _LazyBackend("spoc_fleet.fly.sitl_backend"),
-}
 
 
 @dataclass(frozen=True)
@@ -92,7 +54,7 @@ class RunSet:
 
 def _run_chunk(args):
     backend, genomes, mission, seeds, keep = args
-    res = BACKENDS[backend](genomes, mission, seeds)
+    res = get_backend(backend).simulate(genomes, mission, seeds)
     o = res.objectives
     return (o.aggregation, o.motion, o.cohesion, o.collided, res.times_s, res.positions_ned if keep else None)
 
@@ -106,11 +68,7 @@ def evaluate_runs(
     keep_trajectories: bool = False,
 ):
     """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays."""
-    if backend not in BACKENDS:
-        raise SpocInputError("backend", f"must be one of {', '.join(BACKENDS)} (got {backend!r})")
-    check = getattr(BACKENDS[backend], "validate", None)  # bad input fails here, not inside a worker process
-    if check is not None:
-        check(list(genomes), mission)
+    get_backend(backend).validate(list(genomes), mission)  # bad input fails here, not inside a worker process
     n = len(genomes)
     workers = max(1, min(workers, n))
     bounds = np.linspace(0, n, workers + 1).astype(int)

@@ -9,6 +9,7 @@ import pytest
 
 from sim_bridge.batch import formation, simulate as batch_simulate
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.backend import backend
 from spoc_fleet.evaluation import BACKENDS, evaluate
 from spoc_fleet.core.genome import Genome, Sensor, reference_genome
 
@@ -22,7 +23,7 @@ def tiny(mission):
 @pytest.fixture(scope="module")
 def tiny_runs(tiny, ref3):
     """Seeds 11, 11, 12 in one call: determinism and seed dependence from one batch."""
-    return BACKENDS["jsbsim"]([ref3, ref3, ref3], tiny, [11, 11, 12])
+    return backend("jsbsim").simulate([ref3, ref3, ref3], tiny, [11, 11, 12])
 
 
 def test_registered_lazily_and_batch_path_stays_free_of_jsbsim():
@@ -58,7 +59,7 @@ def test_deterministic_per_seed(tiny_runs):
 def test_no_sensors_no_force_followers_hold_and_leader_leaves(tiny):
     """With every sonar disabled only the leader's 1 N acts: the followers stay put, the leader flies north-east."""
     blind = Genome(ar_function="I", pa=2.0, pb=1.0, sensors=(Sensor(yaw_rad=-1.0, fov_deg=20.0, range_m=5.0),))
-    r = BACKENDS["jsbsim"]([blind], tiny, [3])
+    r = backend("jsbsim").simulate([blind], tiny, [3])
     p = r.positions_ned[0]
     follower_drift = np.linalg.norm(p[-1, 1:, :2] - p[0, 1:, :2], axis=-1)
     assert follower_drift.max() < 0.3  # gusts only
@@ -75,17 +76,17 @@ def test_collision_by_altitude_floor(tiny):
     blind = Genome(ar_function="I", pa=2.0, pb=1.0, sensors=(Sensor(yaw_rad=-1.0, fov_deg=20.0, range_m=5.0),))
     # the ready barrier lets a copter start up to 5 cm below 5 m, and it climbs into the altitude from below
     low = tiny.with_changes(scenario={"collision_min_altitude_m": 4.999})
-    r = BACKENDS["jsbsim"]([blind], low, [5], swarm_size=2)
+    r = backend("jsbsim").simulate([blind], low, [5], swarm_size=2)
     assert (-r.positions_ned[0, ..., 2]).min() < 4.999
     assert r.collided[0] and r.first_collision_s[0] < 1.0
     assert r.objectives.motion[0] < 0.2 + 1e-9  # penalised
     far = tiny.with_changes(scenario={"collision_min_altitude_m": 0.0})
-    assert not BACKENDS["jsbsim"]([blind], far, [5], swarm_size=2).collided[0]
+    assert not backend("jsbsim").simulate([blind], far, [5], swarm_size=2).collided[0]
 
 
 def test_evaluate_through_the_api_matches_the_backend(tiny, ref3):
     (rs,) = evaluate([ref3], tiny, repeats=2, seed=4, backend="jsbsim", workers=1)
-    direct = BACKENDS["jsbsim"]([ref3, ref3], tiny, rs.seeds)
+    direct = backend("jsbsim").simulate([ref3, ref3], tiny, rs.seeds)
     np.testing.assert_array_equal(rs.aggregation, direct.objectives.aggregation)
     assert rs.summary()["collision_rate"] in (0.0, 0.5, 1.0)
 
@@ -96,7 +97,7 @@ def test_evaluate_through_the_api_matches_the_backend(tiny, ref3):
 ])
 def test_validate_rejects_swarm_sizes(tiny, ref3, change, field):
     with pytest.raises(SpocInputError) as e:
-        BACKENDS["jsbsim"].validate([ref3], tiny, change["swarm_size"])
+        backend("jsbsim").validate([ref3], tiny, change["swarm_size"])
     assert e.value.field == field
 
 
@@ -104,14 +105,14 @@ def test_validate_rejects_swarm_sizes(tiny, ref3, change, field):
                                     {"reciprocal_sensing": True}, {"ar3_short_range": "held-at-peak"}])
 def test_validate_rejects_the_batch_only_model_switches(tiny, ref3, switch):
     with pytest.raises(SpocInputError) as e:
-        BACKENDS["jsbsim"].validate([ref3], tiny.with_changes(simulator=switch))
+        backend("jsbsim").validate([ref3], tiny.with_changes(simulator=switch))
     assert e.value.field == f"simulator.{next(iter(switch))}"
 
 
 def test_validate_rejects_a_genome_too_heavy_to_fly(mission, ref3):
     heavy = mission.with_changes(sensors={"sensor_kg": 0.2})  # 16 sonars of 200 g: 3.7 kg on a 1.6 kg-lift frame
     with pytest.raises(SpocInputError, match="cannot fly"):
-        BACKENDS["jsbsim"].validate([ref3], heavy)
+        backend("jsbsim").validate([ref3], heavy)
 
 
 def run_cli(*args):
@@ -159,7 +160,7 @@ def test_reference_genome_objectives_fall_in_the_stated_band(mission, ref3):
     sonar range, fly on straight (raw motion ~1): motion in [0.18, 0.20]. Nothing brakes a copter the controller's
     drag feed-forward lets coast, so they spread to 50-200 m from the centre: cohesion (x 1.8) in [80, 450] m.
     """
-    r = BACKENDS["jsbsim"]([ref3, ref3], mission, [1, 2])
+    r = backend("jsbsim").simulate([ref3, ref3], mission, [1, 2])
     o = r.objectives
     assert r.positions_ned.shape == (2, 601, 7, 3)
     assert np.all(o.collided) and np.all(r.first_collision_s < 10.0)

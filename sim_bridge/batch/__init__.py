@@ -1,5 +1,8 @@
 """The vectorised batch simulator: many runs of the swarm phase at once, for evolution."""
 
-from .simulator import BatchResult, formation, simulate
+from spoc_fleet.core.backend import BatchResult
+from spoc_fleet.core.episode import formation
 
-__all__ = ["BatchResult", "formation", "simulate"]
+from .simulator import BACKEND, simulate
+
+__all__ = ["BACKEND", "BatchResult", "formation", "simulate"]

@@ -22,50 +22,12 @@ import numpy as np
 from spoc_fleet.core.behaviour import AR_III, ar3_repulsion_peak_m, swarm_force
 from spoc_fleet.core.genome import Genome, GenomeArrays, genome_arrays
 from spoc_fleet.core.mission import Mission
-from spoc_fleet.core.objectives import Objectives, score
+from spoc_fleet.core.backend import BatchResult
+from spoc_fleet.core.episode import formation
+from spoc_fleet.core.objectives import score
 from spoc_fleet.core.sensing import true_neighbours
 
 from . import episode as ep
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    """Runs of the swarm phase: positions recorded at the record rate, t = 0 .. swarm_phase_s."""
-
-    times_s: np.ndarray  # (T,)
-    positions_ned: np.ndarray  # (B, T, C, 3)
-    collided: np.ndarray  # (B,) bool
-    first_collision_s: np.ndarray  # (B,) nan where none
-    objectives: Objectives
-
-
-def per_run_simulate(fly_run, validate, genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int],
-                     swarm_size: int | None = None) -> BatchResult:
-    """A backend that flies one run at a time (JSBSim in-process, the whole fleet stack): `fly_run(genome,
-    mission, seed, swarm_size)` -> (positions (T, C, 3), collided, first_collision_s), gathered into one
-    BatchResult scored like the batch simulator's."""
-    genomes, seeds = list(genomes), [int(s) for s in seeds]
-    if len(genomes) != len(seeds):
-        raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
-    validate(genomes, mission, swarm_size)
-    runs = [fly_run(g, mission, s, swarm_size) for g, s in zip(genomes, seeds)]
-    pos = np.stack([r[0] for r in runs])
-    collided = np.array([r[1] for r in runs], dtype=bool)
-    first = np.array([r[2] for r in runs], dtype=float)
-    times = np.arange(pos.shape[1]) / mission.scenario.record_rate_hz
-    return BatchResult(times, pos, collided, first, score(pos, collided, mission.scenario))
-
-
-def formation(swarm_size: int, mission: Mission) -> np.ndarray:
-    """Thesis 6.1: leader (copter 0) at the origin, the others evenly on the formation circle, at take-off altitude."""
-    sc = mission.scenario
-    pos = np.zeros((swarm_size, 3))
-    k = np.arange(swarm_size - 1)
-    ang = 2.0 * np.pi * k / max(swarm_size - 1, 1)
-    pos[1:, 0] = sc.formation_radius_m * np.cos(ang)
-    pos[1:, 1] = sc.formation_radius_m * np.sin(ang)
-    pos[:, 2] = -sc.takeoff_altitude_m
-    return pos
 
 
 def simulate(
@@ -171,3 +133,18 @@ def _check_collisions(pos, coll2, off_diag, collided, first_collision, t_s):
     hit = (((d * d).sum(-1) < coll2) & off_diag).any(axis=(1, 2)) & ~collided
     first_collision[hit] = t_s
     collided |= hit
+
+
+class BatchBackend:
+    """The batch simulator as a backend (`core.backend`'s contract): it flies any genome the mission admits."""
+
+    def validate(self, genomes, mission, swarm_size=None) -> None:
+        from spoc_fleet.core.constants import MAX_BATCH_SWARM, check_swarm
+
+        check_swarm("swarm_size", swarm_size or mission.scenario.swarm_size, MAX_BATCH_SWARM)
+
+    def simulate(self, genomes, mission, seeds, swarm_size=None) -> BatchResult:
+        return simulate(genomes, mission, seeds, swarm_size)
+
+
+BACKEND = BatchBackend()

@@ -15,6 +15,20 @@ from .genome import GenomeArrays
 from .mission import Mission
 
 
+def formation(swarm_size: int, mission: Mission) -> np.ndarray:
+    """Thesis 6.1: leader (copter 0) at the origin, the others evenly on the formation circle, at take-off altitude."""
+    import numpy as np
+
+    sc = mission.scenario
+    pos = np.zeros((swarm_size, 3))
+    k = np.arange(swarm_size - 1)
+    ang = 2.0 * np.pi * k / max(swarm_size - 1, 1)
+    pos[1:, 0] = sc.formation_radius_m * np.cos(ang)
+    pos[1:, 1] = sc.formation_radius_m * np.sin(ang)
+    pos[:, 2] = -sc.takeoff_altitude_m
+    return pos
+
+
 def sensor_bearings(yaws_rad, genes: GenomeArrays):
     """World bearing of every sensor: headings (B, C), genes of one genome or of B -> (B, C, S)."""
     import numpy as np

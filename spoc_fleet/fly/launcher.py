@@ -394,7 +394,7 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         relays = [PtyRelay(udp + j) for j in range(n)]
         progress(f"world: {n} JSBSim FINkens, each on a serial link ({', '.join(r.slave_path for r in relays)})")
         # the fleet as deployed, but its router on loopback and each copter on its serial link
-        from sim_bridge.batch.simulator import formation
+        from spoc_fleet.core.episode import formation
 
         homes = formation(n, cfg.mission)[:, :2]  # where the world put each copter: its take-off place
         local = fleet.model_copy(update={

@@ -16,6 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
+from spoc_fleet.core.backend import PerRunBackend
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 
@@ -46,11 +47,5 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     return record.positions_ned, bool(record.collided), first
 
 
-def simulate(genomes: Sequence[Genome], mission: Mission, seeds: Sequence[int], swarm_size: int | None = None):
-    """One lockstep flight per (genome, seed) pair: the backend the evaluation's backend table calls."""
-    from sim_bridge.batch.simulator import per_run_simulate
-
-    return per_run_simulate(fly_run, validate, genomes, mission, seeds, swarm_size)
-
-
-simulate.validate = validate
+# core.backend's contract: one lockstep flight per (genome, seed) pair
+BACKEND = PerRunBackend(fly_run, validate)
