@@ -77,12 +77,7 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
 def take_off(world, mission: Mission) -> float:
     """Arm every copter, climb to the mission altitude, wait for the fleet's ready barrier (every copter holding and
     `at_altitude`, mission [safety]); returns the sim time (bench/jsbsim_rtf.py's take-off time)."""
-    alt = mission.scenario.takeoff_altitude_m
-    for i, v in enumerate(world.vehicles):
-        for action in (v.arm, lambda: v.takeoff(alt)):
-            ok, why = action()
-            if not ok:
-                raise RuntimeError(f"copter {i} could not take off: {why}")
+    start_takeoff(world, mission)
     tick = max(1, int(round(world.physics_rate_hz / mission.simulator.control_rate_hz)))
     while world.time_s < mission.safety.takeoff_timeout_s:
         world.step(tick)
@@ -90,8 +85,22 @@ def take_off(world, mission: Mission) -> float:
         if all(v.mode == "hold" and at_altitude(p[2], w[2], mission) for v, p, w in zip(world.vehicles, pos, vel)):
             world.drain_events()
             return world.time_s
-    raise RuntimeError(f"the copters were not all at {alt:g} m after {mission.safety.takeoff_timeout_s:g} s of "
-                       "take-off (safety.takeoff_timeout_s)")
+    raise takeoff_timed_out(mission)
+
+
+def start_takeoff(world, mission: Mission) -> None:
+    """Arm every copter and command the climb to the mission altitude (GUIDED take-off, as the agent does)."""
+    alt = mission.scenario.takeoff_altitude_m
+    for i, v in enumerate(world.vehicles):
+        for action in (v.arm, lambda: v.takeoff(alt)):
+            ok, why = action()
+            if not ok:
+                raise RuntimeError(f"copter {i} could not take off: {why}")
+
+
+def takeoff_timed_out(mission: Mission) -> RuntimeError:
+    return RuntimeError(f"the copters were not all at {mission.scenario.takeoff_altitude_m:g} m after "
+                        f"{mission.safety.takeoff_timeout_s:g} s of take-off (safety.takeoff_timeout_s)")
 
 
 def quantise(accel_ned) -> np.ndarray:
@@ -115,12 +124,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
     c = int(sc.swarm_size if swarm_size is None else swarm_size)
     rng = np.random.default_rng(int(seed))  # the run's generator: the world's gust seed, then the sonar noise
     world = World(genome, mission, n_copters=c, seed=int(rng.integers(2**63)), physics_rate_hz=physics_rate_hz(mission))
-    alt = sc.takeoff_altitude_m
-    for i, v in enumerate(world.vehicles):
-        for action in (v.arm, lambda: v.takeoff(alt)):
-            ok, why = action()
-            if not ok:
-                raise RuntimeError(f"copter {i} could not take off: {why}")
+    start_takeoff(world, mission)
 
     genes = genome_arrays([genome], mission)
     own = copter_genes(genome, mission)  # the agent's form of the same genes, for its control law
@@ -165,8 +169,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
             v.set_acceleration_target(quantise(setpoint(a_ne, float(pos[i, 2]), vel[i], mission)))
         all_ready_before = all(p == "ready" for p in phase)
         if start_tick is None and world.time_s > mission.safety.takeoff_timeout_s:
-            raise RuntimeError(f"the copters were not all at {alt:g} m after {mission.safety.takeoff_timeout_s:g} s "
-                               "of take-off (safety.takeoff_timeout_s)")
+            raise takeoff_timed_out(mission)
         for step in range(per_tick):
             world.step(1)
             if swarming and not collided and collided_now(world.positions_ned(), mission):

@@ -126,7 +126,7 @@ def pair_trace(mission: Mission, ar: str = "III", swarm_size: int = 7, seed_inde
     copters would sense along the line to the other (noise-free readings at the recorded positions, no leader force)."""
     from sim_bridge.batch import simulate
     from .core.behaviour import swarm_force
-    from .core.episode import sense
+    from .core.episode import collisions, sense
     from .core.genome import genome_arrays
     from .core.sensing import true_neighbours
 
@@ -135,7 +135,7 @@ def pair_trace(mission: Mission, ar: str = "III", swarm_size: int = 7, seed_inde
     r = simulate([g], m, [run_seed(0, seed_index)])
     pos = r.positions_ned[0]
     d = pair_distances(pos)
-    hit = d.min(axis=(1, 2)) < m.vehicle.collision_distance_m
+    hit = collisions(pos, m)
     k = int(np.argmax(hit)) if hit.any() else int(np.argmin(d.min(axis=(1, 2))))
     i, j = np.unravel_index(np.argmin(d[k]), d[k].shape)
     ga = genome_arrays([g], m)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from spoc_fleet.core import behaviour, sensing
+from spoc_fleet.core import behaviour, episode as episode_model, sensing
 from spoc_fleet.core.rebind import rebound
 
 from . import rng
@@ -38,8 +38,9 @@ def compile_kernel(fn):
     return numba.njit(error_model="numpy")(clone)
 
 
-KERNELS = (sensing.cone_test, sensing.sonar_error, behaviour.ar_magnitude, behaviour.acceleration_scalar)
-cone_test, sonar_error, ar_magnitude, acceleration_scalar = (compile_kernel(k) for k in KERNELS)
+KERNELS = (sensing.cone_test, sensing.sonar_error, behaviour.ar_magnitude, behaviour.acceleration_scalar,
+           episode_model.centres_collide)
+cone_test, sonar_error, ar_magnitude, acceleration_scalar, centres_collide = (compile_kernel(k) for k in KERNELS)
 
 SECTOR_BINS = 64  # angular bins of the sector lookup: bin -> the sonars whose cone overlaps it
 GRID_MIN_COPTERS = 32  # from this swarm size on, pairs come from a neighbour grid instead of all pairs
@@ -215,7 +216,7 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
     f_sensor = np.zeros((nc, ns))
     sees = np.zeros((nc, nc) if reciprocal else (1, 1), np.bool_)
     rmax2 = range_m[b] * range_m[b]
-    coll2 = fp[F_COLLISION] * fp[F_COLLISION]
+    collision_m = fp[F_COLLISION]
     cell_x = np.empty(0, np.int64)
     cell_y = np.empty(0, np.int64)
     sorted_keys = np.empty(0, np.int64)
@@ -325,7 +326,7 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
                     i, j = pairs[q, 0], pairs[q, 1]
                     dx = px[i] - px[j]
                     dy = py[i] - py[j]
-                    if dx * dx + dy * dy < coll2:
+                    if centres_collide(dx, dy, collision_m):
                         collided[b] = True
                         first_collision[b] = (step + 1) * dt
                         break
@@ -350,9 +351,11 @@ def run_episodes(pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled,
 
 
 def _drop_stale_cache() -> None:
-    """numba keys a cached function on its own file only; the episode compiles code of spoc_fleet's sensing and
-    behaviour and of `rng` into itself, so drop the cached episode when any of those sources (or numba) changed."""
-    stamp = hashlib.sha256("\0".join([numba.__version__] + [inspect.getsource(m) for m in (sensing, behaviour, rng)])
+    """numba keys a cached function on its own file only; the episode compiles code of spoc_fleet's sensing,
+    behaviour and episode model and of `rng` into itself, so drop the cached episode when any of those sources (or
+    numba) changed."""
+    stamp = hashlib.sha256("\0".join([numba.__version__] + [inspect.getsource(m) for m in (sensing, behaviour,
+                                                                                          episode_model, rng)])
                            .encode()).hexdigest()
     for fn in (run_episodes, _run):
         cache = getattr(fn, "_cache", None)

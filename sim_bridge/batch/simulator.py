@@ -23,7 +23,7 @@ from spoc_fleet.core.behaviour import AR_III, ar3_repulsion_peak_m, swarm_force
 from spoc_fleet.core.genome import Genome, GenomeArrays, genome_arrays
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.backend import BatchResult
-from spoc_fleet.core.episode import formation
+from spoc_fleet.core.episode import collisions, formation
 from spoc_fleet.core.objectives import score
 from spoc_fleet.core.sensing import true_neighbours
 
@@ -114,8 +114,6 @@ def _ideal(genes: GenomeArrays, mission: Mission, pos, ticks, substeps, record_e
     rec = np.empty((b, ticks // record_every + 1, c, 3))
     collided = np.zeros(b, dtype=bool)
     first_collision = np.full(b, np.nan)
-    coll2 = mission.vehicle.collision_distance_m**2
-    off_diag = ~np.eye(c, dtype=bool)
     for k in range(ticks):
         if k % record_every == 0:
             rec[:, k // record_every] = pos
@@ -123,16 +121,11 @@ def _ideal(genes: GenomeArrays, mission: Mission, pos, ticks, substeps, record_e
             dist, det, syaw = true_neighbours(pos, yaw)
             vel = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader)
             pos[..., :2] += vel * dt
-            _check_collisions(pos, coll2, off_diag, collided, first_collision, (k * substeps + sub + 1) * dt)
+            hit = collisions(pos, mission) & ~collided
+            first_collision[hit] = (k * substeps + sub + 1) * dt
+            collided |= hit
     rec[:, -1] = pos
     return rec, collided, first_collision
-
-
-def _check_collisions(pos, coll2, off_diag, collided, first_collision, t_s):
-    d = pos[:, :, None, :2] - pos[:, None, :, :2]
-    hit = (((d * d).sum(-1) < coll2) & off_diag).any(axis=(1, 2)) & ~collided
-    first_collision[hit] = t_s
-    collided |= hit
 
 
 class BatchBackend:

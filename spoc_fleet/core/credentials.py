@@ -183,8 +183,7 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
     import shutil
     import tempfile
 
-    import tomli_w
-
+    from spoc_fleet.core.fileio import dumps_toml
     from spoc_fleet.core.fleet import parse_fleet
 
     from spoc_fleet.core.fileio import check_empty_folder
@@ -228,10 +227,10 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
             "copter": [{"id": cid, "connection": connection} for cid in copter_ids],
         }
         parse_fleet(data, "fleet init")  # what we write must load
-        header = (f"# Fleet {name!r} (spoc.fleet/1), written by `spoc-fleet fleet init`. Paths are relative to this file;\n"
+        header = (f"# Fleet {name!r} ({FLEET_SCHEMA}), written by `spoc-fleet fleet init`. Paths are relative to this file;\n"
                   "# {id} is the copter's id. ca/ca.key signs new certificates: keep it off the copters (offline).\n"
                   "# Every key and password is mode 0600. `spoc-export bundle --fleet` gives each copter only its own.\n")
-        (tmp / "fleet.toml").write_text(header + tomli_w.dumps(data), encoding="utf-8")
+        (tmp / "fleet.toml").write_text(header + dumps_toml(data), encoding="utf-8")
         if out_dir.exists():
             out_dir.rmdir()
         os.replace(tmp, out_dir)

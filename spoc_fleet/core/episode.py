@@ -65,15 +65,22 @@ def at_altitude(down_m: float, velocity_down_mps: float, mission: Mission) -> bo
             and abs(velocity_down_mps) < sf.ready_climb_mps)
 
 
+def centres_collide(dx_m, dy_m, collision_distance_m):
+    """Thesis 6.1's contact of two copters: their centres closer horizontally than the collision distance.
+
+    Plain arithmetic on scalars or arrays: the batch episode compiles this same function for its pair loop."""
+    return dx_m * dx_m + dy_m * dy_m < collision_distance_m * collision_distance_m
+
+
 def collisions(positions_ned, mission: Mission):
-    """Thesis 6.1 at each instant of a batch: two centres closer (horizontally) than the collision distance, or
-    a copter below the minimum altitude. positions (..., C, 3) -> bool (...)."""
+    """Thesis 6.1 at each instant of a batch: two centres in contact (`centres_collide`), or a copter below the
+    minimum altitude. positions (..., C, 3) -> bool (...). The one collision rule of every simulator."""
     import numpy as np
 
     p = np.asarray(positions_ned, float)
     d = p[..., :, None, :2] - p[..., None, :, :2]
     c = p.shape[-2]
-    close = ((d * d).sum(-1) < mission.vehicle.collision_distance_m ** 2) & ~np.eye(c, dtype=bool)
+    close = centres_collide(d[..., 0], d[..., 1], mission.vehicle.collision_distance_m) & ~np.eye(c, dtype=bool)
     low = p[..., 2] > -mission.scenario.collision_min_altitude_m
     return close.any(axis=(-1, -2)) | low.any(axis=-1)
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from .constants import GRAVITY_MPS2
 from .errors import SpocInputError
 
 if TYPE_CHECKING:  # annotations only: the fleet file's [flight_controller] loads without numpy (lean companion)
@@ -261,7 +262,7 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
         f"stop in GUIDED after {GUIDED_TIMEOUT_S:g} s without a setpoint; the agent streams at >= 10 Hz")
     add("WP_YAW_BEHAVIOR", WP_YAW_NEVER, INT8, "never turn the copter: the evolved sonar yaws are fixed to the body")
     a_max = mission.simulator.max_accel_mps2
-    tilt_note = f"; the mission's {a_max:g} m/s^2 needs {math.degrees(math.atan(a_max / 9.80665)):.0f} deg"
+    tilt_note = f"; the mission's {a_max:g} m/s^2 needs {math.degrees(math.atan(a_max / GRAVITY_MPS2)):.0f} deg"
     v, t = names.angle_max_value(TILT_LIMIT_DEG)
     add(names.angle_max, v, t, f"tilt limit {TILT_LIMIT_DEG:g} deg{tilt_note}")
     sf = mission.safety

@@ -29,6 +29,21 @@ def read_toml(path: str | Path, what: str) -> dict:
         raise SpocInputError("(file)", f"not valid TOML: {exc}", str(p)) from None
 
 
+def dumps_toml(data: dict) -> str:
+    """TOML text through tomli-w: every string round-trips (newlines, tabs, quotes), None fields are dropped."""
+    import tomli_w
+
+    return tomli_w.dumps(_drop_none(data))
+
+
+def _drop_none(v):
+    if isinstance(v, dict):
+        return {k: _drop_none(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple)):
+        return [_drop_none(x) for x in v]
+    return v
+
+
 def check_empty_folder(out_dir: str | Path, field: str = "--output") -> Path:
     """An output folder that may be created: absent or empty, in a writable parent (checked before any work)."""
     out_dir = Path(out_dir)

@@ -26,12 +26,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-import tomli_w
-
 from .constants import MAX_MAVLINK_COPTERS
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
-from .fileio import read_toml
+from .fileio import dumps_toml, read_toml
 from .schema import schema_name
 
 FLEET_SCHEMA = schema_name("spoc.fleet")
@@ -421,17 +419,3 @@ def load_agent_config(path: str | Path) -> AgentConfig:
     """Load `agent.toml`; use `cfg.resolve(path, cfg.genome)` for the files it names."""
     data, src = _load_toml(path, "--config")
     return parse_agent_config(data, src)
-
-
-# ---- writing TOML ------------------------------------------------------------------------------------
-def dumps_toml(data: dict) -> str:
-    """TOML text through tomli-w: every string round-trips (newlines, tabs, quotes), None fields are dropped."""
-    return tomli_w.dumps(_drop_none(data))
-
-
-def _drop_none(v):
-    if isinstance(v, dict):
-        return {k: _drop_none(x) for k, x in v.items() if x is not None}
-    if isinstance(v, (list, tuple)):
-        return [_drop_none(x) for x in v]
-    return v

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from .constants import MAX_BATCH_SWARM
 from .errors import SpocInputError, validate_file
-from .fileio import read_toml
+from .fileio import dumps_toml, read_toml
 from .schema import schema_name
 
 MISSION_SCHEMA = schema_name("spoc.mission")
@@ -276,9 +276,7 @@ class Mission(_Section):
 
     def to_toml(self) -> str:
         """The mission as TOML text through tomli-w, so any string round-trips (comments are not kept)."""
-        import tomli_w
-
-        return tomli_w.dumps(self.model_dump(by_alias=True, exclude_none=True))
+        return dumps_toml(self.model_dump(by_alias=True, exclude_none=True))
 
 
 def apply_settings(mission: Mission, settings: list[str], option: str = "--set") -> Mission:
