@@ -18,7 +18,8 @@ import numpy as np
 
 from spoc_fleet.core.behaviour import ar_force
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.genome import AR_FUNCTIONS, Genome
+from spoc_fleet.core.behaviour import AR
+from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
 from spoc_fleet.core.constants import GRAVITY_MPS2
 
@@ -304,13 +305,14 @@ def ar_page(genome: Genome, mission: Mission, page_mm, provenance: str):
     ranges = sorted({round(s.range_m, 3) for s in genome.sensors if s.enabled})
     r_max = max(ranges + [mission.behaviour.comfort_distance_m * 1.5])
     r = np.linspace(0.05, r_max * 1.05, 500)
-    pc = genome.pc(mission.behaviour) if genome.ar_function == "III" else 0.0
-    f = ar_force(AR_FUNCTIONS.index(genome.ar_function), r, genome.pa, genome.pb, pc)
+    ar = AR[genome.ar_function]
+    pc = genome.pc(mission.behaviour) if ar.has_comfort_distance else 0.0
+    f = ar_force(ar.id, r, genome.pa, genome.pb, pc)
     ax.plot(r, f, color="tab:red", lw=1.6, label=f"F(r), AR {genome.ar_function}")
     ax.axhline(0, color="k", lw=0.8)
     lo, hi = np.percentile(f, [2, 100])
     ax.set_ylim(max(lo, -3 * abs(hi) - 1), hi * 1.1 + 0.5)
-    if genome.ar_function == "III":
+    if ar.has_comfort_distance:
         d = mission.behaviour.comfort_distance_m
         ax.axvline(d, color="k", ls="--", lw=1.0, label=f"comfort distance d = {d} m (F = 0)")
     for i, rr in enumerate(ranges):
@@ -320,9 +322,8 @@ def ar_page(genome: Genome, mission: Mission, page_mm, provenance: str):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     text = [f"AR {genome.ar_function}:  Pa = {genome.pa:.4g}   Pb = {genome.pb:.4g}"
-            + (f"   Pc = {pc:.4g} (= d^2 / ln(Pb/Pa))" if genome.ar_function == "III" else ""),
-            {"I": "F(r) = r (Pa - Pb / r^2)", "II": "F(r) = r (Pa / r - Pb / r^2)",
-             "III": "F(r) = r (Pa - Pb exp(-r^2 / Pc))"}[genome.ar_function],
+            + (f"   Pc = {pc:.4g} (= d^2 / ln(Pb/Pa))" if ar.has_comfort_distance else ""),
+            ar.formula,
             f"Detection ranges of the enabled sensors: {', '.join(f'{x:g}' for x in ranges) or 'none'} m.",
             "Each sensor that detects a copter nearer than its range adds F(reading) along its axis;",
             f"the sum divided by the copter's mass ({genome.mass_kg(mission.vehicle, mission.sensors) * 1000:.0f} g) "

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spoc_fleet.core.behaviour import limit_norm
+from spoc_fleet.core.behaviour import AR_FUNCTIONS, limit_norm
 from spoc_fleet.core.genome import Genome, random_genome, reference_genome
 from spoc_fleet.core.mission import Mission
 
@@ -185,7 +185,7 @@ def plot_fit(fit: Fit, path, title: str = "") -> None:
 def gap_genomes(n: int, mission: Mission, seed: int) -> list[Genome]:
     """n random initial individuals (thesis 4.3), AR I, II, III in turn, from one seeded generator."""
     rng = np.random.default_rng(seed)
-    return [random_genome(rng, mission.sensors, ("I", "II", "III")[i % 3]) for i in range(n)]
+    return [random_genome(rng, mission.sensors, AR_FUNCTIONS[i % len(AR_FUNCTIONS)]) for i in range(n)]
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from .evaluation import run_seed
+from .core.behaviour import AR_FUNCTIONS
 from .core.genome import reference_genome
 from .core.mission import Mission, apply_settings, load_mission
 
 SIZES = (5, 6, 7)
-ARS = ("I", "II", "III")
+ARS = AR_FUNCTIONS
 CALM = ["sensors.noise_sd_m=0", "sensors.noise_sd_fraction=0", "sensors.dropout_probability=0",
         "simulator.gust_accel_sd_mps2=0"]
 # the "clean" model: every element that could make copters overshoot or miss each other switched off

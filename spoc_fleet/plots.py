@@ -9,7 +9,8 @@ import numpy as np
 
 from .core.behaviour import ar_force
 from .core.fileio import atomic_path
-from .core.genome import AR_FUNCTIONS, Genome
+from .core.behaviour import AR
+from .core.genome import Genome
 from .core.mission import Mission
 
 
@@ -58,10 +59,10 @@ def draw_ar(ax, genome: Genome, mission: Mission, r_max_m: float | None = None) 
     r_max = r_max_m or max([s.range_m for s in genome.sensors if s.enabled] + [mission.sensors.range_m_max])
     r = np.linspace(0.05, r_max, 400)
     pc = genome.pc(mission.behaviour)
-    f = ar_force(AR_FUNCTIONS.index(genome.ar_function), r, genome.pa, genome.pb, pc)
+    f = ar_force(AR[genome.ar_function].id, r, genome.pa, genome.pb, pc)
     ax.plot(r, f, color="tab:red")
     ax.axhline(0, color="k", lw=0.8)
-    if genome.ar_function == "III":
+    if AR[genome.ar_function].has_comfort_distance:
         d = mission.behaviour.comfort_distance_m
         ax.axvline(d, color="grey", ls="--", lw=0.8)
         ax.text(d, ax.get_ylim()[1] * 0.9, f" d = {d} m", fontsize=8)

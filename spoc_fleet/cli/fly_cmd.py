@@ -13,6 +13,7 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.behaviour import parse_ar_function
 from spoc_fleet.core.constants import MAX_JSBSIM_SWARM, check_swarm
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.rangefinders import FIRMWARES
@@ -100,8 +101,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--sim/--fleet", "give --sim to fly in simulation or --fleet FILE for a real fleet")
         if genome is not None and reference:
             raise SpocInputError("--genome/--reference", "give one of them")
-        if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
-            raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
+        parse_ar_function(ar, "--ar")
         check_speed(speed, sim and lockstep)
         if not 0 < lockstep_grace <= 600:
             raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")

@@ -12,7 +12,8 @@ from rich.table import Table
 
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import check_writable, write_text_atomic
-from spoc_fleet.core.genome import AR_FUNCTIONS, load_genome, random_genome, reference_genome
+from spoc_fleet.core.behaviour import AR, AR_FUNCTIONS, parse_ar_function
+from spoc_fleet.core.genome import load_genome, random_genome, reference_genome
 from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import console, guarded
@@ -21,10 +22,7 @@ app = typer.Typer(help="Make and inspect genome files (spoc.genome/1).", no_args
 
 
 def _ar(value: str) -> str:
-    v = value.upper().removeprefix("AR")
-    if v not in AR_FUNCTIONS:
-        raise SpocInputError("--ar", f"must be one of I, II, III (got {value!r})")
-    return v
+    return parse_ar_function(value, "--ar").name
 
 
 @app.command("new")
@@ -33,7 +31,7 @@ def new(
     output: Path = typer.Option(..., "-o", "--output", help="genome file to write (JSON)"),
     reference: bool = typer.Option(False, "--reference", help="the thesis's reference individual (section 6.4)"),
     random: bool = typer.Option(False, "--random", help="a random initial individual (section 4.3)"),
-    ar: str = typer.Option("III", "--ar", help="AR function: I, II or III"),
+    ar: str = typer.Option("III", "--ar", help=f"AR function: {', '.join(AR_FUNCTIONS)}"),
     seed: int = typer.Option(0, "--seed", help="seed for --random"),
     init_range: float = typer.Option(10.0, "--init-range", help="AR genes drawn from [0, init-range] for --random"),
     mission: Optional[Path] = typer.Option(None, "--mission", help="mission file (sensor catalogue); default thesis"),
@@ -69,7 +67,7 @@ def show(
         check_writable(plot, "--plot")
     mass = g.mass_kg(m.vehicle, m.sensors)
     head = f"AR {g.ar_function}   Pa = {g.pa:.4g}   Pb = {g.pb:.4g}"
-    if g.ar_function == "III":
+    if AR[g.ar_function].has_comfort_distance:
         head += f"   Pc = {g.pc(m.behaviour):.4g} (d = {m.behaviour.comfort_distance_m} m)"
     console.print(head)
     console.print(f"{g.n_enabled} of {len(g.sensors)} sensors enabled   mass {mass * 1000:.0f} g   sha256 {g.sha256()[:16]}")

@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.behaviour import parse_ar_function
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.rangefinders import FIRMWARES  # the fork and the stock firmwares
@@ -60,8 +61,7 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--fleet", "the fleet has no [router] certificate (spoc-fleet fleet init writes one)")
         if genome is not None and reference:
             raise SpocInputError("--genome/--reference", "give one of them")
-        if ar.upper().removeprefix("AR") not in ("I", "II", "III"):
-            raise SpocInputError("--ar", f"must be one of I, II, III (got {ar!r})")
+        parse_ar_function(ar, "--ar")
         base = fleet_file.resolve().parent
         if mission is None and fl.mission:
             mission = base / fl.mission

@@ -11,12 +11,13 @@ forces as (north, east) in newtons. A positive AR magnitude attracts towards the
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from math import exp, sqrt
 
 from .rebind import rebound
 
-AR_I, AR_II, AR_III = 0, 1, 2
+AR_I, AR_II, AR_III = 0, 1, 2  # the kernels' integer codes (numba compiles the branches of ar_magnitude on them)
 
 
 def ar_i(r, pa, pb):
@@ -46,6 +47,39 @@ def ar_magnitude(ar_id, r, pa, pb, pc):
     return ar_iii(r, pa, pb, pc)
 
 
+@dataclass(frozen=True)
+class ARFunction:
+    """One AR function of the closed set: what every other module reads about it (names, checks, plots, files)."""
+
+    name: str  # as genomes, experiments and the CLI spell it
+    id: int  # the kernels' integer code
+    kernel: object  # the scalar formula (ar_i, ar_ii, ar_iii)
+    formula: str  # as sheets and plots print it
+    equation: str  # the thesis's equation number
+    reference_pa_pb: tuple[float, float]  # the thesis's hand-designed reference (6.4)
+    has_comfort_distance: bool  # F = 0 at the mission's comfort distance: Pc from it, genes ordered Pa <= Pb
+    marker: str  # matplotlib marker in the evolution figures
+
+
+AR = {f.name: f for f in (
+    ARFunction("I", AR_I, ar_i, "F(r) = r (Pa - Pb / r^2)", "4.1", (2.0, 1.0), False, "s"),
+    ARFunction("II", AR_II, ar_ii, "F(r) = r (Pa / r - Pb / r^2)", "4.2", (2.0, 1.0), False, "^"),
+    ARFunction("III", AR_III, ar_iii, "F(r) = r (Pa - Pb exp(-r^2 / Pc))", "4.3", (1.0, 2.0), True, "D"),
+)}
+AR_FUNCTIONS = tuple(AR)  # ("I", "II", "III")
+
+
+def parse_ar_function(name, field: str = "ar_function") -> ARFunction:
+    """The AR function called `name` ("III", "ar3" and "AR III" too); a SpocInputError naming `field` otherwise."""
+    from .errors import SpocInputError
+
+    key = name.upper().replace(" ", "").removeprefix("AR") if isinstance(name, str) else name
+    key = {str(f.id + 1): n for n, f in AR.items()}.get(key, key)  # "AR3" is AR III
+    if key not in AR:
+        raise SpocInputError(field, f"must be one of {', '.join(AR_FUNCTIONS)} (got {name!r})")
+    return AR[key]
+
+
 def acceleration_scalar(fx, fy, mass_kg, max_accel_mps2):
     """`acceleration_command` for one copter's force (north, east): scalars (the compiled batch episode, the agent)."""
     ax, ay = fx / mass_kg, fy / mass_kg
@@ -71,8 +105,8 @@ def ar_force(ar_id, r_m, pa, pb, pc):
     r = np.asarray(r_m, dtype=float)
     ar_id = np.asarray(ar_id)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return np.where(ar_id == AR_I, ar_i(r, pa, pb), np.where(ar_id == AR_II, ar_ii(r, pa, pb),
-                                                                   _on_arrays(ar_iii)(r, pa, pb, pc)))
+        values = [_on_arrays(f.kernel)(r, pa, pb, pc) if f.has_comfort_distance else f.kernel(r, pa, pb) for f in AR.values()]
+        return np.select([ar_id == f.id for f in AR.values()], values)
 
 
 def ar3_repulsion_peak_m(pa, pb, pc, comfort_m):

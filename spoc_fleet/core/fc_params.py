@@ -308,18 +308,18 @@ def fork_parameters(genome: Genome, mission: Mission, *, catalogue=None, rangefi
     ArduPilot turns the copter along its velocity (ArduCopter/autoyaw.cpp default_mode); 0 holds the heading the
     genome was evolved at. GUID_TIMEOUT = 1 s: without a setpoint for 1 s GUIDED stops the copter
     (mode_guided.cpp get_timeout_ms; default 3 s); the agent streams at >= 10 Hz."""
-    from .genome import AR_FUNCTIONS
+    from .behaviour import AR
     from .sonar_catalogue import suggest_part
 
     instances = {r.gene: r.suffix for r in rangefinder_instances(genome, "spoc-fork") if r.gene is not None}
-    func = AR_FUNCTIONS.index(genome.ar_function)
-    if genome.ar_function == "III":
+    func = AR[genome.ar_function].id
+    if AR[genome.ar_function].has_comfort_distance:
         pc = genome.pc(mission.behaviour)
         if not math.isfinite(pc):
             raise SpocInputError("pb", f"AR III with pa == pb ({genome.pa}) has no comfort distance, so Pc is infinite")
         pc_comment = f"Pc = d^2 / ln(Pb/Pa) with comfort distance d = {mission.behaviour.comfort_distance_m} m"
     else:
-        pc, pc_comment = 0.0, f"Pc is used by AR III only (this genome is AR {genome.ar_function})"
+        pc, pc_comment = 0.0, f"Pc is used by an AR function with a comfort distance only (this genome is AR {genome.ar_function})"
     params = [
         FcParam("SWARM_AP_PRM_A", genome.pa, REAL32, "AR gene Pa"),
         FcParam("SWARM_AP_PRM_B", genome.pb, REAL32, "AR gene Pb"),

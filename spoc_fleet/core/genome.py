@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from .behaviour import AR, AR_FUNCTIONS, parse_ar_function
 from .errors import SpocInputError, validate_file
 from .mission import Behaviour, Mission, SensorCatalogue, Vehicle
 from .schema import schema_name
@@ -23,7 +24,6 @@ if TYPE_CHECKING:
     import numpy as np
 
 GENOME_SCHEMA = schema_name("spoc.genome")
-AR_FUNCTIONS = ("I", "II", "III")
 TWO_PI = 2.0 * math.pi
 
 
@@ -45,7 +45,7 @@ class Genome(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 
     schema_: Literal[GENOME_SCHEMA] = Field(GENOME_SCHEMA, alias="schema")
-    ar_function: Literal["I", "II", "III"]
+    ar_function: Literal[AR_FUNCTIONS]
     pa: float = Field(ge=0)
     pb: float = Field(ge=0)
     sensors: tuple[Sensor, ...] = Field(max_length=16)
@@ -54,15 +54,17 @@ class Genome(BaseModel):
     @field_validator("ar_function", mode="before")
     @classmethod
     def _ar_name(cls, v):
-        if isinstance(v, str) and v.upper().removeprefix("AR") in AR_FUNCTIONS:
-            return v.upper().removeprefix("AR")
-        return v
+        try:
+            return parse_ar_function(v).name
+        except SpocInputError:
+            return v  # pydantic's Literal check names the allowed values
 
     @model_validator(mode="after")
     def _ar3_order(self):
-        if self.ar_function == "III" and self.pa > self.pb:
+        if AR[self.ar_function].has_comfort_distance and self.pa > self.pb:
             raise ValueError(
-                f"AR III needs pb >= pa so that a comfort distance exists (got pa={self.pa}, pb={self.pb}); swap them"
+                f"AR {self.ar_function} needs pb >= pa so that a comfort distance exists (got pa={self.pa}, "
+                f"pb={self.pb}); swap them"
             )
         return self
 
@@ -133,7 +135,8 @@ def ar3_pc(pa: float, pb: float, comfort_distance_m: float) -> float:
 # ---- construction ------------------------------------------------------------------------
 def reference_genome(ar_function: str = "III", n_sensors: int = 16, range_m: float = 7.0, fov_deg: float = 22.5) -> Genome:
     """The thesis's hand-designed reference (6.4): 16 evenly spaced sensors, 7 m, 22.5 deg; Pa=2, Pb=1 (swapped for III)."""
-    pa, pb = (1.0, 2.0) if ar_function == "III" else (2.0, 1.0)
+    ar_function = parse_ar_function(ar_function, "ar_function").name
+    pa, pb = AR[ar_function].reference_pa_pb
     sensors = tuple(Sensor(yaw_rad=TWO_PI * i / n_sensors, fov_deg=fov_deg, range_m=range_m) for i in range(n_sensors))
     return Genome(ar_function=ar_function, pa=pa, pb=pb, sensors=sensors, meta={"origin": f"reference AR{ar_function}"})
 
@@ -150,7 +153,7 @@ def random_genome(
     fov = rng.uniform(catalogue.fov_deg_min, catalogue.fov_deg_max, n)
     rng_m = rng.uniform(catalogue.range_m_min, catalogue.range_m_max, n)
     pa, pb = rng.uniform(0.0, init_range, 2)
-    if ar_function == "III" and pa > pb:
+    if AR[ar_function].has_comfort_distance and pa > pb:
         pa, pb = pb, pa
     sensors = tuple(Sensor(yaw_rad=float(y), fov_deg=float(f), range_m=float(r)) for y, f, r in zip(yaw, fov, rng_m))
     return Genome(ar_function=ar_function, pa=float(pa), pb=float(pb), sensors=sensors)
@@ -161,9 +164,10 @@ def parse_genome(data, source: str | None = None, catalogue: SensorCatalogue | N
     if isinstance(data, dict) and data.get("schema") == GENOME_SCHEMA:  # friendlier words for two common slips
         if isinstance(data.get("sensors"), list) and len(data["sensors"]) > 16:
             raise SpocInputError("sensors", f"at most 16 sensors (got {len(data['sensors'])})", source)
-        ar = data.get("ar_function", "I")
-        if not (isinstance(ar, str) and ar.upper().removeprefix("AR") in AR_FUNCTIONS):
-            raise SpocInputError("ar_function", f"must be one of I, II, III (got {ar!r})", source)
+        try:
+            parse_ar_function(data.get("ar_function", "I"))
+        except SpocInputError as e:
+            raise SpocInputError(e.field, e.problem, source) from None
     genome = validate_file(Genome, data, GENOME_SCHEMA, source, "genome")
     if catalogue is not None:
         genome.check_catalogue(catalogue, source)
@@ -207,7 +211,7 @@ def copter_genes(genome: Genome, mission: Mission) -> CopterGenes:
     fov = tuple(x.fov_deg for x in genome.sensors) + (1.0,) * pad
     enabled = tuple(0.0 <= y < TWO_PI for y in yaw)
     return CopterGenes(
-        ar_id=AR_FUNCTIONS.index(genome.ar_function),
+        ar_id=AR[genome.ar_function].id,
         pa=float(genome.pa),
         pb=float(genome.pb),
         pc=ar3_pc(genome.pa, genome.pb, mission.behaviour.comfort_distance_m),

@@ -20,6 +20,7 @@ import numpy as np
 
 import spoc_fleet
 from spoc_fleet.evaluation import run_seed
+from spoc_fleet.core.behaviour import AR_FUNCTIONS
 from spoc_fleet.core.genome import Genome, parse_genome, reference_genome
 from spoc_fleet.core.mission import Mission
 
@@ -82,7 +83,7 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
     test_id, scheme_text, test_text = SEED_SCHEMES[seeds]
     paired = seeds == "common"
     front, missions = pareto_candidates(campaign_dir, objectives)
-    ars = sorted({r["ar_function"] for r in front} | {"I", "II", "III"})
+    ars = sorted({r["ar_function"] for r in front} | set(AR_FUNCTIONS))
     refs = [{"label": f"reference AR{ar} {c}", "ar_function": ar, "swarm_size": c,
              "genome": reference_genome(ar).to_json()} for c in sorted(missions) for ar in ars]
     entries = [dict(r, kind="evolved") for r in front] + [dict(r, kind="reference") for r in refs]

@@ -15,6 +15,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from spoc_fleet.core.behaviour import AR_FUNCTIONS
 from spoc_fleet.core.constants import MAX_BATCH_SWARM
 from spoc_fleet.core.errors import SpocInputError, from_pydantic, validate_file
 from spoc_fleet.core.fileio import read_toml
@@ -43,7 +44,7 @@ class Evolution(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    ar_function: Literal["I", "II", "III"] = "III"
+    ar_function: Literal[AR_FUNCTIONS] = "III"
     swarm_size: int = Field(6, ge=2, le=MAX_BATCH_SWARM)
     init_range: float = Field(10.0, gt=0, description="AR genes start uniform in [0, init_range]")
     population: int = Field(10, ge=3, le=10_000)

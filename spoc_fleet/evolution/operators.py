@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 from deap import base, tools
 
+from spoc_fleet.core.behaviour import AR
 from spoc_fleet.core.genome import TWO_PI, Genome, Sensor
 from spoc_fleet.core.rebind import rebound
 from spoc_fleet.core.mission import SensorCatalogue
@@ -133,8 +134,8 @@ def mutate_ar(c: Chromosome, rate: float, scale: float, init_range: float) -> Ch
 
 
 def repair_ar3(c: Chromosome) -> Chromosome:
-    """AR III needs Pb >= Pa: swap them otherwise (thesis 4.3.2)."""
-    if c.ar_function == "III" and c.ar[0] > c.ar[1]:
+    """AR III (an AR function with a comfort distance) needs Pb >= Pa: swap them otherwise (thesis 4.3.2)."""
+    if AR[c.ar_function].has_comfort_distance and c.ar[0] > c.ar[1]:
         c = c.copy()
         c.ar = [c.ar[1], c.ar[0]]
     return c

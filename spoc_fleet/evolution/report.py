@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import spoc_fleet
+from spoc_fleet.core.behaviour import AR
 from spoc_fleet.core.fileio import write_text_atomic
 from spoc_fleet.core.genome import parse_genome
 
@@ -133,7 +134,7 @@ def fig_compare(res, path):
     fig, ax = plt.subplots(figsize=(9, 6.5))
     refs = [e for e in res["entries"] if e["kind"] == "reference"]
     evo = [e for e in res["entries"] if e["kind"] == "evolved"]
-    markers = {"I": "s", "II": "^", "III": "D"}
+    markers = {name: f.marker for name, f in AR.items()}
     for i, e in enumerate(refs):
         c = f"C{i % 10}"
         ax.scatter(e["runs"]["aggregation"], e["runs"]["motion"], s=6, color=c, alpha=0.35)
