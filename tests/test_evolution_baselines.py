@@ -170,10 +170,11 @@ def test_method_statistics_names_the_winner():
 
     rng = np.random.default_rng(5)
     results = []
-    for c, shift in (("ARI 5 10", 500.0), ("ARI 6 10", 0.0)):
+    for (c, n), shift in ((("ARI 6 10", 6), 0.0), (("ARI 5 10", 5), 500.0)):  # listed out of order on purpose
         for m, mu in (("spoc", 5000 + shift), ("random", 5000.0)):
-            results += [{"configuration": c, "method": m, "final_hypervolume": float(rng.normal(mu, 50)),
-                         "archive_hypervolume": 0.0} for _ in range(10)]
+            results += [{"configuration": c, "ar_function": "I", "swarm_size": n, "init_range": 10.0, "method": m,
+                         "final_hypervolume": float(rng.normal(mu, 50)), "archive_hypervolume": 0.0}
+                        for _ in range(10)]
     st = method_statistics(results)
     a, b = st["experiments"]
     assert a["tests"]["random"]["p"] < 0.001 and a["tests"]["random"]["a12"] == 1.0

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import spoc_fleet
+from spoc_fleet.core.behaviour import AR
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import write_json_atomic
 from spoc_fleet.core.mission import Mission
@@ -231,6 +232,13 @@ def front_at(archive: Archive, generation: int) -> list[dict]:
             for r, k in zip(rows, rank) if k == 0]
 
 
+def configurations(results: list[dict]) -> list[str]:
+    """The configurations (`ARIII 7 10`) of run results in the thesis's order: AR function, swarm size, init range,
+    from the rows' own fields (a label is for people, never parsed back)."""
+    key = {r["configuration"]: (AR[r["ar_function"]].id, r["swarm_size"], r["init_range"]) for r in results}
+    return sorted(key, key=key.__getitem__)
+
+
 def run_result(folder: Path, label: str | None = None, upto: int | None = None) -> dict:
     """One run's method, configuration, hypervolume curve and front (with genomes) after generation `upto`
     (default: its last closed generation)."""
@@ -241,7 +249,8 @@ def run_result(folder: Path, label: str | None = None, upto: int | None = None) 
         last = a.closed_generations() - 1 if upto is None else upto
         evals, hv = hypervolume_curve(a, last)
         return {"label": label or exp.label, "method": exp.evolution.algorithm, "configuration": exp.configuration,
-                "ar_function": exp.evolution.ar_function, "seed": exp.evolution.seed, "folder": str(folder),
+                "ar_function": exp.evolution.ar_function, "swarm_size": exp.evolution.swarm_size,
+                "init_range": exp.evolution.init_range, "seed": exp.evolution.seed, "folder": str(folder),
                 "generations": last + 1, "evaluations": evals, "hypervolume": hv, "front": front_at(a, last),
                 "mission_toml": meta["mission"], "mission": a.mission(), "backend": exp.backend,
                 "hypervolume_ref": tuple(exp.evolution.hypervolume_ref)}

@@ -25,6 +25,7 @@ from spoc_fleet.core.genome import Genome, parse_genome, reference_genome
 from spoc_fleet.core.mission import Mission
 
 from .archive import Archive, archive_path
+from .baselines import configurations
 from .campaign import experiment_folders
 from .experiment import Experiment
 from .selection import GOALS, front_ranks, mw_dominates
@@ -195,7 +196,7 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
     per AR function: how many experiments SPOC wins and the Wilcoxon test over their medians."""
     from scipy.stats import mannwhitneyu, wilcoxon
 
-    configs = sorted({r["configuration"] for r in results}, key=lambda c: (len(c.split()[0]), c))
+    configs = configurations(results)
     methods = [m for m in ("spoc", "random", "nsga2") if any(r["method"] == m for r in results)]
     baselines = [m for m in methods if m != "spoc"]
     exps = []
@@ -204,7 +205,8 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
               for m in methods}
         arch = {m: [r["archive_hypervolume"] for r in results if r["configuration"] == c and r["method"] == m]
                 for m in methods}
-        e = {"configuration": c, "ar_function": c.split()[0].removeprefix("AR"), "methods": {}, "tests": {}}
+        e = {"configuration": c, "ar_function": next(r["ar_function"] for r in results if r["configuration"] == c),
+             "methods": {}, "tests": {}}
         for m in methods:
             q1, med, q3 = np.quantile(hv[m], [0.25, 0.5, 0.75]) if hv[m] else (np.nan,) * 3
             spent = sorted({int(r["evaluations"][-1]) for r in results if r["configuration"] == c

@@ -22,6 +22,7 @@ from spoc_fleet.core.genome import parse_genome
 from spoc_fleet.plots import _plt, _save, plot_genome, plot_paths
 
 from .archive import Archive, archive_path
+from .baselines import configurations
 from .campaign import experiment_folders
 from .experiment import Experiment
 
@@ -298,14 +299,6 @@ METHOD_STYLE = {"spoc": ("C0", "SPOC (archive + age)"), "random": ("C3", "random
                 "nsga2": ("C2", "plain NSGA-II")}
 
 
-def _config_order(results) -> list[str]:
-    def key(c):
-        ar, n, r = c.split()
-        return (len(ar), ar, int(n), float(r))
-
-    return sorted({r["configuration"] for r in results}, key=key)
-
-
 def _panels(n: int):
     plt = _plt()
     cols = min(6, n)
@@ -331,7 +324,7 @@ def _finish_panels(fig, axes, titles, path, xlabel, ylabel, title):
 
 def fig_methods_hypervolume(results, path, ref):
     """Hypervolume over evaluations per experiment: median over each method's runs, terciles shaded."""
-    configs = _config_order(results)
+    configs = configurations(results)
     fig, axes = _panels(len(configs))
     axes = list(axes)
     for ax, c in zip(axes, configs):
@@ -354,7 +347,7 @@ def fig_methods_hypervolume(results, path, ref):
 
 def fig_methods_fronts(results, path):
     """Final fronts of every run of every method in one plot per experiment (re-evaluated means when known)."""
-    configs = _config_order(results)
+    configs = configurations(results)
     fig, axes = _panels(len(configs))
     axes = list(axes)
     fresh = all("mean" in m for r in results for m in r["front"])
