@@ -110,7 +110,7 @@ def plain_loop_run(genome, mission, seed):
                     if math.hypot(pos[i][0] - pos[j][0], pos[i][1] - pos[j][1]) < veh.collision_distance_m:
                         collided = True
     rec.append([p[:] for p in pos])
-    return score(np.array(rec)[None], [collided], sc)
+    return score(np.array(rec)[None], [collided], mission)
 
 
 def timed_batch(mission, c, runs, spread=False):

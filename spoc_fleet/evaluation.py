@@ -37,6 +37,7 @@ class RunSet:
     motion: np.ndarray
     cohesion: np.ndarray
     collided: np.ndarray
+    success: np.ndarray  # cohesive flight per run (core.objectives.cohesive_flight)
     times_s: np.ndarray | None = None
     positions_ned: np.ndarray | None = None  # (R, T, C, 3)
 
@@ -49,6 +50,7 @@ class RunSet:
             "motion": stats(self.motion),
             "cohesion": stats(self.cohesion),
             "collision_rate": float(np.mean(self.collided)),
+            "success_rate": float(np.mean(self.success)),
         }
 
 
@@ -56,7 +58,8 @@ def _run_chunk(args):
     backend, genomes, mission, seeds, keep = args
     res = get_backend(backend).simulate(genomes, mission, seeds)
     o = res.objectives
-    return (o.aggregation, o.motion, o.cohesion, o.collided, res.times_s, res.positions_ned if keep else None)
+    return (o.aggregation, o.motion, o.cohesion, o.collided, o.success, res.times_s,
+            res.positions_ned if keep else None)
 
 
 def evaluate_runs(
@@ -67,7 +70,8 @@ def evaluate_runs(
     workers: int = 1,
     keep_trajectories: bool = False,
 ):
-    """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays."""
+    """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays
+    (aggregation, motion, cohesion, collided, success), the record times and the trajectories (or None)."""
     get_backend(backend).validate(list(genomes), mission)  # bad input fails here, not inside a worker process
     n = len(genomes)
     workers = max(1, min(workers, n))
@@ -82,9 +86,9 @@ def evaluate_runs(
     else:
         with ProcessPoolExecutor(max_workers=len(jobs), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             parts = list(pool.map(_run_chunk, jobs))
-    agg, mot, coh, col = (np.concatenate([p[i] for p in parts]) for i in range(4))
-    pos = np.concatenate([p[5] for p in parts]) if keep_trajectories else None
-    return agg, mot, coh, col, parts[0][4], pos
+    agg, mot, coh, col, ok = (np.concatenate([p[i] for p in parts]) for i in range(5))
+    pos = np.concatenate([p[6] for p in parts]) if keep_trajectories else None
+    return agg, mot, coh, col, ok, parts[0][5], pos
 
 
 def evaluate(
@@ -103,12 +107,12 @@ def evaluate(
     seeds = [run_seed(seed, r) for r in range(repeats)]
     flat_g = [g for g in genomes for _ in range(repeats)]
     flat_s = seeds * len(genomes)
-    agg, mot, coh, col, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories)
+    agg, mot, coh, col, ok, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories)
     out = []
     for i, g in enumerate(genomes):
         sl = slice(i * repeats, (i + 1) * repeats)
         out.append(
-            RunSet(g, seeds, agg[sl], mot[sl], coh[sl], col[sl], times if keep_trajectories else None,
+            RunSet(g, seeds, agg[sl], mot[sl], coh[sl], col[sl], ok[sl], times if keep_trajectories else None,
                    pos[sl] if pos is not None else None)
         )
     return out

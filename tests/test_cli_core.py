@@ -53,6 +53,10 @@ def test_evaluate_json_plot_and_trajectory(tmp_path, short_mission_file):
         assert key in out
     assert len(out["runs"]["aggregation"]) == 3 and len(out["runs"]["collided"]) == 3
     assert 0 <= out["motion"] <= 1
+    # cohesive flight: a first-class result, one per run, never with a collision
+    assert out["success_rate"] == pytest.approx(sum(out["runs"]["success"]) / 3)
+    assert not any(s and c for s, c in zip(out["runs"]["success"], out["runs"]["collided"]))
+    assert out["cohesive_radius_m"] == pytest.approx(7.0)
     rows = list(csv.DictReader(csv_path.open()))
     assert list(rows[0]) == ["t_s", "copter", "north_m", "east_m", "down_m"]
     assert len(rows) == 51 * 7 and rows[0]["copter"] == "0" and float(rows[0]["north_m"]) == 0.0

@@ -65,6 +65,7 @@ def test_same_seed_same_flight_loaded_at_speed_1_quiet_at_speed_0_and_as_the_jsb
     for key in ("aggregation", "motion", "cohesion"):
         assert s0["objectives"][key] == pytest.approx(e[key], rel=0.01), key
     assert s0["objectives"]["collided"] == (e["collision_rate"] == 1.0)
+    assert s0["success_rate"] == e["success_rate"] == float(s0["objectives"]["success"])
     ev_pos = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])]
                        for r in csv.DictReader((tmp_path / "ev.csv").open())])
     assert np.abs(ev_pos - p0).max() <= 0.01  # measured: 0.0 (bit for bit)

@@ -53,7 +53,7 @@ def simulate(
     else:
         rec, collided, first_collision = _episode(genes, mission, seeds, pos, ticks, substeps, record_every, n_rec)
     times = np.arange(n_rec) / sc.record_rate_hz
-    return BatchResult(times, rec, collided, first_collision, score(rec, collided, sc))
+    return BatchResult(times, rec, collided, first_collision, score(rec, collided, mission))
 
 
 def _ticks(mission: Mission) -> tuple[int, int, int]:

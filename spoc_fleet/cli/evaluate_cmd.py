@@ -78,12 +78,15 @@ def register(app: typer.Typer) -> None:
                 "motion_sd": summ["motion"]["sd"],
                 "cohesion": summ["cohesion"]["mean"],
                 "collision_rate": summ["collision_rate"],
+                "success_rate": summ["success_rate"],
+                "cohesive_radius_m": m.cohesive_radius_m,
                 "runs": {
                     "seed": rs.seeds,
                     "aggregation": rs.aggregation.tolist(),
                     "motion": rs.motion.tolist(),
                     "cohesion": rs.cohesion.tolist(),
                     "collided": rs.collided.tolist(),
+                    "success": rs.success.tolist(),
                 },
             }
             print(json.dumps(out))
@@ -97,6 +100,8 @@ def register(app: typer.Typer) -> None:
             t.add_row("motion quality", f"{summ['motion']['mean']:.3f} ± {summ['motion']['sd']:.3f}", "maximise")
             t.add_row("cohesion [m]", f"{summ['cohesion']['mean']:.3f} ± {summ['cohesion']['sd']:.3f}", "minimise")
             t.add_row("collision rate", f"{summ['collision_rate']:.2f}", "")
+            t.add_row(f"success rate (cohesive flight, {m.cohesive_radius_m:g} m)", f"{summ['success_rate']:.2f}",
+                      "maximise")
             console.print(t)
         if trajectory_out is not None:
             write_trajectory_csv(trajectory_out, rs.times_s, rs.positions_ned[0])

@@ -303,7 +303,7 @@ def _campaign_table(camp, rows, t0) -> Table:
 def compare_table(res: dict, limit: int = 40) -> Table:
     t = Table(title=f"RQ4: {res['repeats']} runs each ({res.get('seed_scheme', 'common')} seeds), "
                     f"one-sided {res.get('test_id', 'mann-whitney-u')}, p < {res['alpha']}")
-    for col in ("individual", "agg ↓", "motion ↑", "coh [m]", "collided", "beats own ref", "beats all refs",
+    for col in ("individual", "agg ↓", "motion ↑", "coh [m]", "collided", "success ↑", "beats own ref", "beats all refs",
                 "refs beaten"):
         t.add_column(col, justify="left" if col == "individual" else "right")
     refs = [e for e in res["entries"] if e["kind"] == "reference"]
@@ -317,7 +317,7 @@ def compare_table(res: dict, limit: int = 40) -> Table:
         else:
             extra = ("", "", "")
         t.add_row(name, f"{m['aggregation']:.3f}", f"{m['motion']:.4f}", f"{m['cohesion']:.2f}",
-                  f"{m['collided']:.2f}", *extra)
+                  f"{m['collided']:.2f}", f"{m['success']:.2f}" if "success" in m else "", *extra)
     return t
 
 

@@ -42,6 +42,8 @@ def _print_summary(summary: dict, out: Path) -> None:
     t.add_row("cohesion [m]", f"{o['cohesion']:.3f}", "minimise")
     t.add_row("collision", "yes" + (f" at {o['first_collision_s']:.1f} s" if o["first_collision_s"] is not None
                                     else "") if o["collided"] else "no", "")
+    if "success" in o:
+        t.add_row(f"cohesive flight ({o['cohesive_radius_m']:g} m)", "yes" if o["success"] else "no", "")
     lat = summary["latency"]
     if lat["p99_ms"] is not None:
         t.add_row("range-to-setpoint latency", f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms", "")

@@ -70,7 +70,7 @@ class PerRunBackend:
         collided = np.array([r[1] for r in runs], dtype=bool)
         first = np.array([r[2] for r in runs], dtype=float)
         times = np.arange(pos.shape[1]) / mission.scenario.record_rate_hz
-        return BatchResult(times, pos, collided, first, score(pos, collided, mission.scenario))
+        return BatchResult(times, pos, collided, first, score(pos, collided, mission))
 
 
 @dataclass(frozen=True)

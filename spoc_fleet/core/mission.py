@@ -113,6 +113,19 @@ class Behaviour(_Section):
     comfort_distance_m: float = Field(3.5, gt=0)
 
 
+class Success(_Section):
+    """Cohesive flight, the success criterion of one run (docs/evolution.md, "Cohesive flight")."""
+
+    radius_m: float | None = Field(None, gt=0, description=(
+        "every copter within this distance of the swarm centre over the objective window; default "
+        "min(2 x behaviour.comfort_distance_m, sensors.range_m_max)"))
+    follow_fraction: float = Field(0.5, gt=0, le=1, description=(
+        "the centre's displacement along the leader's heading over the swarm phase must be at least this "
+        "fraction of the leader's own"))
+    min_travel_m: float | None = Field(None, ge=0, description=(
+        "and at least this many metres (the swarm moves, not only the leader); default the radius"))
+
+
 class Simulator(_Section):
     fidelity: Literal["realistic", "ideal"] = "realistic"
     control_rate_hz: float = Field(10.0, gt=0)
@@ -238,6 +251,7 @@ class Mission(_Section):
     behaviour: Behaviour = Behaviour()
     simulator: Simulator = Simulator()
     safety: Safety = Safety()
+    success: Success = Success()
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 
@@ -263,6 +277,19 @@ class Mission(_Section):
         h = math.radians(self.scenario.leader_heading_deg)
         f = self.scenario.leader_force_n
         return (f * math.cos(h), f * math.sin(h))
+
+    @property
+    def cohesive_radius_m(self) -> float:
+        """The cohesive-flight radius: `success.radius_m`, else min(2 x comfort distance, longest sensor range)."""
+        if self.success.radius_m is not None:
+            return self.success.radius_m
+        return min(2.0 * self.behaviour.comfort_distance_m, self.sensors.range_m_max)
+
+    @property
+    def cohesive_min_travel_m(self) -> float:
+        """How far the swarm centre must move along the leader's heading: `success.min_travel_m`, else the radius."""
+        t = self.success.min_travel_m
+        return self.cohesive_radius_m if t is None else t
 
     def with_changes(self, **sections) -> "Mission":
         """A copy with some fields of some sections replaced: `with_changes(scenario={"swarm_size": 5})`."""

@@ -6,6 +6,7 @@ simulator, the JSBSim backend and a real or simulated flight.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,23 @@ def motion_quality(positions, window=25):
     return per_copter.mean(axis=-1)
 
 
+def cohesive_flight(positions, collided, heading_rad, radius_m, follow_fraction=0.5, min_travel_m=0.0, window=25):
+    """Success of each run (B,) bool, *cohesive flight* (docs/evolution.md): no collision; over the last `window`
+    samples every copter within `radius_m` of the swarm centre; and the centre's displacement over the whole run
+    along the leader's heading at least `follow_fraction` x the leader's own (copter 0) and at least
+    `min_travel_m`, so the swarm moves with the leader instead of letting it leave or holding it back."""
+    pos = np.asarray(positions, dtype=float)[..., :2]
+    win = _window(pos, window)
+    centre_w = win.mean(axis=-2, keepdims=True)
+    spread_m = np.linalg.norm(win - centre_w, axis=-1).max(axis=(-1, -2))  # (B,)
+    heading = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    centre = pos.mean(axis=-2)  # (B, T, 2)
+    centre_travel_m = (centre[..., -1, :] - centre[..., 0, :]) @ heading
+    leader_travel_m = (pos[..., -1, 0, :] - pos[..., 0, 0, :]) @ heading
+    return (~np.asarray(collided, dtype=bool) & (spread_m <= radius_m)
+            & (centre_travel_m >= follow_fraction * leader_travel_m) & (centre_travel_m >= min_travel_m))
+
+
 @dataclass(frozen=True)
 class Objectives:
     """Objective values per run (B,), with the collision penalty already applied."""
@@ -58,6 +76,7 @@ class Objectives:
     motion: np.ndarray  # maximise
     cohesion: np.ndarray  # minimise
     collided: np.ndarray  # bool
+    success: np.ndarray  # bool, cohesive flight (`cohesive_flight`)
 
     def row(self, i: int) -> dict:
         return {
@@ -65,11 +84,14 @@ class Objectives:
             "motion": float(self.motion[i]),
             "cohesion": float(self.cohesion[i]),
             "collided": bool(self.collided[i]),
+            "success": bool(self.success[i]),
         }
 
 
-def score(positions, collided, scenario) -> Objectives:
-    """All objectives of a batch of runs with the thesis's collision penalty (maximised x 0.2, minimised x 1.8)."""
+def score(positions, collided, mission) -> Objectives:
+    """All objectives of a batch of runs of `mission` with the thesis's collision penalty (maximised x 0.2,
+    minimised x 1.8), and the cohesive-flight success of each run."""
+    scenario = mission.scenario
     w = scenario.objective_window
     collided = np.asarray(collided, dtype=bool)
     pen_min = np.where(collided, scenario.penalty_minimised, 1.0)
@@ -79,4 +101,7 @@ def score(positions, collided, scenario) -> Objectives:
         motion=motion_quality(positions, w) * pen_max,
         cohesion=cohesion(positions, w) * pen_min,
         collided=collided,
+        success=cohesive_flight(positions, collided, math.radians(scenario.leader_heading_deg),
+                                mission.cohesive_radius_m, mission.success.follow_fraction,
+                                mission.cohesive_min_travel_m, w),
     )

@@ -93,14 +93,14 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
         m, backend = missions[e["swarm_size"]]
         g = parse_genome(json.loads(e["genome"]))
         jobs += [Job(i, g, m, run_seed(seed, k, unit=None if paired else i), backend) for k in range(repeats)]
-    samples = {i: {o: np.zeros(repeats) for o in ("aggregation", "motion", "cohesion", "collided")}
+    samples = {i: {o: np.zeros(repeats) for o in ("aggregation", "motion", "cohesion", "collided", "success")}
                for i in range(len(entries))}
     pos = {}
 
     def store(reqs, res):
         for j, rq in enumerate(reqs):
             k = pos.setdefault(rq.key, 0)
-            for o, arr in zip(("aggregation", "motion", "cohesion", "collided"), res):
+            for o, arr in zip(("aggregation", "motion", "cohesion", "collided", "success"), res):
                 samples[rq.key][o][k] = arr[j]
             pos[rq.key] = k + 1
 
@@ -112,7 +112,8 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
         d = {k: v for k, v in e.items() if k != "genome"}
         d["genome"] = json.loads(e["genome"])
         d["runs"] = {o: s[o].tolist() for o in s}
-        d["mean"] = {o: float(np.mean(s[o])) for o in ("aggregation", "motion", "cohesion", "collided")}
+        d["mean"] = {o: float(np.mean(s[o])) for o in ("aggregation", "motion", "cohesion", "collided", "success")}
+        d["success_rate"] = d["mean"]["success"]
         if e["kind"] == "evolved":
             for rule in ("all", "pareto"):
                 dom = [entries[j]["label"] for j in ref_idx if mw_dominates(s, samples[j], objectives, alpha, rule, paired)]
@@ -174,16 +175,16 @@ def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -
             g = parse_genome(json.loads(member["genome"]))
             jobs += [Job(len(where), g, m, s, r["backend"]) for s in seeds]
             where.append((i, j))
-    sums = np.zeros((len(where), 4))
+    sums = np.zeros((len(where), 5))
 
     def store(reqs, res):
         for k, rq in enumerate(reqs):
-            sums[rq.key] += [float(res[0][k]), float(res[1][k]), float(res[2][k]), float(res[3][k])]
+            sums[rq.key] += [float(res[o][k]) for o in range(5)]
 
     evaluator.evaluate(jobs, store)
     means = sums / max(repeats, 1)
     for (i, j), mean in zip(where, means):
-        results[i]["front"][j]["mean"] = dict(zip(("aggregation", "motion", "cohesion", "collided"), mean.tolist()))
+        results[i]["front"][j]["mean"] = dict(zip(("aggregation", "motion", "cohesion", "collided", "success"), mean.tolist()))
     for r in results:
         agg = [m["mean"]["aggregation"] for m in r["front"]]
         mot = [m["mean"]["motion"] for m in r["front"]]

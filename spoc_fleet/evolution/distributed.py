@@ -18,11 +18,11 @@ from spoc_fleet.lifecycle import die_with_parent
 
 
 def evaluate_chunk(backend: str, mission, genomes, seeds) -> tuple[np.ndarray, ...]:
-    """One vectorised call of the evaluator: (aggregation, motion, cohesion, collided) per run."""
+    """One vectorised call of the evaluator: (aggregation, motion, cohesion, collided, success) per run."""
     from spoc_fleet.evaluation import evaluate_runs
 
-    agg, mot, coh, col, _, _ = evaluate_runs(list(genomes), list(seeds), mission, backend=backend, workers=1)
-    return np.asarray(agg), np.asarray(mot), np.asarray(coh), np.asarray(col, bool)
+    agg, mot, coh, col, ok, _, _ = evaluate_runs(list(genomes), list(seeds), mission, backend=backend, workers=1)
+    return np.asarray(agg), np.asarray(mot), np.asarray(coh), np.asarray(col, bool), np.asarray(ok, bool)
 
 
 class Evaluator:
@@ -79,7 +79,7 @@ class Evaluator:
         return out
 
     def evaluate(self, requests: Sequence, on_chunk: Callable[[list, tuple], None]) -> None:
-        """Evaluate all requests; call on_chunk(requests_of_chunk, (agg, motion, cohesion, collided))."""
+        """Evaluate all requests; call on_chunk(requests_of_chunk, (agg, motion, cohesion, collided, success))."""
         chunks = self.chunks(requests)
 
         def args(ch):

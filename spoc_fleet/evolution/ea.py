@@ -154,7 +154,7 @@ class EvolutionRun:
                 for slot, iid, gj in self.archive.population(g) if slot not in have]
 
     def record(self, requests: list[RunRequest], results: tuple) -> None:
-        agg, mot, coh, col = results
+        agg, mot, coh, col = results[:4]
         self.archive.add_evaluations([
             EvalRow(r.generation, r.slot, r.individual_id, agg[i], mot[i], coh[i], bool(col[i]), r.seed, r.backend)
             for i, r in enumerate(requests)])

@@ -273,12 +273,15 @@ def _html(folder, runs, figs, res) -> str:
             name = f"{e['experiment']} #{e['id']}" if e["kind"] == "evolved" else e["label"]
             dom = (("yes" if e["dominates_all_references_all"] else "no") if e["kind"] == "evolved" else "")
             body += (f"<tr><td>{html.escape(name)}</td><td>{m['aggregation']:.3f}</td><td>{m['motion']:.4f}</td>"
-                     f"<td>{m['cohesion']:.2f}</td><td>{m['collided']:.2f}</td><td>{dom}</td></tr>")
+                     f"<td>{m['cohesion']:.2f}</td><td>{m['collided']:.2f}</td>"
+                     f"<td>{m['success']:.2f}</td><td>{dom}</td></tr>" if "success" in m else
+                     f"<td>{m['cohesion']:.2f}</td><td>{m['collided']:.2f}</td><td></td><td>{dom}</td></tr>")
         cmp = (f"<h2>RQ4: evolved vs reference</h2><p>{res['dominating_all_references']['all']} of "
                f"{res['candidates']} Pareto-optimal individuals (of {res['archive_size']} evaluated) dominate all "
                f"{res['references']} references ({res['repeats']} runs each, {html.escape(res['test'])}, "
                f"p &lt; {res['alpha']}, better in every objective).</p><table><tr><th>individual</th>"
                "<th>aggregation ↓</th><th>motion ↑</th><th>cohesion [m]</th><th>collision rate</th>"
+               "<th>success rate (cohesive flight)</th>"
                f"<th>dominates all references</th></tr>{body}</table>")
     imgs = "".join(f'<figure><img src="{f}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}</figcaption></figure>'
                    for f, c in figs)

@@ -50,9 +50,10 @@ def versions() -> dict:
 def objectives_of(record, mission: Mission) -> dict:
     """The same objectives as evaluation, on the recorded swarm phase."""
     pos = np.nan_to_num(record.positions_ned)[None]
-    o = score(pos, [record.collided], mission.scenario)
+    o = score(pos, [record.collided], mission)
     return {"aggregation": float(o.aggregation[0]), "motion": float(o.motion[0]), "cohesion": float(o.cohesion[0]),
-            "collided": bool(record.collided), "first_collision_s": record.first_collision_s}
+            "collided": bool(record.collided), "first_collision_s": record.first_collision_s,
+            "success": bool(o.success[0]), "cohesive_radius_m": mission.cohesive_radius_m}
 
 
 def latency_summary(statuses: dict) -> dict:
@@ -82,6 +83,7 @@ def write_run_folder(out: Path, record, genome: Genome, mission: Mission, *, gen
     summary = {
         "schema": FLIGHT_SCHEMA,
         "objectives": objectives,
+        "success_rate": float(objectives["success"]),  # one run: 1.0 when it was cohesive flight, else 0.0
         "genome_sha256": genome.sha256(),
         "genome": genome_path,
         "mission": mission_path or mission.name,
