@@ -23,6 +23,7 @@ from spoc_fleet.core.messages import (AnswerMessage, EventMessage, TickMessage, 
 log = logging.getLogger("sim_bridge.lockstep")
 
 KEEPALIVE_S = 0.5  # wall: while waiting, re-send the tick and the vehicles' streams this often
+SERVICE_PERIOD_S = 0.005  # wall: while waiting, serve a vehicle that is sending its parameter list this often
 
 
 class LockstepGate:
@@ -103,9 +104,13 @@ class LockstepGate:
                 self._publish_tick(tick, time_s, muted, collision_s)
                 for v in vehicles:
                     v.keepalive()
+            sending = [v for v in vehicles if v.sending_params]  # a parameter list goes out while the clock stands
+            for v in sending:
+                v.service()
             try:
                 ready, _, _ = select.select([self._wake_r, *vehicles], [], [],
-                                            max(0.0, min(KEEPALIVE_S, t0 + budget - now)))
+                                            max(0.0, min(SERVICE_PERIOD_S if sending else KEEPALIVE_S,
+                                                         t0 + budget - now)))
             except (InterruptedError, ValueError, OSError):
                 ready = []
             for r in ready:

@@ -28,6 +28,8 @@ log = logging.getLogger("sim_bridge.mavlink")
 
 ALTITUDE_SONAR_MAX_M = 7.0  # chosen: the downward MaxBotix I2CXL (MB1242) reads to about 7 m
 PEER_TIMEOUT_S = 10.0
+PARAMS_PER_SERVICE = 5  # PARAM_VALUEs of a PARAM_REQUEST_LIST per service() call: GCS_Param.cpp queued_param_send's
+#                        cap per call on a link without flow control
 FORCE_DISARM_MAGIC = 21196
 EARTH_RADIUS_M = 6_378_137.0
 # chosen: the FINken's home lab, Otto-von-Guericke-Universitaet Magdeburg (the thesis's swarm lab), ~55 m AMSL
@@ -136,6 +138,7 @@ class MavlinkVehicle:
         self._closed = False
         self._was_armed = False
         self._gcs_heartbeat_s: float | None = None  # last HEARTBEAT from SYSID_MYGCS (GCS failsafe)
+        self._param_queue: int | None = None  # next index of a PARAM_REQUEST_LIST being answered
         self._gcs_heartbeat_wall_s = 0.0
         self._gcs_failsafe = False
         self.events: list[tuple[str, str]] = []  # (text, level) for the run's event log; the runtime publishes them
@@ -200,6 +203,23 @@ class MavlinkVehicle:
             if valid:
                 self._peers.seen[addr] = time.monotonic()
         return n
+
+    @property
+    def sending_params(self) -> bool:
+        """A PARAM_REQUEST_LIST is being answered: the world serves this vehicle often (`service`) until done."""
+        return self._param_queue is not None
+
+    def service(self) -> None:
+        """The next PARAMS_PER_SERVICE parameters of a PARAM_REQUEST_LIST in progress; called after every physics
+        step and, while a lockstep tick stands, every lockstep.SERVICE_PERIOD_S (at 200 Hz 1000 a second; the real
+        ArduCopter SITL sent its 1349 in 0.7 s over TCP)."""
+        i = self._param_queue
+        if i is None:
+            return
+        end = min(i + PARAMS_PER_SERVICE, len(self.params))
+        for k in range(i, end):
+            self._send_param(k)
+        self._param_queue = end if end < len(self.params) else None
 
     def _send(self, msg) -> None:
         try:
@@ -314,8 +334,10 @@ class MavlinkVehicle:
         self._apply_setpoint()
 
     def _on_param_request_list(self, m) -> None:
-        for i in range(len(self.params)):
-            self._send_param(i)
+        """GCS_Param.cpp handle_param_request_list: the table is queued and sent a few at a time (queued_param_send
+        paces it by the link's bandwidth), not in one burst: a burst of thousands of datagrams overflows the
+        receiver's socket buffer and the ground station must re-request each lost one. A new request restarts it."""
+        self._param_queue = 0
 
     def _on_param_request_read(self, m) -> None:
         i = m.param_index
@@ -653,6 +675,7 @@ class MavlinkVehicle:
             self._apply_setpoint()  # the auto-yaw target follows the velocity (WP_YAW_BEHAVIOR)
         if self.identity.gcs_failsafe:
             self._gcs_failsafe_check(st)
+        self.service()
         for mid, interval in self._intervals.items():
             if interval is None or time_s + 1e-9 < self._next_due[mid]:
                 continue

@@ -57,3 +57,19 @@ def validate_file(model, data, schema: str, source: str | None, what: str = "fil
         return model.model_validate(data)
     except ValidationError as exc:
         raise from_pydantic(exc, source) from None
+
+
+class VehicleRefused(RuntimeError):
+    """The flight controller refused a command (arm, mode change, take-off, offboard start).
+
+    `result` is the command's result as MAVSDK/MAVLink name it (`COMMAND_DENIED`, `DENIED`), `reasons` the flight
+    controller's own STATUSTEXTs that came with the refusal (ArduPilot: "Arm: BRAKE mode not armable"), so a
+    coordinator reports the firmware's words, not a guess."""
+
+    def __init__(self, action: str, result: str, reasons: tuple[str, ...] = ()):
+        self.action, self.result, self.reasons = action, str(result), tuple(reasons)
+        why = f" ({'; '.join(self.reasons)})" if self.reasons else ""
+        super().__init__(f"{action} refused by the flight controller: {self.result}{why}")
+
+    def __reduce__(self):
+        return (type(self), (self.action, self.result, self.reasons))

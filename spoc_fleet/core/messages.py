@@ -7,6 +7,7 @@ Keys (`<fleet>` is the fleet name, `<id>` the copter index):
   spoc/<fleet>/copter/<id>/event   ->  EventMessage     (`spoc.event/1`)    agent, each safety transition
   spoc/<fleet>/cmd/heartbeat       ->  HeartbeatMessage (`spoc.heartbeat/1`) coordinator
   spoc/<fleet>/cmd/command         ->  CommandMessage   (`spoc.command/1`)  coordinator
+  spoc/<fleet>/cmd/params          ->  ParamRequestMessage (`spoc.paramrequest/1`) coordinator, in preflight
 Only the coordinator publishes under cmd/ and each copter only under its own copter/<id>/ (the
 fleet file's access control enforces it on real fleets).
 
@@ -22,9 +23,9 @@ import logging
 import math
 import time
 from collections import Counter
-from typing import Literal, Union
+from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 
 log = logging.getLogger("spoc_fleet.bus")
 
@@ -131,6 +132,7 @@ STATUS_SCHEMA = "spoc.status/1"
 EVENT_SCHEMA = "spoc.event/1"
 HEARTBEAT_SCHEMA = "spoc.heartbeat/1"
 COMMAND_SCHEMA = "spoc.command/1"
+PARAM_REQUEST_SCHEMA = "spoc.paramrequest/1"
 
 
 def heartbeat_key(fleet: str) -> str:
@@ -141,16 +143,29 @@ def command_key(fleet: str) -> str:
     return cmd_key(fleet, "command")
 
 
+def params_request_key(fleet: str) -> str:
+    """The coordinator's preflight parameter request (`ParamRequestMessage`)."""
+    return cmd_key(fleet, "params")
+
+
 def sim_control_key(fleet: str) -> str:
     """Fault injection into a simulated world (never present on a real fleet)."""
     return cmd_key(fleet, "sim")
 
 
+MAX_PREFLIGHT_PARAMS = 4096  # names one preflight request may check (an exported file has ~150; see below)
+PARAM_NAME_PATTERN = r"^[A-Za-z0-9_]{1,16}$"  # MAVLink PARAM_VALUE.param_id: at most 16 characters
+
+
 class StatusMessage(_Message):
-    """An agent's state: its phase, its safety mode, health, and (in preflight) its flight controller's parameters.
+    """An agent's state: its phase, its safety mode, health, and (in preflight) the parameters the coordinator asked for.
 
     `time_s` is the agent's mission clock (wall x speed). `latency_ms` holds the range-to-setpoint
-    latency percentiles measured so far (p50, p99).
+    latency percentiles measured so far (p50, p99). A flight controller holds any number of parameters (ArduCopter
+    4.7 about 1500); the status never carries them all: `params` holds the values of exactly the names of the
+    coordinator's request `params_request` (a `ParamRequestMessage`: source/seq) that the flight controller has, so its
+    size is the request's, not the firmware's; a requested name absent from `params` is one the copter lacks.
+    `param_count` is how many parameters the agent read from the flight controller.
     """
 
     schema_: Literal["spoc.status/1"] = Field(STATUS_SCHEMA, alias="schema")
@@ -161,7 +176,9 @@ class StatusMessage(_Message):
     in_air: bool = False
     position_ned_m: tuple[float, float, float] | None = None
     genome_sha256: str = Field("", max_length=64)
-    params: dict[str, float] | None = Field(None, max_length=512)
+    params: dict[str, float] | None = Field(None, max_length=MAX_PREFLIGHT_PARAMS)
+    params_request: str = Field("", max_length=96, description="the ParamRequestMessage `params` answers: source/seq")
+    param_count: int | None = Field(None, ge=0, description="parameters read from the flight controller")
     setpoints: int = Field(0, ge=0)
     dropped_messages: int = Field(0, ge=0, description="malformed or foreign bus messages the agent dropped")
     latency_ms: tuple[float, float] | None = None
@@ -203,6 +220,23 @@ class CommandMessage(_CoordinatorMessage):
         return not self.targets or copter_id in self.targets
 
 
+class ParamRequestMessage(_CoordinatorMessage):
+    """Preflight: the parameters the coordinator will compare (its expected file's names, and WP_YAW_BEHAVIOR).
+
+    Each agent answers in its status with the values its flight controller holds for these names. The request is
+    as large as the expected file (the export's, ~150 names), whatever the firmware's parameter count; a
+    coordinator that would ask for more than `MAX_PREFLIGHT_PARAMS` stops with an error naming the count."""
+
+    schema_: Literal["spoc.paramrequest/1"] = Field(PARAM_REQUEST_SCHEMA, alias="schema")
+    names: tuple[Annotated[str, StringConstraints(pattern=PARAM_NAME_PATTERN)], ...] = Field(
+        max_length=MAX_PREFLIGHT_PARAMS)
+
+    @property
+    def request_id(self) -> str:
+        """What a status names when it answers this request."""
+        return f"{self.source}/{self.seq}"
+
+
 class SimControlMessage(_CoordinatorMessage):
     """Tell a simulated world to stop publishing some copters' ranges (a sonar fault, for tests)."""
 
@@ -211,11 +245,11 @@ class SimControlMessage(_CoordinatorMessage):
 
 
 BusMessage = Union[RangesMessage, PoseMessage, StatusMessage, EventMessage, HeartbeatMessage, CommandMessage,
-                   SimControlMessage]
+                   ParamRequestMessage, SimControlMessage]
 _BY_KIND = {"ranges": (RANGES_SCHEMA, RangesMessage), "pose": (POSE_SCHEMA, PoseMessage),
             "status": (STATUS_SCHEMA, StatusMessage), "event": (EVENT_SCHEMA, EventMessage)}
 _CMD_KINDS = {"heartbeat": (HEARTBEAT_SCHEMA, HeartbeatMessage), "command": (COMMAND_SCHEMA, CommandMessage),
-              "sim": ("spoc.simcontrol/1", SimControlMessage)}
+              "params": (PARAM_REQUEST_SCHEMA, ParamRequestMessage), "sim": ("spoc.simcontrol/1", SimControlMessage)}
 
 
 class BusDecoder:
@@ -281,7 +315,10 @@ class BusDecoder:
         try:
             return model.model_validate(data)
         except ValidationError as exc:
-            self._drop("malformed", key, str(exc.errors()[0].get("msg", exc)))
+            first = exc.errors()[0]
+            where = ".".join(str(x) for x in first.get("loc", ()))
+            self._drop("malformed", key, f"{model.__name__} {where}: {first.get('msg', exc)}" if where
+                       else f"{model.__name__}: {first.get('msg', exc)}")
             return None
 
     def _decode_cmd(self, key: str, parts: list[str], payload: bytes):

@@ -26,10 +26,11 @@ from dataclasses import dataclass, field
 
 from spoc_fleet.core.fleet import Zenoh
 from spoc_fleet.core.genome import Genome, copter_genes
-from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
-                                 StatusMessage, command_key, event_key, heartbeat_key, pose_key, ranges_key,
-                                 status_key)
+from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, ParamRequestMessage, PoseMessage,
+                                 RangesMessage, StatusMessage, command_key, event_key, heartbeat_key, params_request_key,
+                                 pose_key, ranges_key, status_key)
 from spoc_fleet.core.episode import at_altitude
+from spoc_fleet.core.errors import VehicleRefused
 from spoc_fleet.core.mission import Mission
 
 from ..core.bus import Inbox, Publisher, open_bus
@@ -139,7 +140,8 @@ class Agent:
         self.error = ""
         self._ranges_event = asyncio.Event()
         self._stop = asyncio.Event()
-        self._params: dict[str, float] | None = None
+        self._params: dict[str, float] | None = None  # every parameter of the flight controller (any count)
+        self._param_request: ParamRequestMessage | None = None  # the coordinator's latest preflight request
         self._tasks: list[asyncio.Task] = []
         self._last_ranges_rx = 0.0
         self._watchdog: ControlWatchdog | None = None
@@ -172,15 +174,28 @@ class Agent:
             a = sorted(self.latencies_ms)
             lat = (percentile(a, 50), percentile(a, 99))
         la = self.latest
+        asked, request_id = self._requested_params()
         return StatusMessage(
             copter_id=self.s.copter_id, time_s=max(self.mission_now_s(), 0.0), phase=self.phase,
             mode=self.safety.mode if self.safety else "", healthy=self.phase not in ("connecting", "error"),
             armed=la.armed, in_air=la.in_air,
             position_ned_m=tuple(float(x) for x in self._fleet_frame(la.position_ned))
             if la.telemetry_wall_s > -math.inf else None,
-            genome_sha256=self.s.genome.sha256(), params=self._params if self.phase == "preflight" else None,
+            genome_sha256=self.s.genome.sha256(), params=asked, params_request=request_id,
+            param_count=None if self._params is None else len(self._params),
             setpoints=self.setpoints, dropped_messages=sum(self.inbox.dropped.values()), latency_ms=lat,
             error=self.error[:500])
+
+    def _requested_params(self) -> tuple[dict[str, float] | None, str]:
+        """In preflight: the values of the names the coordinator asked for (those the flight controller has) and the
+        request they answer; the status is as large as the request, never as the firmware's parameter table."""
+        req, params = self._param_request, self._params
+        if self.phase != "preflight" or req is None or params is None:
+            return None, ""
+        return {n: params[n] for n in req.names if n in params}, req.request_id
+
+    def _on_param_request(self, msg: ParamRequestMessage) -> None:
+        self._param_request = msg
 
     async def _status_task(self) -> None:
         while not self._stop.is_set():
@@ -337,6 +352,7 @@ class Agent:
             self.inbox.subscribe(ranges_key(self.s.fleet, self.s.copter_id), self._on_ranges)
         self.inbox.subscribe(heartbeat_key(self.s.fleet), self._on_heartbeat)
         self.inbox.subscribe(command_key(self.s.fleet), self._on_command)
+        self.inbox.subscribe(params_request_key(self.s.fleet), self._on_param_request)
         if self.s.lockstep:
             from spoc_fleet.core.messages import copter_participant
 
@@ -420,9 +436,7 @@ class Agent:
             self._event("started while the copter is in the air: landing it", "warning")
             await self._call(act.land(), "land")
             return await self._wait_landed(act)
-        all_params = await self._call(ParamAsync(system).get_all_params(), "read parameters",
-                                      sf.agent_connect_timeout_s)
-        self._params = {p.name: float(p.value) for p in list(all_params.int_params) + list(all_params.float_params)}
+        self._params = await self._read_params(system, ParamAsync(system), sf.agent_connect_timeout_s)
         self.phase = "preflight"
         self._event(f"healthy; {len(self._params)} parameters read; waiting for the coordinator")
         unwatched = gcs_failsafe_mismatch(self._params, self.s.sysid)
@@ -465,6 +479,39 @@ class Agent:
         self._event("ready: hovering in offboard mode, waiting for the start")
         return await self._control_loop(act, off)
 
+    async def _read_params(self, system, param, stall_s: float) -> dict[str, float]:
+        """Every parameter of the flight controller, however many: the read may take as long as PARAM_VALUEs keep
+        arriving (a firmware's table is ~1500 names, a link may carry a few hundred a second); `stall_s` without a
+        new one is a timeout naming how far it got."""
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+
+        seen = {"n": 0, "of": None, "wall": time.monotonic()}
+
+        async def count():
+            async for m in MavlinkDirectAsync(system).subscribe_message("PARAM_VALUE"):
+                seen["n"] += 1
+                seen["wall"] = time.monotonic()
+                try:
+                    seen["of"] = int(json.loads(m.fields_json)["param_count"])
+                except (ValueError, KeyError, TypeError):
+                    pass
+
+        counter = asyncio.create_task(count())
+        reading = asyncio.ensure_future(param.get_all_params())
+        try:
+            while not reading.done():
+                await asyncio.wait({reading}, timeout=1.0)
+                if not reading.done() and time.monotonic() - seen["wall"] > stall_s:
+                    raise TimeoutError(f"read parameters: none arrived for {stall_s:.0f} s ({seen['n']} PARAM_VALUE "
+                                       f"of {seen['of'] if seen['of'] is not None else 'an unknown number'})")
+            got = reading.result()
+        finally:
+            counter.cancel()
+            await asyncio.gather(counter, return_exceptions=True)
+            if not reading.done():
+                reading.cancel()
+        return {p.name: float(p.value) for p in list(got.int_params) + list(got.float_params)}
+
     async def _wait_command(self, wanted, timeout_s: float) -> str | None:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
@@ -494,12 +541,15 @@ class Agent:
         try:
             return await self._call(coro, what)
         except MavsdkError as exc:
-            await asyncio.sleep(0.2)  # the STATUSTEXT with the reason comes with or just after the refusal
             result = getattr(getattr(exc, "result", None), "name", None) or str(exc)
-            why = f" ({'; '.join(self._status_texts)})" if self._status_texts else ""
-            text = f"{what} refused by the flight controller: {result}{why}"
-            self._event(text, "error")
-            raise RuntimeError(text) from None
+            await self._refused(what, result)
+
+    async def _refused(self, what: str, result: str):
+        """One error event and a VehicleRefused with the flight controller's own STATUSTEXTs."""
+        await asyncio.sleep(0.2)  # the STATUSTEXT with the reason comes with or just after the refusal
+        exc = VehicleRefused(what, result, tuple(self._status_texts))
+        self._event(str(exc), "error")
+        raise exc
 
     async def _send(self, off, accel_ned) -> None:
         from mavsdk.asyncio.plugins.offboard import AccelerationNed

@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spoc_fleet.core.genome import Genome
-from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, PoseMessage, RangesMessage,
-                                 StatusMessage, command_key, copter_key, heartbeat_key)
+from spoc_fleet.core.messages import (MAX_PREFLIGHT_PARAMS, CommandMessage, EventMessage, HeartbeatMessage,
+                                 ParamRequestMessage, PoseMessage, RangesMessage, StatusMessage, command_key, copter_key,
+                                 heartbeat_key, params_request_key)
 from spoc_fleet.core.episode import first_collision
 from spoc_fleet.core.mission import Mission
 
@@ -33,6 +34,7 @@ from ..core.bus import Inbox, Publisher
 log = logging.getLogger("spoc_fleet.coordinator")
 
 HEARTBEAT_PERIOD_S = 0.1  # wall
+PARAM_REQUEST_PERIOD_S = 1.0  # wall: the preflight request is repeated for agents that connect later
 
 
 class PreflightRefused(RuntimeError):
@@ -53,6 +55,7 @@ class CopterTrack:
     poses: list[tuple[float, tuple, tuple]] = field(default_factory=list)  # (sim time, position, rpy)
     ranges: list[tuple[float, tuple, tuple]] = field(default_factory=list)  # (sim time, index, readings)
     lost: bool = False
+    answer: StatusMessage | None = None  # its status that answered the preflight request (what preflight compares)
 
 
 @dataclass
@@ -99,6 +102,7 @@ class Coordinator:
         self._window = None  # lockstep: (start, end) sim time of the swarm phase
         self._first_tick = None  # lockstep: (sim, wall) time of the first tick
         self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
+        self._param_request: ParamRequestMessage | None = None
 
     # ---- bus ---------------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -122,6 +126,10 @@ class Coordinator:
             tr.lost = False
             self.log_event(f"copter {msg.copter_id}", "status messages are back")
         tr.status, tr.status_wall_s = msg, time.monotonic()
+        req = self._param_request
+        if (req is not None and msg.phase == "preflight" and msg.params is not None
+                and msg.params_request == req.request_id):
+            tr.answer = msg
 
     def _on_event(self, msg: EventMessage) -> None:
         if msg.copter_id in self.tracks:
@@ -185,6 +193,33 @@ class Coordinator:
         return ", ".join(f"{i}:{(t.status.phase if t.status else 'unseen') + (' LOST' if t.lost else '')}"
                          for i, t in self.tracks.items())
 
+    def expected_for(self, copter_id: int):
+        """The parameters copter `copter_id` must hold (a list of Param), or None when nothing is compared."""
+        e = self.expected_params
+        return e.get(copter_id) if isinstance(e, dict) else e
+
+    def requested_params(self) -> tuple[str, ...]:
+        """The names preflight reads from every copter: each expected file's names and the heading parameter, in
+        order, once. As many as the expected files name, whatever the firmware's own parameter count."""
+        from .firmware import HEADING_PARAM
+
+        names = dict.fromkeys([HEADING_PARAM])
+        for i in self.ids:
+            names.update(dict.fromkeys(p.name for p in (self.expected_for(i) or ())))
+        if len(names) > MAX_PREFLIGHT_PARAMS:
+            raise PreflightRefused(f"preflight refused: the expected parameters name {len(names)} parameters; one "
+                                   f"preflight compares at most {MAX_PREFLIGHT_PARAMS} (an exported file has ~150)")
+        return tuple(names)
+
+    def _answered(self, tr: CopterTrack) -> bool:
+        return tr.answer is not None and tr.status is not None and tr.status.phase == "preflight"
+
+    async def _request_params(self) -> None:
+        """Publish the preflight request until every copter has answered it (agents may connect after it went out)."""
+        while True:
+            self.pub.put(params_request_key(self.fleet), self._param_request)
+            await asyncio.sleep(PARAM_REQUEST_PERIOD_S)
+
     def preflight(self) -> None:
         """Every copter healthy, flying this genome, with its flight controller's parameters as exported."""
         from genome_export.params import compare_parameters
@@ -193,15 +228,14 @@ class Coordinator:
 
         problems = []
         for i, tr in self.tracks.items():
-            st = tr.status
+            st = tr.answer
             if st.genome_sha256 != self.genome.sha256():
                 problems.append(f"copter {i}: carries genome {st.genome_sha256[:12]}, the fleet flies "
                                 f"{self.genome.sha256()[:12]}")
             heading = heading_problem(st.params)
             if heading is not None:  # the firmware would not hold the heading the genome was evolved at
                 problems.append(f"copter {i}: {heading}")
-            expected = (self.expected_params.get(i) if isinstance(self.expected_params, dict)
-                        else self.expected_params)
+            expected = self.expected_for(i)
             if expected is not None:
                 for m in compare_parameters(expected, st.params or {}):
                     if heading is None or not m.startswith(HEADING_PARAM + ":"):
@@ -245,9 +279,16 @@ class Coordinator:
     async def _mission(self, ready_timeout_s: float) -> FlightRecord:
         tr = self.tracks
         try:
-            await self._until(lambda: all(t.status and t.status.phase == "preflight" and t.status.params is not None
-                                          for t in tr.values()), ready_timeout_s, "waiting for the copters",
-                              self._phases)
+            # its own seq (1): the commands' seq is what lockstep agents wait for
+            self._param_request = ParamRequestMessage(time_s=self.now_s(), source=self.run_id, seq=1,
+                                                      names=self.requested_params())
+            asking = asyncio.create_task(self._request_params())
+            try:
+                await self._until(lambda: all(map(self._answered, tr.values())), ready_timeout_s,
+                                  "waiting for the copters", self._phases)
+            finally:
+                asking.cancel()
+                await asyncio.gather(asking, return_exceptions=True)
             self.preflight()
         except (PreflightRefused, FleetNotReady):
             self.command("abort")

@@ -1,0 +1,97 @@
+"""The project's agent and coordinator against the real ArduCopter SITL (its own physics, model quad).
+
+Budgets start at readiness: each test first waits until the firmware's EKF uses GPS (`Pilot.wait_gps`), which
+takes tens of seconds on a cold start, then times what it tests."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from arducopter_flight import Pilot, agent_argv, agent_log, fleet_bus, flight_mission, fly, write_defaults, write_mission
+from genome_export.params import genome_parameters
+from spoc_fleet.fly.arducopter import ArduCopterSitl
+from spoc_fleet.fly.coordinator import PreflightRefused
+
+
+@pytest.fixture
+def sitl(arducopter, arducopter_defaults, tmp_path):
+    """One real ArduCopter (SITL physics), the heading held (WP_YAW_BEHAVIOR 0, as the agent needs), ready to fly."""
+    extra = write_defaults(tmp_path / "spoc.parm", {"WP_YAW_BEHAVIOR": 0})
+    with ArduCopterSitl(arducopter, tmp_path / "sitl", defaults=[arducopter_defaults, extra], wipe=True) as s:
+        pilot = Pilot(s)
+        try:
+            pilot.wait_gps()
+            yield s, pilot
+        finally:
+            pilot.close()
+
+
+def test_preflight_reads_the_whole_real_parameter_table_and_names_each_mismatch(sitl, ref3, mission, tmp_path):
+    """The real firmware holds ~1500 parameters: the status answers the coordinator's request (the exported file's
+    names), so preflight runs at once and names what differs, instead of a status that never validates."""
+    s, _ = sitl
+    m = flight_mission(mission)
+    gpath, mpath = tmp_path / "g.json", write_mission(m, tmp_path / "m.toml")
+    gpath.write_text(ref3.to_json())
+    expected = genome_parameters(ref3, m, "ardupilot", "copter-4.7", sysid=1)
+    with fleet_bus() as ep:
+        t0 = time.monotonic()
+        coord, outcome, codes = fly(ep, "real", {1: agent_argv(s.url(2), gpath, 1, ep, "real", mpath)}, ref3, m,
+                                    tmp_path / "logs", expected=expected, ready_timeout_s=120.0)
+        took = time.monotonic() - t0
+    log = agent_log(tmp_path / "logs", 1)
+    assert isinstance(outcome, PreflightRefused), (outcome, log[-3000:])
+    st = coord.tracks[1].answer
+    assert st.param_count > 1000, st.param_count  # the real table: ~1500 names
+    assert set(st.params) <= {p.name for p in expected} | {"WP_YAW_BEHAVIOR"}
+    text = str(outcome)
+    # copter.parm configures no rangefinder; this dev build lacks the 4.7 release's renamed take-off altitude
+    assert "copter 1: RNGFND1_TYPE: copter has 0" in text, text
+    assert "missing on the copter" in text, text
+    assert "Dictionary should have at most" not in log and "dropped malformed" not in log, log[-2000:]
+    assert codes == {1: 0}, (codes, log[-2000:])  # abort before take-off: the agent stays on the ground, exit 0
+    assert took < 90.0, took  # connect, health, read ~1500 parameters, answer: seconds once the EKF is ready
+
+
+def test_preflight_with_a_flight_controller_of_ten_thousand_parameters(ref3, mission, tmp_path):
+    """A synthetic flight controller (the simulated ArduPilot, its table padded to 10 000 names): the agent reads
+    them all, the status stays the request's size, and a mismatch in the last parameter is named."""
+    from sim_bridge.mavlink.params import ParamEntry, ParamTable
+    from sim_bridge.runtime import SimConfig, SimRuntime
+    from sim_helpers import free_udp_base, wait_sim_time, world_factory
+    from spoc_fleet.core.fc_params import REAL32, FcParam
+
+    m = flight_mission(mission)
+    gpath, mpath = tmp_path / "g.json", write_mission(m, tmp_path / "m.toml")
+    gpath.write_text(ref3.to_json())
+    base = free_udp_base(1)
+    rt = SimRuntime(ref3, m, SimConfig(n_copters=1, base_port=base, zenoh=False), world_factory=world_factory())
+    v = rt.vehicles[0]
+    own = list(v.params.entries)
+    pad = [ParamEntry(f"SYN_{k:05d}", float(k), REAL32) for k in range(10_000 - len(own))]
+    v.params = ParamTable(own + pad, v.params.bytewise)
+    assert len(v.params) == 10_000
+    expected = genome_parameters(ref3, m, "ardupilot", "copter-4.7", sysid=1) + [
+        FcParam(pad[-1].name, pad[-1].value + 1.0, REAL32), FcParam("SYN_ABSENT", 1.0, REAL32)]
+    try:
+        rt.start()
+        wait_sim_time(rt, 0.3, timeout_s=600.0)  # compiled code loaded: nothing below includes a compile
+        with fleet_bus() as ep:
+            argv = agent_argv(f"udpin://0.0.0.0:{base}", gpath, 0, ep, "synthetic", mpath, sysid=1)
+            coord, outcome, codes = fly(ep, "synthetic", {0: argv}, ref3, m, tmp_path / "logs", expected=expected,
+                                        ready_timeout_s=120.0)
+    finally:
+        rt.close()
+    log = agent_log(tmp_path / "logs", 0)
+    assert isinstance(outcome, PreflightRefused), (outcome, log[-3000:])
+    st = coord.tracks[0].answer
+    assert st.param_count == 10_000, st.param_count
+    assert len(st.params) == len(expected) - 1  # every requested name it has, nothing else
+    assert len(st.to_bytes()) < 20_000
+    problems = str(outcome).splitlines()[1:]
+    assert [p.strip() for p in problems] == [f"copter 0: {pad[-1].name}: copter has {pad[-1].value:g}, expected "
+                                             f"{pad[-1].value + 1:g}", "copter 0: SYN_ABSENT: missing on the copter "
+                                             "(expected 1)"], problems
+    assert codes == {0: 0}, (codes, log[-2000:])
