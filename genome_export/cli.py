@@ -21,7 +21,9 @@ from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomi
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import Mission, load_mission
 
-from .params import DEFAULT_FIRMWARE, FIRMWARES, FLAVOURS, RNGFND_TYPE_SITL, build_parameters, header_lines, render
+from .params import (
+    DEFAULT_FIRMWARE, FIRMWARES, FLAVOURS, RNGFND_TYPE_SITL, STOCK_FLAVOURS, build_parameters, header_lines, render,
+)
 from .sheet import PAPERS_MM
 
 app = new_app("spoc-export", "Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, "
@@ -94,21 +96,37 @@ def params_cmd(
     genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
     flavour: Flavour = typer.Option("spoc-fork", "--flavour", help="parameter file flavour"),
-    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="stock firmware"),
+    firmware: Optional[Firmware] = typer.Option(None, "--firmware", help=f"stock firmware release (default "
+                                                 f"{DEFAULT_FIRMWARE})"),
+    pdef: Optional[Path] = typer.Option(None, "--pdef", help="the stock firmware's own parameter metadata "
+                                        "(apm.pdef.xml[.gz]): the file for exactly that firmware"),
     sysid: int = typer.Option(1, "--sysid", help="the copter's MAVLink system id, 1..255 (QGC VEHICLE_ID)"),
     fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file whose [flight_controller] names the board"),
-    sitl: bool = typer.Option(False, "--sitl", help="RNGFNDx_TYPE = 100 (SITL), as thesis listing 5.1"),
+    sitl: bool = typer.Option(False, "--sitl", help="a file for ArduPilot SITL: spoc-fork RNGFNDx_TYPE = 100 as "
+                              "thesis listing 5.1; stock: the sonars SITL cannot simulate become TYPE 100"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP),
 ):
     """ArduPilot parameters: the swarm fork's set (listing 5.1) or the whole stock-firmware FINken file, as .param or QGC."""
+    from spoc_fleet.core.pdef import load_pdef
+
     _check_sysid(sysid)
+    stock = flavour in STOCK_FLAVOURS
+    if pdef is not None and firmware is not None:
+        raise SpocInputError("--pdef", "give --pdef (any firmware, by its metadata) or --firmware (a release), not both")
+    if pdef is not None and not stock:
+        raise SpocInputError("--pdef", f"is for the stock flavours ({', '.join(STOCK_FLAVOURS)}), not {flavour}")
     if output is not None:
         check_output(output, "--output")
+    meta = load_pdef(pdef) if pdef is not None else None
+    firmware = firmware or DEFAULT_FIRMWARE
     fc = _fleet_fc(fleet)
     g, m = _inputs(genome, mission)
     pset = build_parameters(g, m, flavour, firmware, sysid=sysid, fc=fc,
-                            rangefinder_type=RNGFND_TYPE_SITL if sitl else None)
-    extra = [f"firmware {firmware}, system id {sysid}"] if flavour in ("ardupilot", "qgc-ardupilot") else []
+                            rangefinder_type=RNGFND_TYPE_SITL if sitl and not stock else None, pdef=meta,
+                            sitl=sitl and stock)
+    fw = f"firmware {meta.describe()}" if meta is not None else f"firmware {firmware}"
+    extra = [f"{fw}, system id {sysid}"] + (["SITL FILE: for ArduPilot SITL, not a real copter (see the NOTE)"]
+                                            if sitl and stock else []) if stock else []
     text = render(pset, header_lines(g, flavour, str(genome), now_utc(), extra))
     if output is None:
         sys.stdout.write(text)

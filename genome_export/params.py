@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from spoc_fleet.core.fc_params import (
-    DEFAULT_FIRMWARE, FIRMWARES, INT8, INT16, INT32, INTEGER_TYPES, REAL32, FlightController, check_stock_firmware,
-    fork_parameters, stock_parameters,
+    DEFAULT_FIRMWARE, FIRMWARES, INT8, INT16, INT32, INTEGER_TYPES, REAL32, FlightController, Naming,
+    check_stock_firmware, fork_parameters, renames, stock_parameters,
 )
 from spoc_fleet.core.fc_params import FcParam as Param
 from spoc_fleet.core.rangefinders import (
-    ORIENT_NAMES, STOCK_INSTANCES, RangefinderInstance, instance_suffix, orientation, rangefinder_instances,
+    ORIENT_NAMES, SITL_MAXSONAR_ADDRESSES, STOCK_INSTANCES, RangefinderInstance, instance_suffix, orientation, rangefinder_instances,
     stock_selection,
 )
 from spoc_fleet.core.errors import SpocInputError
@@ -119,8 +119,13 @@ def build_parameters(
     fc: FlightController | None = None,
     catalogue: Catalogue | None = None,
     rangefinder_type: int | None = None,
+    pdef=None,
+    sitl: bool = False,
 ) -> ParamSet:
-    """All parameters of one flavour plus what the builder must know (quantisation, sensors left out)."""
+    """All parameters of one flavour plus what the builder must know (quantisation, sensors left out).
+
+    `pdef` (`spoc_fleet.core.pdef.Pdef`, stock flavours): the file for exactly that firmware, names and units from
+    its metadata, every value checked against it. `sitl` (stock flavours): the file a SITL copter arms with."""
     _check_choice(flavour, "flavour", FLAVOURS)
     check_stock_firmware(firmware, "firmware")
     if not 1 <= int(sysid) <= 255:
@@ -136,8 +141,12 @@ def build_parameters(
         return ParamSet(flavour, firmware, tuple(params), instances, notes=tuple(notes), sysid=int(sysid))
 
     # stock ArduPilot: the whole FINken file from the one mapping in spoc_fleet.core.fc_params
-    stock = stock_parameters(genome, mission, firmware, sysid=sysid, fc=fc, catalogue=catalogue)
-    problems = check_params(stock.params, firmware)
+    naming = None
+    if pdef is not None:
+        naming = Naming.from_names(Path(pdef.path).name, pdef.params, lambda n: pdef.params[n].units)
+    stock = stock_parameters(genome, mission, firmware, sysid=sysid, fc=fc, catalogue=catalogue, naming=naming,
+                             sitl=sitl)
+    problems = check_params(stock.params, firmware, pdef)
     if problems:
         raise SpocInputError(problems[0][0], problems[0][1] + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
     held = {r.gene: r.suffix for r in stock.instances if r.gene is not None}
@@ -164,6 +173,13 @@ def build_parameters(
                      f"first; instance numbers here differ from the spoc-fork file (see the comments)")
     notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
                  "companion agent from the genome file named in its config (agent.toml in the bundle)")
+    if sitl:
+        changed = [p.name for p in stock.params if p.name.endswith("_TYPE") and p.name.startswith("RNGFND")
+                   and int(p.value) == RNGFND_TYPE_SITL]
+        notes.append(f"SITL FILE, not for a real copter: it differs from the real file only in {', '.join(changed) or 'nothing'}"
+                     f" = {RNGFND_TYPE_SITL} (SITL's own rangefinder): SITL simulates MaxBotix I2C sonars only at "
+                     f"{', '.join(f'0x{a:02X}' for a in SITL_MAXSONAR_ADDRESSES)} (libraries/SITL/SIM_I2C.cpp), so "
+                     f"every other sonar of the real file would fail arming 'Rangefinder N: Not Detected'")
     return ParamSet(flavour, firmware, stock.params, held, quant, stock.not_held, tuple(notes), int(sysid),
                     stock.instances)
 
@@ -186,9 +202,14 @@ def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[
     Parameters the copter has beyond `expected` are not mismatches.
     """
     problems = []
+    other = renames()
     for p in expected:
         if p.name not in actual:
-            problems.append(f"{p.name}: missing on the copter (expected {format_value(p)})")
+            has = [n for n in other.get(p.name, ()) if n in actual]
+            hint = (f"; the copter has {', '.join(has)} instead: its firmware spells it as another release does "
+                    f"(renames from the firmware facts, spoc_fleet.core.fc_params.renames), so the file is for another "
+                    f"firmware: export it for this one with --pdef its apm.pdef.xml" if has else "")
+            problems.append(f"{p.name}: missing on the copter (expected {format_value(p)}){hint}")
             continue
         a = actual[p.name]
         if a is None or not math.isfinite(float(a)):

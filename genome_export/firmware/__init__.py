@@ -13,11 +13,13 @@ import json
 import math
 from functools import lru_cache
 from importlib import resources
+from pathlib import Path
 
 from spoc_fleet.core.fc_params import FIRMWARES, INTEGER_TYPES, check_firmware
 
 FACTS_SCHEMA = "spoc.firmware-facts/1"
 TYPE_CODES = {"INT8": 2, "INT16": 4, "INT32": 6, "REAL32": 9}
+TYPE_NAMES = {v: k for k, v in TYPE_CODES.items()}
 
 
 @lru_cache(maxsize=None)
@@ -55,18 +57,26 @@ def value_problem(fact: dict, value: float, mav_type: int | None = None) -> str 
     return None
 
 
-def check_params(params, firmware: str) -> list[tuple[str, str]]:
-    """[(name, problem)] for every parameter the firmware would not accept as written; [] when all pass."""
-    facts = load_facts(firmware)["params"]
+def check_params(params, firmware: str, pdef=None) -> list[tuple[str, str]]:
+    """[(name, problem)] for every parameter the firmware would not accept as written; [] when all pass.
+
+    `pdef` (`spoc_fleet.core.pdef.Pdef`): check against that firmware's own metadata instead of a release's facts
+    (names, Range, Values, Bitmask; the storage type is the one the file writes, a pdef has none)."""
+    facts = load_facts(firmware)["params"] if pdef is None else None
+    label = firmware if pdef is None else Path(pdef.path).name
     out = []
     for p in params:
-        fact = facts.get(p.name)
+        if pdef is None:
+            fact = facts.get(p.name)
+        else:
+            meta = pdef.params.get(p.name)
+            fact = None if meta is None else dict(meta.fact(), type=TYPE_NAMES[p.mav_type])
         if fact is None:
-            out.append((p.name, f"{firmware} has no parameter {p.name}"))
+            out.append((p.name, f"{label} has no parameter {p.name}"))
             continue
         why = value_problem(fact, float(p.value), p.mav_type)
         if why:
-            out.append((p.name, f"{why} in {firmware}"))
+            out.append((p.name, f"{why} in {label}"))
     return out
 
 

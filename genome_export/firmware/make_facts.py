@@ -31,11 +31,11 @@ import argparse
 import json
 import re
 import sys
-import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
 from spoc_fleet.core.fc_params import FIRMWARES, all_parameter_names
+from spoc_fleet.core.pdef import parse_pdef_text
 
 SCHEMA = "spoc.firmware-facts/1"
 PDEF_GLOB = "vehicle_templates/ArduCopter/"
@@ -145,24 +145,8 @@ def read_pdef(path: str | Path) -> tuple[str, str, dict[str, dict], dict[str, fl
         default_src = source.rsplit("/", 1)[0] + "/00_default.param"
     m = re.search(r"<!--\s*(Generated from git tag [^>]*?)\s*-->", text)
     generated = m.group(1) if m else "(no generator line)"
-    root = ET.fromstring(text)
-    params: dict[str, dict] = {}
-    for p in root.iter("param"):
-        name = p.get("name", "").split(":")[-1]
-        fields = {f.get("name"): (f.text or "").strip() for f in p.findall("field")}
-        fact: dict = {"units": fields.get("Units") or None, "range": None, "values": None, "bitmask": None,
-                      "increment": None}
-        if "Range" in fields:
-            lo, hi = fields["Range"].split()
-            fact["range"] = [_number(lo), _number(hi)]
-        if "Increment" in fields:
-            fact["increment"] = _number(fields["Increment"])
-        vals = {v.get("code"): (v.text or "").strip() for v in p.iter("value")}
-        if vals:
-            fact["values"] = {str(int(float(k))) if float(k) == int(float(k)) else k: v for k, v in vals.items()}
-        if "Bitmask" in fields:
-            fact["bitmask"] = {k.strip(): v.strip() for k, v in (b.split(":", 1) for b in fields["Bitmask"].split(","))}
-        params[name] = fact
+    # the one pdef reader (also the export's --pdef and the loader's RebootRequired)
+    params = {name: p.fact() for name, p in parse_pdef_text(text, source, vehicle=None).params.items()}
     return generated, source, params, defaults, default_src
 
 

@@ -34,8 +34,8 @@ if TYPE_CHECKING:  # annotations only: the fleet file's [flight_controller] load
     from .mission import Mission
 
 from .rangefinders import (
-    ORIENT_NAMES, STOCK_FIRMWARES, STOCK_INSTANCES, RangefinderInstance, check_firmware, instance_suffix,
-    rangefinder_instances, stock_selection,
+    ORIENT_NAMES, SITL_MAXSONAR_ADDRESSES, STOCK_FIRMWARES, STOCK_INSTANCES, RangefinderInstance, check_firmware,
+    instance_suffix, rangefinder_instances, stock_selection,
 )
 
 # The newest stable Copter with evidence here: ArduCopter 4.7.0 (tag Copter-4.7.0), flown and logged by
@@ -91,49 +91,102 @@ def is_gcs_sysid(params, gcs_param: str, sysid: int) -> bool:
     return int(sysid) == lo
 
 
+# Unit -> how many of it make one SI unit (m, deg): the scaling a firmware's metadata implies for a value.
+UNIT_PER_SI = {"m": 1.0, "cm": 100.0, "deg": 1.0, "cdeg": 100.0}
+
+
 @dataclass(frozen=True)
 class Naming:
-    """How one firmware spells the parameters the FINken file writes."""
+    """How one firmware spells the parameters the FINken file writes, and in which units.
+
+    `Naming("copter-4.7")` is a release the project knows (the rules above); `Naming.from_names(...)` is any firmware
+    whose parameter metadata is given (`--pdef`): each spelling is the one that firmware declares, each unit the one
+    its metadata gives (a dev build may have 4.7's MAV_SYSID with 4.6's ANGLE_MAX in cdeg)."""
 
     firmware: str
+    sysid: str = ""
+    gcs_sysid: str = ""
+    angle_max: str = ""
+    angle_max_unit: str = ""
+    takeoff_alt: str = ""
+    takeoff_alt_unit: str = ""
+    rangefinder_metres: bool | None = None  # RNGFNDn_MIN/_MAX (m) rather than _MIN_CM/_MAX_CM (cm)
+    mav_streams: bool | None = None  # MAVm_* stream rates (m = channel + 1) rather than SRn_*
+
+    def __post_init__(self):
+        new = self.firmware == "copter-4.7"
+        defaults = {"sysid": "MAV_SYSID" if new else "SYSID_THISMAV",
+                    "gcs_sysid": "MAV_GCS_SYSID" if new else "SYSID_MYGCS",
+                    "angle_max": "ATC_ANGLE_MAX" if new else "ANGLE_MAX", "angle_max_unit": "deg" if new else "cdeg",
+                    "takeoff_alt": "PILOT_TKO_ALT_M" if new else "PILOT_TKOFF_ALT",
+                    "takeoff_alt_unit": "m" if new else "cm", "rangefinder_metres": new, "mav_streams": new}
+        for k, v in defaults.items():
+            if getattr(self, k) in ("", None):
+                object.__setattr__(self, k, v)
+
+    @classmethod
+    def from_names(cls, label: str, names, units) -> "Naming":
+        """The spellings a firmware declares (`names`: a container of its parameter names; `units`: name -> unit or
+        None, both from its apm.pdef.xml). A concept neither spelling of which it has is a SpocInputError."""
+        def pick(*options):
+            for o in options:
+                if o in names:
+                    return o
+            raise SpocInputError("--pdef", f"{label} has none of {', '.join(options)}: not a Copter firmware the "
+                                           "FINken file can be written for")
+
+        def unit(name, allowed):
+            u = units(name)
+            if u not in allowed:
+                raise SpocInputError("--pdef", f"{label} declares {name} in {u!r}; the export knows "
+                                               f"{', '.join(allowed)}")
+            return u
+
+        angle, tko = pick("ATC_ANGLE_MAX", "ANGLE_MAX"), pick("PILOT_TKO_ALT_M", "PILOT_TKOFF_ALT")
+        rng = pick("RNGFND1_MIN", "RNGFND1_MIN_CM")
+        return cls(label, sysid=pick("MAV_SYSID", "SYSID_THISMAV"), gcs_sysid=pick("MAV_GCS_SYSID", "SYSID_MYGCS"),
+                   angle_max=angle, angle_max_unit=unit(angle, ("deg", "cdeg")), takeoff_alt=tko,
+                   takeoff_alt_unit=unit(tko, ("m", "cm")), rangefinder_metres=rng == "RNGFND1_MIN",
+                   mav_streams=pick("MAV1_POSITION", "SR0_POSITION") == "MAV1_POSITION")
 
     @property
     def metres(self) -> bool:
-        return self.firmware == "copter-4.7"
-
-    @property
-    def sysid(self) -> str:
-        return "MAV_SYSID" if self.metres else "SYSID_THISMAV"
-
-    @property
-    def gcs_sysid(self) -> str:
-        return "MAV_GCS_SYSID" if self.metres else "SYSID_MYGCS"
-
-    @property
-    def angle_max(self) -> str:
-        return "ATC_ANGLE_MAX" if self.metres else "ANGLE_MAX"
+        return bool(self.rangefinder_metres)
 
     def angle_max_value(self, deg: float) -> tuple[float, int]:
-        return (float(deg), REAL32) if self.metres else (float(round(deg * 100)), INT16)
-
-    @property
-    def takeoff_alt(self) -> str:
-        """The take-off altitude a take-off without one climbs to: PILOT_TKOFF_ALT (cm) up to 4.6, PILOT_TKO_ALT_M
-        (m) in 4.7 (ArduPilot/ParameterRepository Copter-4.7 metadata; what a 4.7 board reports)."""
-        return "PILOT_TKO_ALT_M" if self.metres else "PILOT_TKOFF_ALT"
+        """The tilt limit in the firmware's unit and storage type (AP_Float deg; AP_Int16 cdeg before 4.7)."""
+        v = float(deg) * UNIT_PER_SI[self.angle_max_unit]
+        return (v, REAL32) if self.angle_max_unit == "deg" else (float(round(v)), INT16)
 
     @property
     def takeoff_alt_per_m(self) -> float:
-        return 1.0 if self.metres else 100.0
+        """The take-off altitude a take-off without one climbs to: PILOT_TKOFF_ALT (cm) up to 4.6, PILOT_TKO_ALT_M
+        (m) in 4.7 (ArduPilot/ParameterRepository Copter-4.7 metadata; what a 4.7 board reports)."""
+        return UNIT_PER_SI[self.takeoff_alt_unit]
 
     def stream_prefix(self, serial_port: int) -> str:
         """Stream-rate group of SERIALn's MAVLink channel (assumes SERIAL0..n-1 all speak MAVLink, the default)."""
-        return f"MAV{serial_port + 1}_" if self.metres else f"SR{serial_port}_"
+        return f"MAV{serial_port + 1}_" if self.mav_streams else f"SR{serial_port}_"
 
     def limits(self, prefix: str, min_m: float, max_m: float) -> list[tuple[str, float, int]]:
         if self.metres:
             return [(prefix + "MIN", round(min_m, 2), REAL32), (prefix + "MAX", round(max_m, 2), REAL32)]
         return [(prefix + "MIN_CM", float(round(min_m * 100)), INT16), (prefix + "MAX_CM", float(round(max_m * 100)), INT16)]
+
+
+def renames() -> dict[str, tuple[str, ...]]:
+    """name -> the other spellings of the same parameter across the releases the project knows, derived from the facts:
+    `all_parameter_names` of copter-4.6 and copter-4.7 list the same parameters in the same order (facts files from
+    ArduPilot/ParameterRepository @ 7f1915ca Copter-4.6 and @ 194a9e65 Copter-4.7, docs/export.md), so zipping them
+    pairs each 4.7 spelling with its 4.6 one (SYSID_THISMAV / MAV_SYSID, ANGLE_MAX cdeg / ATC_ANGLE_MAX deg,
+    PILOT_TKOFF_ALT cm / PILOT_TKO_ALT_M m, RNGFNDn_MIN_CM / RNGFNDn_MIN, SR2_* / MAV3_*)."""
+    out: dict[str, set[str]] = {}
+    old, new = all_parameter_names("copter-4.6"), all_parameter_names("copter-4.7")
+    for a, b in zip(old, new):
+        if a != b:
+            out.setdefault(a, set()).add(b)
+            out.setdefault(b, set()).add(a)
+    return {k: tuple(sorted(v)) for k, v in out.items()}
 
 
 # ---- the flight controller a fleet flies (the fleet file's [flight_controller]) ------------------
@@ -201,16 +254,17 @@ COMPANION_STREAMS = (
 
 
 def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_FIRMWARE, *, sysid: int = 1,
-                     fc: FlightController | None = None, catalogue=None) -> StockFile:
+                     fc: FlightController | None = None, catalogue=None, naming: Naming | None = None,
+                     sitl: bool = False) -> StockFile:
     """The complete stock-ArduPilot file for one FINken: sonars, proximity, companion link, ids, failsafes, fence."""
-    from .sonar_catalogue import default_catalogue, suggest_part
+    from .sonar_catalogue import RNGFND_TYPE_SITL, default_catalogue, suggest_part
 
     check_stock_firmware(firmware)
     if not 1 <= int(sysid) <= 255:
         raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
     fc = fc or FlightController()
     cat = catalogue or default_catalogue()
-    names = Naming(firmware)
+    names = naming or Naming(firmware)
     held = stock_selection(genome)
     parts = {g: suggest_part(genome.sensors[g], cat).part for g in held}
     alt_part = next(p for p in cat.part if p.part == ALTITUDE_PART)
@@ -236,7 +290,14 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
             bus = f"I2C bus {fc.i2c_bus} address 0x{r.address:02X} (re-address the sonar first: docs/export.md)"
         else:
             bus = f"analog pin {r.pin} of {fc.board}"
-        add(pre + "TYPE", RNGFND_TYPE[r.interface], INT8, f"RNGFND{r.suffix} = {what}; {bus}")
+        rtype = RNGFND_TYPE[r.interface]
+        if sitl and not (r.interface == "i2c" and r.address in SITL_MAXSONAR_ADDRESSES):
+            bus += (f"; SITL FILE: TYPE {RNGFND_TYPE_SITL} (SITL's own simulated rangefinder) in place of the real "
+                    f"file's {rtype}: SITL simulates MaxBotix I2C sonars only at "
+                    f"{', '.join(f'0x{a:02X}' for a in SITL_MAXSONAR_ADDRESSES)} (libraries/SITL/SIM_I2C.cpp), any "
+                    f"other would fail arming 'Rangefinder {r.instance}: Not Detected'")
+            rtype = RNGFND_TYPE_SITL
+        add(pre + "TYPE", rtype, INT8, f"RNGFND{r.suffix} = {what}; {bus}")
         add(pre + "ORIENT", r.orient, INT8)
         if r.interface == "i2c":
             add(pre + "ADDR", r.address, INT8, "distinct per sonar: the MaxBotix I2C driver probes 0x70 when ADDR is 0")
@@ -254,9 +315,6 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
     sp = names.stream_prefix(port)
     for stream, hz, why in COMPANION_STREAMS:
         add(sp + stream, hz, INT16, f"companion link stream rate {hz} Hz: {why}")
-    add(names.sysid, int(sysid), INT16, "this copter's MAVLink system id (the fleet file's copter id)")
-    add(names.gcs_sysid, agent_system_id(sysid), INT16,
-        "the companion agent's system id: the GCS failsafe watches heartbeats from this id only")
     add("FS_GCS_ENABLE", FS_GCS_LAND, INT8, "land when the agent's heartbeats stop (GCS failsafe)")
     add("GUID_TIMEOUT", GUIDED_TIMEOUT_S, REAL32,
         f"stop in GUIDED after {GUIDED_TIMEOUT_S:g} s without a setpoint; the agent streams at >= 10 Hz")
@@ -272,9 +330,17 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
     add("FENCE_RADIUS", sf.geofence_radius_m, REAL32, "mission [safety].geofence_radius_m")
     add("FENCE_ALT_MAX", sf.geofence_max_altitude_m, REAL32, "mission [safety].geofence_max_altitude_m")
     add("FRAME_CLASS", FRAME_CLASS_QUAD, INT8, "the FINken is a quad")
-    unit = "m" if names.metres else "cm"
+    unit = names.takeoff_alt_unit
     add(names.takeoff_alt, round(mission.scenario.takeoff_altitude_m * names.takeoff_alt_per_m, 2), REAL32,
         f"take-off altitude ({unit}) of the mission, for a take-off that names none")
+    # The ids last, the vehicle's own the very last: ArduPilot answers as the new MAV_SYSID / SYSID_THISMAV the
+    # moment it is set (the confirming PARAM_VALUE already comes from the new id), and a ground station loading the
+    # file in order (MAVProxy `param load`, QGC, Mission Planner) keeps addressing the id it connected to, so it
+    # would lose every line after it.
+    add(names.gcs_sysid, agent_system_id(sysid), INT16,
+        "the companion agent's system id: the GCS failsafe watches heartbeats from this id only")
+    add(names.sysid, int(sysid), INT16, "this copter's MAVLink system id (the fleet file's copter id); the last line: "
+        "the vehicle answers as this id at once, so a ground station loading the file in order would lose what follows")
     not_held = tuple(i for i, s in enumerate(genome.sensors) if s.enabled and i not in held)
     return StockFile(firmware, tuple(out), tuple(table), not_held)
 

@@ -63,7 +63,7 @@ class Pdef:
     def describe(self) -> str:
         """One line naming exactly this firmware's metadata, for a file header."""
         tag = self.version_tag
-        what = f"git tag {tag}" if tag else f"no version tag in the file ({self.generated})"
+        what = f"git tag {tag}" if tag else f"no version tag in the file, only its generator line: {self.generated!r}"
         return (f"{self.vehicle} parameter metadata {Path(self.path).name} (sha256 {self.sha256[:16]}, "
                 f"{len(self.params)} parameters; {what})")
 

@@ -31,12 +31,40 @@ ORIENT_NAMES = ("forward", "forward-right", "right", "back-right", "back", "back
 STOCK_FIRMWARES = ("copter-4.5", "copter-4.6", "copter-4.7")
 # spoc-fork: the thesis's swarm firmware (every enabled sensor gets an instance); copter-4.x: stock ArduPilot.
 FIRMWARES = ("spoc-fork",) + STOCK_FIRMWARES
-# 7-bit I2C addresses for the MaxBotix I2CXL sonars, in instance order. 0x70 is the factory address
-# (224 8-bit); the datasheet (PD11848) refuses 8-bit 0, 80, 164, 170 (7-bit 0x00, 0x28, 0x52, 0x55).
-# Also avoided: I2C-reserved 0x00-0x07 and 0x78-0x7F, and the usual external-bus devices of Pixhawk-class
-# boards (compasses 0x0C-0x1E and 0x30, LED drivers 0x38/0x39/0x55, airspeed 0x28/0x76/0x77, baros 0x76/0x77).
-I2C_ADDRESSES = (0x70, 0x71, 0x72, 0x73, 0x74, 0x75, 0x64, 0x65, 0x66, 0x67)
+# 7-bit I2C addresses for the MaxBotix I2CXL sonars, in instance order: 0x70 (the factory address, 224 8-bit) and
+# up, then down from 0x6F, skipping what the sonar refuses (datasheet PD11848: 8-bit 0, 80, 164, 170 = 7-bit 0x00,
+# 0x28, 0x52, 0x55), the I2C-reserved 0x00-0x07 and 0x78-0x7F, and every address where ArduPilot itself probes or
+# drives a device (ardupilot_i2c.toml, from ArduPilot's source, each row with its file and commit): the MaxBotix
+# driver reads RNGFNDn_ADDR on every bus, so a clash is read by the rangefinder driver (SITL's LM2755 at 0x67 panics).
+SONAR_REFUSED = frozenset({0x00, 0x28, 0x52, 0x55})
+I2C_RESERVED = frozenset(range(0x00, 0x08)) | frozenset(range(0x78, 0x80))
 
+
+def _i2c_table() -> dict:
+    import tomllib
+    from importlib import resources
+
+    return tomllib.loads(resources.files("spoc_fleet.core").joinpath("ardupilot_i2c.toml").read_text("utf-8"))
+
+
+def ardupilot_i2c_devices() -> dict[int, dict]:
+    """address -> the row of ardupilot_i2c.toml (device, when ArduPilot talks to it, source repository@commit:path)."""
+    data = _i2c_table()
+    out: dict[int, dict] = {}
+    for row in data["device"]:
+        out[int(row["address"])] = dict(row, source=data["sources"][row["source"]])
+    return out
+
+
+def sonar_address_plan() -> tuple[int, ...]:
+    """Every address a MaxBotix sonar may take here, in the order instances get them."""
+    taken = set(ardupilot_i2c_devices()) | SONAR_REFUSED | I2C_RESERVED
+    order = list(range(0x70, 0x78)) + list(range(0x6F, 0x07, -1))
+    return tuple(a for a in order if a not in taken)
+
+
+SITL_MAXSONAR_ADDRESSES = tuple(_i2c_table()["sitl_maxsonar"])  # what SITL simulates (libraries/SITL/SIM_I2C.cpp)
+I2C_ADDRESSES = sonar_address_plan()[:10]  # 10 = STOCK_INSTANCES: 0x70-0x75, 0x6F, 0x6E, 0x5F, 0x5E
 
 def check_firmware(firmware: str, field: str = "--firmware", allowed: tuple[str, ...] = FIRMWARES) -> str:
     if firmware not in allowed:
