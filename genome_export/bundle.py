@@ -133,8 +133,9 @@ def check_bundle_target(out_dir: Path) -> Path:
 def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,
                  date: str, install_dir: str = DEFAULT_INSTALL_DIR,
                  spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None,
-                 firmware: str = DEFAULT_FIRMWARE) -> BundleResult:
-    """`fleet_base`: the fleet file's folder (its credential paths are relative to it)."""
+                 firmware: str = DEFAULT_FIRMWARE, pdef=None) -> BundleResult:
+    """`fleet_base`: the fleet file's folder (its credential paths are relative to it). `pdef`
+    (`spoc_fleet.core.pdef.Pdef`): the stock files for exactly the firmware whose metadata it is."""
     from spoc_fleet.core.fleet import security_gaps
 
     from .sheet import write_sheet
@@ -145,8 +146,8 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
     cfg = agent_config(genome, fleet, copter_id, date, carried, firmware)
     fc = fleet.flight_controller
     fork = build_parameters(genome, mission, "spoc-fork", sysid=copter.id)
-    stock = build_parameters(genome, mission, "ardupilot", firmware, sysid=copter.id, fc=fc)
-    stock_qgc = build_parameters(genome, mission, "qgc-ardupilot", firmware, sysid=copter.id, fc=fc)
+    stock = build_parameters(genome, mission, "ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef)
+    stock_qgc = build_parameters(genome, mission, "qgc-ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef)
     notes = list(stock.notes)
     gaps = security_gaps(cfg.zenoh, bool(fleet.acl and fleet.acl.enabled))
     if gaps:
@@ -157,7 +158,8 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         extra = [f"fleet {fleet.name}, copter {copter_id}"]
-        stock_extra = extra + [f"firmware {firmware}, system id {copter.id}, board {fc.board}"]
+        fw = firmware if pdef is None else pdef.describe()
+        stock_extra = extra + [f"firmware {fw}, system id {copter.id}, board {fc.board}"]
         (tmp / FILES["params"]).write_text(render(fork, header_lines(genome, "spoc-fork", source, date, extra)))
         (tmp / FILES["stock_params"]).write_text(render(stock, header_lines(genome, "ardupilot", source, date,
                                                                             stock_extra)))
@@ -177,7 +179,8 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
                 (tmp / name).write_bytes(src.read_bytes())
         files = {name: sha256_file(tmp / name) for name in sorted([*FILES.values(), *carried])}
         manifest = {
-            "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "firmware": firmware, "genome_sha256": genome.sha256(),
+            "schema": BUNDLE_SCHEMA, "fleet": fleet.name, "copter_id": copter_id, "firmware": firmware,
+            **({"firmware_metadata": pdef.describe()} if pdef is not None else {}), "genome_sha256": genome.sha256(),
             "source": source, "mission": mission.name, "tool": f"spoc-export {__version__}", "date": date,
             "files": {name: {"sha256": h, "bytes": (tmp / name).stat().st_size} for name, h in files.items()},
         }

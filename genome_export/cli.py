@@ -191,12 +191,21 @@ def bundle_cmd(
     spoc_fleet_bin: str = typer.Option("/opt/spoc-fleet/venv/bin/spoc-fleet", "--spoc-fleet-bin",
                                        help="spoc-fleet executable on the companion"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help=MISSION_HELP + " (or the fleet's)"),
-    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="stock firmware"),
+    firmware: Optional[Firmware] = typer.Option(None, "--firmware", help=f"stock firmware release (default "
+                                                 f"{DEFAULT_FIRMWARE})"),
+    pdef: Optional[Path] = typer.Option(None, "--pdef", help="the stock firmware's own parameter metadata "
+                                        "(apm.pdef.xml[.gz]): the stock files for exactly that firmware"),
 ):
     """One copter's deployment bundle: params, agent config, systemd unit, sheet, genome, mission, MANIFEST.json."""
     from importlib import resources
 
     from spoc_fleet.core.fleet import load_fleet
+    from spoc_fleet.core.pdef import load_pdef
+
+    if pdef is not None and firmware is not None:
+        raise SpocInputError("--pdef", "give --pdef (any firmware, by its metadata) or --firmware (a release), not both")
+    meta = load_pdef(pdef) if pdef is not None else None
+    firmware = firmware or DEFAULT_FIRMWARE
 
     from .bundle import check_bundle_target, write_bundle
 
@@ -211,7 +220,8 @@ def bundle_cmd(
     m = _bundle_mission(mission, fleet_path, f)
     g = load_genome(genome, m.sensors)
     res = write_bundle(g, m, f, copter_id, output, source=str(genome), date=now_utc(), install_dir=install_dir,
-                       spoc_fleet_bin=spoc_fleet_bin, fleet_base=fleet_path.resolve().parent, firmware=firmware)
+                       spoc_fleet_bin=spoc_fleet_bin, fleet_base=fleet_path.resolve().parent, firmware=firmware,
+                       pdef=meta)
     console.print(f"wrote bundle {res.path} for copter {copter_id} of fleet {f.name}: {len(res.files)} files + MANIFEST.json")
     _notes(res.notes)
 

@@ -105,3 +105,16 @@ def test_preflight_names_the_spelling_the_copter_has(ref3):
     assert len(problems) == 2
     assert problems[0].startswith("ATC_ANGLE_MAX: missing on the copter") and "copter has ANGLE_MAX instead" in problems[0]
     assert "copter has PILOT_TKOFF_ALT instead" in problems[1] and "--pdef" in problems[1]
+
+
+def test_a_bundle_for_a_pdef_carries_that_firmwares_file(genome_file, arducopter_pdef, tmp_path, capsys):
+    import json
+
+    out = tmp_path / "bundle"
+    code, _o, err = run(["bundle", genome_file, "--copter-id", 3, "--pdef", arducopter_pdef, "-o", out], capsys)
+    assert code == 0, err
+    text = (out / "ardupilot.param").read_text()
+    assert "\nANGLE_MAX,3000\n" in text and text.rstrip().endswith("MAV_SYSID,3") and "4996 parameters" in text
+    assert "4996 parameters" in json.loads((out / "MANIFEST.json").read_text())["firmware_metadata"]
+    code, _o, err = run(["verify", out], capsys)
+    assert code == 0, err
