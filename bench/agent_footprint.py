@@ -15,7 +15,14 @@ CPU time. Each figure is printed as a ratio to it, which is what carries over to
 is interpreter + its libraries, so on a Raspberry Pi it scales with that bare process. The shared yardstick
 runs before and after (`ratio_to_yardstick=`, the bare process's start-up rate against it).
 
-Usage: python bench/agent_footprint.py [--duration 30] [--agent-python PATH]
+--arm64: the same flight flown a second time in the same run, the agent (and the bare baseline) in the
+Debian bookworm arm64 root of `.ci/arm64_root.py` under QEMU user-mode emulation (built or reused from its cache,
+the checkout's wheel installed with the base set), and both sets of figures printed side by side with their
+ratio. Emulation caveat: the arm64 figures are QEMU's (a JIT translating every aarch64 instruction on this
+x86-64 CPU, its translation cache inside the process's RSS): they prove the agent runs and keeps up on an ARM
+CPU, and are an upper bound, not a prediction of a Raspberry Pi's figures.
+
+Usage: python bench/agent_footprint.py [--duration 30] [--agent-python PATH] [--arm64]
 (--agent-python: run the agent from another venv, e.g. one with only the base install)
 """
 
@@ -23,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import os
 import platform
 import subprocess
@@ -92,12 +100,13 @@ def cmdline(pid: int) -> list[str]:
         return []
 
 
-def bare_baseline(runs: int = 5) -> dict:
-    """Best of `runs` bare `python -c 'import mavsdk, zenoh'`: wall s, peak RSS MB, CPU s (from wait4)."""
+def bare_baseline(runs: int = 5, python: list[str] | None = None) -> dict:
+    """Best of `runs` bare `python -c 'import mavsdk, zenoh'`: wall s, peak RSS MB, CPU s (from wait4).
+    `python`: the interpreter's argv (default this one; the arm64 root's, through its runner)."""
     best = None
     for _ in range(runs):
         t0 = time.perf_counter()
-        p = subprocess.Popen([sys.executable, "-c", "import mavsdk, zenoh"])
+        p = subprocess.Popen([*(python or [sys.executable]), "-c", "import mavsdk, zenoh"])
         _, status, ru = os.wait4(p.pid, 0)
         wall = time.perf_counter() - t0
         p.returncode = os.waitstatus_to_exitcode(status)
@@ -177,7 +186,7 @@ class Watch:
             self._session.close()
 
 
-async def fly(args, watch: Watch) -> None:
+async def fly(args, watch: Watch, agent_command: tuple[str, ...] = ()) -> float:
     from spoc_fleet.fly.launcher import SimFlight, fly_sim
     from spoc_fleet.core.genome import reference_genome
     from spoc_fleet.core.mission import load_mission
@@ -189,8 +198,8 @@ async def fly(args, watch: Watch) -> None:
     (tmp / "m.toml").write_text(m.to_toml())
     cfg = SimFlight(genome=g, genome_path=tmp / "g.json", mission=m, mission_path=tmp / "m.toml", copters=1,
                     duration_s=args.duration)
-    if args.agent_python:
-        cfg.agent_command = (args.agent_python, "-m", "spoc_fleet")
+    if agent_command:
+        cfg.agent_command = agent_command
     sampler = asyncio.create_task(watch.run())
     try:
         await fly_sim(cfg, progress=watch.progress)
@@ -200,46 +209,79 @@ async def fly(args, watch: Watch) -> None:
     return m.simulator.control_rate_hz
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=30.0, help="swarm phase, s (speed 1)")
-    ap.add_argument("--agent-python", default=None, help="interpreter the agent runs with (default: this one)")
-    args = ap.parse_args()
-    load0 = os.getloadavg()[0]
-    y0 = yardstick_evals_per_s()
-    bare = bare_baseline()
+def measure(args, agent_command: tuple[str, ...] = (), bare_python: list[str] | None = None) -> dict:
+    """One flight with one agent, watched from outside; its figures and the bare baseline's."""
+    bare = bare_baseline(python=bare_python)
     watch = Watch()
     try:
-        rate_hz = asyncio.run(fly(args, watch))
+        rate_hz = asyncio.run(fly(args, watch, agent_command))
     finally:
         watch.close()
-    y1 = yardstick_evals_per_s()
     if watch.agent is None or watch.first_status_boot_s is None or not {"start", "land"} <= watch.marks.keys():
         raise SystemExit(f"the agent was not observed through the flight (marks {sorted(watch.marks)})")
-    startup = watch.first_status_boot_s - watch.agent_start_boot_s
     (w0, a0, s0), (w1, a1, s1) = watch.marks["start"], watch.marks["land"]
     ticks = (w1 - w0) * rate_hz
-    a_ms, s_ms = (a1 - a0) / ticks * 1e3, (s1 - s0) / ticks * 1e3
+    return {"bare": bare, "watch": watch, "rate_hz": rate_hz, "ticks": ticks, "swarm_wall_s": w1 - w0,
+            "startup_s": watch.first_status_boot_s - watch.agent_start_boot_s,
+            "cpu_ms": (a1 - a0) / ticks * 1e3, "cpu_share": (a1 - a0) / (w1 - w0),
+            "server_ms": (s1 - s0) / ticks * 1e3, "server_share": (s1 - s0) / (w1 - w0)}
+
+
+def report(r: dict, suffix: str = "") -> None:
+    """The `name=value unit` lines of one measurement (`suffix`: `_arm64` for the emulated agent's)."""
+    bare, watch = r["bare"], r["watch"]
     bare_ms = bare["cpu_s"] * 1e3
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; agent interpreter {args.agent_python or sys.executable}")
-    print(f"baseline: python -c 'import mavsdk, zenoh': {bare['wall_s']:.3f} s, {bare['rss_mb']:.1f} MB RSS, "
+    print(f"baseline{suffix}: python -c 'import mavsdk, zenoh': {bare['wall_s']:.3f} s, {bare['rss_mb']:.1f} MB RSS, "
           f"{bare_ms:.0f} ms CPU (best of 5)")
-    print(f"agent_startup_s={startup:.3f} s  ratio_to_bare={startup / bare['wall_s']:.2f}  "
+    print(f"agent_startup_s{suffix}={r['startup_s']:.3f} s  ratio_to_bare={r['startup_s'] / bare['wall_s']:.2f}  "
           "(process start -> first status on Zenoh)")
-    print(f"agent_rss_mb={watch.agent_hwm:.1f} MB  ratio_to_bare={watch.agent_hwm / bare['rss_mb']:.2f}  "
-          f"(peak VmHWM of the Python agent process; target <= 70 MB; at the highest VmRSS sample "
+    print(f"agent_rss_mb{suffix}={watch.agent_hwm:.1f} MB  ratio_to_bare={watch.agent_hwm / bare['rss_mb']:.2f}  "
+          f"(peak VmHWM of the agent process; target <= 70 MB natively; at the highest VmRSS sample "
           f"{watch.agent_at_peak.get('VmRSS', 0):.1f} MB = {watch.agent_at_peak.get('RssAnon', 0):.1f} MB own "
           f"(RssAnon) + {watch.agent_at_peak.get('RssFile', 0):.1f} MB mapped files, shared libraries (RssFile))"
           + (f"  mavsdk_server child {watch.server_hwm:.1f} MB" if watch.server else
              "  (MAVSDK runs in the agent's process: no mavsdk_server child)"))
-    print(f"agent libraries mapped: {', '.join(watch.libraries) or '(none read)'}; numpy "
+    print(f"agent libraries mapped{suffix}: {', '.join(watch.libraries) or '(none read)'}; numpy "
           f"{'LOADED' if 'numpy' in watch.libraries else 'not loaded'}")
-    print(f"agent_cpu_per_tick_ms={a_ms:.3f} ms  ratio_to_bare={a_ms / bare_ms:.4f}  "
-          f"({(a1 - a0) / (w1 - w0) * 100:.1f} % of one core over {w1 - w0:.1f} s, {ticks:.0f} ticks at "
-          f"{rate_hz:g} Hz)" + (f"  mavsdk_server {s_ms:.3f} ms/tick ({(s1 - s0) / (w1 - w0) * 100:.1f} %)"
-                                 if watch.server else ""))
-    print(ratio_line(y0, y1, 1.0 / bare["wall_s"], "bare mavsdk+zenoh start-ups per s"))
+    print(f"agent_cpu_per_tick_ms{suffix}={r['cpu_ms']:.3f} ms  ratio_to_bare={r['cpu_ms'] / bare_ms:.4f}  "
+          f"({r['cpu_share'] * 100:.1f} % of one core over {r['swarm_wall_s']:.1f} s, {r['ticks']:.0f} ticks at "
+          f"{r['rate_hz']:g} Hz)" + (f"  mavsdk_server {r['server_ms']:.3f} ms/tick ({r['server_share'] * 100:.1f} %)"
+                                     if watch.server else ""))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="swarm phase, s (speed 1)")
+    ap.add_argument("--agent-python", default=None, help="interpreter the agent runs with (default: this one)")
+    ap.add_argument("--arm64", action="store_true", help="fly it again with the agent in the emulated arm64 root")
+    args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    y0 = yardstick_evals_per_s()
+    with contextlib.ExitStack() as stack:
+        native = measure(args, (args.agent_python, "-m", "spoc_fleet") if args.agent_python else (),
+                         [args.agent_python] if args.agent_python else None)
+        arm = None
+        if args.arm64:
+            sys.path.insert(0, str(Path(__file__).resolve().parent.parent / ".ci"))
+            import arm64_root
+
+            if why := arm64_root.missing():
+                raise SystemExit(f"--arm64: {why}")
+            root = stack.enter_context(arm64_root.prepared(progress=lambda t: print(f"  {t}", flush=True)))
+            arm = measure(args, tuple(arm64_root.run_argv(root, [f"{arm64_root.VENV}/bin/spoc-fleet"])),
+                          arm64_root.run_argv(root, [f"{arm64_root.VENV}/bin/python"]))
+    y1 = yardstick_evals_per_s()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; agent interpreter "
+          f"{args.agent_python or sys.executable}" + ("; then the arm64 root's under QEMU user-mode emulation"
+                                                      if arm else ""))
+    report(native)
+    if arm:
+        report(arm, "_arm64")
+        print(f"arm64_over_native: start-up x{arm['startup_s'] / native['startup_s']:.1f}, peak RSS "
+              f"x{arm['watch'].agent_hwm / native['watch'].agent_hwm:.1f}, CPU per tick "
+              f"x{arm['cpu_ms'] / native['cpu_ms']:.1f}  (QEMU user-mode emulation on this CPU, not a Raspberry Pi)")
+    print(ratio_line(y0, y1, 1.0 / native["bare"]["wall_s"], "bare mavsdk+zenoh start-ups per s"))
 
 
 if __name__ == "__main__":

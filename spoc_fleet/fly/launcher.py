@@ -27,10 +27,11 @@ from spoc_fleet.core.mission import Mission
 from spoc_fleet.lifecycle import preexec_die_with_parent
 
 from ..core.bus import open_router
-from .coordinator import Coordinator
+from .coordinator import Coordinator, FleetNotReady
 
 log = logging.getLogger("spoc_fleet.fly")
 FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
+AGENT_EXIT_GRACE_S = 60.0  # wall: for a landed agent to close its links and exit (an emulated CPU is slow)
 GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
            b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
 
@@ -181,6 +182,33 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
+async def agents_up(session, fleet: str, ids: list[int], kids: Children, progress=print) -> float:
+    """Wait until every agent process has said it is there (its first status message on the bus), however long
+    its start-up takes (imports, a slow or emulated CPU): start-up is never inside a timeout; the coordinator's
+    budgets start after it. It ends with FleetNotReady only when an agent process exits first. Returns the wall
+    seconds it took."""
+    from spoc_fleet.core.messages import status_key
+
+    from ..core.bus import Inbox
+
+    t0 = time.monotonic()
+    seen: set[int] = set()
+    inbox = Inbox(session, fleet, asyncio.get_running_loop())
+    try:
+        for cid in ids:
+            inbox.subscribe(status_key(fleet, cid), lambda msg: seen.add(msg.copter_id))
+        while not seen >= set(ids):
+            dead = {n: c for n, c in kids.exited().items() if n.startswith("agent-")}
+            if dead:
+                raise FleetNotReady(", ".join(f"{n} exited with status {c} before it came up"
+                                              for n, c in sorted(dead.items())))
+            await asyncio.sleep(0.1)
+    finally:
+        inbox.close()
+    progress(f"agents up after {time.monotonic() - t0:.1f} s (first status of each)")
+    return time.monotonic() - t0
+
+
 def flown_firmware(cfg) -> str:
     """The firmware the simulated copters of `cfg` (its autopilot and firmware) serve: the identity's rule."""
     from sim_bridge.mavlink.identity import IDENTITIES
@@ -239,6 +267,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
             kids.start(f"agent-{i}", argv)
         progress(f"agents: {n} processes (MAVSDK offboard acceleration)")
+        await agents_up(session, cfg.fleet, list(range(n)), kids, progress)
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,
                             expected_params=expected_sim_params(cfg),
@@ -328,6 +357,10 @@ class Rehearsal:
     param_overrides: list[str] = field(default_factory=list)  # "ID:NAME=VALUE", ID the fleet's copter id
     firmware: str = DEFAULT_FIRMWARE  # what the simulated flight controllers run and the bundles are made for
     on_router: object = None  # called with the router endpoint once it accepts connections (tests: intruders)
+    link: str = "serial"  # each copter's MAVLink link: a pty serial line (as on a FINken) or "udp" (the world's port)
+    # the argv prefix each agent's unit ExecStart runs under, as is (its own spoc-fleet binary); default: this
+    # interpreter for the unit's binary. E.g. .ci/arm64_root.py's runner: the agent in an emulated arm64 root
+    agent_wrapper: tuple[str, ...] = ()
 
 
 def systemd_argv(unit_text: str) -> tuple[list[str], Path]:
@@ -391,29 +424,36 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
             world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
         world = kids.start("world", _spoc(*world_args))
         await _wait_world(world, n, 120.0)
-        relays = [PtyRelay(udp + j) for j in range(n)]
-        progress(f"world: {n} JSBSim FINkens, each on a serial link ({', '.join(r.slave_path for r in relays)})")
+        if cfg.link == "udp":
+            links = [f"udpin://0.0.0.0:{udp + j}" for j in range(n)]
+            progress(f"world: {n} JSBSim FINkens, MAVLink on UDP {udp}..{udp + n - 1}")
+        else:
+            relays = [PtyRelay(udp + j) for j in range(n)]
+            links = [r.connection for r in relays]
+            progress(f"world: {n} JSBSim FINkens, each on a serial link ({', '.join(r.slave_path for r in relays)})")
         # the fleet as deployed, but its router on loopback and each copter on its serial link
         from spoc_fleet.core.episode import formation
 
         homes = formation(n, cfg.mission)[:, :2]  # where the world put each copter: its take-off place
         local = fleet.model_copy(update={
             "zenoh": fleet.zenoh.model_copy(update={"connect": [ep]}),
-            "copter": tuple(c.model_copy(update={"connection": r.connection, "home_ne_m": tuple(map(float, h))})
-                            for c, r, h in zip(fleet.copter, relays, homes))})
+            "copter": tuple(c.model_copy(update={"connection": link, "home_ne_m": tuple(map(float, h))})
+                            for c, link, h in zip(fleet.copter, links, homes))})
         for cid in ids:
             bdir = work / f"bundle-{cid}"
             write_bundle(cfg.genome, cfg.mission, local, cid, bdir, source=str(cfg.genome_path), date="rehearsal",
                          install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir,
                          firmware=flown_firmware(cfg))
             argv, cwd = systemd_argv((bdir / FILES["unit"]).read_text())
-            kids.start(f"agent-{cid}", [*_spoc(), *argv[1:]], cwd=cwd)  # this interpreter for the unit's binary
+            kids.start(f"agent-{cid}", [*cfg.agent_wrapper, *argv] if cfg.agent_wrapper
+                       else [*_spoc(), *argv[1:]], cwd=cwd)  # default: this interpreter for the unit's binary
         progress(f"agents: {n} processes, each `spoc-fleet agent --config <its bundle>/agent.toml` (TLS, auth)")
         if cfg.on_router is not None:
             cfg.on_router(ep)
         zs, pw_file = local.coordinator_zenoh()
         session = open_bus(zs, password=read_secret(base_dir / pw_file, "coordinator.password_file")
                            if pw_file else None, base=base_dir)
+        await agents_up(session, fleet.name, ids, kids, progress)
         flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
                            mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False,
                            autopilot=cfg.autopilot, firmware=cfg.firmware)
@@ -426,7 +466,13 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         finally:
             watcher.cancel()
             await asyncio.gather(watcher, return_exceptions=True)
-        record.serial_bytes = {cid: r.bytes for cid, r in zip(ids, relays)}
+        if relays:
+            record.serial_bytes = {cid: r.bytes for cid, r in zip(ids, relays)}
+        # a landed agent ends by itself, exit 0 (as systemd would see it); None: still running, stopped below
+        end = time.monotonic() + AGENT_EXIT_GRACE_S
+        while time.monotonic() < end and any(kids.procs[f"agent-{cid}"].poll() is None for cid in ids):
+            await asyncio.sleep(0.1)
+        record.agent_exit = {cid: kids.procs[f"agent-{cid}"].poll() for cid in ids}
         return record
     finally:
         if session is not None:
