@@ -77,6 +77,8 @@ def test_short_flight_writes_a_complete_run_folder(tmp_path):
     assert s["latency"]["p50_ms"] is not None and s["latency"]["p50_ms"] < 50
     assert all(st["setpoints"] > 10 for st in s["copter_status"].values())
     assert s["versions"]["mavsdk"] and len(s["genome_sha256"]) == 64
+    # each agent read its flight controller's AUTOPILOT_VERSION: the simulated copter-4.7 is release 4.7.1
+    assert s["firmware_reported"] == {str(i): "4.7.1 release" for i in range(3)}, s["firmware_reported"]
     rerun = Path(sys.executable).parent / "rerun"
     v = subprocess.run([str(rerun), "rrd", "verify", str(out / "run.rrd")], capture_output=True, text=True, timeout=60)
     assert v.returncode == 0, v.stderr

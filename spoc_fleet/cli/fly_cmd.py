@@ -219,6 +219,9 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
     g = load_genome(gp, m.sensors)
     ids = [c.id for c in fl.copter]
     m = m.with_changes(scenario={"swarm_size": len(ids)})
+    from spoc_fleet.core.fleet import check_homes
+
+    check_homes(ids, [c.home_ne_m for c in fl.copter], m)  # else a collision on the record at 0 s
     out = out or Path("runs") / f"flight-{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}"
     if out.parent == Path("runs") and not out.parent.exists():
         out.parent.mkdir()

@@ -174,6 +174,15 @@ def _hosts_for(router_hosts: list[str]) -> list[str]:
     return list(dict.fromkeys([*router_hosts, "127.0.0.1", "localhost"]))
 
 
+def formation_homes(n: int) -> list[list[float]]:
+    """Where `fleet init` stands n copters (north/east m, to the cm): the thesis mission's take-off formation, the
+    first copter at the fleet frame's origin, so their poses never start inside each other's collision distance."""
+    from spoc_fleet.core.episode import formation
+    from spoc_fleet.core.mission import load_mission
+
+    return [[round(float(v), 2) + 0.0 for v in p[:2]] for p in formation(n, load_mission())]
+
+
 def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: list[str], port: int = 7447,
                connection: str = "serial:///dev/ttyAMA0:921600", days: int = DEFAULT_DAYS) -> Path:
     """Write a secure fleet folder: fleet.toml (TLS, auth, ACL on), the CA, the router's, the coordinator's and
@@ -224,11 +233,14 @@ def init_fleet(out_dir: Path, name: str, copter_ids: list[int], router_hosts: li
             "router": {"listen": [f"tls/0.0.0.0:{port}"], "certificate": "router/router.pem",
                        "private_key": "router/router.key", "users_file": "router/users.txt"},
             "acl": {"enabled": True},
-            "copter": [{"id": cid, "connection": connection} for cid in copter_ids],
+            "copter": [{"id": cid, "connection": connection, "home_ne_m": home}
+                       for cid, home in zip(copter_ids, formation_homes(len(copter_ids)))],
         }
         parse_fleet(data, "fleet init")  # what we write must load
         header = (f"# Fleet {name!r} ({FLEET_SCHEMA}), written by `spoc-fleet fleet init`. Paths are relative to this file;\n"
                   "# {id} is the copter's id. ca/ca.key signs new certificates: keep it off the copters (offline).\n"
+                  "# home_ne_m: where each copter stands before take-off (north/east m of the fleet's frame; the thesis\n"
+                  "# formation here): set each to its real place, the poses and the collision rule use it.\n"
                   "# Every key and password is mode 0600. `spoc-export bundle --fleet` gives each copter only its own.\n")
         (tmp / "fleet.toml").write_text(header + dumps_toml(data), encoding="utf-8")
         if out_dir.exists():

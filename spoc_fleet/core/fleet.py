@@ -306,6 +306,23 @@ class Fleet(_Model):
                              f"(ids: {', '.join(str(c.id) for c in self.copter)})")
 
 
+def check_homes(ids, homes_ne_m, mission) -> None:
+    """Copters of one fleet must stand apart: two places closer than the mission's collision distance would be a
+    collision on the record before anything flew (each copter's pose is its own local position + its `home_ne_m`)."""
+    import numpy as np
+
+    h = np.asarray(homes_ne_m, float).reshape(-1, 2)
+    d = np.hypot(*(h[:, None, :] - h[None, :, :]).transpose(2, 0, 1))
+    lim = mission.vehicle.collision_distance_m
+    for a in range(len(h)):
+        for b in range(a + 1, len(h)):
+            if d[a, b] < lim:
+                raise SpocInputError("home_ne_m", f"copters {ids[a]} and {ids[b]} stand {d[a, b]:.2f} m apart "
+                                     f"({tuple(h[a])} and {tuple(h[b])}), closer than the collision distance "
+                                     f"{lim:g} m: give each [[copter]] its own home_ne_m (its place in the "
+                                     "formation, north/east m), as spoc-fleet fleet init writes them")
+
+
 def security_gaps(zenoh: Zenoh, acl_enabled: bool | None = None) -> list[str]:
     """What a bus lacks of being secure: mutual TLS on every endpoint, user/password auth, the ACL.
 

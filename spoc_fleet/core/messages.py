@@ -183,6 +183,8 @@ class StatusMessage(_Message):
     dropped_messages: int = Field(0, ge=0, description="malformed or foreign bus messages the agent dropped")
     latency_ms: tuple[float, float] | None = None
     error: str = Field("", max_length=500)
+    firmware: str = Field("", max_length=64, description="what the flight controller's AUTOPILOT_VERSION says, "
+                          "e.g. '4.7.0 dev (90700977)'")
 
 
 class EventMessage(_Message):

@@ -105,6 +105,23 @@ def gcs_failsafe_mismatch(params: dict[str, float], copter_sysid: int) -> str:
             "flight controller's file)")
 
 
+def firmware_text(major: int, minor: int, patch: int, kind: str, git_hash: str = "") -> str:
+    """'4.7.0 dev (90700977)': AUTOPILOT_VERSION's flight_sw_version (its last byte the FIRMWARE_VERSION_TYPE:
+    dev, alpha, beta, rc, release) and flight_custom_version (ArduPilot puts the first 8 characters of its git hash
+    there, GCS_Common.cpp send_autopilot_version; MAVSDK gives the 8 bytes as hex, last byte first,
+    InfoImpl::translate_binary_to_str), so ASCII hex digits are shown as the hash itself."""
+    text = f"{major}.{minor}.{patch}" + (f" {kind.lower()}" if kind and kind.upper() != "UNKNOWN" else "")
+    h = (git_hash or "").replace("\0", "").strip()
+    try:
+        raw = bytes.fromhex(h)[::-1].rstrip(b"\0").decode("ascii") if h else ""
+        h = raw if raw and all(ch in "0123456789abcdef" for ch in raw) else h
+    except (ValueError, UnicodeDecodeError):
+        pass
+    if h and h.strip("0"):
+        text += f" ({h})"
+    return text
+
+
 @dataclass
 class _Latest:
     """What the agent knows now; written by the telemetry and bus tasks, read by the control loop."""
@@ -148,6 +165,7 @@ class Agent:
         self._status_texts: list[str] = []  # the flight controller's recent STATUSTEXTs (why it refused something)
         self.setpoints_filtered = 0
         self.clock = None  # LockstepClock in lockstep
+        self.firmware = ""  # the flight controller's AUTOPILOT_VERSION, as read once connected
 
     # ---- clocks ------------------------------------------------------------------------------
     def mission_age_s(self, wall_s: float) -> float:
@@ -184,7 +202,7 @@ class Agent:
             genome_sha256=self.s.genome.sha256(), params=asked, params_request=request_id,
             param_count=None if self._params is None else len(self._params),
             setpoints=self.setpoints, dropped_messages=sum(self.inbox.dropped.values()), latency_ms=lat,
-            error=self.error[:500])
+            error=self.error[:500], firmware=self.firmware)
 
     def _requested_params(self) -> tuple[dict[str, float] | None, str]:
         """In preflight: the values of the names the coordinator asked for (those the flight controller has) and the
@@ -424,6 +442,7 @@ class Agent:
             self._tasks.append(asyncio.create_task(self._pose_task()))
         asked = await request_message_rates(tel, s.ranges_source == "mavlink")
         self._event("asked the flight controller for " + ", ".join(asked))
+        await self._read_firmware(system)
 
         end = time.monotonic() + sf.agent_health_timeout_s
         while not await self._call(tel.health_all_ok(), "read health"):
@@ -511,6 +530,27 @@ class Agent:
             if not reading.done():
                 reading.cancel()
         return {p.name: float(p.value) for p in list(got.int_params) + list(got.float_params)}
+
+    async def _read_firmware(self, system) -> None:
+        """The firmware's own AUTOPILOT_VERSION (MAVSDK Info), reported in the status and so in the run folder.
+        MAVSDK asks for it on connecting; a vehicle that has not answered yet is asked again for a few seconds."""
+        from mavsdk.asyncio.plugins.info import InfoAsync
+        from mavsdk.plugins.info import InfoError
+
+        info = InfoAsync(system)
+        end = time.monotonic() + self.s.mission.safety.agent_call_timeout_s
+        while True:
+            try:
+                v = await self._call(info.get_version(), "read the firmware version")
+                break
+            except (InfoError, TimeoutError) as exc:
+                if time.monotonic() > end:
+                    self._event(f"the flight controller sent no AUTOPILOT_VERSION ({exc})", "warning")
+                    return
+                await asyncio.sleep(0.5)
+        self.firmware = firmware_text(v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch,
+                                      getattr(v.flight_sw_version_type, "name", ""), v.flight_sw_git_hash)
+        self._event(f"flight controller firmware: {self.firmware}")
 
     async def _wait_command(self, wanted, timeout_s: float) -> str | None:
         end = time.monotonic() + timeout_s

@@ -165,7 +165,8 @@ class ArduCopterSitl:
         if self.sysid is not None:
             a += ["--sysid", str(self.sysid)]
         if self.home is not None:
-            a += ["--home", ",".join(f"{v:.9g}" for v in self.home)]
+            lat, lon, alt, hdg = self.home  # degrees to 1e-7, the firmware's own resolution (Location's int32)
+            a += ["--home", f"{lat:.7f},{lon:.7f},{alt:.9g},{hdg:.9g}"]
         if self.wipe:
             a.append("-w")
         return a + list(self.extra_args)

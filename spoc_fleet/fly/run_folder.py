@@ -95,6 +95,8 @@ def write_run_folder(out: Path, record, genome: Genome, mission: Mission, *, gen
         "heading_drift_deg": heading_drift_deg(record),
         "events": record.events,
         "copter_status": record.statuses,
+        # what each copter's flight controller said it runs (AUTOPILOT_VERSION, read by its agent)
+        "firmware_reported": {str(i): (st or {}).get("firmware", "") for i, st in record.statuses.items()},
         "dropped_messages": record.dropped,
         "versions": versions(),
         **(extra or {}),
