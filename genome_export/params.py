@@ -194,6 +194,16 @@ def genome_parameters(genome: Genome, mission: Mission, flavour: str = "spoc-for
     return list(build_parameters(genome, mission, flavour, firmware, sysid=sysid, fc=fc).params)
 
 
+def names_to_compare(expected: list[Param]) -> list[str]:
+    """The names a copter must report for `compare_parameters(expected, ...)`: each expected name, then the other
+    spellings of it (`renames()`), so that a copter lacking a name can be told which spelling it has instead."""
+    other = renames()
+    names = dict.fromkeys(p.name for p in expected)
+    for p in expected:
+        names.update(dict.fromkeys(other.get(p.name, ())))
+    return list(names)
+
+
 def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[str]:
     """Human-readable mismatches of a copter's parameters against the expected ones; [] when they agree.
 
@@ -285,7 +295,7 @@ def suggested_file_name(flavour: str) -> str:
 
 __all__ = [
     "Param", "ParamSet", "Quantisation", "FLAVOURS", "FIRMWARES", "DEFAULT_FIRMWARE", "REAL32", "INT32", "INT16", "INT8",
-    "genome_parameters", "build_parameters", "compare_parameters", "instance_suffix", "sensor_instances",
+    "genome_parameters", "build_parameters", "compare_parameters", "names_to_compare", "instance_suffix", "sensor_instances",
     "orientation", "format_value", "stored_value", "render", "render_param_file", "render_qgc",
     "parse_param_text", "read_param_file", "header_lines", "RNGFND_TYPE_SITL",
 ]

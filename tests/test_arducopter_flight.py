@@ -10,7 +10,7 @@ import time
 import pytest
 
 from arducopter_flight import Pilot, agent_argv, agent_log, fleet_bus, flight_mission, fly, write_defaults, write_mission
-from genome_export.params import genome_parameters
+from genome_export.params import genome_parameters, names_to_compare
 from spoc_fleet.fly.arducopter import ArduCopterSitl
 from spoc_fleet.fly.coordinator import PreflightRefused
 
@@ -45,11 +45,13 @@ def test_preflight_reads_the_whole_real_parameter_table_and_names_each_mismatch(
     assert isinstance(outcome, PreflightRefused), (outcome, log[-3000:])
     st = coord.tracks[1].answer
     assert st.param_count > 1000, st.param_count  # the real table: ~1500 names
-    assert set(st.params) <= {p.name for p in expected} | {"WP_YAW_BEHAVIOR"}
+    assert set(st.params) <= set(names_to_compare(expected)) | {"WP_YAW_BEHAVIOR"}  # the names and their spellings
     text = str(outcome)
     # copter.parm configures no rangefinder; this dev build lacks the 4.7 release's renamed take-off altitude
     assert "copter 1: RNGFND1_TYPE: copter has 0" in text, text
     assert "missing on the copter" in text, text
+    assert "PILOT_TKO_ALT_M: missing on the copter (expected 3); the copter has PILOT_TKOFF_ALT instead" in text, text
+    assert "ATC_ANGLE_MAX: missing on the copter (expected 30); the copter has ANGLE_MAX instead" in text, text
     assert "Dictionary should have at most" not in log and "dropped malformed" not in log, log[-2000:]
     assert codes == {1: 0}, (codes, log[-2000:])  # abort before take-off: the agent stays on the ground, exit 0
     assert took < 90.0, took  # connect, health, read ~1500 parameters, answer: seconds once the EKF is ready

@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from genome_export.params import build_parameters, compare_parameters, genome_parameters
+from genome_export.params import build_parameters, compare_parameters, genome_parameters, names_to_compare
 from spoc_fleet.core.fc_params import Naming, renames
 from spoc_fleet.core.pdef import load_pdef
 from spoc_fleet.core.rangefinders import (
@@ -101,6 +101,9 @@ def test_preflight_names_the_spelling_the_copter_has(ref3):
     expected = genome_parameters(ref3, _mission(), "ardupilot", "copter-4.7")
     copter = {p.name: p.value for p in expected if p.name not in ("ATC_ANGLE_MAX", "PILOT_TKO_ALT_M")}
     copter.update(ANGLE_MAX=3000, PILOT_TKOFF_ALT=500)  # what the dev build serves
+    asked = names_to_compare(expected)  # what the coordinator asks each copter for
+    assert asked[:len(expected)] == [p.name for p in expected] and {"ANGLE_MAX", "PILOT_TKOFF_ALT"} <= set(asked)
+    copter = {k: v for k, v in copter.items() if k in asked}  # a status answers exactly what was asked
     problems = compare_parameters(expected, copter)
     assert len(problems) == 2
     assert problems[0].startswith("ATC_ANGLE_MAX: missing on the copter") and "copter has ANGLE_MAX instead" in problems[0]

@@ -201,11 +201,13 @@ class Coordinator:
     def requested_params(self) -> tuple[str, ...]:
         """The names preflight reads from every copter: each expected file's names and the heading parameter, in
         order, once. As many as the expected files name, whatever the firmware's own parameter count."""
+        from genome_export.params import names_to_compare
+
         from .firmware import HEADING_PARAM
 
         names = dict.fromkeys([HEADING_PARAM])
-        for i in self.ids:
-            names.update(dict.fromkeys(p.name for p in (self.expected_for(i) or ())))
+        for i in self.ids:  # with each name's other spellings, so a mismatch can name the one the copter has
+            names.update(dict.fromkeys(names_to_compare(self.expected_for(i) or ())))
         if len(names) > MAX_PREFLIGHT_PARAMS:
             raise PreflightRefused(f"preflight refused: the expected parameters name {len(names)} parameters; one "
                                    f"preflight compares at most {MAX_PREFLIGHT_PARAMS} (an exported file has ~150)")
