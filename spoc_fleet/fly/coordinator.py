@@ -246,9 +246,10 @@ class Coordinator:
             raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
         self.log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
 
-    async def fly(self, ready_timeout_s: float | None = None) -> FlightRecord:
+    async def fly(self, ready_timeout_s: float | None = None, until_up=None) -> FlightRecord:
         """The whole mission. Raises PreflightRefused / FleetNotReady (after commanding abort or land).
-        `ready_timeout_s`: the take-off budget (default: the mission's safety.coordinator_ready_s)."""
+        `ready_timeout_s`: the take-off budget (default: the mission's safety.coordinator_ready_s).
+        `until_up`: awaited once listening, before any budget starts (a launcher waits for its agents' start-up)."""
         if ready_timeout_s is None:
             ready_timeout_s = self.mission.safety.coordinator_ready_s
         loop = asyncio.get_running_loop()
@@ -264,6 +265,8 @@ class Coordinator:
             # the answer's phase carries the last command's seq: an agent at the next tick waits until it has it
             self.clock = LockstepClock(self.session, self.fleet, "coordinator", loop, phase=lambda: f"seq {self._seq}")
         try:
+            if until_up is not None:
+                await until_up()
             return await self._mission(ready_timeout_s)
         except asyncio.CancelledError:  # Ctrl-C on the ground station: land everyone before going away
             if "takeoff" in self.commands_sent:

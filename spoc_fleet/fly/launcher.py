@@ -182,29 +182,18 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
     return urls
 
 
-async def agents_up(session, fleet: str, ids: list[int], kids: Children, progress=print) -> float:
-    """Wait until every agent process has said it is there (its first status message on the bus), however long
-    its start-up takes (imports, a slow or emulated CPU): start-up is never inside a timeout; the coordinator's
-    budgets start after it. It ends with FleetNotReady only when an agent process exits first. Returns the wall
-    seconds it took."""
-    from spoc_fleet.core.messages import status_key
-
-    from ..core.bus import Inbox
-
+async def agents_up(coord: Coordinator, kids: Children, progress=print) -> float:
+    """Wait until every agent process has said it is there (its first status message reached the coordinator),
+    however long its start-up takes (imports, a slow or emulated CPU): start-up is never inside a timeout; the
+    coordinator's budgets start after it (`Coordinator.fly(until_up=...)`). It ends with FleetNotReady only when
+    an agent process exits first. Returns the wall seconds it took."""
     t0 = time.monotonic()
-    seen: set[int] = set()
-    inbox = Inbox(session, fleet, asyncio.get_running_loop())
-    try:
-        for cid in ids:
-            inbox.subscribe(status_key(fleet, cid), lambda msg: seen.add(msg.copter_id))
-        while not seen >= set(ids):
-            dead = {n: c for n, c in kids.exited().items() if n.startswith("agent-")}
-            if dead:
-                raise FleetNotReady(", ".join(f"{n} exited with status {c} before it came up"
-                                              for n, c in sorted(dead.items())))
-            await asyncio.sleep(0.1)
-    finally:
-        inbox.close()
+    while not all(t.status is not None for t in coord.tracks.values()):
+        dead = {n: c for n, c in kids.exited().items() if n.startswith("agent-")}
+        if dead:
+            raise FleetNotReady(", ".join(f"{n} exited with status {c} before it came up"
+                                          for n, c in sorted(dead.items())))
+        await asyncio.sleep(0.1)
     progress(f"agents up after {time.monotonic() - t0:.1f} s (first status of each)")
     return time.monotonic() - t0
 
@@ -267,7 +256,6 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
             argv = [*cfg.agent_command, *map(str, args)] if cfg.agent_command else _spoc(*args)
             kids.start(f"agent-{i}", argv)
         progress(f"agents: {n} processes (MAVSDK offboard acceleration)")
-        await agents_up(session, cfg.fleet, list(range(n)), kids, progress)
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0,
                             expected_params=expected_sim_params(cfg),
@@ -277,7 +265,7 @@ async def fly_sim(cfg: SimFlight, progress=print, log_dir: Path | None = None, o
             coord.on_tick = faults.due  # at sim-time instants, from the coordinator's tick
         watcher = asyncio.create_task(_watch(kids, coord, cfg, None if cfg.lockstep else faults))
         try:
-            record = await coord.fly()
+            record = await coord.fly(until_up=lambda: agents_up(coord, kids, progress))
         finally:
             watcher.cancel()
             await asyncio.gather(watcher, return_exceptions=True)
@@ -453,7 +441,6 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         zs, pw_file = local.coordinator_zenoh()
         session = open_bus(zs, password=read_secret(base_dir / pw_file, "coordinator.password_file")
                            if pw_file else None, base=base_dir)
-        await agents_up(session, fleet.name, ids, kids, progress)
         flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
                            mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False,
                            autopilot=cfg.autopilot, firmware=cfg.firmware)
@@ -462,7 +449,8 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
                             leader_id=ids[0], expected_params=expected, progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
         try:
-            record = await coord.fly(ready_timeout_s=cfg.mission.safety.coordinator_ready_rehearsal_s)
+            record = await coord.fly(ready_timeout_s=cfg.mission.safety.coordinator_ready_rehearsal_s,
+                                     until_up=lambda: agents_up(coord, kids, progress))
         finally:
             watcher.cancel()
             await asyncio.gather(watcher, return_exceptions=True)
