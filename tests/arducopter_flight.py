@@ -62,8 +62,15 @@ class Pilot:
             if time.monotonic() >= end:
                 return last
 
+    def drain(self) -> None:
+        """Read what has queued up unread (a mission's worth of streams), so the next messages are current."""
+        while (msg := self.m.recv_match(blocking=False)) is not None:
+            if msg.get_type() == "STATUSTEXT":
+                self.texts.append(msg.text)
+
     def wait(self, cond, timeout_s: float, what: str):
         """Read messages until cond(msg) holds for one; raise naming `what` after `timeout_s`."""
+        self.drain()
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             msg = self.m.recv_match(blocking=True, timeout=0.2)
@@ -111,6 +118,23 @@ class Pilot:
             except AssertionError:
                 continue
         raise AssertionError(f"{name} not set to {value} within {timeout_s:g} s")
+
+
+@contextlib.contextmanager
+def ready_sitl(binary, copter_parm: Path, workdir: Path, values: dict[str, float]):
+    """A fresh real ArduCopter (SITL physics) with ArduPilot's copter.parm and `values` on top, its EKF on GPS;
+    yields (instance, Pilot). Stopped on exit."""
+    from spoc_fleet.fly.arducopter import ArduCopterSitl
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    extra = write_defaults(workdir / "spoc.parm", values)
+    with ArduCopterSitl(binary, workdir / "sitl", defaults=[copter_parm, extra], wipe=True) as s:
+        pilot = Pilot(s)
+        try:
+            pilot.wait_gps()
+            yield s, pilot
+        finally:
+            pilot.close()
 
 
 @contextlib.contextmanager

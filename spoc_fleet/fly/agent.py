@@ -45,6 +45,11 @@ STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
 WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
 TEST_FREEZE_WALL_S = 6.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+COPTER_GUIDED = 4  # ArduCopter/mode.h Mode::Number::GUIDED
+MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 176, 1
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS bit: ArduPilot's pre-arm checks (AP_Arming::update, 1 Hz)
+MAV_RESULTS = ("ACCEPTED", "TEMPORARILY_REJECTED", "DENIED", "UNSUPPORTED", "FAILED", "IN_PROGRESS", "CANCELLED")
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -143,6 +148,13 @@ class _Latest:
     heartbeat_time_s: float = -math.inf
     pose_time_s: float = -math.inf
     command_seq: int = 0  # the highest command seq seen (lockstep: every command of the last tick is here)
+    autopilot: int | None = None  # the flight controller's HEARTBEAT: MAV_AUTOPILOT, custom_mode
+    custom_mode: int | None = None
+    fc_sysid: int | None = None
+    mode_wall_s: float = -math.inf
+    prearm_present: bool = False  # SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK: reported, and passing
+    prearm_ok: bool = False
+    prearm_wall_s: float = -math.inf
 
 
 class Agent:
@@ -163,6 +175,8 @@ class Agent:
         self._last_ranges_rx = 0.0
         self._watchdog: ControlWatchdog | None = None
         self._status_texts: list[str] = []  # the flight controller's recent STATUSTEXTs (why it refused something)
+        self._direct = None  # MAVSDK MavlinkDirect: raw HEARTBEAT / SYS_STATUS, DO_SET_MODE
+        self._offboard = False  # offboard started (MAVSDK resends the last setpoint until stopped)
         self.setpoints_filtered = 0
         self.clock = None  # LockstepClock in lockstep
         self.firmware = ""  # the flight controller's AUTOPILOT_VERSION, as read once connected
@@ -352,6 +366,31 @@ class Agent:
             self.latest.ranges_time_s = float(f.get("time_boot_ms", 0)) / 1000.0  # the vehicle's sim time
             self._ranges_event.set()
 
+    async def _fc_heartbeat_task(self, direct) -> None:
+        """The flight controller's HEARTBEAT (autopilot, mode) and SYS_STATUS pre-arm bit, read raw: MAVSDK's
+        flight mode names no ArduCopter mode (BRAKE, LAND, ALT_HOLD all differ in what may follow)."""
+        async for m in direct.subscribe_message("HEARTBEAT"):
+            if m.component_id != 1:  # MAV_COMP_ID_AUTOPILOT1
+                continue
+            try:
+                f = json.loads(m.fields_json)
+                autopilot, mode = int(f["autopilot"]), int(f["custom_mode"])
+            except (ValueError, KeyError, TypeError):
+                continue
+            la = self.latest
+            la.autopilot, la.custom_mode, la.fc_sysid, la.mode_wall_s = autopilot, mode, m.system_id, time.monotonic()
+
+    async def _fc_prearm_task(self, direct) -> None:
+        async for m in direct.subscribe_message("SYS_STATUS"):
+            try:
+                f = json.loads(m.fields_json)
+                present = int(f["onboard_control_sensors_present"]) & MAV_SYS_STATUS_PREARM_CHECK
+                healthy = int(f["onboard_control_sensors_health"]) & MAV_SYS_STATUS_PREARM_CHECK
+            except (ValueError, KeyError, TypeError):
+                continue
+            la = self.latest
+            la.prearm_present, la.prearm_ok, la.prearm_wall_s = bool(present), bool(healthy), time.monotonic()
+
     async def _status_text_task(self, tel) -> None:
         async for st in tel.subscribe_status_text():
             self._status_texts = (self._status_texts + [str(st.text)])[-5:]
@@ -388,7 +427,8 @@ class Agent:
         except asyncio.CancelledError:
             raise
         except Exception as exc:
-            self.phase, self.error = "error", f"{type(exc).__name__}: {exc}"
+            # a refusal is the flight controller's own words; anything else says what kind of failure it was
+            self.phase, self.error = "error", str(exc) if isinstance(exc, VehicleRefused) else f"{type(exc).__name__}: {exc}"
             self._event(f"agent stopped: {self.error}", "error")
             return 1
         finally:
@@ -420,6 +460,7 @@ class Agent:
 
     async def _fly(self, mavsdk) -> int:
         from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.param import ParamAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -433,8 +474,11 @@ class Agent:
             raise TimeoutError(f"no autopilot on {s.connection} within {sf.agent_connect_timeout_s:.0f} s")
         self._event(f"connected to the flight controller on {s.connection}")
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        direct = MavlinkDirectAsync(system)
+        self._direct = direct
         for task in (self._position_task(tel), self._attitude_task(tel), self._armed_task(tel),
-                     self._in_air_task(tel), self._link_task(system), self._status_text_task(tel)):
+                     self._in_air_task(tel), self._link_task(system), self._status_text_task(tel),
+                     self._fc_heartbeat_task(direct), self._fc_prearm_task(direct)):
             self._tasks.append(asyncio.create_task(task))
         if s.ranges_source == "mavlink":
             self._tasks.append(asyncio.create_task(self._distance_sensor_task(system)))
@@ -470,6 +514,7 @@ class Agent:
         alt = s.mission.scenario.takeoff_altitude_m
         self.phase = "takeoff"
         await self._call(act.set_takeoff_altitude(alt), "set take-off altitude")
+        await self._ready_to_arm(direct)
         await self._vehicle_action(act.arm(), "arm")
         await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
@@ -478,6 +523,10 @@ class Agent:
         while True:
             if self.clock is not None:
                 await self._next_tick()  # the first tick answered is the join
+            cmd = self._take_command()
+            if cmd in ("land", "abort", "kill"):  # the fleet aborts (another copter failed): come down now
+                self._event(f"{cmd} during the take-off: landing", "warning")
+                return await self._land(act, off)
             n, e, d = self.latest.position_ned
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
@@ -492,11 +541,66 @@ class Agent:
             self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
                                              lambda age: self._on_stall(act, off, age))
         await self._vehicle_action(off.start(), "start offboard")
+        self._offboard = True
         if self._watchdog is not None:
             self._watchdog.arm()
         self.phase = "ready"
         self._event("ready: hovering in offboard mode, waiting for the start")
         return await self._control_loop(act, off)
+
+    async def _ready_to_arm(self, direct) -> None:
+        """Make an ArduPilot copter armable from whatever mode a previous flight or a pilot left it in.
+
+        ArduCopter refuses to arm in BRAKE (where MAVSDK's offboard.stop() leaves it), LAND (where a landing or a GCS
+        failsafe leaves it), RTL, ... (AP_Arming_Copter::arm_checks: "Arm: BRAKE mode not armable"), so the agent
+        switches to GUIDED, the mode it takes off in, and then waits until the firmware's own pre-arm checks pass
+        (SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK, run once a second by AP_Arming::update). Among them is
+        gcs_failsafe_check ("GCS failsafe on": a copter whose previous agent died), which this agent's heartbeats
+        clear. If they do not pass within `agent_call_timeout_s` it arms anyway, so the refusal is the firmware's
+        own words. PX4 (the simulation) arms in any mode and takes off by command: nothing to do."""
+        la, sf = self.latest, self.s.mission.safety
+        end = time.monotonic() + sf.agent_call_timeout_s
+        while la.autopilot is None and time.monotonic() < end:
+            await asyncio.sleep(0.05)
+        if la.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return
+        if la.custom_mode != COPTER_GUIDED:
+            await self._set_mode(direct, COPTER_GUIDED, "GUIDED")
+        changed = la.mode_wall_s
+        end = time.monotonic() + sf.agent_call_timeout_s
+        while la.prearm_present and not (la.prearm_ok and la.prearm_wall_s > changed) and time.monotonic() < end:
+            await asyncio.sleep(0.05)
+        if la.prearm_present and not la.prearm_ok:
+            self._event(f"the flight controller's pre-arm checks do not pass after {sf.agent_call_timeout_s:g} s "
+                        "in GUIDED: arming anyway for its reason", "warning")
+
+    async def _set_mode(self, direct, custom_mode: int, name: str) -> None:
+        """MAV_CMD_DO_SET_MODE (custom mode) and wait until the HEARTBEAT shows it; a refusal is VehicleRefused with
+        the firmware's reason ("Mode change to GUIDED failed: requires position")."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        la, sf = self.latest, self.s.mission.safety
+        target = la.fc_sysid or self.s.sysid
+        fields = {"target_system": target, "target_component": 1, "command": MAV_CMD_DO_SET_MODE, "confirmation": 0,
+                  "param1": MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, "param2": custom_mode, "param3": 0, "param4": 0,
+                  "param5": 0, "param6": 0, "param7": 0}
+        what = f"switch to {name}"
+        self._status_texts = []
+        ack = await self._call(direct.send_command(MavlinkMessage(
+            message_name="COMMAND_LONG", target_system_id=target, target_component_id=1,
+            fields_json=json.dumps(fields))), what)
+        try:
+            result = int(json.loads(ack.fields_json)["result"])
+        except (ValueError, KeyError, TypeError):
+            result = -1
+        if result != 0:
+            await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
+        end = time.monotonic() + sf.agent_call_timeout_s
+        while la.custom_mode != custom_mode:
+            if time.monotonic() > end:
+                await self._refused(what, f"still in mode {la.custom_mode} after {sf.agent_call_timeout_s:g} s")
+            await asyncio.sleep(0.05)
+        self._event(f"flight controller in {name}")
 
     async def _read_params(self, system, param, stall_s: float) -> dict[str, float]:
         """Every parameter of the flight controller, however many: the read may take as long as PARAM_VALUEs keep
@@ -704,10 +808,11 @@ class Agent:
         self.phase = "landing"
         if self._watchdog is not None:
             self._watchdog.disarm()
-        try:
-            await asyncio.wait_for(off.stop(), self.s.mission.safety.agent_call_timeout_s)
-        except Exception as exc:  # landing matters more than a clean offboard exit
-            log.warning("offboard stop: %s", exc)
+        if self._offboard:  # MAVSDK stops resending the setpoint (ArduCopter: BRAKE), then LAND
+            try:
+                await asyncio.wait_for(off.stop(), self.s.mission.safety.agent_call_timeout_s)
+            except Exception as exc:  # landing matters more than a clean offboard exit
+                log.warning("offboard stop: %s", exc)
         await self._call(act.land(), "land")
         self._event("landing")
         return await self._wait_landed(act)
@@ -732,4 +837,19 @@ class Agent:
                 await asyncio.wait_for(act.disarm(), self.s.mission.safety.agent_call_timeout_s)
             except Exception as exc:  # ArduPilot disarms by itself after landing
                 log.info("disarm: %s", exc)
+        await self._leave_armable()
         return 0
+
+    async def _leave_armable(self) -> None:
+        """End the mission in a mode the next one arms from: ArduPilot stays in LAND after landing (not armable);
+        once disarmed, switch to GUIDED, which arms only from a ground station or companion (ModeGuided::
+        allows_arming), so a pilot's sticks cannot arm it there. Best effort: the next agent switches anyway."""
+        la, end = self.latest, time.monotonic() + self.s.mission.safety.agent_call_timeout_s
+        while la.armed and time.monotonic() < end:
+            await asyncio.sleep(0.1)
+        if la.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA or la.custom_mode == COPTER_GUIDED or la.armed:
+            return
+        try:
+            await self._set_mode(self._direct, COPTER_GUIDED, "GUIDED")
+        except Exception as exc:  # the copter is down and disarmed; say so and go on
+            self._event(f"left in mode {la.custom_mode}: {exc}", "warning")

@@ -38,11 +38,24 @@ PARAM_REQUEST_PERIOD_S = 1.0  # wall: the preflight request is repeated for agen
 
 
 class PreflightRefused(RuntimeError):
-    """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy)."""
+    """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy); `problems` one line each."""
+
+    def __init__(self, text: str, problems: tuple[str, ...] = ()):
+        super().__init__(text)
+        self.problems = tuple(problems)
 
 
 class FleetNotReady(RuntimeError):
     """Copters did not reach a phase in time."""
+
+
+class CopterFailed(FleetNotReady):
+    """A copter reported `error` before the swarm phase (its arm refused, its link lost, ...): the whole fleet stops.
+    `reason` is the agent's error, which carries the flight controller's own words when it refused."""
+
+    def __init__(self, copter_id: int, phase: str, reason: str):
+        self.copter_id, self.phase, self.reason = copter_id, phase, reason
+        super().__init__(f"copter {copter_id} failed {phase}: {reason}")
 
 
 @dataclass
@@ -176,10 +189,19 @@ class Coordinator:
                 self.log_event(f"copter {tr.copter_id}", f"lost: no status for {lost_after_s:g} s", "error")
 
     # ---- phases ------------------------------------------------------------------------------
-    async def _until(self, ok, timeout_wall_s: float, what: str, describe) -> None:
+    def _check_failed(self, phase: str) -> None:
+        """Raise CopterFailed for the first copter whose agent reported `error` (it stopped: the fleet cannot fly)."""
+        for i, tr in self.tracks.items():
+            if tr.status is not None and tr.status.phase == "error":
+                raise CopterFailed(i, phase, tr.status.error or "its agent stopped")
+
+    async def _until(self, ok, timeout_wall_s: float, what: str, describe, phase: str | None = None) -> None:
+        """Wait until ok(); FleetNotReady after the timeout; with `phase`, CopterFailed as soon as a copter errs."""
         end = time.monotonic() + timeout_wall_s
         last, last_wall = None, -math.inf
         while not ok():
+            if phase is not None:
+                self._check_failed(phase)
             now = time.monotonic()
             if now > end:
                 raise FleetNotReady(f"{what}: timed out after {timeout_wall_s:.0f} s ({describe()})")
@@ -243,7 +265,7 @@ class Coordinator:
                     if heading is None or not m.startswith(HEADING_PARAM + ":"):
                         problems.append(f"copter {i}: {m}")
         if problems:
-            raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems))
+            raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems), tuple(problems))
         self.log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
 
     async def fly(self, ready_timeout_s: float | None = None, until_up=None) -> FlightRecord:
@@ -290,12 +312,14 @@ class Coordinator:
             asking = asyncio.create_task(self._request_params())
             try:
                 await self._until(lambda: all(map(self._answered, tr.values())), ready_timeout_s,
-                                  "waiting for the copters", self._phases)
+                                  "waiting for the copters", self._phases, phase="before preflight")
             finally:
                 asking.cancel()
                 await asyncio.gather(asking, return_exceptions=True)
             self.preflight()
-        except (PreflightRefused, FleetNotReady):
+        except (PreflightRefused, FleetNotReady) as exc:
+            if isinstance(exc, CopterFailed):
+                self.log_event("coordinator", f"{exc}: the fleet stays on the ground", "error")
             self.command("abort")
             await asyncio.sleep(0.5)
             raise
@@ -304,8 +328,10 @@ class Coordinator:
             return await self._mission_lockstep(ready_timeout_s)
         try:
             await self._until(lambda: all(t.status and t.status.phase == "ready" for t in tr.values()),
-                              ready_timeout_s, "take-off", self._phases)
-        except FleetNotReady:
+                              ready_timeout_s, "take-off", self._phases, phase="before take-off")
+        except FleetNotReady as exc:
+            if isinstance(exc, CopterFailed):
+                self.log_event("coordinator", f"{exc}: landing the fleet", "error")
             self.command("land")
             await asyncio.sleep(0.5)
             raise
@@ -359,14 +385,17 @@ class Coordinator:
             self.on_tick(self)
         return t
 
-    async def _ticks_until(self, ok, budget_s: float, what: str) -> None:
-        """Answer ticks until ok() at one of them (then that tick is still ours to act on), within budget_s sim s."""
+    async def _ticks_until(self, ok, budget_s: float, what: str, phase: str | None = None) -> None:
+        """Answer ticks until ok() at one of them (then that tick is still ours to act on), within budget_s sim s;
+        with `phase`, CopterFailed as soon as a copter errs."""
         t0 = self.clock.now_s
         last = None
         while True:
             t = await self._tick()
             if ok():
                 return
+            if phase is not None:
+                self._check_failed(phase)
             if t.time_s - t0 > budget_s:
                 raise FleetNotReady(f"{what}: not done after {budget_s:.0f} s of sim time ({self._tick_phases()})")
             text = self._tick_phases()
@@ -380,8 +409,11 @@ class Coordinator:
     async def _mission_lockstep(self, ready_timeout_s: float) -> FlightRecord:
         tr = self.tracks
         try:
-            await self._ticks_until(lambda: all(self._phase(i) == "ready" for i in tr), ready_timeout_s, "take-off")
-        except FleetNotReady:
+            await self._ticks_until(lambda: all(self._phase(i) == "ready" for i in tr), ready_timeout_s, "take-off",
+                                    phase="before take-off")
+        except FleetNotReady as exc:
+            if isinstance(exc, CopterFailed):
+                self.log_event("coordinator", f"{exc}: landing the fleet", "error")
             self.command("land")
             await self._tick()
             raise
