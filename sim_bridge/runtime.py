@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
+from spoc_fleet.core.firmware import FIRMWARE
 from spoc_fleet.core.rangefinders import check_firmware, rangefinder_instances
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
@@ -96,7 +97,7 @@ class SimRuntime:
                    for i, s in enumerate(genome.sensors) if s.enabled]
         check_firmware(config.firmware)
         fw = identity.flown_firmware(config.firmware)  # PX4 always serves the fork's file
-        stock = fw != "spoc-fork"
+        stock = FIRMWARE[fw].stock
         fork = None if stock else genome_params(genome, mission)
         # spoc-fork firmware: the firmware's own defaults first, so the exported parameters and the identity's override them
         firmware = [] if stock else identity.firmware_defaults()

@@ -12,6 +12,8 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from spoc_fleet.core.firmware import FIRMWARE
+
 from .params import ParamEntry
 
 REAL32, INT8, INT16 = mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_INT16
@@ -26,7 +28,7 @@ def companion_names(firmware: str) -> tuple[str, str]:
     """(stream-rate prefix of the companion's SERIAL2 link, GCS-id parameter) as `firmware` spells them."""
     from spoc_fleet.core.fc_params import COMPANION_SERIAL, Naming
 
-    n = Naming("copter-4.6" if firmware == "spoc-fork" else firmware)  # the fork is a 4.x-era ArduPilot
+    n = Naming(FIRMWARE[firmware].spells_like)  # the fork is a 4.x-era ArduPilot
     return n.stream_prefix(COMPANION_SERIAL), n.gcs_sysid
 
 
@@ -42,9 +44,8 @@ def takeoff_param(firmware: str, identity) -> tuple[str, float]:
 
 
 # The release a stock firmware's simulated vehicle reports in AUTOPILOT_VERSION: the one whose parameter facts it
-# serves (genome_export/firmware/copter-4.x.json: Copter-4.5.3's apm.pdef.xml; 4.6 defaults from a 4.6.3 board
-# file; 4.7 from a board file its vehicle_components.json names 4.7.1). The fork keeps its identity's version.
-STOCK_RELEASES = {"copter-4.5": (4, 5, 3), "copter-4.6": (4, 6, 3), "copter-4.7": (4, 7, 1)}
+# serves (core.firmware's rows). The fork keeps its identity's version.
+STOCK_RELEASES = {n: f.release for n, f in FIRMWARE.items() if f.stock and f.release}
 
 
 def flight_sw_version(firmware: str, identity) -> int:

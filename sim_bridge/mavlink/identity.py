@@ -172,4 +172,4 @@ PX4 = Identity(
     identity_params=px4_params,
 )
 
-IDENTITIES = {"ardupilot": ARDUPILOT, "px4": PX4}
+IDENTITIES = {"ardupilot": ARDUPILOT, "px4": PX4}  # one per core.firmware.AUTOPILOTS (tests/test_closed_sets.py)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from spoc_fleet.core.cli import EXIT_CODES_HELP, guarded, run_async, warn_insecure
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.rangefinders import FIRMWARES
+from spoc_fleet.core.firmware import FIRMWARES
 
 HELP = "The companion-computer app: fly one copter of the swarm under the coordinator."
 

@@ -10,12 +10,12 @@ import typer
 from spoc_fleet.core.behaviour import parse_ar_function
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
-from spoc_fleet.core.rangefinders import FIRMWARES  # the fork and the stock firmwares
+from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
 from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import choice, console, guarded
 
-Autopilot, Firmware = choice("ardupilot", "px4"), choice(*FIRMWARES)
+Autopilot, Firmware = choice(*AUTOPILOTS), choice(*FIRMWARES)
 
 
 def register(app: typer.Typer) -> None:

@@ -12,7 +12,7 @@ import typer
 
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.constants import MAX_MAVLINK_COPTERS, check_swarm
-from spoc_fleet.core.rangefinders import FIRMWARES  # the fork and the stock firmwares
+from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.messages import check_fleet_name
@@ -20,7 +20,7 @@ from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import choice, guarded
 
-Autopilot, Firmware = choice("ardupilot", "px4"), choice(*FIRMWARES)  # sim_bridge.mavlink.IDENTITIES
+Autopilot, Firmware = choice(*AUTOPILOTS), choice(*FIRMWARES)  # sim_bridge.mavlink.IDENTITIES
 
 app = typer.Typer(invoke_without_command=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Run the JSBSim world with one MAVLink vehicle per copter and ranges on Zenoh.")

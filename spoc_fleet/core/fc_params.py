@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .constants import GRAVITY_MPS2
 from .errors import SpocInputError
+from .firmware import DEFAULT_FIRMWARE, FIRMWARE, check_stock_firmware  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:  # annotations only: the fleet file's [flight_controller] loads without numpy (lean companion)
     from .genome import Genome
@@ -38,9 +39,6 @@ from .rangefinders import (
     instance_suffix, rangefinder_instances, stock_selection,
 )
 
-# The newest stable Copter with evidence here: ArduCopter 4.7.0 (tag Copter-4.7.0), flown and logged by
-# third parties in Aug-Sep 2026 (see docs/export.md, "Firmware facts").
-DEFAULT_FIRMWARE = "copter-4.7"
 FIRMWARES = STOCK_FIRMWARES  # what the stock file can be written for
 
 # MAV_PARAM_TYPE
@@ -52,10 +50,6 @@ RNGFND_TYPE = {"analog": 1, "i2c": 2}  # AP_RangeFinder TYPE: 1 Analog, 2 Maxbot
 ALTITUDE_PART = "MB1242"  # I2CXL-MaxSonar-EZ4: the narrowest I2C beam looks straight down
 COMPANION_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 COMPANION_SERIAL = 2  # the default FlightController.companion_serial: TELEM2 = SERIAL2
-
-
-def check_stock_firmware(firmware: str, field: str = "--firmware") -> str:
-    return check_firmware(firmware, field, STOCK_FIRMWARES)
 
 
 def sim_copter_sysid(index: int) -> int:
@@ -114,7 +108,7 @@ class Naming:
     mav_streams: bool | None = None  # MAVm_* stream rates (m = channel + 1) rather than SRn_*
 
     def __post_init__(self):
-        new = self.firmware == "copter-4.7"
+        new = self.firmware in FIRMWARE and FIRMWARE[self.firmware].new_names
         defaults = {"sysid": "MAV_SYSID" if new else "SYSID_THISMAV",
                     "gcs_sysid": "MAV_GCS_SYSID" if new else "SYSID_MYGCS",
                     "angle_max": "ATC_ANGLE_MAX" if new else "ANGLE_MAX", "angle_max_unit": "deg" if new else "cdeg",

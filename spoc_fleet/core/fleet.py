@@ -30,6 +30,7 @@ from .constants import MAX_MAVLINK_COPTERS
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
 from .fileio import dumps_toml, read_toml
+from .firmware import FIRMWARES
 from .schema import schema_name
 
 FLEET_SCHEMA = schema_name("spoc.fleet")
@@ -391,7 +392,7 @@ class AgentConfig(_Model):
     mission: str = Field(description="mission file, relative to this file's folder")
     ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
     params: str | None = Field(None, description="expected spoc-fork parameter file (the agent may check the FC)")
-    firmware: Literal["spoc-fork", "copter-4.5", "copter-4.6", "copter-4.7"] = Field(
+    firmware: Literal[FIRMWARES] = Field(
         "spoc-fork", description="the flight controller's firmware: its rangefinder instance table (the bundle's)")
     home_ne_m: tuple[float, float] = Field((0.0, 0.0), description="the copter's take-off place in the fleet's frame")
     zenoh: Zenoh

@@ -22,15 +22,13 @@ from dataclasses import dataclass
 from typing import Literal, Mapping
 
 from .errors import SpocInputError
+from .firmware import FIRMWARE, FIRMWARES, STOCK_FIRMWARES, check_firmware  # noqa: F401 (re-exported)
 
 ALTITUDE_INSTANCE = 1  # RNGFND1 measures altitude; proximity sensors start at instance 2
 STOCK_INSTANCES = 10  # RNGFND1..RNGFNDA in stock ArduPilot
 ORIENT_DOWN = 25  # ROTATION_PITCH_270
 ORIENT_UP = 24  # ROTATION_PITCH_90
 ORIENT_NAMES = ("forward", "forward-right", "right", "back-right", "back", "back-left", "left", "forward-left")
-STOCK_FIRMWARES = ("copter-4.5", "copter-4.6", "copter-4.7")
-# spoc-fork: the thesis's swarm firmware (every enabled sensor gets an instance); copter-4.x: stock ArduPilot.
-FIRMWARES = ("spoc-fork",) + STOCK_FIRMWARES
 # 7-bit I2C addresses for the MaxBotix I2CXL sonars, in instance order: 0x70 (the factory address, 224 8-bit) and
 # up, then down from 0x6F, skipping what the sonar refuses (datasheet PD11848: 8-bit 0, 80, 164, 170 = 7-bit 0x00,
 # 0x28, 0x52, 0x55), the I2C-reserved 0x00-0x07 and 0x78-0x7F, and every address where ArduPilot itself probes or
@@ -65,12 +63,6 @@ def sonar_address_plan() -> tuple[int, ...]:
 
 SITL_MAXSONAR_ADDRESSES = tuple(_i2c_table()["sitl_maxsonar"])  # what SITL simulates (libraries/SITL/SIM_I2C.cpp)
 I2C_ADDRESSES = sonar_address_plan()[:10]  # 10 = STOCK_INSTANCES: 0x70-0x75, 0x6F, 0x6E, 0x5F, 0x5E
-
-def check_firmware(firmware: str, field: str = "--firmware", allowed: tuple[str, ...] = FIRMWARES) -> str:
-    if firmware not in allowed:
-        raise SpocInputError(field, f"must be one of {', '.join(allowed)} (got {firmware!r})")
-    return firmware
-
 
 @dataclass(frozen=True)
 class RangefinderInstance:
@@ -150,8 +142,8 @@ def rangefinder_instances(genome, firmware: str = "spoc-fork", *, interfaces: Ma
     """
     if firmware not in FIRMWARES:
         raise ValueError(f"firmware must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
-    genes = ([i for i, s in enumerate(genome.sensors) if s.enabled] if firmware == "spoc-fork"
-             else stock_selection(genome))
+    genes = (stock_selection(genome) if FIRMWARE[firmware].stock
+             else [i for i, s in enumerate(genome.sensors) if s.enabled])
     rows = [RangefinderInstance(ALTITUDE_INSTANCE, None, ORIENT_DOWN)]
     for k, g in enumerate(genes):
         orient, _deg, err = orientation(genome.sensors[g].yaw_rad)
