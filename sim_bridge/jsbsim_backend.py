@@ -23,6 +23,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.control import hold_acceleration, setpoint, swarm_acceleration
 from spoc_fleet.core.genome import Genome, copter_genes, genome_arrays
 from spoc_fleet.core.mission import Mission
+from spoc_fleet.core.modes import FlightMode
 from spoc_fleet.core.episode import at_altitude, collided_now, sense
 from spoc_fleet.core.constants import GRAVITY_MPS2, MAX_JSBSIM_SWARM, check_swarm
 
@@ -82,7 +83,7 @@ def take_off(world, mission: Mission) -> float:
     while world.time_s < mission.safety.takeoff_timeout_s:
         world.step(tick)
         pos, vel = world.positions_ned(), world.velocities_ned()
-        if all(v.mode == "hold" and at_altitude(p[2], w[2], mission) for v, p, w in zip(world.vehicles, pos, vel)):
+        if all(v.mode == FlightMode.HOLD and at_altitude(p[2], w[2], mission) for v, p, w in zip(world.vehicles, pos, vel)):
             world.drain_events()
             return world.time_s
     raise takeoff_timed_out(mission)

@@ -16,11 +16,11 @@ import numpy as np
 
 from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY  # a numba global where compiled
 
-from .modes import FlightMode
+from .modes import FlightMode, controller_code
 
 # the controller's mode codes (numba globals), from the one FlightMode enum
-IDLE, TAKEOFF, HOLD, LAND, GUIDED = (FlightMode.IDLE.code, FlightMode.TAKEOFF.code, FlightMode.HOLD.code,
-                                     FlightMode.LAND.code, FlightMode.GUIDED.code)
+IDLE, TAKEOFF, HOLD, LAND, GUIDED = (controller_code(m) for m in (FlightMode.IDLE, FlightMode.TAKEOFF, FlightMode.HOLD,
+                                                                  FlightMode.LAND, FlightMode.GUIDED))
 POS, VEL, ACC, ATT = 0, 1, 2, 3
 EV_NONE, EV_TAKEOFF_DONE, EV_LANDED, EV_AUTO_DISARM = 0, 1, 2, 3
 
