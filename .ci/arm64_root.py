@@ -199,8 +199,10 @@ def _run_main(args: list[str]) -> None:
     cwd = cwd or os.getcwd()
     enter(root, "/", binds)
     os.chdir(cwd if Path(cwd).is_dir() else "/")
+    # the host's interpreter, loader and pip settings (find-links, certificates: host paths) stay outside
     keep = {k: v for k, v in os.environ.items() if k not in ("PATH", "VIRTUAL_ENV", "PYTHONPATH", "PYTHONHOME",
-                                                             "LD_LIBRARY_PATH", "LD_PRELOAD")}
+                                                             "LD_LIBRARY_PATH", "LD_PRELOAD")
+            and not k.startswith("PIP_")}
     os.execve(argv[0], argv, {**keep, **ROOT_ENV})
 
 
@@ -268,8 +270,11 @@ def ensure_venv(root: Path, wheels: Path, progress=print) -> None:
     for p in wheels.glob("*.whl"):
         shutil.copy2(p, house / p.name)
     in_root(root, "/usr/bin/python3", "-m", "venv", VENV)
-    in_root(root, f"{VENV}/bin/pip", "install", "-q", "--disable-pip-version-check", "--no-index", "--find-links",
-            WHEELS, *requirements([]))
+    # --no-compile: byte-compiling every module of the base set under emulation (pymavlink alone is 93 MB of
+    # generated dialects) takes minutes; the modules the agent imports are compiled once by install_project's
+    # warm-up and stay cached in the venv
+    in_root(root, f"{VENV}/bin/pip", "install", "-q", "--disable-pip-version-check", "--no-compile", "--no-index",
+            "--find-links", WHEELS, *requirements([]))
     stamp.write_text(f"{key}\n" + "\n".join(names) + "\n")
 
 
@@ -284,6 +289,10 @@ def install_project(root: Path, wheel: Path) -> None:
     in_root(root, f"{VENV}/bin/pip", "install", "-q", "--disable-pip-version-check", "--no-index", "--find-links",
             WHEELS, "--force-reinstall", "--no-deps", f"{WHEELS}/{wheel.name}")
     in_root(root, f"{VENV}/bin/pip", "check", "--disable-pip-version-check")
+    # warm-up: what the agent and the bundle check import, byte-compiled now (kept in the venv), so that no
+    # measured start-up includes a first run's compilation
+    in_root(root, f"{VENV}/bin/python", "-c", "import spoc_fleet.fly.agent, spoc_fleet.cli, genome_export.cli, "
+            "genome_export.bundle, mavsdk.asyncio, zenoh, cryptography.x509")
 
 
 @contextlib.contextmanager
