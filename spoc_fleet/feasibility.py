@@ -1,0 +1,219 @@
+"""Can any genome fly *cohesive flight* in the thesis model? The feasibility study of docs/evolution.md, regenerated.
+
+`python -m spoc_fleet.feasibility [--repeats 8] [--docs docs]` measures, on the batch backend and the shipped
+mission with the leader force set to 1 N (shipped), 0.3 N and 0.2 N (the thesis's aggregation scale,
+docs/fidelity.md): the success rate of SPOC's random initial genomes and of a grid of hand-structured genomes
+(evenly spaced sensors x AR function x gains), the best of them again over 31 fresh runs, an ablation of the
+model elements on one genome, and the stability bound of the delayed acceleration loop. It writes the tables
+between the markers in docs/evolution.md, a flight-path figure and docs/figures/cohesive-feasibility.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .core.behaviour import AR_FUNCTIONS
+from .core.genome import Genome, Sensor, random_genome, reference_genome
+from .core.mission import Mission, apply_settings, load_mission
+from .evaluation import run_seed
+from .fidelity import CALM, write_between_markers
+
+LEADER_FORCES_N = (1.0, 0.3, 0.2)
+VALIDATION_REPEATS = 31
+# the genome of the ablation: AR I, 16 evenly spaced 45 deg sensors of 7.65 m, Pa 0.2, equilibrium 2.5 m
+ABLATION_GENOME = ("I", 16, 45.0, 7.65, 0.2, 2.5)
+# the clean model of docs/fidelity.md, but with the thesis's acceleration control kept
+CLEAN_ACCEL = ["simulator.sensing=true-neighbours", "simulator.latency_s=0", "simulator.response_lag_s=0", *CALM]
+
+
+def stability_bound_n_per_m(latency_s: float, lag_s: float, drag_per_s: float, mass_kg: float) -> float:
+    """The largest total stiffness k [N/m] (sum of dF/dr over a copter's readings) for which one copter held by
+    a spring is stable in the thesis model: force/mass is an acceleration command, delayed by `latency_s`,
+    followed through a first-order lag `lag_s`, with linear drag. Open loop L(s) = (k/m) e^(-s latency) /
+    ((1 + s lag) s (s + drag)); k_max is |1/L| at the phase crossover. inf when the loop has no delay."""
+    from scipy.optimize import brentq
+
+    if latency_s <= 0 and lag_s <= 0:
+        return math.inf
+
+    def phase_excess(w):
+        return w * latency_s + math.atan(w * lag_s) + math.atan(w / drag_per_s) - math.pi / 2
+
+    w = brentq(phase_excess, 1e-9, 1e3)
+    return mass_kg * math.sqrt(1 + (w * lag_s) ** 2) * w * math.sqrt(w * w + drag_per_s ** 2)
+
+
+def uniform_genome(ar: str, n: int, fov_deg: float, range_m: float, pa: float, shape: float) -> Genome:
+    """n evenly spaced sensors; `shape` is the pair equilibrium in metres for AR I (Pb = Pa d^2) and II (Pb = Pa d),
+    the ratio Pb/Pa for AR III (whose equilibrium is the mission's comfort distance)."""
+    pb = pa * shape * shape if ar == "I" else pa * shape
+    sensors = tuple(Sensor(yaw_rad=2 * math.pi * (i + 0.01) / n, fov_deg=fov_deg, range_m=range_m) for i in range(n))
+    return Genome(ar_function=ar, pa=pa, pb=pb, sensors=sensors,
+                  meta={"origin": f"uniform AR{ar} n={n} fov={fov_deg:g} range={range_m:g} pa={pa:g} shape={shape:g}"})
+
+
+def structured_genomes(mission: Mission) -> list[Genome]:
+    cat = mission.sensors
+    out = []
+    for n in (6, 8, 12, 16):
+        for fov in (22.5, 45.0, min(80.0, cat.fov_deg_max)):
+            for rng_m in (5.0, cat.range_m_max):
+                for pa in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0):
+                    for ar, shapes in (("I", (1.5, 2.5, 3.5)), ("II", (1.5, 2.5, 3.5)), ("III", (1.5, 3.0, 10.0))):
+                        out += [uniform_genome(ar, n, fov, rng_m, pa, s) for s in shapes]
+    return out
+
+
+def random_genomes(mission: Mission, count: int, seed: int = 1) -> list[Genome]:
+    """SPOC's initial individuals (all 16 sensors, genes uniform), AR genes in [0, 10] and [0, 1]."""
+    rng = np.random.default_rng(seed)
+    return [random_genome(rng, mission.sensors, AR_FUNCTIONS[i % 3], (10.0, 1.0)[(i // 3) % 2]) for i in range(count)]
+
+
+def success_rates(genomes: list[Genome], mission: Mission, repeats: int, seed: int = 0, chunk: int = 400):
+    """(G, repeats) success and collision flags, common seeds; in chunks so memory stays small."""
+    from sim_bridge.batch.simulator import simulate
+
+    seeds = [run_seed(seed, r) for r in range(repeats)]
+    ok = np.zeros((len(genomes), repeats), bool)
+    col = np.zeros((len(genomes), repeats), bool)
+    for a in range(0, len(genomes), chunk):
+        part = genomes[a:a + chunk]
+        res = simulate([g for g in part for _ in range(repeats)], mission, seeds * len(part))
+        ok[a:a + len(part)] = res.objectives.success.reshape(len(part), repeats)
+        col[a:a + len(part)] = res.collided.reshape(len(part), repeats)
+    return ok, col
+
+
+def survey(mission: Mission, genomes: list[Genome], repeats: int) -> dict:
+    ok, col = success_rates(genomes, mission, repeats)
+    rate = ok.mean(axis=1)
+    order = np.argsort(-(rate + 1e-3 * (1 - col.mean(axis=1))), kind="stable")
+    best = [genomes[i] for i in order[:5]]
+    vok, vcol = success_rates(best, mission, VALIDATION_REPEATS, seed=999)
+    return {"genomes": len(genomes), "runs": int(ok.size), "with_any_success": int((rate > 0).sum()),
+            "best_rate": float(rate.max()), "collision_rate": float(col.mean()),
+            "best": [{"origin": g.meta.get("origin", ""), "screen_rate": float(rate[i]),
+                      "rate_31": float(vok[k].mean()), "collision_rate_31": float(vcol[k].mean()),
+                      "genome": json.loads(g.to_json())}
+                     for k, (g, i) in enumerate(zip(best, order[:5]))]}
+
+
+ABLATION = [
+    ("clean model with acceleration control (true neighbours, no latency, lag, noise, gusts)", CLEAN_ACCEL),
+    ("+ latency 0.1 s", [s for s in CLEAN_ACCEL if s != "simulator.latency_s=0"]),
+    ("+ response lag 0.3 s", [s for s in CLEAN_ACCEL if s != "simulator.response_lag_s=0"]),
+    ("+ cone sensing", [s for s in CLEAN_ACCEL if s != "simulator.sensing=true-neighbours"]),
+    ("+ sonar noise, dropouts and gusts", [s for s in CLEAN_ACCEL if s not in CALM]),
+    ("thesis model (the shipped mission)", []),
+    ("thesis model, velocity instead of acceleration control", ["simulator.control=velocity"]),
+]
+
+
+def ablation(mission: Mission, force_n: float, repeats: int) -> list[dict]:
+    g = uniform_genome(*ABLATION_GENOME)
+    rows = []
+    for label, settings in ABLATION:
+        m = apply_settings(mission, [f"scenario.leader_force_n={force_n}", *settings])
+        ok, col = success_rates([g], m, repeats, seed=999)
+        rows.append({"label": label, "set": settings, "success_rate": float(ok.mean()),
+                     "collision_rate": float(col.mean())})
+    return rows
+
+
+def paths_figure(mission: Mission, path: Path) -> None:
+    from sim_bridge.batch.simulator import simulate
+
+    from .plots import plot_paths
+
+    g = uniform_genome(*ABLATION_GENOME)
+    cases = [("AR III reference, thesis model, 1 N", reference_genome("III"), mission.model_copy()),
+             ("AR I uniform (ablation genome), thesis model, 0.3 N", g,
+              apply_settings(mission, ["scenario.leader_force_n=0.3"])),
+             ("same genome, no latency or lag, 0.3 N", g,
+              apply_settings(mission, ["scenario.leader_force_n=0.3", "simulator.latency_s=0",
+                                       "simulator.response_lag_s=0"]))]
+    runs, titles = [], []
+    for title, genome, m in cases:
+        r = simulate([genome], m, [run_seed(999, 0)])
+        runs.append(r.positions_ned[0])
+        titles.append(f"{title}: {'cohesive' if r.objectives.success[0] else 'not cohesive'}"
+                      + (" (collision)" if r.collided[0] else ""))
+    plot_paths(runs, path, titles, suptitle="cohesive flight: before / after the delays")
+
+
+def tables_markdown(result: dict) -> str:
+    lines = ["| leader force | genomes (runs each) | with any cohesive run | best screen rate | best of 5 over 31 "
+             "fresh runs | collision rate (all runs) |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for f in LEADER_FORCES_N:
+        for kind in ("random", "structured"):
+            s = result["survey"][f"{f:g}"][kind]
+            b31 = max(b["rate_31"] for b in s["best"])
+            lines.append(f"| {f:g} N | {s['genomes']} {kind} ({result['repeats']}) | {s['with_any_success']} | "
+                         f"{100 * s['best_rate']:.0f} % | {100 * b31:.0f} % | {100 * s['collision_rate']:.0f} % |")
+    lines += ["", f"Ablation, one genome ({result['ablation_genome']}), {VALIDATION_REPEATS} runs, leader 0.3 N:", "",
+              "| model | success rate | collision rate |", "| --- | ---: | ---: |"]
+    lines += [f"| {r['label']} | {100 * r['success_rate']:.0f} % | "
+              f"{100 * r['collision_rate']:.0f} % |" for r in result["ablation"]]
+    sb = result["stability_bound"]
+    lines += ["", f"Stability bound of the delayed acceleration loop (latency {sb['latency_s']} s, lag "
+                  f"{sb['lag_s']} s, drag {sb['drag_per_s']} /s, {sb['mass_kg']:.3f} kg): total stiffness "
+                  f"k < **{sb['k_max_n_per_m']:.2f} N/m** per copter (without latency {sb['no_latency']:.2f}, "
+                  f"without lag {sb['no_lag']:.2f} N/m)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=8, help="screening runs per genome (the best 5 get 31 more)")
+    ap.add_argument("--random", type=int, default=300, help="random genomes per leader force")
+    ap.add_argument("--docs", type=Path, default=Path(__file__).resolve().parent.parent / "docs")
+    ap.add_argument("--mission", type=Path, default=None, help="mission file (default: the shipped thesis mission)")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or args.random < 1:
+        raise SystemExit("--repeats and --random must be at least 1")
+    doc = args.docs / "evolution.md"
+    if not doc.exists():
+        raise SystemExit(f"{doc} does not exist")
+    mission = load_mission(args.mission)
+    t0 = time.perf_counter()
+    sim = mission.simulator
+    mass = reference_genome("I").mass_kg(mission.vehicle, mission.sensors)
+    result = {"schema": "spoc.cohesive-feasibility/1", "repeats": args.repeats,
+              "mission": str(args.mission or "thesis-aggregation"), "cohesive_radius_m": mission.cohesive_radius_m,
+              "ablation_genome": uniform_genome(*ABLATION_GENOME).meta["origin"],
+              "stability_bound": {"latency_s": sim.latency_s, "lag_s": sim.response_lag_s,
+                                  "drag_per_s": sim.drag_per_s, "mass_kg": mass,
+                                  "k_max_n_per_m": stability_bound_n_per_m(sim.latency_s, sim.response_lag_s,
+                                                                           sim.drag_per_s, mass),
+                                  "no_latency": stability_bound_n_per_m(0, sim.response_lag_s, sim.drag_per_s, mass),
+                                  "no_lag": stability_bound_n_per_m(sim.latency_s, 0, sim.drag_per_s, mass)},
+              "survey": {}}
+    structured = structured_genomes(mission)
+    randoms = random_genomes(mission, args.random)
+    for f in LEADER_FORCES_N:
+        m = apply_settings(mission, [f"scenario.leader_force_n={f}"])
+        result["survey"][f"{f:g}"] = {"random": survey(m, randoms, args.repeats),
+                                      "structured": survey(m, structured, args.repeats)}
+        print(f"{f:g} N: " + json.dumps({k: {x: v[x] for x in ("with_any_success", "best_rate")}
+                                          for k, v in result["survey"][f"{f:g}"].items()}), flush=True)
+    result["ablation"] = ablation(mission, 0.3, VALIDATION_REPEATS)
+    figs = args.docs / "figures"
+    paths_figure(mission, figs / "cohesive-paths.png")
+    write_between_markers(doc, "cohesive-feasibility", tables_markdown(result))
+    result["machine"] = f"{platform.machine()}, Python {platform.python_version()}"
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
+    (figs / "cohesive-feasibility.json").write_text(json.dumps(result), encoding="utf-8")
+    print(f"wrote {doc}, {figs / 'cohesive-paths.png'}, {figs / 'cohesive-feasibility.json'} "
+          f"in {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
