@@ -56,7 +56,8 @@ def uniform_genome(ar: str, n: int, fov_deg: float, range_m: float, pa: float, s
     pb = pa * shape * shape if ar == "I" else pa * shape
     sensors = tuple(Sensor(yaw_rad=2 * math.pi * (i + 0.01) / n, fov_deg=fov_deg, range_m=range_m) for i in range(n))
     return Genome(ar_function=ar, pa=pa, pb=pb, sensors=sensors,
-                  meta={"origin": f"uniform AR{ar} n={n} fov={fov_deg:g} range={range_m:g} pa={pa:g} shape={shape:g}"})
+                  meta={"origin": f"uniform AR{ar} n={n} fov={fov_deg:g} range={range_m:g} pa={pa:g} shape={shape:g}",
+                        "family": {"ar": ar, "n": n, "fov_deg": fov_deg, "range_m": range_m, "pa": pa, "shape": shape}})
 
 
 def structured_genomes(mission: Mission) -> list[Genome]:
@@ -104,6 +105,39 @@ def survey(mission: Mission, genomes: list[Genome], repeats: int) -> dict:
                       "rate_31": float(vok[k].mean()), "collision_rate_31": float(vcol[k].mean()),
                       "genome": json.loads(g.to_json())}
                      for k, (g, i) in enumerate(zip(best, order[:5]))]}
+
+
+def race(mission: Mission, start: dict, rounds: int, seed: int = 1, candidates: int = 300) -> list[dict]:
+    """A local racing search over the structured family around `start` (uniform_genome's arguments): per
+    round `candidates` neighbours screened over 8 runs, the best 30 raced over 16 more, the best 6 over 31 fresh
+    runs; the next round is centred on the best of those. Returns each round's best and its 31-run rate."""
+    rng = np.random.default_rng(seed)
+    centre, out = dict(start), []
+    for rnd in range(rounds):
+        cands = [centre]
+        for _ in range(candidates - 1):
+            c = dict(centre, pa=float(centre["pa"] * math.exp(rng.normal(0, 0.5))),
+                     shape=float(max(0.8, centre["shape"] + rng.normal(0, 0.5))),
+                     fov_deg=float(np.clip(centre["fov_deg"] + rng.normal(0, 15), mission.sensors.fov_deg_min,
+                                           mission.sensors.fov_deg_max)),
+                     range_m=float(np.clip(centre["range_m"] + rng.normal(0, 1), mission.sensors.range_m_min,
+                                           mission.sensors.range_m_max)),
+                     n=int(np.clip(centre["n"] + rng.integers(-2, 3), 4, mission.sensors.max_sensors)))
+            if rng.random() < 0.1:
+                c["ar"] = str(rng.choice(AR_FUNCTIONS))
+            cands.append(c)
+        gs = [uniform_genome(**c) for c in cands]
+        ok, _ = success_rates(gs, mission, 8, seed=1000 + rnd)
+        top = np.argsort(-ok.mean(axis=1), kind="stable")[:30]
+        ok2, _ = success_rates([gs[i] for i in top], mission, 16, seed=2000 + rnd)
+        top2 = top[np.argsort(-(ok[top].sum(axis=1) + ok2.sum(axis=1)), kind="stable")[:6]]
+        ok3, _ = success_rates([gs[i] for i in top2], mission, VALIDATION_REPEATS, seed=999)
+        b = int(np.argmax(ok3.mean(axis=1)))
+        centre = cands[top2[b]]
+        out.append({"round": rnd, "best": dict(centre), "rate_31": float(ok3[b].mean()),
+                    "runs": int(ok.size + ok2.size + ok3.size)})
+        print(f"race round {rnd}: {out[-1]}", flush=True)
+    return out
 
 
 ABLATION = [
@@ -162,6 +196,11 @@ def tables_markdown(result: dict) -> str:
               "| model | success rate | collision rate |", "| --- | ---: | ---: |"]
     lines += [f"| {r['label']} | {100 * r['success_rate']:.0f} % | "
               f"{100 * r['collision_rate']:.0f} % |" for r in result["ablation"]]
+    if result.get("race", {}).get("rounds"):
+        rr = result["race"]["rounds"]
+        lines += ["", f"Local racing search at 0.2 N from the best structured genome ({len(rr)} rounds, "
+                      f"{sum(r['runs'] for r in rr)} runs): best over 31 fresh runs per round "
+                      + ", ".join(f"{100 * r['rate_31']:.0f} %" for r in rr) + "."]
     sb = result["stability_bound"]
     lines += ["", f"Stability bound of the delayed acceleration loop (latency {sb['latency_s']} s, lag "
                   f"{sb['lag_s']} s, drag {sb['drag_per_s']} /s, {sb['mass_kg']:.3f} kg): total stiffness "
@@ -174,6 +213,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=8, help="screening runs per genome (the best 5 get 31 more)")
     ap.add_argument("--random", type=int, default=300, help="random genomes per leader force")
+    ap.add_argument("--race", type=int, default=4, help="rounds of the local racing search at 0.2 N (0: none)")
     ap.add_argument("--docs", type=Path, default=Path(__file__).resolve().parent.parent / "docs")
     ap.add_argument("--mission", type=Path, default=None, help="mission file (default: the shipped thesis mission)")
     args = ap.parse_args(argv)
@@ -205,6 +245,10 @@ def main(argv=None) -> None:
         print(f"{f:g} N: " + json.dumps({k: {x: v[x] for x in ("with_any_success", "best_rate")}
                                           for k, v in result["survey"][f"{f:g}"].items()}), flush=True)
     result["ablation"] = ablation(mission, 0.3, VALIDATION_REPEATS)
+    best02 = max(result["survey"]["0.2"]["structured"]["best"], key=lambda b: b["rate_31"])
+    start = best02["genome"]["meta"]["family"]
+    result["race"] = {"leader_force_n": 0.2, "start": start,
+                      "rounds": race(apply_settings(mission, ["scenario.leader_force_n=0.2"]), start, args.race)}
     figs = args.docs / "figures"
     paths_figure(mission, figs / "cohesive-paths.png")
     write_between_markers(doc, "cohesive-feasibility", tables_markdown(result))
