@@ -38,6 +38,8 @@ class LockstepGate:
             self.live.add("coordinator")
         self.phases: dict[str, str] = {}
         self.dropped: list[str] = []
+        self.dropped_copters: list[int] = []
+        self.command_seq = 0  # the newest command the coordinator has answered with
         self.left: set[str] = set()
         self._answers: dict[str, AnswerMessage] = {}
         self._lock = threading.Lock()
@@ -57,6 +59,8 @@ class LockstepGate:
             old = self._answers.get(msg.who)
             if old is None or msg.tick >= old.tick:
                 self._answers[msg.who] = msg
+                if msg.command_seq is not None:
+                    self.command_seq = max(self.command_seq, msg.command_seq)
         try:
             self._wake_w.send(b"\0")
         except OSError:  # the pipe is full: the loop is awake anyway
@@ -64,7 +68,9 @@ class LockstepGate:
 
     def _publish_tick(self, tick: int, time_s: float, muted, collision_s=None) -> None:
         self._tick_pub.put(TickMessage(tick=tick, time_s=time_s, source=self.source, phases=dict(self.phases),
-                                       muted=tuple(sorted(muted)), dropped=tuple(self.dropped), collision_s=collision_s).to_bytes())
+                                       muted=tuple(sorted(muted)), dropped=tuple(self.dropped),
+                                       dropped_copters=tuple(self.dropped_copters), command_seq=self.command_seq,
+                                       collision_s=collision_s).to_bytes())
 
     @property
     def active(self) -> bool:
@@ -131,6 +137,8 @@ class LockstepGate:
     def _drop(self, who: str, tick: int, time_s: float, budget: float, vehicle) -> None:
         self.live.discard(who)
         self.dropped.append(who)
+        if vehicle is not None:
+            self.dropped_copters.append(vehicle.copter_id)
         self.phases[who] = "out of lockstep"
         what = "join" if tick == 0 else f"answer tick {tick} (sim time {time_s:.2f} s)"
         text = (f"out of lockstep: did not {what} within {budget:g} s of wall time; the world goes on without it"

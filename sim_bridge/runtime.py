@@ -221,8 +221,8 @@ class SimRuntime:
         answers = gate.wait(self.ticks, t, self.vehicles, self.muted, self._stop, self._collision_s)
         self._collision_s = None
         for who, a in answers.items():
-            if a.setpoint_ned is not None and who.startswith("copter-"):
-                self.vehicles[int(who.split("-", 1)[1])].answered(a.setpoint_ned)
+            if a.setpoint_ned is not None and a.copter_id is not None:
+                self.vehicles[a.copter_id].answered(a.setpoint_ned)
         self.ticks += 1
 
     def run_lockstep(self, duration_s: float | None = None) -> None:

@@ -360,8 +360,10 @@ class TickMessage(BaseModel):
     """The world stands at sim time `time_s` (tick `tick`) until every live participant answered this tick.
 
     Published after this tick's ranges and poses. `phases` are the participants' phases from their answers
-    to the previous tick (what the coordinator decides on), `muted` the copters whose ranges were withheld,
-    `dropped` the participants that missed the wall-clock grace (out of lockstep for good).
+    to the previous tick (what the coordinator decides on; for people and logs), `command_seq` the newest command
+    the coordinator had sent by then (an agent waits until it has that command), `muted` the copters whose ranges
+    were withheld, `dropped` the participants that missed the wall-clock grace (out of lockstep for good) and
+    `dropped_copters` their copter ids.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
@@ -372,6 +374,8 @@ class TickMessage(BaseModel):
     phases: dict[str, str] = Field(default_factory=dict, max_length=1000)
     muted: tuple[int, ...] = Field((), max_length=1000)
     dropped: tuple[str, ...] = Field((), max_length=1000)
+    dropped_copters: tuple[int, ...] = Field((), max_length=1000)
+    command_seq: int = Field(0, ge=0)
     collision_s: float | None = Field(None, ge=0, description="first physics step since the previous tick at "
                                       "which the collision rule held (thesis 6.1), checked by the world")
 
@@ -380,7 +384,8 @@ class TickMessage(BaseModel):
 
 
 class AnswerMessage(BaseModel):
-    """A participant is done with tick `tick`; a copter names the one setpoint it sent through MAVSDK for it."""
+    """A participant is done with tick `tick`; a copter names itself and the one setpoint it sent through MAVSDK for
+    it, the coordinator the sequence number of the newest command it has sent."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
     schema_: Literal["spoc.answer/1"] = Field(ANSWER_SCHEMA, alias="schema")
@@ -389,6 +394,8 @@ class AnswerMessage(BaseModel):
     time_s: float = Field(ge=0)
     phase: str = Field("", max_length=32)
     setpoint_ned: tuple[float, float, float] | None = None
+    copter_id: int | None = Field(None, ge=0)
+    command_seq: int | None = Field(None, ge=0)
     leaving: bool = False
 
     def to_bytes(self) -> bytes:

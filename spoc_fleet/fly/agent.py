@@ -417,7 +417,7 @@ class Agent:
 
             self.inbox.subscribe(pose_key(self.s.fleet, self.s.copter_id), self._on_world_pose)
             self.clock = LockstepClock(self.session, self.s.fleet, copter_participant(self.s.copter_id), loop,
-                                       phase=lambda: self.phase)
+                                       phase=lambda: self.phase, copter_id=self.s.copter_id)
         self._tasks.append(asyncio.create_task(self._status_task()))
         if self.s.test_faults:
             signal.signal(signal.SIGUSR1, lambda *_: time.sleep(TEST_FREEZE_WALL_S))  # blocks the event loop
@@ -718,8 +718,7 @@ class Agent:
         t = await self.clock.tick()
         la = self.latest
         need_ranges = self.s.ranges_source == "zenoh" and self.s.copter_id not in t.muted
-        coord = t.phases.get("coordinator", "")
-        seq = int(coord.split()[1]) if coord.startswith("seq ") and coord.split()[1].isdigit() else 0
+        seq = t.command_seq
         end = time.monotonic() + 2.0  # Zenoh delivers them before the tick; allow the callbacks to catch up
         while (la.pose_time_s < t.time_s - 1e-9 or (need_ranges and la.ranges_time_s < t.time_s - 1e-9)
                or la.command_seq < seq) and time.monotonic() < end:

@@ -25,7 +25,7 @@ import numpy as np
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import (MAX_PREFLIGHT_PARAMS, CommandMessage, EventMessage, HeartbeatMessage,
                                  ParamRequestMessage, PoseMessage, RangesMessage, StatusMessage, command_key, copter_key,
-                                 heartbeat_key, params_request_key)
+                                 copter_participant, heartbeat_key, params_request_key)
 from spoc_fleet.core.episode import first_collision
 from spoc_fleet.core.mission import Mission
 
@@ -285,7 +285,7 @@ class Coordinator:
             from .lockstep import LockstepClock
 
             # the answer's phase carries the last command's seq: an agent at the next tick waits until it has it
-            self.clock = LockstepClock(self.session, self.fleet, "coordinator", loop, phase=lambda: f"seq {self._seq}")
+            self.clock = LockstepClock(self.session, self.fleet, "coordinator", loop, command_seq=lambda: self._seq)
         try:
             if until_up is not None:
                 await until_up()
@@ -361,7 +361,7 @@ class Coordinator:
 
     # ---- lockstep --------------------------------------------------------------------------
     def _phase(self, i: int) -> str:
-        return (self.tick_msg.phases if self.tick_msg else {}).get(f"copter-{i}", "")
+        return (self.tick_msg.phases if self.tick_msg else {}).get(copter_participant(i), "")
 
     async def _tick(self):
         """Answer the tick, wait for the next; note dropped participants, send the heartbeat of this instant."""
@@ -369,13 +369,12 @@ class Coordinator:
         self.tick_msg = t
         if self._first_tick is None:
             self._first_tick = (t.time_s, time.monotonic())
-        for who in t.dropped:
-            if who.startswith("copter-"):
-                tr = self.tracks.get(int(who.split("-", 1)[1]))
-                if tr is not None and not tr.lost:
-                    tr.lost = True
-                    self.log_event(f"copter {tr.copter_id}", "lost: out of lockstep (no answer to a tick)", "error",
-                                    time_s=t.time_s)
+        for cid in t.dropped_copters:
+            tr = self.tracks.get(cid)
+            if tr is not None and not tr.lost:
+                tr.lost = True
+                self.log_event(f"copter {tr.copter_id}", "lost: out of lockstep (no answer to a tick)", "error",
+                               time_s=t.time_s)
         w = self._window
         if t.collision_s is not None and w is not None and w[0] < t.collision_s <= w[1] + 1e-9 \
                 and self.world_collision_s is None:

@@ -22,8 +22,9 @@ NO_TICK_TIMEOUT_S = 120.0  # wall: no tick from the world for this long -> the w
 
 
 class LockstepClock:
-    def __init__(self, session, fleet: str, who: str, loop: asyncio.AbstractEventLoop, phase=lambda: ""):
-        self.who, self.phase = who, phase
+    def __init__(self, session, fleet: str, who: str, loop: asyncio.AbstractEventLoop, phase=lambda: "",
+                 copter_id: int | None = None, command_seq=lambda: None):
+        self.who, self.phase, self.copter_id, self.command_seq = who, phase, copter_id, command_seq
         self.now_s = 0.0
         self.current: TickMessage | None = None  # the tick being worked on (not answered yet)
         self.setpoint_ned: tuple[float, float, float] | None = None  # what the answer will name
@@ -50,7 +51,8 @@ class LockstepClock:
 
     def _put(self, tick: int, time_s: float, leaving: bool = False) -> None:
         self._pub.put(AnswerMessage(who=self.who, tick=tick, time_s=time_s, phase=self.phase()[:32],
-                                    setpoint_ned=self.setpoint_ned, leaving=leaving).to_bytes())
+                                    setpoint_ned=self.setpoint_ned, copter_id=self.copter_id,
+                                    command_seq=self.command_seq(), leaving=leaving).to_bytes())
 
     def answer(self) -> None:
         """Answer the current tick (idempotent: one answer per tick)."""
