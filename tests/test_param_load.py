@@ -28,7 +28,9 @@ def test_same_value_is_what_the_firmware_stores():
 
 @pytest.fixture
 def sitl(arducopter, arducopter_defaults, tmp_path):
-    with ArduCopterSitl(arducopter, tmp_path / "fc", defaults=[arducopter_defaults]) as s:
+    (tmp_path / "fc").mkdir()
+    (tmp_path / "fc" / "eeprom.bin").write_bytes(b"\xff" * 16)  # a previous run's: wipe=True starts from defaults
+    with ArduCopterSitl(arducopter, tmp_path / "fc", defaults=[arducopter_defaults], wipe=True) as s:
         yield s
 
 
@@ -59,7 +61,7 @@ def test_reboot_required_parameters_are_applied_by_a_reboot_and_kept(sitl, arduc
     f = tmp_path / "y.param"
     f.write_text("PRX1_TYPE,4\nGUID_TIMEOUT,2\n")
     report = pl.load_param_file(sitl.pymavlink_url(0), f, reboot_names=pdef.reboot_required())
-    assert report.ok and report.reboot_required == ["PRX1_TYPE"]
+    assert report.ok and report.reboot_required == ["PRX1_TYPE"]  # rebooted: kept even on a wipe=True instance
     conn = pl.connect(sitl.pymavlink_url(0))
     try:
         got = pl.fetch_params(conn)

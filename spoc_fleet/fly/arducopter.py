@@ -167,13 +167,13 @@ class ArduCopterSitl:
         if self.home is not None:
             lat, lon, alt, hdg = self.home  # degrees to 1e-7, the firmware's own resolution (Location's int32)
             a += ["--home", f"{lat:.7f},{lon:.7f},{alt:.9g},{hdg:.9g}"]
-        if self.wipe:
-            a.append("-w")
-        return a + list(self.extra_args)
+        return a + list(self.extra_args)  # `wipe` is done by start(), not by -w (see there)
 
     def start(self, ready_timeout_s: float = 60.0) -> "ArduCopterSitl":
         """Start the process and wait until SERIAL0..2 accept TCP connections (boot, not flight readiness)."""
         self.workdir.mkdir(parents=True, exist_ok=True)
+        if self.wipe:  # not SITL's -w: a reboot re-executes the process with its own argv, and -w would wipe again
+            (self.workdir / "eeprom.bin").unlink(missing_ok=True)  # (the parameters a loader just wrote and rebooted for)
         with self.log_path.open("ab") as log:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
