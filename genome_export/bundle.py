@@ -133,9 +133,10 @@ def check_bundle_target(out_dir: Path) -> Path:
 def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int, out_dir: Path, *, source: str,
                  date: str, install_dir: str = DEFAULT_INSTALL_DIR,
                  spoc_fleet_bin: str = DEFAULT_SPOC_FLEET_BIN, fleet_base: Path | None = None,
-                 firmware: str = DEFAULT_FIRMWARE, pdef=None) -> BundleResult:
+                 firmware: str = DEFAULT_FIRMWARE, pdef=None, sitl: bool = False) -> BundleResult:
     """`fleet_base`: the fleet file's folder (its credential paths are relative to it). `pdef`
-    (`spoc_fleet.core.pdef.Pdef`): the stock files for exactly the firmware whose metadata it is."""
+    (`spoc_fleet.core.pdef.Pdef`): the stock files for exactly the firmware whose metadata it is. `sitl`: the stock
+    files a SITL copter arms with (`spoc-export params --sitl`; the rehearsal on real ArduCopter SITL instances)."""
     from spoc_fleet.core.fleet import security_gaps
 
     from .sheet import write_sheet
@@ -146,8 +147,9 @@ def write_bundle(genome: Genome, mission: Mission, fleet: Fleet, copter_id: int,
     cfg = agent_config(genome, fleet, copter_id, date, carried, firmware)
     fc = fleet.flight_controller
     fork = build_parameters(genome, mission, "spoc-fork", sysid=copter.id)
-    stock = build_parameters(genome, mission, "ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef)
-    stock_qgc = build_parameters(genome, mission, "qgc-ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef)
+    stock = build_parameters(genome, mission, "ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef, sitl=sitl)
+    stock_qgc = build_parameters(genome, mission, "qgc-ardupilot", firmware, sysid=copter.id, fc=fc, pdef=pdef,
+                                 sitl=sitl)
     notes = list(stock.notes)
     gaps = security_gaps(cfg.zenoh, bool(fleet.acl and fleet.acl.enabled))
     if gaps:

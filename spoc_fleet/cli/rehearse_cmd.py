@@ -41,6 +41,21 @@ def register(app: typer.Typer) -> None:
                                                  "another value, ID:NAME=VALUE (repeatable)"),
         rerun: bool = typer.Option(False, "--rerun", help="watch it live in the rerun viewer (needs a display)"),
         logs: bool = typer.Option(False, "--logs", help="keep the router's, world's and agents' logs in the run folder"),
+        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="fly real ArduCopter SITL instances "
+                                                  "(this build/sitl/bin/arducopter, their own physics) in place of "
+                                                  "the simulated world, each loaded with its bundle's file"),
+        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter's own parameter metadata "
+                                            "(apm.pdef.xml[.gz]): the files are made for exactly that firmware"),
+        sitl_defaults: Optional[Path] = typer.Option(None, "--sitl-defaults", help="ArduPilot's SITL defaults the "
+                                                     "instances boot with (default: copter.parm beside the binary or "
+                                                     "Tools/autotest/default_params/copter.parm of its source tree)"),
+        sitl_dir: Optional[Path] = typer.Option(None, "--sitl-dir", help="keep the SITL instances' working folders "
+                                                "(eeprom.bin, logs) here; given again, the copters boot as they "
+                                                "were left (default: a temporary folder)"),
+        missions: int = typer.Option(1, "--missions", help="fly this many missions in a row on the same SITL "
+                                     "instances (each arms from where the last left it); run folders OUT/mission-K"),
+        origin: Optional[str] = typer.Option(None, "--origin", help="LAT,LON,ALT of the fleet frame's origin for "
+                                             "--arducopter (default ArduPilot's SITL site CMAC)"),
     ):
         """Fly a real fleet's whole stack on this machine: its router, a simulated world over serial links, one
         agent per copter from its own bundle (as its systemd unit starts it) and the coordinator, all over mutual
@@ -87,18 +102,159 @@ def register(app: typer.Typer) -> None:
                 raise SpocInputError("--param-override", f"must look like {ids[0]}:SWARM_AP_PRM_A=3.5 with a copter "
                                                          f"id of the fleet {ids} (got {o!r})")
         m = m.with_changes(scenario={"swarm_size": len(ids)})
+        if missions < 1:
+            raise SpocInputError("--missions", f"must be at least 1 (got {missions})")
+        real = None
+        if arducopter is None:
+            for name, given in (("--pdef", pdef), ("--missions", missions > 1 or None),
+                                ("--sitl-defaults", sitl_defaults), ("--sitl-dir", sitl_dir), ("--origin", origin)):
+                if given is not None:
+                    raise SpocInputError(name, "is for real ArduCopter SITL instances: give --arducopter PATH too")
+        else:
+            if param_override:
+                raise SpocInputError("--param-override", "changes the simulated vehicles; with --arducopter each "
+                                                         "copter holds what its bundle's file says")
+            real = RealFirmware.check(arducopter, pdef, sitl_defaults, sitl_dir, origin, firmware, fl, m)
+            firmware = real.firmware
+        if missions > 1:
+            from spoc_fleet.fly.run_folder import check_out_dir
 
-        def run(g, gpath, mpath, log_dir, on_pose):
-            console.print(f"rehearsing fleet {fl.name!r}: {len(ids)} copters, AR {g.ar_function}, genome "
-                          f"{g.sha256()[:12]}; router, world, agents and coordinator on this machine (wall time)")
-            return run_rehearsal(Rehearsal(fleet_path=fleet_file, genome=g, genome_path=gpath, mission=m,
-                                           mission_path=mpath, duration_s=duration or None, seed=seed,
-                                           autopilot=autopilot, faults=faults, param_overrides=list(param_override),
-                                           firmware=firmware),
-                                 progress=_progress, log_dir=log_dir, on_pose=on_pose)
+            out = out or Path("runs") / f"rehearse-{_stamp()}"
+            check_out_dir(out)  # every mission's folder goes in it
+        extra = {"speed": 1.0, "seed": seed, "autopilot": autopilot, "firmware": firmware, "sim": real is None,
+                 "rehearsal": True, "fleet": fl.name, "copter_ids": ids, "faults": [f.__dict__ for f in faults],
+                 "security": "mutual TLS, user/password, ACL"}
 
-        flight_run_folder(out, "rehearse", genome, ar, m, mission, len(ids), logs, rerun, run,
-                          {"speed": 1.0, "seed": seed, "autopilot": autopilot, "firmware": firmware, "sim": True,
-                           "rehearsal": True,
-                           "fleet": fl.name, "copter_ids": ids, "faults": [f.__dict__ for f in faults],
-                           "security": "mutual TLS, user/password, ACL"})
+        def flight(sitls, k: int):
+            def run(g, gpath, mpath, log_dir, on_pose):
+                where = "the simulated world" if sitls is None else f"{len(ids)} ArduCopter SITL instances"
+                console.print(f"rehearsing fleet {fl.name!r}" + (f", mission {k} of {missions}" if missions > 1 else "")
+                              + f": {len(ids)} copters, AR {g.ar_function}, genome {g.sha256()[:12]}; router, {where}, "
+                              "agents and coordinator on this machine (wall time)")
+                return run_rehearsal(Rehearsal(fleet_path=fleet_file, genome=g, genome_path=gpath, mission=m,
+                                               mission_path=mpath, duration_s=duration or None, seed=seed,
+                                               autopilot=autopilot, faults=faults,
+                                               param_overrides=list(param_override), firmware=firmware, sitl=sitls,
+                                               reboot_names=real.reboot_names if real else frozenset(),
+                                               pdef=real.pdef if real else None),
+                                     progress=_progress, log_dir=log_dir, on_pose=on_pose)
+
+            folder = out if missions == 1 else out / f"mission-{k}"
+            if missions > 1:
+                folder.parent.mkdir(parents=True, exist_ok=True)
+            info = {**extra, **({"mission_of": [k, missions]} if missions > 1 else {}),
+                    **(real.summary(sitls) if real else {})}
+            flight_run_folder(folder, "rehearse", genome, ar, m, mission, len(ids), logs, rerun, run, info)
+
+        if real is None:
+            flight(None, 1)
+            return
+        with real.instances(ids, _progress) as sitls:
+            for k in range(1, missions + 1):
+                flight(sitls, k)
+
+
+def _stamp() -> str:
+    from datetime import datetime
+
+    return datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+class RealFirmware:
+    """`rehearse --arducopter`: the checked binary, its defaults and metadata, where the instances stand."""
+
+    def __init__(self, binary, parm, pdef, firmware: str, reboot_names, sitl_dir, origin, homes):
+        self.binary, self.parm, self.pdef, self.firmware = binary, parm, pdef, firmware
+        self.reboot_names, self.sitl_dir, self.origin, self.homes = frozenset(reboot_names), sitl_dir, origin, homes
+
+    @classmethod
+    def check(cls, arducopter: Path, pdef: Optional[Path], sitl_defaults: Optional[Path], sitl_dir: Optional[Path],
+              origin: Optional[str], firmware: str, fleet, mission) -> "RealFirmware":
+        """Every input checked before anything starts (bad input: one line, exit 2, nothing started or written)."""
+        from spoc_fleet.core.fileio import check_empty_folder
+        from spoc_fleet.fly.arducopter import check_arducopter
+        from spoc_fleet.fly.sitl_fleet import DEFAULT_ORIGIN, check_sitl_parm
+
+        binary = check_arducopter(arducopter)
+        parm = check_sitl_parm(sitl_defaults, binary.path)
+        meta, reboot = None, ()
+        if pdef is not None:
+            from spoc_fleet.core.pdef import load_pdef
+
+            meta = load_pdef(pdef)
+            reboot = meta.reboot_required()
+        firmware = firmware_for(binary, meta, firmware)
+        if sitl_dir is not None and sitl_dir.exists() and not sitl_dir.is_dir():
+            raise SpocInputError("--sitl-dir", f"{sitl_dir} is not a folder")
+        if sitl_dir is not None and sitl_dir.is_dir() and any(sitl_dir.iterdir()) and not any(
+                (sitl_dir / f"copter-{c.id}").is_dir() for c in fleet.copter):
+            check_empty_folder(sitl_dir, "--sitl-dir")  # a folder of something else: refuse it
+        lla = DEFAULT_ORIGIN
+        if origin is not None:
+            try:
+                lla = tuple(float(v) for v in origin.split(","))
+            except ValueError:
+                lla = ()
+            if len(lla) != 3 or not (-90 <= lla[0] <= 90 and -180 <= lla[1] <= 180):
+                raise SpocInputError("--origin", f"must be LAT,LON,ALT in degrees and metres (got {origin!r})")
+        return cls(binary, parm, meta, firmware, reboot, sitl_dir, lla, fleet_homes(fleet, mission))
+
+    def instances(self, ids, progress):
+        """The SITL instances, started (a context manager: stopped at the end, also on Ctrl-C)."""
+        import contextlib
+        import shutil
+        import tempfile
+
+        from spoc_fleet.fly.sitl_fleet import SitlFleet
+
+        @contextlib.contextmanager
+        def managed():
+            work = self.sitl_dir or Path(tempfile.mkdtemp(prefix="spoc-sitl-"))
+            fleet = SitlFleet(self.binary, ids, self.homes, work, defaults=[self.parm], origin=self.origin)
+            try:
+                with fleet:
+                    progress(f"{len(ids)} ArduCopter SITL instances (V{self.binary.version}, --model quad) at their "
+                             f"places around {self.origin[0]:.6f}, {self.origin[1]:.6f}; working folders in {work}")
+                    yield fleet
+            finally:
+                if self.sitl_dir is None:
+                    shutil.rmtree(work, ignore_errors=True)
+
+        return managed()
+
+    def summary(self, sitls) -> dict:
+        return {"arducopter": {"binary": str(self.binary.path), "version": self.binary.version,
+                               "git_hash": self.binary.git_hash, "defaults": str(self.parm),
+                               "pdef": self.pdef.path if self.pdef else None, "origin": list(self.origin),
+                               "homes_ne_m": {str(c.copter_id): list(c.home_ne_m) for c in sitls.copters.values()}}}
+
+
+def firmware_for(binary, pdef, firmware: str) -> str:
+    """Which firmware the bundles are made for: the --pdef's, else the release the binary's banner names when the
+    project knows it, else bad input asking for --pdef (a dev build, a point release, a fork)."""
+    from spoc_fleet.core.rangefinders import FIRMWARES
+
+    if pdef is not None:
+        return firmware  # the export resolves the names from the metadata
+    series = "copter-" + ".".join(binary.release.split(".")[:2])
+    if binary.is_release and series in FIRMWARES:
+        return series
+    raise SpocInputError("--pdef", f"{binary.path} is ArduCopter V{binary.version}, not a release the project knows "
+                                   f"({', '.join(f for f in FIRMWARES if f != 'spoc-fork')}); give its own "
+                                   "apm.pdef.xml (ArduPilot's Tools/autotest/param_metadata/param_parse.py --vehicle "
+                                   "ArduCopter --format xml, in the source it was built from)")
+
+
+def fleet_homes(fleet, mission):
+    """Where each copter stands in the fleet's frame: the fleet file's `home_ne_m`, or, when it gives none (all at
+    the origin), the mission's formation. Two copters closer than the collision distance are bad input."""
+    import numpy as np
+
+    from spoc_fleet.core.episode import formation
+    from spoc_fleet.core.fleet import check_homes
+
+    homes = np.array([c.home_ne_m for c in fleet.copter], float)
+    if not homes.any():
+        homes = formation(len(fleet.copter), mission)[:, :2]
+    check_homes([c.id for c in fleet.copter], homes, mission)
+    return homes

@@ -349,6 +349,21 @@ class Rehearsal:
     # the argv prefix each agent's unit ExecStart runs under, as is (its own spoc-fleet binary); default: this
     # interpreter for the unit's binary. E.g. .ci/arm64_root.py's runner: the agent in an emulated arm64 root
     agent_wrapper: tuple[str, ...] = ()
+    # real ArduCopter SITL instances (started by the caller, they outlive the mission) in place of the JSBSim world
+    sitl: object = None  # spoc_fleet.fly.sitl_fleet.SitlFleet
+    reboot_names: frozenset[str] = frozenset()  # parameters the firmware applies at boot only (its apm.pdef.xml)
+    pdef: object = None  # spoc_fleet.core.pdef.Pdef: the bundles' stock files for exactly that firmware
+
+
+def bundle_parameters(bundle_dir: Path):
+    """The stock parameters a bundle carries (its QGC file names every MAV_PARAM_TYPE), as preflight compares them."""
+    from genome_export.bundle import FILES
+    from genome_export.params import parse_param_text
+    from spoc_fleet.core.fc_params import FcParam
+
+    path = Path(bundle_dir) / FILES["stock_qgc"]
+    return [FcParam(name, value, mav_type) for name, (value, mav_type) in
+            parse_param_text(path.read_text(encoding="utf-8"), str(path)).items()]
 
 
 def systemd_argv(unit_text: str) -> tuple[list[str], Path]:
@@ -397,41 +412,52 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
     work = Path(work_dir or tempfile.mkdtemp(prefix="spoc-rehearse-"))
     port = free_tcp_port()
     ep = f"tls/127.0.0.1:{port}"
-    udp = free_udp_base(n)
     kids = Children(log_dir)
     relays: list[PtyRelay] = []
     session = None
+    sitl = cfg.sitl
     try:
         router = kids.start("router", _spoc("router", "--fleet", cfg.fleet_path, "--listen", ep))
         progress(await _router_ready(router, 60.0))
-        world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", udp, "--speed", 1,
-                      "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission", cfg.mission_path,
-                      "--firmware", cfg.firmware, "--sysids", ",".join(map(str, ids))]  # each copter its fleet id
-        for o in cfg.param_overrides:  # fleet copter id -> the world's index
-            cid, rest = o.split(":", 1)
-            world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
-        world = kids.start("world", _spoc(*world_args))
-        await _wait_world(world, n, 120.0)
-        if cfg.link == "udp":
-            links = [f"udpin://0.0.0.0:{udp + j}" for j in range(n)]
-            progress(f"world: {n} JSBSim FINkens, MAVLink on UDP {udp}..{udp + n - 1}")
-        else:
-            relays = [PtyRelay(udp + j) for j in range(n)]
-            links = [r.connection for r in relays]
-            progress(f"world: {n} JSBSim FINkens, each on a serial link ({', '.join(r.slave_path for r in relays)})")
-        # the fleet as deployed, but its router on loopback and each copter on its serial link
-        from spoc_fleet.core.episode import formation
+        if sitl is None:
+            udp = free_udp_base(n)
+            world_args = ["sim", "--copters", n, "--genome", cfg.genome_path, "--base-port", udp, "--speed", 1,
+                          "--no-zenoh", "--seed", cfg.seed, "--autopilot", cfg.autopilot, "--mission",
+                          cfg.mission_path, "--firmware", cfg.firmware,
+                          "--sysids", ",".join(map(str, ids))]  # each copter its fleet id
+            for o in cfg.param_overrides:  # fleet copter id -> the world's index
+                cid, rest = o.split(":", 1)
+                world_args += ["--param-override", f"{ids.index(int(cid))}:{rest}"]
+            world = kids.start("world", _spoc(*world_args))
+            await _wait_world(world, n, 120.0)
+            if cfg.link == "udp":
+                links = [f"udpin://0.0.0.0:{udp + j}" for j in range(n)]
+                progress(f"world: {n} JSBSim FINkens, MAVLink on UDP {udp}..{udp + n - 1}")
+            else:
+                relays = [PtyRelay(udp + j) for j in range(n)]
+                links = [r.connection for r in relays]
+                progress(f"world: {n} JSBSim FINkens, each on a serial link "
+                         f"({', '.join(r.slave_path for r in relays)})")
+            from spoc_fleet.core.episode import formation
 
-        homes = formation(n, cfg.mission)[:, :2]  # where the world put each copter: its take-off place
+            homes = formation(n, cfg.mission)[:, :2]  # where the world put each copter: its take-off place
+        else:  # each SITL stands at its place in the fleet's frame; the agent opens its TELEM2 (SERIAL2)
+            homes = [sitl.copters[cid].home_ne_m for cid in ids]
+            links = [sitl.url(cid) for cid in ids]
+        # the fleet as deployed, but its router on loopback and each copter on its link
         local = fleet.model_copy(update={
             "zenoh": fleet.zenoh.model_copy(update={"connect": [ep]}),
             "copter": tuple(c.model_copy(update={"connection": link, "home_ne_m": tuple(map(float, h))})
                             for c, link, h in zip(fleet.copter, links, homes))})
         for cid in ids:
+            write_bundle(cfg.genome, cfg.mission, local, cid, work / f"bundle-{cid}", source=str(cfg.genome_path),
+                         date="rehearsal", install_dir=str((work / f"bundle-{cid}").resolve()),
+                         spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir, firmware=flown_firmware(cfg),
+                         pdef=cfg.pdef, sitl=sitl is not None)  # SITL simulates only two of the I2C sonars
+        if sitl is not None:  # the user's step before flying: each flight controller gets its bundle's file
+            await _load_sitls(sitl, ids, work, cfg.reboot_names, progress)
+        for cid in ids:
             bdir = work / f"bundle-{cid}"
-            write_bundle(cfg.genome, cfg.mission, local, cid, bdir, source=str(cfg.genome_path), date="rehearsal",
-                         install_dir=str(bdir.resolve()), spoc_fleet_bin=DEFAULT_SPOC_FLEET_BIN, fleet_base=base_dir,
-                         firmware=flown_firmware(cfg))
             argv, cwd = systemd_argv((bdir / FILES["unit"]).read_text())
             kids.start(f"agent-{cid}", [*cfg.agent_wrapper, *argv] if cfg.agent_wrapper
                        else [*_spoc(), *argv[1:]], cwd=cwd)  # default: this interpreter for the unit's binary
@@ -444,7 +470,10 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
         flight = SimFlight(genome=cfg.genome, genome_path=cfg.genome_path, mission=cfg.mission,
                            mission_path=cfg.mission_path, copters=n, faults=cfg.faults, fleet=fleet.name, lockstep=False,
                            autopilot=cfg.autopilot, firmware=cfg.firmware)
-        expected = expected_sim_params(flight, {cid: cid for cid in ids})  # a fleet's copter id is its system id
+        if sitl is None:
+            expected = expected_sim_params(flight, {cid: cid for cid in ids})  # a fleet's copter id is its system id
+        else:  # preflight: every copter holds exactly the file its user loaded
+            expected = {cid: bundle_parameters(work / f"bundle-{cid}") for cid in ids}
         coord = Coordinator(session, fleet.name, ids, cfg.genome, cfg.mission, speed=1.0, duration_s=cfg.duration_s,
                             leader_id=ids[0], expected_params=expected, progress=progress, on_pose=on_pose)
         watcher = asyncio.create_task(_watch(kids, coord, flight, FaultInjector(kids, flight)))  # wall-clock faults
@@ -472,3 +501,28 @@ async def rehearse(cfg: Rehearsal, progress=print, log_dir: Path | None = None, 
             import shutil
 
             shutil.rmtree(work, ignore_errors=True)
+
+
+async def _load_sitls(sitl, ids, work: Path, reboot_names, progress) -> None:
+    """Each SITL copter gets its bundle's stock file as a ground station loads it, then every one must be ready to
+    arm. The MAVLink work runs in a thread; on Ctrl-C the instances stop, so that thread fails at once."""
+    from genome_export.bundle import FILES
+    from spoc_fleet.core.param_load import ParamLoadError
+
+    from .coordinator import FleetNotReady, PreflightRefused
+
+    loop = asyncio.get_running_loop()
+    cid = None
+    try:
+        for cid in ids:
+            await loop.run_in_executor(None, lambda cid=cid: sitl.load(
+                cid, work / f"bundle-{cid}" / FILES["stock_params"], reboot_names, progress))
+        await loop.run_in_executor(None, lambda: sitl.wait_ready(progress=progress))
+    except asyncio.CancelledError:
+        sitl.stop()
+        raise
+    except ParamLoadError as exc:  # the flight controller did not take its file: preflight's verdict (exit 3)
+        raise PreflightRefused(f"preflight refused: copter {cid}'s flight controller did not take its bundle's "
+                               f"{FILES['stock_params']}: {exc}") from None
+    except (RuntimeError, TimeoutError, OSError) as exc:  # a firmware that died or never got ready (exit 1)
+        raise FleetNotReady(str(exc)) from None
