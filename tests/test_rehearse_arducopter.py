@@ -5,6 +5,7 @@ same instances; bad input starts nothing; every process is gone at the end, also
 from __future__ import annotations
 
 import gzip
+import json
 import os
 import re
 import signal
@@ -13,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from test_fly_sim import _processes_mentioning
@@ -101,6 +103,53 @@ def test_copters_standing_on_each_other_are_bad_input(tmp_path, lab, arducopter,
     assert not (tmp_path / "out").exists()
     r = spoc("fly", "--fleet", lab, "--genome", REFERENCE, "--out", tmp_path / "out")
     assert r.returncode == 2 and "home_ne_m" in r.stderr, r.stderr  # fly --fleet too: before any network
+
+
+@pytest.mark.slow
+def test_three_real_arducopters_rehearse_twice_on_the_same_instances(tmp_path, lab, arducopter, arducopter_pdef,
+                                                                      arducopter_defaults):
+    out, sitl_dir = tmp_path / "run", tmp_path / "sitl"
+    parm = tmp_path / "copter.parm"  # a copy, so every SITL process names tmp_path in its command line
+    parm.write_bytes(Path(arducopter_defaults).read_bytes())
+    env = dict(os.environ, TMPDIR=str(tmp_path), COLUMNS="240")
+    r = subprocess.run([sys.executable, "-m", "spoc_fleet", "rehearse", "--fleet", str(lab), "--genome",
+                        str(REFERENCE), "--duration", "5", "--arducopter", str(arducopter.path), "--pdef",
+                        str(arducopter_pdef), "--sitl-defaults", str(parm), "--sitl-dir", str(sitl_dir),
+                        "--missions", "2", "--out", str(out), "--logs"],
+                       capture_output=True, text=True, timeout=1800, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-3000:]
+    # each copter got its bundle's file in file order, at the firmware's own system id 1, and answers as its id
+    for cid in (1, 2, 3):
+        assert re.search(rf"copter {cid}: \d+ parameters of ardupilot.param loaded in file order into the SITL "
+                         rf"as system 1 .*it answers as system {cid}", " ".join(r.stdout.split())), r.stdout[-3000:]
+    homes, last = None, None
+    for k in (1, 2):
+        folder = out / f"mission-{k}"
+        s = json.loads((folder / "summary.json").read_text())
+        assert s["rehearsal"] is True and s["sim"] is False and s["mission_of"] == [k, 2] and s["copters"] == 3
+        assert s["security"] == "mutual TLS, user/password, ACL"
+        assert s["firmware_reported"] == {str(c): "4.7.0 dev" for c in (1, 2, 3)}, s["firmware_reported"]
+        assert not s["objectives"]["collided"], s["events"]
+        landed = {e["source"] for e in s["events"] if e["text"] == "landed"}
+        assert landed == {"copter 1", "copter 2", "copter 3"}, s["events"]
+        assert not [e for e in s["events"] if e["level"] == "error"], s["events"]
+        homes = np.array([s["arducopter"]["homes_ne_m"][str(c)] for c in (1, 2, 3)])
+        rows = np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1)
+        first = rows[rows[:, 0] == 0.0]
+        assert (-first[:, 4] > 4.0).all()
+        if k == 1:  # the pose frame: every SITL took off from its place in the formation around the origin
+            np.testing.assert_allclose(first[:, 2:4], homes, atol=1.0)
+        else:  # and the frame lasts: mission 2 takes off where mission 1 landed (the swarm had moved on), not at home
+            assert (np.hypot(*(first[:, 2:4] - last[:, 2:4]).T) < 25.0).all(), (first, last)
+        last = rows[rows[:, 0] == rows[:, 0].max()]
+        for cid in (1, 2, 3):
+            assert (folder / "logs" / f"agent-{cid}.log").stat().st_size > 0
+    np.testing.assert_allclose(homes, [[0, 0], [2.5, 0], [-2.5, 0]], atol=0.02)  # fleet init's formation, 1.1 cm steps
+    # the second mission's agents found the copters as the first left them: the same processes, no new load
+    assert r.stdout.count("loaded in file order") == 3
+    for cid in (1, 2, 3):
+        assert (sitl_dir / f"copter-{cid}" / "eeprom.bin").stat().st_size > 0  # kept for the next command
+    assert leftovers(tmp_path) == []
 
 
 @pytest.mark.slow

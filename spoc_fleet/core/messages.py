@@ -184,7 +184,7 @@ class StatusMessage(_Message):
     latency_ms: tuple[float, float] | None = None
     error: str = Field("", max_length=500)
     firmware: str = Field("", max_length=64, description="what the flight controller's AUTOPILOT_VERSION says, "
-                          "e.g. '4.7.0 dev (90700977)'")
+                          "e.g. '4.7.0 dev'")
 
 
 class EventMessage(_Message):

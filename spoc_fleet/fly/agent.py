@@ -113,17 +113,17 @@ def gcs_failsafe_mismatch(params: dict[str, float], copter_sysid: int) -> str:
 def firmware_text(major: int, minor: int, patch: int, kind: str, git_hash: str = "") -> str:
     """'4.7.0 dev (90700977)': AUTOPILOT_VERSION's flight_sw_version (its last byte the FIRMWARE_VERSION_TYPE:
     dev, alpha, beta, rc, release) and flight_custom_version (ArduPilot puts the first 8 characters of its git hash
-    there, GCS_Common.cpp send_autopilot_version; MAVSDK gives the 8 bytes as hex, last byte first,
-    InfoImpl::translate_binary_to_str), so ASCII hex digits are shown as the hash itself."""
+    there, GCS_Common.cpp send_autopilot_version; MAVSDK should give the 8 bytes as 16 hex digits, last byte first,
+    InfoImpl::translate_binary_to_str). Shown only when it decodes to that: MAVSDK 4's Info plugin was seen to
+    hand over 9 of the 16 digits ('373739303' for ArduPilot 90700977), which names nothing."""
     text = f"{major}.{minor}.{patch}" + (f" {kind.lower()}" if kind and kind.upper() != "UNKNOWN" else "")
     h = (git_hash or "").replace("\0", "").strip()
     try:
-        raw = bytes.fromhex(h)[::-1].rstrip(b"\0").decode("ascii") if h else ""
-        h = raw if raw and all(ch in "0123456789abcdef" for ch in raw) else h
+        raw = bytes.fromhex(h)[::-1].rstrip(b"\0").decode("ascii") if len(h) == 16 else ""
     except (ValueError, UnicodeDecodeError):
-        pass
-    if h and h.strip("0"):
-        text += f" ({h})"
+        raw = ""
+    if raw and all(ch in "0123456789abcdef" for ch in raw):
+        text += f" ({raw})"
     return text
 
 
