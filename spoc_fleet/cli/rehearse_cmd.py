@@ -230,17 +230,18 @@ class RealFirmware:
 
 
 def firmware_for(binary, pdef, firmware: str) -> str:
-    """Which firmware the bundles are made for: the --pdef's, else the release the binary's banner names when the
-    project knows it, else bad input asking for --pdef (a dev build, a point release, a fork)."""
-    from spoc_fleet.core.rangefinders import FIRMWARES
+    """Which firmware the bundles are made for: the --pdef's, else the release whose facts the project holds when
+    the binary's banner names exactly it, else bad input asking for --pdef (a dev build, a point release, a fork)."""
+    from spoc_fleet.core.firmware import FIRMWARE
 
     if pdef is not None:
-        return firmware  # the export resolves the names from the metadata
-    series = "copter-" + ".".join(binary.release.split(".")[:2])
-    if binary.is_release and series in FIRMWARES:
-        return series
+        return firmware  # the export resolves names, units and ranges from the metadata
+    known = {f.release: f.name for f in FIRMWARE.values() if f.stock and f.release}
+    release = tuple(int(v) for v in binary.release.split("."))
+    if binary.is_release and release in known:
+        return known[release]
     raise SpocInputError("--pdef", f"{binary.path} is ArduCopter V{binary.version}, not a release the project knows "
-                                   f"({', '.join(f for f in FIRMWARES if f != 'spoc-fork')}); give its own "
+                                   f"({', '.join('%d.%d.%d' % r for r in sorted(known))}); give its own "
                                    "apm.pdef.xml (ArduPilot's Tools/autotest/param_metadata/param_parse.py --vehicle "
                                    "ArduCopter --format xml, in the source it was built from)")
 
