@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from genome_export.params import compare_parameters, genome_parameters
+from sim_bridge.control.modes import FlightMode
 from sim_helpers import command, recv, vehicles
 from spoc_fleet.core.behaviour import world_bearing
 from spoc_fleet.core.genome import genome_arrays
@@ -227,6 +228,9 @@ def test_garbage_never_crashes_the_vehicle_and_is_counted(sim, autopilot):
     # and it still works (after the ACKs of the weird commands above)
     while c0.recv_match(blocking=False) is not None:
         pass
+    hold = v.identity.custom_mode(FlightMode.HOLD)
+    c0.mav.set_mode_send(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, hold)  # the NaN NAV_LAND left it in LAND
+    recv(c0, "HEARTBEAT", 3.0, lambda m: m.custom_mode == hold)
     assert command(c0, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED, (c0.texts, v.mode)
     assert recv(c0, "HEARTBEAT", 3.0, lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     assert recv(c0, "SYS_STATUS").errors_comm > 0

@@ -84,6 +84,13 @@ class Identity:
     firmware_defaults: Callable[[], list[ParamEntry]]
     identity_params: Callable[[int, float], list[ParamEntry]]  # (system id, take-off altitude m)
     extra_params: tuple[tuple[str, float, int, str], ...] = field(default=())
+    # arming refusals: the modes it will not arm in, and how a refusal reads (ArduPilot: AP_Arming::arm runs its
+    # checks with "Arm: " before each failure, arm_checks says "<MODE> mode not armable", and
+    # handle_command_component_arm_disarm answers MAV_RESULT_FAILED)
+    unarmable_modes: tuple[FlightMode, ...] = (LAND,)
+    arm_text: str = "PreArm: {}"
+    arm_mode_text: str = "vehicle in {} mode"
+    arm_refused_result: int = mav.MAV_RESULT_DENIED
 
     def flown_firmware(self, firmware: str) -> str:
         """The firmware whose parameters the copters serve when `firmware` is asked for: the choice itself where it
@@ -138,6 +145,10 @@ ARDUPILOT = Identity(
     firmwares=True,
     firmware_defaults=ap.firmware_params,
     identity_params=ardupilot_identity_params,
+    unarmable_modes=(BRAKE, LAND),  # ArduCopter mode_brake.h / mode_land allows_arming() false (+ RTL, AUTO, ...)
+    arm_text="Arm: {}",
+    arm_mode_text="{} mode not armable",
+    arm_refused_result=mav.MAV_RESULT_FAILED,
 )
 
 PX4 = Identity(

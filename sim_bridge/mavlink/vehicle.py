@@ -402,12 +402,14 @@ class MavlinkVehicle:
     # ---- commands --------------------------------------------------------------------------
     def _cmd_arm_disarm(self, p) -> int:
         if p[0] == 1:
-            if self.mode == LAND:
-                return self._deny("PreArm: vehicle in LAND mode")
-            ok, reason = self.vehicle.arm()
-            if not ok:
-                return self._deny(f"PreArm: {reason}")
-            return mav.MAV_RESULT_ACCEPTED
+            ident = self.identity
+            if self.mode in ident.unarmable_modes:
+                reason = ident.arm_mode_text.format(self.mode.name)
+            else:
+                ok, reason = self.vehicle.arm()
+                if ok:
+                    return mav.MAV_RESULT_ACCEPTED
+            return self._deny(ident.arm_text.format(reason), ident.arm_refused_result)
         if p[0] == 0:
             ok, reason = self.vehicle.disarm(force=_int(p[1]) == FORCE_DISARM_MAGIC)
             if not ok:
@@ -517,10 +519,10 @@ class MavlinkVehicle:
         mav.MAV_CMD_GET_HOME_POSITION: _cmd_get_home,
     }
 
-    def _deny(self, reason: str) -> int:
+    def _deny(self, reason: str, result: int = mav.MAV_RESULT_DENIED) -> int:
         self.stats["denied"] += 1
         self._send(self.mav.statustext_encode(mav.MAV_SEVERITY_WARNING, reason[:50].encode()))
-        return mav.MAV_RESULT_DENIED
+        return result
 
     # ---- modes -----------------------------------------------------------------------------
     @property
@@ -557,10 +559,9 @@ class MavlinkVehicle:
         elif wanted in (HOLD, BRAKE):
             if flying:
                 self.vehicle.hold()
-        elif wanted == LAND:
-            if not st.armed:
-                return False
-            self.vehicle.land()
+        elif wanted == LAND:  # ModeLand::init accepts it on the ground, disarmed too (nothing to land then)
+            if st.armed:
+                self.vehicle.land()
         self.mode = wanted
         self._following = False
         return True
