@@ -181,3 +181,31 @@ def test_ctrl_c_stops_every_sitl_agent_and_router(tmp_path, arducopter, arducopt
     assert leftovers(tmp_path) == []
     assert not (tmp_path / "run").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith("spoc-")] == []  # temporary folders gone
+
+
+@pytest.mark.slow
+def test_a_second_command_on_the_kept_sitl_folders_finds_the_copters_as_left(tmp_path, arducopter, arducopter_pdef,
+                                                                            arducopter_defaults):
+    """--sitl-dir: a user's next rehearsal boots the same copters (their eeprom: ids and parameters as loaded)."""
+    r = spoc("fleet", "init", "--name", "lab", "--copters", 2, "-o", tmp_path / "lab", "--router-host", "127.0.0.1")
+    assert r.returncode == 0, r.stderr
+    parm = tmp_path / "copter.parm"
+    parm.write_bytes(Path(arducopter_defaults).read_bytes())
+    env = dict(os.environ, TMPDIR=str(tmp_path), COLUMNS="240")
+    outs = []
+    for k in (1, 2):
+        r = subprocess.run([sys.executable, "-m", "spoc_fleet", "rehearse", "--fleet", str(tmp_path / "lab/fleet.toml"),
+                            "--duration", "5", "--arducopter", str(arducopter.path), "--pdef", str(arducopter_pdef),
+                            "--sitl-defaults", str(parm), "--sitl-dir", str(tmp_path / "sitl"),
+                            "--out", str(tmp_path / f"run{k}")],
+                           capture_output=True, text=True, timeout=1200, env=env, cwd=tmp_path)
+        assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-3000:]
+        outs.append(" ".join(r.stdout.split()))
+        assert leftovers(tmp_path) == []  # the instances end with each command; their folders stay
+    # the first command met fresh copters at system id 1; the second, copters that already answer as their ids
+    assert re.search(r"copter 2: \d+ parameters of ardupilot.param loaded in file order into the SITL as system 1 \(",
+                     outs[0]), outs[0][-3000:]
+    assert re.search(r"copter 2: \d+ parameters of ardupilot.param loaded in file order into the SITL as system 2 \(",
+                     outs[1]), outs[1][-3000:]
+    s = json.loads((tmp_path / "run2" / "summary.json").read_text())
+    assert not s["objectives"]["collided"] and s["firmware_reported"] == {"1": "4.7.0 dev", "2": "4.7.0 dev"}
