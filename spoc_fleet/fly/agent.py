@@ -825,10 +825,7 @@ class Agent:
                 raise TimeoutError(f"still in the air {sf.landing_timeout_s:g} s after the land command")
             if not self.latest.link_ok:
                 raise ConnectionError("MAVLink link lost while landing")
-            if self.clock is not None:
-                await self._next_tick()
-            else:
-                await asyncio.sleep(0.1)
+            await self._pause()
         self.phase = "landed"
         self._event("landed")
         if self.latest.armed:
@@ -839,13 +836,21 @@ class Agent:
         await self._leave_armable()
         return 0
 
+    async def _pause(self) -> None:
+        """Let time pass while waiting for the vehicle: the next tick in lockstep (answering this one), else 0.1 s."""
+        if self.clock is not None:
+            await self._next_tick()
+        else:
+            await asyncio.sleep(0.1)
+
     async def _leave_armable(self) -> None:
         """End the mission in a mode the next one arms from: ArduPilot stays in LAND after landing (not armable);
         once disarmed, switch to GUIDED, which arms only from a ground station or companion (ModeGuided::
         allows_arming), so a pilot's sticks cannot arm it there. Best effort: the next agent switches anyway."""
-        la, end = self.latest, time.monotonic() + self.s.mission.safety.agent_call_timeout_s
-        while la.armed and time.monotonic() < end:
-            await asyncio.sleep(0.1)
+        la, budget_s = self.latest, self.s.mission.safety.agent_call_timeout_s
+        end, t_end = time.monotonic() + budget_s, self.mission_now_s() + budget_s
+        while la.armed and (time.monotonic() < end if self.clock is None else self.mission_now_s() < t_end):
+            await self._pause()  # in lockstep the world stands until this tick is answered: it disarms in sim time
         if la.autopilot != MAV_AUTOPILOT_ARDUPILOTMEGA or la.custom_mode == COPTER_GUIDED or la.armed:
             return
         try:

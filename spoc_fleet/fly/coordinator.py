@@ -114,6 +114,7 @@ class Coordinator:
         self.tick_msg = None
         self._window = None  # lockstep: (start, end) sim time of the swarm phase
         self._first_tick = None  # lockstep: (sim, wall) time of the first tick
+        self._out_of_lockstep: set[int] = set()  # copters the world dropped (their statuses may still come)
         self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
         self._param_request: ParamRequestMessage | None = None
 
@@ -369,7 +370,8 @@ class Coordinator:
         self.tick_msg = t
         if self._first_tick is None:
             self._first_tick = (t.time_s, time.monotonic())
-        for cid in t.dropped_copters:
+        for cid in set(t.dropped_copters) - self._out_of_lockstep:  # out of lockstep for good: said once
+            self._out_of_lockstep.add(cid)
             tr = self.tracks.get(cid)
             if tr is not None and not tr.lost:
                 tr.lost = True
