@@ -11,6 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from rich.text import Text
 
+from spoc_fleet.core.behaviour import AR_FUNCTIONS
 from spoc_fleet.core.errors import SpocInputError
 
 from ..core.cli import check_workers, console, guarded, option_choice
@@ -115,179 +116,180 @@ def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
 
 
 def register(app: typer.Typer) -> None:
-    """evolve, campaign, compare (here), explore and report (below)."""
+    """evolve, campaign, compare (here), explore, report and baseline (below)."""
+    app.command("evolve")(evolve_cmd)
+    app.command("campaign")(campaign_cmd)
+    app.command("compare")(compare_cmd)
     register_explore(app)
     register_report(app)
     register_baseline(app)
 
-    @app.command("evolve")
-    @guarded
-    @resumable
-    def evolve_cmd(
-        out: Path = typer.Option(..., "--out", "-o", help="run folder (holds archive.sqlite, front/, summary.json)"),
-        experiment: Optional[Path] = typer.Option(None, "--experiment", "-e", help="experiment file (spoc.experiment/1)"),
-        ar: Optional[str] = typer.Option(None, "--ar", help="AR function: I, II or III"),
-        swarm: Optional[int] = typer.Option(None, "--swarm", help="swarm size"),
-        init_range: Optional[float] = typer.Option(None, "--init-range", help="AR genes start in [0, this]"),
-        generations: Optional[int] = typer.Option(None, "--generations", "-g", help="generations (thesis: 150)"),
-        population: Optional[int] = typer.Option(None, "--population", "-n", help="population N (thesis: 10)"),
-        seed: Optional[int] = typer.Option(None, "--seed", help="seed of the run"),
-        cohesion: Optional[bool] = typer.Option(None, "--cohesion/--no-cohesion",
-                                                help="add the cohesion objective (beyond the thesis)"),
-        selection: Optional[str] = typer.Option(None, "--selection", help="nsga2 (thesis) or mann-whitney"),
-        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-        backend: Optional[str] = typer.Option(None, "--backend", help="simulator backend"),
-        resume: bool = typer.Option(False, "--resume", help="continue the run stored in --out"),
-        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-    ):
-        """Run SPOC's EA (thesis Algorithm 2) into a resumable SQLite archive."""
-        from spoc_fleet.evolution.archive import archive_path
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
 
-        given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, generations=generations,
-                     population=population, seed=seed, cohesion_objective=cohesion, selection=selection)
-        check_workers(workers)
-        if out.exists() and not out.is_dir():
-            raise SpocInputError("--out", f"{out} is a file; give a folder")
-        base = None
-        if resume and archive_path(out).exists() and experiment is None:
-            from spoc_fleet.evolution.archive import Archive
-            from spoc_fleet.evolution.experiment import Experiment
+@guarded
+@resumable
+def evolve_cmd(
+    out: Path = typer.Option(..., "--out", "-o", help="run folder (holds archive.sqlite, front/, summary.json)"),
+    experiment: Optional[Path] = typer.Option(None, "--experiment", "-e", help="experiment file (spoc.experiment/1)"),
+    ar: Optional[str] = typer.Option(None, "--ar", help=f"AR function: {', '.join(AR_FUNCTIONS)}"),
+    swarm: Optional[int] = typer.Option(None, "--swarm", help="swarm size"),
+    init_range: Optional[float] = typer.Option(None, "--init-range", help="AR genes start in [0, this]"),
+    generations: Optional[int] = typer.Option(None, "--generations", "-g", help="generations (thesis: 150)"),
+    population: Optional[int] = typer.Option(None, "--population", "-n", help="population N (thesis: 10)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="seed of the run"),
+    cohesion: Optional[bool] = typer.Option(None, "--cohesion/--no-cohesion",
+                                            help="add the cohesion objective (beyond the thesis)"),
+    selection: Optional[str] = typer.Option(None, "--selection", help="nsga2 (thesis) or mann-whitney"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+    backend: Optional[str] = typer.Option(None, "--backend", help="simulator backend"),
+    resume: bool = typer.Option(False, "--resume", help="continue the run stored in --out"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+):
+    """Run SPOC's EA (thesis Algorithm 2) into a resumable SQLite archive."""
+    from spoc_fleet.evolution.archive import archive_path
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
 
-            stored = Archive.open(archive_path(out), readonly=True)
-            base = Experiment.model_validate(stored.meta()["experiment"])  # options change the stored settings
-            stored.close()
-        exp = _experiment_from_options(experiment, base, mission=mission, backend=backend, **given)
-        if not resume and archive_path(out).exists():
-            raise SpocInputError("--out", f"{out} already holds an archive; add --resume to continue it")
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:  # a bad --scheduler fails before any file
-            run = EvolutionRun.start(out, exp, resume=resume)
-            e = run.evo
-            rate = _Rate()
-            console.print(f"[bold]{run.experiment.label}[/]: N={e.population}, M={e.parents}, P_M={e.mutation_rate}, "
-                          f"p={e.mutation_scale}, C={e.cycle}, seed {e.seed}, objectives "
-                          f"{', '.join(e.objectives)} + age, selection {e.selection}; evaluating on {ev.where}")
-            if run.generation:
-                console.print(f"resuming at generation {run.generation + 1} of {e.generations}")
-            with _progress() as prog:
-                task = prog.add_task("evolve", total=e.generations, completed=run.generation, info="")
-                run_lockstep([run], ev, on_chunk=rate.add,
-                             on_generation=lambda r, s: prog.update(task, completed=s.generation + 1,
-                                                                    info=_info(s, rate)))
-        folder, front = run.write_front()
-        c = run.archive.counts()
-        console.print(front_table(f"non-dominated set of {run.experiment.label} after {run.generation} generations "
-                                  f"({c['evaluated']} individuals, {c['evaluations']} evaluations)", front))
-        console.print(f"archive: {run.archive.path}\ngenomes (spoc.genome/1): {folder}/\nsummary: {out / 'summary.json'}")
-        run.archive.close()
+    given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, generations=generations,
+                 population=population, seed=seed, cohesion_objective=cohesion, selection=selection)
+    check_workers(workers)
+    if out.exists() and not out.is_dir():
+        raise SpocInputError("--out", f"{out} is a file; give a folder")
+    base = None
+    if resume and archive_path(out).exists() and experiment is None:
+        from spoc_fleet.evolution.archive import Archive
+        from spoc_fleet.evolution.experiment import Experiment
 
-    @app.command("campaign")
-    @guarded
-    @resumable
-    def campaign_cmd(
-        file: Path = typer.Argument(..., help="campaign file (spoc.campaign/1), e.g. missions/experiments/thesis-main.toml"),
-        out: Path = typer.Option(..., "--out", "-o", help="campaign folder: one archive per experiment"),
-        resume: bool = typer.Option(False, "--resume", help="continue the campaign stored in --out"),
-        generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
-        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-        per_experiment: bool = typer.Option(False, "--per-experiment",
-                                            help="with --scheduler: one Dask task per whole experiment (workers "
-                                                 "need --out on a shared filesystem)"),
-    ):
-        """Run a campaign (thesis 6.3: 18 experiments) in lockstep, resumable as a whole."""
-        from spoc_fleet.evolution.campaign import open_campaign, run_campaign, run_campaign_per_experiment
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.evolution.experiment import load_campaign
+        stored = Archive.open(archive_path(out), readonly=True)
+        base = Experiment.model_validate(stored.meta()["experiment"])  # options change the stored settings
+        stored.close()
+    exp = _experiment_from_options(experiment, base, mission=mission, backend=backend, **given)
+    if not resume and archive_path(out).exists():
+        raise SpocInputError("--out", f"{out} already holds an archive; add --resume to continue it")
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:  # a bad --scheduler fails before any file
+        run = EvolutionRun.start(out, exp, resume=resume)
+        e = run.evo
+        rate = _Rate()
+        console.print(f"[bold]{run.experiment.label}[/]: N={e.population}, M={e.parents}, P_M={e.mutation_rate}, "
+                      f"p={e.mutation_scale}, C={e.cycle}, seed {e.seed}, objectives "
+                      f"{', '.join(e.objectives)} + age, selection {e.selection}; evaluating on {ev.where}")
+        if run.generation:
+            console.print(f"resuming at generation {run.generation + 1} of {e.generations}")
+        with _progress() as prog:
+            task = prog.add_task("evolve", total=e.generations, completed=run.generation, info="")
+            run_lockstep([run], ev, on_chunk=rate.add,
+                         on_generation=lambda r, s: prog.update(task, completed=s.generation + 1,
+                                                                info=_info(s, rate)))
+    folder, front = run.write_front()
+    c = run.archive.counts()
+    console.print(front_table(f"non-dominated set of {run.experiment.label} after {run.generation} generations "
+                              f"({c['evaluated']} individuals, {c['evaluations']} evaluations)", front))
+    console.print(f"archive: {run.archive.path}\ngenomes (spoc.genome/1): {folder}/\nsummary: {out / 'summary.json'}")
+    run.archive.close()
 
-        if generations is not None and generations < 1:
-            raise SpocInputError("--generations", f"must be at least 1 (got {generations})")
-        check_workers(workers)
-        camp = load_campaign(file)
-        t0 = time.perf_counter()
-        if per_experiment:
-            if not scheduler:
-                raise SpocInputError("--per-experiment", "needs --scheduler tcp://HOST:8786")
-            with Evaluator(scheduler=scheduler) as ev:
-                console.print(f"[bold]{camp.name}[/]: one task per experiment on {ev.where}")
-                rows = run_campaign_per_experiment(
-                    camp, out, ev._client, resume, generations,
-                    on_done=lambda row: console.print(f"done: {row['label']} ({row['generations']} generations)"))
-            console.print(_campaign_table(camp, rows, t0))
-            return
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
-            runs = open_campaign(camp, out, resume, generations)
-            total = sum(r.evo.generations for r in runs)
-            done = sum(min(r.generation, r.evo.generations) for r in runs)
-            console.print(f"[bold]{camp.name}[/]: {len(runs)} experiments, {total} generations in all, "
-                          f"evaluating on {ev.where}" + (f"; resuming with {done} done" if done else ""))
-            rate = _Rate()
-            with _progress() as prog:
-                task = prog.add_task("campaign", total=total, completed=done, info="")
+@guarded
+@resumable
+def campaign_cmd(
+    file: Path = typer.Argument(..., help="campaign file (spoc.campaign/1), e.g. missions/experiments/thesis-main.toml"),
+    out: Path = typer.Option(..., "--out", "-o", help="campaign folder: one archive per experiment"),
+    resume: bool = typer.Option(False, "--resume", help="continue the campaign stored in --out"),
+    generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    per_experiment: bool = typer.Option(False, "--per-experiment",
+                                        help="with --scheduler: one Dask task per whole experiment (workers "
+                                             "need --out on a shared filesystem)"),
+):
+    """Run a campaign (thesis 6.3: 18 experiments) in lockstep, resumable as a whole."""
+    from spoc_fleet.evolution.campaign import open_campaign, run_campaign, run_campaign_per_experiment
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.experiment import load_campaign
 
-                def step(r, s):
-                    prog.advance(task)
-                    prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
-
-                rows = run_campaign(runs, ev, on_generation=step, on_chunk=rate.add)
+    if generations is not None and generations < 1:
+        raise SpocInputError("--generations", f"must be at least 1 (got {generations})")
+    check_workers(workers)
+    camp = load_campaign(file)
+    t0 = time.perf_counter()
+    if per_experiment:
+        if not scheduler:
+            raise SpocInputError("--per-experiment", "needs --scheduler tcp://HOST:8786")
+        with Evaluator(scheduler=scheduler) as ev:
+            console.print(f"[bold]{camp.name}[/]: one task per experiment on {ev.where}")
+            rows = run_campaign_per_experiment(
+                camp, out, ev._client, resume, generations,
+                on_done=lambda row: console.print(f"done: {row['label']} ({row['generations']} generations)"))
         console.print(_campaign_table(camp, rows, t0))
-        console.print(f"campaign folder: {out}  (one archive.sqlite and front/ per experiment)")
-        for r in runs:
-            r.archive.close()
+        return
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        runs = open_campaign(camp, out, resume, generations)
+        total = sum(r.evo.generations for r in runs)
+        done = sum(min(r.generation, r.evo.generations) for r in runs)
+        console.print(f"[bold]{camp.name}[/]: {len(runs)} experiments, {total} generations in all, "
+                      f"evaluating on {ev.where}" + (f"; resuming with {done} done" if done else ""))
+        rate = _Rate()
+        with _progress() as prog:
+            task = prog.add_task("campaign", total=total, completed=done, info="")
 
-    @app.command("compare")
-    @guarded
-    def compare_cmd(
-        folder: Path = typer.Argument(..., help="campaign folder (or one evolve run folder)"),
-        repeats: int = typer.Option(31, "--repeats", "-n", help="evaluations per individual (thesis: 31)"),
-        seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
-        seeds: str = typer.Option("independent", "--seeds", help="seed scheme: independent (own seeds per "
-                                  "individual; Mann-Whitney U, as the thesis) or common (the same seeds; paired "
-                                  "Wilcoxon signed-rank test)"),
-        alpha: float = typer.Option(0.05, "--alpha", help="significance level of the one-sided tests"),
-        cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
-        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-        baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
-                                                      "FOLDER (repeatable): compare hypervolumes instead of RQ4"),
-    ):
-        """Thesis 6.4 / RQ4 (Pareto-optimal evolved individuals vs the references, Mann-Whitney); on a `baseline
-        study` folder or with --baseline: SPOC's final hypervolume against each baseline's."""
-        from spoc_fleet.evolution.baselines import is_study
+            def step(r, s):
+                prog.advance(task)
+                prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
 
-        if folder.is_dir() and (baseline or is_study(folder)):
-            return compare_methods_cmd(folder, baseline or [], repeats if repeats != 31 else 10, seed, alpha, out,
-                                       workers, scheduler)
-        from spoc_fleet.evolution.compare import compare
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.core.fileio import check_writable, write_json_atomic
+            rows = run_campaign(runs, ev, on_generation=step, on_chunk=rate.add)
+    console.print(_campaign_table(camp, rows, t0))
+    console.print(f"campaign folder: {out}  (one archive.sqlite and front/ per experiment)")
+    for r in runs:
+        r.archive.close()
 
-        from spoc_fleet.evolution.compare import SEED_SCHEMES
+@guarded
+def compare_cmd(
+    folder: Path = typer.Argument(..., help="campaign folder (or one evolve run folder)"),
+    repeats: int = typer.Option(31, "--repeats", "-n", help="evaluations per individual (thesis: 31)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the repeats"),
+    seeds: str = typer.Option("independent", "--seeds", help="seed scheme: independent (own seeds per "
+                              "individual; Mann-Whitney U, as the thesis) or common (the same seeds; paired "
+                              "Wilcoxon signed-rank test)"),
+    alpha: float = typer.Option(0.05, "--alpha", help="significance level of the one-sided tests"),
+    cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
+                                                  "FOLDER (repeatable): compare hypervolumes instead of RQ4"),
+):
+    """Thesis 6.4 / RQ4 (Pareto-optimal evolved individuals vs the references, Mann-Whitney); on a `baseline
+    study` folder or with --baseline: SPOC's final hypervolume against each baseline's."""
+    from spoc_fleet.evolution.baselines import is_study
 
-        option_choice(seeds, "--seeds", tuple(SEED_SCHEMES))
-        if repeats < 5:  # with 4 pairs the smallest one-sided Wilcoxon p is 1/2^4 = 0.0625
-            raise SpocInputError("--repeats", f"must be at least 5 for the significance tests (got {repeats})")
-        if not 0 < alpha < 1:
-            raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
-        if not folder.is_dir():
-            raise SpocInputError("FOLDER", f"{folder} is not a folder")
-        out = out or folder / "compare.json"
-        check_writable(out, "--out")
-        objs = ("aggregation", "motion", "cohesion") if cohesion else ("aggregation", "motion")
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
-            with console.status(f"evaluating the Pareto-optimal individuals and the references {repeats} times "
-                                f"on {ev.where}"):
-                res = compare(folder, ev, repeats, seed, alpha, objs, seeds)
-        write_json_atomic(out, res)
-        console.print(compare_table(res))
-        n = res["candidates"]
-        console.print(f"{res['dominating_all_references']['all']} of {n} Pareto-optimal evolved individuals "
-                      f"(from {res['archive_size']} evaluated) dominate all {res['references']} references "
-                      f"(significantly better in every objective, p < {alpha}); "
-                      f"{res['dominating_all_references']['pareto']} of {n} with Pareto-style dominance.\nwrote {out}")
+    if folder.is_dir() and (baseline or is_study(folder)):
+        return compare_methods_cmd(folder, baseline or [], repeats if repeats != 31 else 10, seed, alpha, out,
+                                   workers, scheduler)
+    from spoc_fleet.evolution.compare import compare
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.core.fileio import check_writable, write_json_atomic
+
+    from spoc_fleet.evolution.compare import SEED_SCHEMES
+
+    option_choice(seeds, "--seeds", tuple(SEED_SCHEMES))
+    if repeats < 5:  # with 4 pairs the smallest one-sided Wilcoxon p is 1/2^4 = 0.0625
+        raise SpocInputError("--repeats", f"must be at least 5 for the significance tests (got {repeats})")
+    if not 0 < alpha < 1:
+        raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
+    if not folder.is_dir():
+        raise SpocInputError("FOLDER", f"{folder} is not a folder")
+    out = out or folder / "compare.json"
+    check_writable(out, "--out")
+    objs = ("aggregation", "motion", "cohesion") if cohesion else ("aggregation", "motion")
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        with console.status(f"evaluating the Pareto-optimal individuals and the references {repeats} times "
+                            f"on {ev.where}"):
+            res = compare(folder, ev, repeats, seed, alpha, objs, seeds)
+    write_json_atomic(out, res)
+    console.print(compare_table(res))
+    n = res["candidates"]
+    console.print(f"{res['dominating_all_references']['all']} of {n} Pareto-optimal evolved individuals "
+                  f"(from {res['archive_size']} evaluated) dominate all {res['references']} references "
+                  f"(significantly better in every objective, p < {alpha}); "
+                  f"{res['dominating_all_references']['pareto']} of {n} with Pareto-style dominance.\nwrote {out}")
 
 
 def _campaign_table(camp, rows, t0) -> Table:
