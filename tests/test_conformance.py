@@ -1,7 +1,10 @@
 """Conformance: the same scripted exchanges against the simulated ArduPilot (`sim_bridge.mavlink`, stock copter-4.7
-file) and the real ArduCopter SITL (V4.7.0-dev, its companion port TELEM2), over pymavlink. Where they differed, the
-simulated vehicle was changed (arm refusals: MAV_RESULT_FAILED and "Arm: <MODE> mode not armable"; LAND accepted on
-the ground). Tolerances are stated per check; times are the vehicle's own (time_boot_ms)."""
+file) and the real ArduCopter SITL (V4.7.0-dev, its companion port TELEM2), over pymavlink and MAVSDK: the idle link
+and SET_MESSAGE_INTERVAL, arm refusals and their texts, PARAM_SET/READ, DISTANCE_SENSOR ids and orientations,
+offboard stop -> BRAKE and landing -> LAND. Where they differed, the simulated vehicle was changed (arm refusals:
+MAV_RESULT_FAILED and "Arm: <MODE> mode not armable"; LAND accepted on the ground; a disarm keeps the mode, so a
+landing ends in LAND). Tolerances are stated per check; times are the vehicle's own (time_boot_ms). The real cases
+are slow (each boots a SITL and waits for its EKF)."""
 
 from __future__ import annotations
 
@@ -23,6 +26,12 @@ STREAM_GROUPS = ("RAW_SENS", "EXT_STAT", "RC_CHAN", "RAW_CTRL", "POSITION", "EXT
                  "ADSB")
 
 
+# the real SITL: heading held, and the two MaxBotix I2C sonars SITL simulates (0x70, 0x71) as a downward altitude
+# sonar (ORIENT 25) and a forward one (ORIENT 0)
+SITL_VALUES = {"WP_YAW_BEHAVIOR": 0, "RNGFND1_TYPE": 2, "RNGFND1_ADDR": 0x70, "RNGFND1_ORIENT": 25,
+               "RNGFND2_TYPE": 2, "RNGFND2_ADDR": 0x71, "RNGFND2_ORIENT": 0}
+
+
 @dataclass
 class Fc:
     kind: str  # "sim" or "sitl"
@@ -38,7 +47,7 @@ def fc(request, ref3, mission, tmp_path):
             yield Fc("sim", c)
         return
     arducopter, parm = request.getfixturevalue("arducopter"), request.getfixturevalue("arducopter_defaults")
-    with ready_sitl(arducopter, parm, tmp_path / "fc", {"WP_YAW_BEHAVIOR": 0}) as (s, _pilot):
+    with ready_sitl(arducopter, parm, tmp_path / "fc", SITL_VALUES) as (s, _pilot):
         c = mavutil.mavlink_connection(s.pymavlink_url(2), source_system=GCS, dialect="ardupilotmega")
         try:
             assert c.wait_heartbeat(timeout=30) is not None
@@ -109,3 +118,141 @@ def test_parameter_set_and_get(fc):
         assert (echo.param_value, echo.param_type) == (value, mav.MAV_PARAM_TYPE_INT8), fc.kind
         c.mav.param_request_read_send(fc.sysid, 1, b"WP_YAW_BEHAVIOR", -1)
         assert recv(c, "PARAM_VALUE", 10.0, lambda m: m.param_id == "WP_YAW_BEHAVIOR").param_value == value
+
+
+@pytest.fixture(params=["sim", pytest.param("sitl", marks=pytest.mark.slow)])
+def companion_url(request, ref3, mission, tmp_path):
+    """A MAVSDK connection URL of an ArduPilot copter's companion port, nothing else connected to it."""
+    if request.param == "sim":
+        from sim_bridge.runtime import SimConfig, SimRuntime
+        from sim_helpers import free_udp_base, wait_sim_time, world_factory
+
+        base = free_udp_base(1)
+        rt = SimRuntime(ref3, mission, SimConfig(n_copters=1, base_port=base, zenoh=False),
+                        world_factory=world_factory())
+        try:
+            rt.start()
+            wait_sim_time(rt, 0.3, timeout_s=600.0)
+            yield "sim", f"udpin://0.0.0.0:{base}"
+        finally:
+            rt.close()
+        return
+    arducopter, parm = request.getfixturevalue("arducopter"), request.getfixturevalue("arducopter_defaults")
+    with ready_sitl(arducopter, parm, tmp_path / "fc", {"WP_YAW_BEHAVIOR": 0}) as (s, _pilot):
+        yield "sitl", s.url(2)
+
+
+def test_offboard_stop_leaves_brake_and_a_landing_leaves_land(companion_url):
+    """MAVSDK 4.1 as the agent uses it: arm, take off (MAVSDK switches to GUIDED), offboard start (GUIDED) and
+    stop -> ArduCopter is in BRAKE (17, not LOITER); land -> after touchdown and the auto-disarm it stays in LAND
+    (9): neither is armable, which is why the agent switches to GUIDED first. Exact mode numbers."""
+    import asyncio
+    import json
+
+    from mavsdk.asyncio import Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+    from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    kind, url = companion_url
+    modes: list[int] = []
+    w = asyncio.wait_for
+
+    async def until(cond, timeout_s, what):
+        end = time.monotonic() + timeout_s
+        while not cond():
+            assert time.monotonic() < end, f"{kind}: {what} not within {timeout_s} s (modes {modes[-5:]})"
+            await asyncio.sleep(0.1)
+
+    async def scenario():
+        m = Mavsdk(Configuration.create_manual(1, 191, True))
+        try:
+            await w(m.add_any_connection(url), 10.0)
+            system = await w(m.first_autopilot(timeout_s=30.0), 35.0)
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            state = {"in_air": False, "armed": False}
+
+            async def heartbeats():
+                async for msg in MavlinkDirectAsync(system).subscribe_message("HEARTBEAT"):
+                    if msg.component_id == 1:
+                        modes.append(int(json.loads(msg.fields_json)["custom_mode"]))
+
+            async def flags():
+                async def air():
+                    async for a in tel.subscribe_in_air():
+                        state["in_air"] = bool(a)
+
+                async def armed():
+                    async for a in tel.subscribe_armed():
+                        state["armed"] = bool(a)
+                await asyncio.gather(air(), armed())
+            tasks = [asyncio.create_task(heartbeats()), asyncio.create_task(flags())]
+            try:
+                for name, hz in (("position_velocity_ned", 10.0), ("in_air", 5.0), ("health", 2.0)):
+                    await w(getattr(tel, f"set_rate_{name}")(hz), 5.0)
+                await w(act.set_takeoff_altitude(2.0), 5.0)
+                await w(act.arm(), 10.0)
+                await w(act.takeoff(), 10.0)
+                await until(lambda: state["in_air"], 60.0, "in the air")
+                await asyncio.sleep(3.0)  # climbing: offboard from a hover-ish state
+                await w(off.set_acceleration_ned(AccelerationNed(0.0, 0.0, 0.0)), 5.0)
+                await w(off.start(), 10.0)
+                await until(lambda: modes and modes[-1] == 4, 10.0, "GUIDED")
+                await asyncio.sleep(1.0)
+                await w(off.stop(), 10.0)
+                await until(lambda: modes and modes[-1] != 4, 10.0, "leaving GUIDED")
+                after_stop = modes[-1]
+                await w(act.land(), 10.0)
+                await until(lambda: not state["armed"], 90.0, "landed and disarmed")
+                await asyncio.sleep(1.5)
+                return after_stop, modes[-1]
+            finally:
+                for t in tasks:
+                    t.cancel()
+                await asyncio.gather(*tasks, return_exceptions=True)
+        finally:
+            m.destroy()
+
+    after_stop, after_landing = asyncio.run(scenario())
+    assert after_stop == MODES["BRAKE"], (kind, after_stop)
+    assert after_landing == MODES["LAND"], (kind, after_landing)
+
+
+def read_param(fc: Fc, name: str, timeout_s: float = 2.0) -> float | None:
+    fc.conn.mav.param_request_read_send(fc.sysid, 1, name.encode(), -1)
+    try:
+        return recv(fc.conn, "PARAM_VALUE", timeout_s, lambda m: m.param_id == name).param_value
+    except AssertionError:
+        return None  # the vehicle has no such parameter
+
+
+def test_distance_sensor_ids_and_orientations(fc):
+    """GCS_Common.cpp send_distance_sensor: one DISTANCE_SENSOR per rangefinder instance, id = instance - 1,
+    orientation = its RNGFNDn_ORIENT; with PRX1_TYPE 4 (proximity from rangefinders) the horizontal ones come as
+    sectors instead (send_proximity: id 10 + sector, orientation = sector, LASER, once a sector has a reading).
+    Only on request. The expected ids come from the vehicle's own parameters. Exact."""
+    from spoc_fleet.core.rangefinders import instance_suffix
+
+    prx = read_param(fc, "PRX1_TYPE")
+    orient = {}
+    for k in range(1, 11):
+        kind = read_param(fc, f"RNGFND{instance_suffix(k)}_TYPE")
+        if kind:
+            orient[k - 1] = read_param(fc, f"RNGFND{instance_suffix(k)}_ORIENT")
+    expected = {i for i, o in orient.items() if not (prx == 4 and o < 8)}
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1e5,
+                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    seen: dict[int, object] = {}
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and not expected <= set(seen):
+        m = fc.conn.recv_match(type="DISTANCE_SENSOR", blocking=True, timeout=0.5)
+        if m is not None:
+            seen[m.id] = m
+    assert 0 in expected and expected <= set(seen), (fc.kind, sorted(expected), sorted(seen))
+    for i, m in seen.items():
+        if i >= 10 and prx == 4:
+            assert m.orientation == i - 10 and m.type == mav.MAV_DISTANCE_SENSOR_LASER, (fc.kind, i, m)
+        else:
+            assert m.orientation == orient[i], (fc.kind, i, m.orientation)
+    assert seen[0].orientation == 25  # the downward altitude sonar is instance 1

@@ -91,6 +91,8 @@ class Identity:
     arm_text: str = "PreArm: {}"
     arm_mode_text: str = "vehicle in {} mode"
     arm_refused_result: int = mav.MAV_RESULT_DENIED
+    # ArduPilot never changes mode on a disarm (after a landing it stays in LAND, not armable); PX4 goes idle
+    disarm_keeps_mode: bool = False
 
     def flown_firmware(self, firmware: str) -> str:
         """The firmware whose parameters the copters serve when `firmware` is asked for: the choice itself where it
@@ -149,6 +151,7 @@ ARDUPILOT = Identity(
     arm_text="Arm: {}",
     arm_mode_text="{} mode not armable",
     arm_refused_result=mav.MAV_RESULT_FAILED,
+    disarm_keeps_mode=True,
 )
 
 PX4 = Identity(

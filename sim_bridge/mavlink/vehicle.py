@@ -414,10 +414,17 @@ class MavlinkVehicle:
             ok, reason = self.vehicle.disarm(force=_int(p[1]) == FORCE_DISARM_MAGIC)
             if not ok:
                 return self._deny(f"Disarm denied: {reason}")
-            self.mode = IDLE
-            self._following = False
+            self._disarmed()
             return mav.MAV_RESULT_ACCEPTED
         return mav.MAV_RESULT_DENIED
+
+    def _disarmed(self) -> None:
+        """After a disarm: ArduPilot keeps its mode (LAND after a landing, GUIDED, ...; TAKEOFF is GUIDED), PX4 idles."""
+        if not self.identity.disarm_keeps_mode:
+            self.mode = IDLE
+        elif self.mode == TAKEOFF:
+            self.mode = GUIDED
+        self._following = False
 
     def _cmd_takeoff(self, p) -> int:
         if self.identity.takeoff_needs_guided and self.mode != GUIDED:
@@ -655,8 +662,7 @@ class MavlinkVehicle:
         st = self.vehicle.state()
         self._state = st
         if self._was_armed and not st.armed:  # disarmed by the vehicle itself (touchdown, idle timeout)
-            self.mode = IDLE
-            self._following = False
+            self._disarmed()
         self._was_armed = st.armed
         if self.mode == TAKEOFF and st.mode != "takeoff":
             self.mode = self.identity.mode_after_takeoff
