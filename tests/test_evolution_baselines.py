@@ -185,6 +185,23 @@ def test_method_statistics_names_the_winner():
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
 
 
+def test_method_statistics_tests_the_best_success_rate_with_holm():
+    """Cohesive flight is a result of its own: SPOC's best success rate per run against each baseline's."""
+    from spoc_fleet.evolution.compare import method_statistics
+
+    results = []
+    for c, spoc_ok in (("ARI 7 10", [0.9, 0.8, 1.0, 0.9, 0.95, 0.85]), ("ARII 7 10", [0.0] * 6)):
+        for m, rates in (("spoc", spoc_ok), ("random", [0.0] * 6)):
+            results += [{"configuration": c, "ar_function": c.split()[0][2:], "swarm_size": 7, "init_range": 10.0,
+                         "method": m, "final_hypervolume": 1.0,
+                         "archive_hypervolume": 0.0, "best_success_rate": x} for x in rates]
+    st = method_statistics(results)
+    won, tied = (e["success_tests"]["random"] for e in st["experiments"])
+    assert won["p"] < 0.01 and won["a12"] == 1.0 and won["p_holm"] == pytest.approx(min(1.0, 2 * won["p"]))
+    assert tied["p"] == 1.0 and tied["p_holm"] == 1.0  # every run 0 % on both sides is no evidence either way
+    assert st["experiments"][0]["methods"]["spoc"]["best_success_rate_median"] == pytest.approx(0.9)
+
+
 @pytest.mark.slow
 def test_study_compare_report_end_to_end(tmp_path, short_mission):
     """baseline study -> compare (hypervolume of each method, p-values) -> report (the comparison figures)."""

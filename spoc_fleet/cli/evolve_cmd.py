@@ -549,7 +549,8 @@ def methods_table(res: dict) -> Table:
     ref = tuple(res["hypervolume_ref"])
     runs = max((d["runs"] for e in res["experiments"] for d in e["methods"].values()), default=0)
     t = Table(title=f"Final hypervolume, median of {runs} runs per method (front re-evaluated {res['repeats']}x, "
-                    f"ref {ref}); p: one-sided Mann-Whitney U, SPOC greater; A12: P(SPOC > baseline)")
+                    f"ref {ref}) · median best success rate (cohesive flight); p: one-sided Mann-Whitney U, SPOC "
+                    f"greater, on hypervolume · on best success rate (Holm); A12: P(SPOC > baseline)")
     t.add_column("experiment", justify="left", no_wrap=True)
     for m in res["methods"]:
         t.add_column(m, justify="right")
@@ -560,9 +561,10 @@ def methods_table(res: dict) -> Table:
         cells = [e["configuration"]]
         for m in res["methods"]:
             d = e["methods"][m]
-            cells.append(f"{d['median']:.0f}")
+            ok = d.get("best_success_rate_median", float("nan"))
+            cells.append(f"{d['median']:.0f}" + (f" · {100 * ok:.0f} %" if ok == ok else ""))
             if m != "spoc":
-                tst = e["tests"][m]
-                cells += [f"{tst['p']:.3g}", f"{tst['a12']:.2f}"]
+                tst, sts = e["tests"][m], e.get("success_tests", {}).get(m)
+                cells += [f"{tst['p']:.3g}" + (f" · {sts['p_holm']:.3g}" if sts else ""), f"{tst['a12']:.2f}"]
         t.add_row(*cells)
     return t

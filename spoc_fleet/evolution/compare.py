@@ -140,7 +140,8 @@ def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alp
 METHODS_SCHEMA = "spoc.compare-methods/1"
 METHODS_TEST = ("one-sided Mann-Whitney U per experiment on the re-evaluated final hypervolume (SPOC greater), "
                 "Holm-corrected over experiments; per AR function one-sided Wilcoxon signed-rank over the "
-                "experiments' medians")
+                "experiments' medians; success_tests: the same Mann-Whitney U + Holm on each run's best success "
+                "rate (cohesive flight: its best front member's rate over the re-evaluations)")
 
 
 def vargha_delaney_a12(x, y) -> float:
@@ -189,6 +190,8 @@ def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -
         agg = [m["mean"]["aggregation"] for m in r["front"]]
         mot = [m["mean"]["motion"] for m in r["front"]]
         r["final_hypervolume"] = hypervolume_2d(agg, mot, r["hypervolume_ref"])
+        # cohesive flight: the success rate of the run's best front member over the fresh runs
+        r["best_success_rate"] = max((m["mean"]["success"] for m in r["front"]), default=0.0)
         r["archive_hypervolume"] = float(r["hypervolume"][-1]) if len(r["hypervolume"]) else 0.0
 
 
@@ -206,14 +209,18 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
               for m in methods}
         arch = {m: [r["archive_hypervolume"] for r in results if r["configuration"] == c and r["method"] == m]
                 for m in methods}
+        ok = {m: [r["best_success_rate"] for r in results if r["configuration"] == c and r["method"] == m
+                  and r.get("best_success_rate") is not None] for m in methods}
         e = {"configuration": c, "ar_function": next(r["ar_function"] for r in results if r["configuration"] == c),
-             "methods": {}, "tests": {}}
+             "methods": {}, "tests": {}, "success_tests": {}}
         for m in methods:
             q1, med, q3 = np.quantile(hv[m], [0.25, 0.5, 0.75]) if hv[m] else (np.nan,) * 3
             spent = sorted({int(r["evaluations"][-1]) for r in results if r["configuration"] == c
                             and r["method"] == m and len(r.get("evaluations", ()))})
             e["methods"][m] = {"runs": len(hv[m]), "evaluations": spent, "final_hypervolume": hv[m], "median": float(med),
-                               "q1": float(q1), "q3": float(q3), "archive_hypervolume_median":
+                               "q1": float(q1), "q3": float(q3), "best_success_rate": ok[m],
+                               "best_success_rate_median": float(np.median(ok[m])) if ok[m] else float("nan"),
+                               "archive_hypervolume_median":
                                float(np.median(arch[m])) if arch[m] else float("nan")}
         for b in baselines:
             x, y = hv.get("spoc", []), hv[b]
@@ -221,12 +228,19 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
             p_worse = float(mannwhitneyu(x, y, alternative="less").pvalue) if len(x) > 1 and len(y) > 1 else float("nan")
             e["tests"][b] = {"p": p, "p_spoc_worse": p_worse, "a12": vargha_delaney_a12(x, y),
                              "median_ratio": float(np.median(x) / np.median(y)) if y and np.median(y) > 0 else float("nan")}
+            xs, ys = ok.get("spoc", []), ok[b]
+            if len(xs) > 1 and len(ys) > 1:  # identical samples (e.g. every run 0 %) are no evidence: p = 1
+                p_ok = float(mannwhitneyu(xs, ys, alternative="greater").pvalue) if len(set(xs) | set(ys)) > 1 else 1.0
+                e["success_tests"][b] = {"p": p_ok, "a12": vargha_delaney_a12(xs, ys)}
         exps.append(e)
     for b in baselines:  # Holm over the experiments, per baseline
         ps = [e["tests"][b]["p"] for e in exps]
         if all(np.isfinite(ps)):
             for e, ph in zip(exps, holm(ps)):
                 e["tests"][b]["p_holm"] = ph
+        tested = [e for e in exps if b in e["success_tests"]]
+        for e, ph in zip(tested, holm([e["success_tests"][b]["p"] for e in tested])):
+            e["success_tests"][b]["p_holm"] = ph
     by_ar = {}
     for ar in sorted({e["ar_function"] for e in exps}, key=len):
         group = [e for e in exps if e["ar_function"] == ar]
