@@ -7,27 +7,31 @@ import threading
 import numpy as np
 import pytest
 
-from sim_bridge.ardupilot_json import (MAGIC_16, MAGIC_32, SERVO_16, SERVO_32, FinkenPhysics, JsonSitlBridge,
-                                       MalformedPacket, bind_servo_socket, parse_servo_packet, quaternion_from_rpy,
-                                       rotation_nb, serve)
+import time
+
+from sim_bridge.ardupilot_json import (MAGIC_16, MAGIC_32, SERVO_16, SERVO_32, MalformedPacket, parse_servo_packet,
+                                       quaternion_from_rpy, rotation_nb)
+from sim_bridge.json_world import JsonWorld, JsonWorldRuntime, rangefinder_genes
 from spoc_fleet.core.genome import reference_genome
+
+RATE = 800  # the world's frame rate: the reply's timestamp advances by 1/800 whatever frame_rate the packet says
 
 
 @pytest.fixture
 def server(mission):
-    physics = FinkenPhysics(reference_genome("III"), mission, 1 / 400)
-    bridge = JsonSitlBridge(physics)
-    sock = bind_servo_socket(port=0)
-    port = sock.getsockname()[1]
-    stop = threading.Event()
-    th = threading.Thread(target=serve, args=(bridge, sock), kwargs=dict(stop=stop.is_set, timeout_s=0.05),
-                          daemon=True)
+    """A one-copter JSON world (sim_bridge.json_world) serving a protocol peer that speaks as arducopter does."""
+    g = reference_genome("III")
+    world = JsonWorld(g, mission.with_changes(scenario={"swarm_size": 1}), 1,
+                      rangefinder_genes=rangefinder_genes(g, "copter-4.7"))
+    rt = JsonWorldRuntime(world)
+    th = threading.Thread(target=rt.run, daemon=True)
     th.start()
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     peer.settimeout(2.0)
-    yield bridge, peer, ("127.0.0.1", port)
-    stop.set()
+    yield world.links[0].counts, peer, ("127.0.0.1", world.ports[0])
+    rt.stop()
     th.join(2)
+    rt.close()
     peer.close()
     assert not th.is_alive()
 
@@ -57,7 +61,7 @@ def test_reply_has_every_required_field_and_rest_reads_gravity(server):
     for k in range(1, 50):
         r = exchange(peer, addr, servo16(k))
     assert r["imu"]["accel_body"][2] == pytest.approx(-9.80665, abs=0.05)  # at rest: specific force up
-    assert r["timestamp"] == pytest.approx(50 / 400)
+    assert r["timestamp"] == pytest.approx(50 / RATE)
 
 
 def test_16_and_32_channel_packets_fly_the_finken_up(server):
@@ -67,26 +71,35 @@ def test_16_and_32_channel_packets_fly_the_finken_up(server):
     for k in range(200, 800):
         r = exchange(peer, addr, servo32(k, 1700))  # ArduPilot switched to 32 channels (SERVO_32_ENABLE)
     assert r["position"][2] < -1.0 and r["velocity"][2] < -1.0  # climbing: down is negative
-    assert bridge.counts["step"] == 800
+    assert bridge["frames"] == 800
 
 
-def test_resend_repeats_the_reply_without_stepping(server):
+def test_resend_repeats_a_lost_reply_once_without_stepping(server):
     bridge, peer, addr = server
     a = exchange(peer, addr, servo16(0, 1500))
     b = exchange(peer, addr, servo16(1, 1500))
+    peer.sendto(servo16(1, 1500), addr)  # at once: our reply is on its way, a second copy would be read as a frame
+    peer.settimeout(0.3)
+    with pytest.raises(socket.timeout):
+        peer.recv(65536)
+    peer.settimeout(2.0)
+    time.sleep(0.6)  # SIM_JSON re-sends after 1 s without a reply: then the reply was lost, answer again
     again = exchange(peer, addr, servo16(1, 1500))
     assert again == b and b["timestamp"] > a["timestamp"]
-    assert bridge.counts["resend"] == 1 and bridge.counts["step"] == 2
+    assert bridge["resend"] == 2 and bridge["frames"] == 2
 
 
-def test_smaller_frame_count_resets_the_vehicle(server):
+def test_a_restarted_firmware_flies_on_in_the_same_world(server):
+    """A reboot re-executes SITL (frame_count from 0): the world's clock and the copter go on (the firmware takes
+    the jump in timestamp as no time step, SIM_JSON.cpp recv_fdm), as a real flight controller rebooting on the
+    ground finds the copter where it stands."""
     bridge, peer, addr = server
     for k in range(300):
         r = exchange(peer, addr, servo16(k + 1000, 1800))
     assert r["position"][2] < -0.2
-    r = exchange(peer, addr, servo16(0, 1000))
-    assert bridge.counts["reset"] == 1
-    assert r["timestamp"] == pytest.approx(1 / 400) and abs(r["position"][2]) < 0.01
+    r2 = exchange(peer, addr, servo16(0, 1000))
+    assert bridge["reset"] == 1
+    assert r2["timestamp"] == pytest.approx(301 / RATE) and r2["position"][2] < -0.2
 
 
 def test_malformed_packets_are_dropped_counted_and_harmless(server):
@@ -102,7 +115,7 @@ def test_malformed_packets_are_dropped_counted_and_harmless(server):
         peer.recv(65536)
     peer.settimeout(2.0)
     assert exchange(peer, addr, servo16(0))["timestamp"] > 0  # still serving
-    assert bridge.counts["malformed"] == len(bad)
+    assert bridge["malformed"] == len(bad)
 
 
 def test_parse_names_the_problem():
@@ -124,7 +137,19 @@ def test_quaternion_and_rotation_agree():
 
 
 def test_rangefinders_see_another_copter(mission):
-    physics = FinkenPhysics(reference_genome("III"), mission, 1 / 400, others_ned=np.array([[3.0, 0.0, 0.0]]))
-    r = physics.ranges_m()
-    assert r[0] == pytest.approx(3.0 - mission.vehicle.frame_radius_m, abs=0.01)  # sensor 0 faces north
-    assert r[1:] == [7.0] * 5
+    """rng_1 is RNGFND1, the altitude sonar; rng_2.. the exported instances' genome sensors (instance 2 = sensor 0,
+    facing north), from the world's sonar sample (with its noise)."""
+    g = reference_genome("III")
+    genes = rangefinder_genes(g, "copter-4.7")
+    assert genes[0] is None and genes[1] == 0
+    w = JsonWorld(g, mission.with_changes(scenario={"swarm_size": 2}), 2, rangefinder_genes=genes,
+                  initial_positions_ned=[[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    try:
+        w.ranges.sample(0.0, w.positions_ned(), w.yaws_rad())
+        w.sampled()
+        r = json.loads("{" + w._rng_text[0].lstrip(",") + "}")
+        assert r["rng_1"] == pytest.approx(0.05, abs=0.02)
+        assert r["rng_2"] == pytest.approx(3.0 - mission.vehicle.frame_radius_m, abs=0.3)
+        assert r["rng_4"] == pytest.approx(g.sensors[genes[3]].range_m)  # sees nothing: its range
+    finally:
+        w.close()

@@ -64,13 +64,13 @@ def test_serves_a_packet_and_stops_on_sigterm(genome_file):
             peer.sendto(SERVO_16.pack(MAGIC_16, 400, count, *([1000] * 16)), ("127.0.0.1", BASE_PORT + 10 * inst))
             replies.append(json.loads(peer.recv(65536)))
         peer.close()
-        assert replies[-1]["timestamp"] == pytest.approx(3 / 400)
+        assert replies[-1]["timestamp"] == pytest.approx(3 / 800)  # the world's frame rate, whatever the packet says
         assert {"imu", "position", "velocity", "quaternion", "rng_1", "rng_6"} <= set(replies[-1])
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=15)
         err = proc.stderr.read()
         assert rc == 0, err
-        assert "stopped at sim time 0.007 s" in err and '"step": 3' in err
+        assert "stopped at sim time 0.004 s" in err and '"frames": 3' in err
     finally:
         if proc.poll() is None:
             proc.kill()

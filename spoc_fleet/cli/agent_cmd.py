@@ -46,6 +46,10 @@ def parser() -> argparse.ArgumentParser:
     a("--test-faults", action="store_true", help=argparse.SUPPRESS)  # simulation: SIGUSR1 freezes the control loop
     a("--lockstep", action="store_true", help="simulation: sim time from the world's ticks, one answer per tick "
                                               "(fly --sim starts agents so)")
+    a("--lockstep-join", choices=("takeoff", "ready"), default="takeoff",
+      help="lockstep: join the world's ticks at the take-off (a world that stands at t = 0 while the copters are "
+           "armed: the simulated vehicle) or once ready (real firmware, whose clock must run while it arms and "
+           "climbs) [default: takeoff]")
     a("--verbose", "-v", action="store_true", help="log to stderr")
     a("--insecure", action="store_true", help="use a bus without mutual TLS and authentication (refused otherwise, "
                                               "unless every endpoint is loopback)")
@@ -134,7 +138,8 @@ def run(o: argparse.Namespace) -> int:
         settings = AgentSettings(copter_id=o.copter_id, connection=o.connection, genome=g, mission=m, fleet=o.fleet,
                                  zenoh_connect=tuple(o.zenoh_connect), zenoh_listen=tuple(o.zenoh_listen),
                                  ranges_source=o.ranges or "zenoh", speed=o.speed, publish_pose=o.publish_pose,
-                                 **extra, lockstep=o.lockstep, sysid=sysid)
+                                 **extra, lockstep=o.lockstep, sysid=sysid,
+                                 lockstep_join_ready=o.lockstep_join == "ready")
     if settings.ranges_source not in ("zenoh", "mavlink"):
         raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
     agent_app = Agent(settings)

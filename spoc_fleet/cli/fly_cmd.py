@@ -95,6 +95,12 @@ def register(app: typer.Typer) -> None:
         logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
         insecure: bool = typer.Option(False, "--insecure", help="--fleet: fly a fleet whose bus lacks mutual TLS, "
                                       "authentication or the ACL (refused otherwise)"),
+        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="simulation: fly real ArduCopter SITL "
+                                                  "firmware (this binary, `--model JSON`, one per copter) on the "
+                                                  "JSBSim world instead of the simulated vehicle"),
+        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
+                                            "(apm.pdef.xml[.gz]); default the one beside the binary; needed for a "
+                                            "build that is not a release the project has facts for"),
     ):
         """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
         from spoc_fleet.fly.launcher import SimFlight, fly_sim, parse_fault
@@ -109,6 +115,18 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
         if duration is not None and not duration > 0:
             raise SpocInputError("--duration", f"must be > 0 (got {duration})")
+        real_fw = None
+        if arducopter is not None or pdef is not None:
+            from spoc_fleet.fly.realfw import resolve_firmware
+
+            if not sim or arducopter is None:
+                raise SpocInputError("--arducopter", "give --sim --arducopter PATH (and --pdef only with it)")
+            if autopilot != "ardupilot" or not lockstep:
+                raise SpocInputError("--arducopter", "flies ArduCopter in lockstep: no --autopilot px4, no --no-lockstep")
+            if param_override:
+                raise SpocInputError("--param-override", "is for the simulated vehicle; with --arducopter the "
+                                                         "firmware holds its own parameters")
+            real_fw = resolve_firmware(arducopter, pdef)  # checked before anything starts
         m = load_mission(mission)
         if fleet_file is not None:
             return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure, firmware)
@@ -118,6 +136,8 @@ def register(app: typer.Typer) -> None:
         n = m.scenario.swarm_size if copters is None else copters
         check_swarm("--copters", n, MAX_JSBSIM_SWARM, "for a simulated flight")
         faults = [parse_fault(f, n) for f in fault]
+        if real_fw is None and any(f.kind == "kill-firmware" for f in faults):
+            raise SpocInputError("--fault", "kill-firmware needs --arducopter (a real firmware process to kill)")
         for o in param_override:
             if ":" not in o or "=" not in o:
                 raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")
@@ -125,6 +145,8 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
                                  f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
         m = m.with_changes(scenario={"swarm_size": n})
+        if real_fw is not None:
+            m = arducopter_mission(m)
         def run(g, gpath, mpath, log_dir, on_pose):
             from spoc_fleet.evaluation import run_seed
 
@@ -134,12 +156,33 @@ def register(app: typer.Typer) -> None:
                             lockstep=lockstep, lockstep_grace_s=lockstep_grace,
                             firmware=firmware)
             console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
-                          f"speed {speed:g}")
+                          f"speed {speed:g}" + (f", ArduCopter {real_fw.binary.version} SITL" if real_fw else ""))
+            if real_fw is not None:
+                from spoc_fleet.fly.realfw import fly_sim_arducopter
+
+                for note in real_fw.notes:
+                    console.print(f"  note: {note}", highlight=False)
+                work = log_dir if log_dir is not None else mpath.parent  # each firmware's folder (eeprom, logs)
+                return fly_sim_arducopter(cfg, real_fw, work, progress=_progress, log_dir=log_dir, on_pose=on_pose)
             return fly_sim(cfg, progress=_progress, log_dir=log_dir, on_pose=on_pose)
 
-        flight_run_folder(out, "fly", genome, ar, m, mission, n, logs, rerun, run,
+        summary = flight_run_folder(out, "fly", genome, ar, m, mission, n, logs, rerun, run,
                           lambda record: {"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock,
-                                          "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults]})
+                                          "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults],
+                                          **({"firmware": record.firmware} if real_fw else {})})
+        if real_fw is not None and summary["firmware"]["deaths"]:
+            err_console.print("[bold red]firmware died mid-flight:[/] " + ", ".join(
+                f"copter {d['copter_id']} (status {d['status']}, sim time {d['sim_time_s']:.1f} s)"
+                for d in summary["firmware"]["deaths"]), highlight=False)
+            raise SystemExit(1)
+
+
+def arducopter_mission(m):
+    """Real firmware boots as a real flight controller does: its EKF takes tens of seconds of sim time to use GPS
+    (about 40 s here), more wall time on a loaded machine; the agents wait for health as long as a real fleet's
+    coordinator waits for readiness (safety.coordinator_ready_fleet_s), not the simulated vehicle's 60 s."""
+    sf = m.safety
+    return m.with_changes(safety={"agent_health_timeout_s": max(sf.agent_health_timeout_s, sf.coordinator_ready_fleet_s)})
 
 
 def _progress(text: str) -> None:
@@ -195,6 +238,7 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     _print_summary(summary, out)
+    return summary
 
 
 def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path],

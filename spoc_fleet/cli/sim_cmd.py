@@ -30,7 +30,8 @@ app = typer.Typer(invoke_without_command=True, add_completion=False, pretty_exce
 @guarded
 def sim(
     ctx: typer.Context,
-    copters: int = typer.Option(7, "--copters", "-n", help="copters in the world"),
+    copters: Optional[int] = typer.Option(None, "--copters", "-n", help="copters in the world (default 7; "
+                                          "ardupilot-json: 1)"),
     genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="vehicle identity"),
@@ -58,18 +59,30 @@ def sim(
                                                  "agents only"),
     backend: str = typer.Option("mavlink", "--backend", help="mavlink (the world above) or ardupilot-json (FINken "
                                 "physics for a real `arducopter --model JSON`)"),
-    instance: int = typer.Option(0, "--instance", help="ardupilot-json: ArduPilot instance, UDP 9002 + 10 x I"),
+    instance: int = typer.Option(0, "--instance", help="ardupilot-json: ArduPilot instance of copter 0, UDP 9002 + "
+                                 "10 x I (copter k pairs with -I<I+k>)"),
+    json_free_ports: bool = typer.Option(False, "--json-free-ports", help="ardupilot-json: bind free UDP ports and "
+                                         "print them (each firmware's --sim-port-out; fly --sim --arducopter)"),
 ):
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
         return
-    if backend != "mavlink":  # issue 7: JSON-SITL physics (sim_bridge.ardupilot_json)
-        from sim_bridge.ardupilot_json import sim_command
+    if backend not in ("mavlink", "ardupilot-json"):
+        raise SpocInputError("--backend", f"must be mavlink or ardupilot-json (got {backend!r})")
+    if backend == "ardupilot-json":  # real firmwares on one JSBSim world (sim_bridge.json_world)
+        from sim_bridge.json_world import json_world_command
 
-        sim_command(backend, genome, mission, instance, duration)
+        copters = 1 if copters is None else copters
+        check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one firmware each)")
+        if not (speed >= 0 and speed <= 1000):
+            raise SpocInputError("--speed", f"must lie in [0, 1000] (got {speed})")
+        json_world_command(genome, mission, copters, instance, json_free_ports, seed, speed, fleet, zenoh_connect,
+                           zenoh_listen, not no_zenoh, lockstep, lockstep_grace, not lockstep_no_coordinator, duration,
+                           firmware)
         return
     from sim_bridge.runtime import SimConfig, SimRuntime
 
+    copters = 7 if copters is None else copters
     if genome is None:
         raise SpocInputError("--genome", "missing; give the genome file the copters carry")
     check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one MAVLink system id each)")

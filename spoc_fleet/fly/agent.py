@@ -80,6 +80,9 @@ class AgentSettings:
     watchdog_s: float = 1.0  # mission time without a control-loop tick (while offboard) before the agent holds
     test_faults: bool = False  # simulation only: SIGUSR1 freezes the control loop (fault `freeze-agent`)
     lockstep: bool = False  # simulation: sim time from the world's ticks, one answer per tick (fly --sim)
+    # lockstep with real firmware (fly --sim --arducopter): arm, climb and start offboard while the world runs free
+    # (the firmware handles MAVLink only while its clock runs), and join the ticks once ready
+    lockstep_join_ready: bool = False
     sysid: int = 1  # the copter's MAVLink system id: the agent speaks as agent_system_id(sysid), component 191, the
     #                 id the exported SYSID_MYGCS / MAV_GCS_SYSID names, so the GCS failsafe watches this agent
 
@@ -520,8 +523,9 @@ class Agent:
         self._event(f"armed, taking off to {alt} m")
         end = time.monotonic() + sf.takeoff_timeout_s / s.speed
         t_end = self.mission_now_s() + sf.takeoff_timeout_s
+        ticking = self.clock is not None and not s.lockstep_join_ready
         while True:
-            if self.clock is not None:
+            if ticking:
                 await self._next_tick()  # the first tick answered is the join
             cmd = self._take_command()
             if cmd in ("land", "abort", "kill"):  # the fleet aborts (another copter failed): come down now
@@ -530,9 +534,9 @@ class Agent:
             n, e, d = self.latest.position_ned
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
-            if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
+            if self.mission_now_s() > t_end if ticking else time.monotonic() > end:
                 raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s")
-            if self.clock is None:
+            if not ticking:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
         self.safety = SafetyLayer(s.mission, home_ne=(0.0, 0.0))
@@ -720,8 +724,12 @@ class Agent:
         need_ranges = self.s.ranges_source == "zenoh" and self.s.copter_id not in t.muted
         seq = t.command_seq
         end = time.monotonic() + 2.0  # Zenoh delivers them before the tick; allow the callbacks to catch up
+        # at tick 0 also the coordinator's heartbeat of that instant (it sends it before answering): an agent that
+        # joins once ready (real firmware) works on tick 0 in its control loop, where the heartbeat's age counts
+        need_hb = t.tick == 0 and "coordinator" not in t.dropped
         while (la.pose_time_s < t.time_s - 1e-9 or (need_ranges and la.ranges_time_s < t.time_s - 1e-9)
-               or la.command_seq < seq) and time.monotonic() < end:
+               or la.command_seq < seq or (need_hb and la.heartbeat_time_s < t.time_s - 1e-9)) \
+                and time.monotonic() < end:
             await asyncio.sleep(0.001)
         return t
 
@@ -792,6 +800,7 @@ class Agent:
                 return await self._land(act, off)
             elif d.action == "kill":
                 self.phase = "landed"
+                self._leave_before_command()
                 await self._call(act.kill(), "kill the motors")
                 self._event("motors killed on the coordinator's command", "error")
                 return 0
@@ -803,8 +812,16 @@ class Agent:
                     pass
                 return 1
 
+    def _leave_before_command(self) -> None:
+        """Real firmware in lockstep: a command that waits for the flight controller's answer (land, offboard stop,
+        kill) would wait for ever while the world stands at this tick; leave the ticks first, so the world's clock
+        (and with it the firmware's) runs on while the command is answered."""
+        if self.clock is not None and self.s.lockstep_join_ready:
+            self.clock.leave()
+
     async def _land(self, act, off) -> int:
         self.phase = "landing"
+        self._leave_before_command()
         if self._watchdog is not None:
             self._watchdog.disarm()
         if self._offboard:  # MAVSDK stops resending the setpoint (ArduCopter: BRAKE), then LAND

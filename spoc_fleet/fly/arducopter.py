@@ -169,8 +169,9 @@ class ArduCopterSitl:
             a += ["--home", f"{lat:.7f},{lon:.7f},{alt:.9g},{hdg:.9g}"]
         return a + list(self.extra_args)  # `wipe` is done by start(), not by -w (see there)
 
-    def start(self, ready_timeout_s: float = 60.0) -> "ArduCopterSitl":
-        """Start the process and wait until SERIAL0..2 accept TCP connections (boot, not flight readiness)."""
+    def launch(self) -> "ArduCopterSitl":
+        """Start the process without waiting. With `--model JSON` the firmware opens its MAVLink ports only once
+        its physics peer answers (it blocks on the first servo packet's reply), so the peer must run first."""
         self.workdir.mkdir(parents=True, exist_ok=True)
         if self.wipe:  # not SITL's -w: a reboot re-executes the process with its own argv, and -w would wipe again
             (self.workdir / "eeprom.bin").unlink(missing_ok=True)  # (the parameters a loader just wrote and rebooted for)
@@ -178,6 +179,15 @@ class ArduCopterSitl:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
                                          preexec_fn=preexec_die_with_parent)
+        return self
+
+    def start(self, ready_timeout_s: float = 60.0) -> "ArduCopterSitl":
+        """Start the process and wait until SERIAL0..2 accept TCP connections (boot, not flight readiness)."""
+        self.launch()
+        return self.wait_ports(ready_timeout_s)
+
+    def wait_ports(self, ready_timeout_s: float = 60.0) -> "ArduCopterSitl":
+        """Wait until SERIAL0..2 accept TCP connections; a process that exits or hangs is an error (and stopped)."""
         deadline = time.monotonic() + ready_timeout_s
         for port in (self.ports.serial0, self.ports.serial1, self.ports.serial2):
             while not self._accepts(port):

@@ -389,10 +389,13 @@ class Coordinator:
     async def _ticks_until(self, ok, budget_s: float, what: str, phase: str | None = None) -> None:
         """Answer ticks until ok() at one of them (then that tick is still ours to act on), within budget_s sim s;
         with `phase`, CopterFailed as soon as a copter errs."""
-        t0 = self.clock.now_s
+        t0 = self.clock.now_s if self.tick_msg is not None else None  # before the first tick: from that tick (a
+        #   world of real firmware runs free until its copters are ready, so the first tick comes late in sim time)
         last = None
         while True:
             t = await self._tick()
+            if t0 is None:
+                t0 = t.time_s
             if ok():
                 return
             if phase is not None:
@@ -431,8 +434,10 @@ class Coordinator:
         finally:
             self.command("land")
         try:
-            await self._ticks_until(lambda: all(t.lost or self._phase(i) in ("landed", "error", "left")
-                                                for i, t in tr.items()), self.mission.safety.coordinator_landing_s,
+            # an agent that left the ticks to land (real firmware) says "landed" in its status, not in an answer
+            await self._ticks_until(lambda: all(t.lost or self._phase(i) in ("landed", "error", "left") or (
+                t.status is not None and t.status.phase in ("landed", "error")) for i, t in tr.items()),
+                                    self.mission.safety.coordinator_landing_s,
                                     "landing")
         except FleetNotReady as exc:
             self.log_event("coordinator", str(exc), "warning")

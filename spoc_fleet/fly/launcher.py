@@ -30,7 +30,7 @@ from ..core.bus import open_router
 from .coordinator import Coordinator, FleetNotReady
 
 log = logging.getLogger("spoc_fleet.fly")
-FAULT_RE = re.compile(r"^(kill-agent|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
+FAULT_RE = re.compile(r"^(kill-agent|kill-firmware|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
 AGENT_EXIT_GRACE_S = 60.0  # wall: for a landed agent to close its links and exit (an emulated CPU is slow)
 GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
            b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
@@ -50,8 +50,8 @@ def parse_fault(text: str, n_copters: int, ids: list[int] | None = None) -> Faul
     """`ids`: the fleet's copter ids (rehearsal), else copters 0..n_copters-1."""
     m = FAULT_RE.match(text)
     if not m:
-        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5, garbage:0@1 or "
-                                        f"freeze-agent:1@5 "
+        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5, garbage:0@1, "
+                                        f"freeze-agent:1@5 or (--arducopter) kill-firmware:1@5 "
                                         f"(got {text!r})")
     f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
     if ids is not None:
@@ -295,6 +295,10 @@ class FaultInjector:
         coord.log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
         if f.kind == "kill-agent":
             kids.kill(f"agent-{f.copter_id}")
+        elif f.kind == "kill-firmware":  # fly --sim --arducopter: the copter's ArduCopter SITL process
+            if f"firmware-{f.copter_id}" not in kids.procs:
+                coord.log_event("fault", "kill-firmware needs --arducopter (real firmware processes)", "warning")
+            kids.kill(f"firmware-{f.copter_id}")
         elif f.kind == "freeze-agent":
             proc = kids.procs.get(f"agent-{f.copter_id}")
             if proc is not None and proc.poll() is None:

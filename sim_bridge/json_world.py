@@ -1,0 +1,503 @@
+"""ONE JSBSim world for N real ArduPilot firmwares (`arducopter --model JSON`), stepped in lockstep.
+
+Each firmware sends one servo packet per physics frame to its own UDP socket here and blocks for the reply
+(libraries/SITL/SIM_JSON.cpp at ArduPilot 90700977: `output_servos` sends `<HHI16H` from the firmware's
+socket to `--sim-port-out`, `recv_fdm` waits on that same socket for the reply, re-sending the servos after
+1 s without one; `--sim-port-in` is not used by the JSON backend). This world waits until every live
+firmware has sent its next frame, steps all N FINkens once together (so ranges between copters and the
+collision rule see one instant), and replies to each.
+
+The physics rate is the world's: the reply's `timestamp` advances by `1 / physics_rate_hz`, and the firmware
+takes its frame time from it (`recv_fdm`: `adjust_frame_time(1 / deltat)`; `update` then moves `rate_hz`
+towards `SCHED_LOOP_RATE` by at most 1 Hz). Measured with this binary: it asks `frame_rate` 1200 until the
+first reply, then 401 with 400 Hz timestamps, i.e. one physics frame per 400 Hz main loop; stepping JSBSim at
+1200 Hz costs three times the frames for the same sim time (docs/simulation-jsbsim.md, "Real firmware").
+
+Lockstep with the agents (`lockstep=True`): the firmware only handles MAVLink while its clock runs, so the
+arming and take-off cannot happen at a standing tick. Until every agent reports `ready` (status on the bus)
+the world runs free (paced by `speed`), publishing ranges and poses at the sonar rate; then it publishes
+tick 0 and from there stands at every control tick until every live participant answered
+(`sim_bridge.lockstep.LockstepGate`): the firmwares block in `recv_fdm` meanwhile, and an agent's setpoint,
+already in the firmware's TCP buffer, is read at the tick's instant when the clock goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY
+from spoc_fleet.core.episode import collided_now
+from spoc_fleet.core.genome import Genome
+from spoc_fleet.core.messages import PoseMessage, StatusMessage, check_fleet_name, copter_key, decode_lockstep
+
+from .ardupilot_json import (BASE_PORT, MalformedPacket, launch_line, motor_commands, parse_servo_packet,
+                             quaternion_from_rpy)
+from .batch.simulator import formation
+from .ranges import RangeService
+
+log = logging.getLogger("sim_bridge.json_world")
+
+# ArduCopter refuses to arm unless its gyro rate is at least 1.8 x SCHED_LOOP_RATE (400 Hz by default): "Arm: Gyro 0
+# rate 400Hz < loop ratex1.8 720Hz" with 400 Hz physics (SITL's IMU samples once per physics frame). 800 Hz is
+# the lowest multiple of the loop rate it accepts; SITL's own default is 1200.
+PHYSICS_RATE_HZ = 800.0
+FDM_RATE_HZ = 400.0  # JSBSim's own step (twice the simulated-vehicle world's 200 Hz): one per firmware main loop
+
+
+def _wrap_pi(x: float) -> float:
+    return (x + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _interpolate(p, q, a: float) -> list[float]:
+    """A state a of the way from p to q (FinkenFDM.read rows; roll, pitch, yaw at 6..8 the short way round)."""
+    out = [x + a * (y - x) for x, y in zip(p, q)]
+    for i in (6, 7, 8):
+        out[i] = _wrap_pi(p[i] + a * _wrap_pi(q[i] - p[i]))
+    return out
+FIRST_FRAME_TIMEOUT_S = 120.0  # wall: every firmware's first servo packet (process start, eeprom wipe)
+DEAD_AFTER_S = 5.0  # wall without a packet from a firmware that was sending: it is gone (it re-sends every 1 s)
+RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop and silence
+RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
+N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
+BOOT_DONE_PHASES = ("ready", "error", "landed")
+
+
+@dataclass
+class JsonLink:
+    """One firmware's physics socket: the packet waiting for its reply, the last reply (for re-sends)."""
+
+    copter_id: int
+    sock: socket.socket
+    pending: object = None  # ServoPacket waiting for the next step
+    addr: tuple | None = None
+    last_count: int | None = None
+    last_reply: bytes = b""
+    last_rx_wall: float = 0.0
+    last_reply_wall: float = 0.0
+    dead_at_s: float | None = None  # sim time it stopped sending
+    counts: dict = field(default_factory=lambda: {"frames": 0, "resend": 0, "malformed": 0, "reset": 0})
+
+    @classmethod
+    def bind(cls, copter_id: int, host: str = "127.0.0.1", port: int = 0) -> "JsonLink":
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((host, port))  # 0 = free: the firmware is then started with --sim-port-out = this port
+        s.settimeout(RECV_POLL_S)
+        return cls(copter_id, s)
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    @property
+    def alive(self) -> bool:
+        return self.dead_at_s is None
+
+    def handle(self, data: bytes, addr) -> None:
+        """One datagram: a new frame becomes `pending`; a re-sent one (same frame_count as the frame last answered)
+        is answered again only when that answer is long gone (lost), never twice in a row otherwise: a second copy
+        of a reply in the firmware's buffer would be read as the next frame (time standing still for a frame)."""
+        self.last_rx_wall = now = time.monotonic()
+        try:
+            pkt = parse_servo_packet(data)
+        except MalformedPacket as exc:
+            self.counts["malformed"] += 1
+            if self.counts["malformed"] in (1, 100):
+                log.warning("copter %d: dropped servo packet: %s", self.copter_id, exc)
+            return
+        self.addr = addr
+        if self.last_count is not None and pkt.frame_count == self.last_count:
+            self.counts["resend"] += 1
+            if self.pending is None and now - self.last_reply_wall > RESEND_AFTER_S:
+                self.sock.sendto(self.last_reply, addr)
+                self.last_reply_wall = now
+            return
+        if self.last_count is not None and pkt.frame_count < self.last_count:
+            self.counts["reset"] += 1  # the firmware restarted (a reboot re-executes SITL)
+            log.warning("copter %d: frame_count went back from %d to %d: the firmware restarted",
+                        self.copter_id, self.last_count, pkt.frame_count)
+        self.pending = pkt
+
+    def wait_pending(self, stop: threading.Event, limit_s: float) -> bool:
+        """Block until this firmware's next frame is pending (True); False when stopped or silent for `limit_s`."""
+        while self.pending is None:
+            if stop.is_set():
+                return False
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except socket.timeout:
+                if time.monotonic() - self.last_rx_wall > limit_s:
+                    return False
+                continue
+            except OSError:
+                return False
+            self.handle(data, addr)
+        return True
+
+    def reply(self, payload: bytes) -> None:
+        pkt, self.pending = self.pending, None
+        self.last_count = pkt.frame_count
+        self.last_reply = payload
+        self.last_reply_wall = time.monotonic()
+        self.counts["frames"] += 1
+        try:
+            self.sock.sendto(payload, self.addr)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def fdm_reply(time_s: float, state, accel_ned, rng: str) -> bytes:
+    """The JSON physics reply (SIM_JSON.cpp keys), one object framed by newlines. Plain floats and one format
+    string: json.dumps of a dict and numpy rotations cost 46 + 40 us a frame, this about 12."""
+    n, e, d, vn, ve, vd, roll, pitch, yaw, p, q, r = state
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw),
+                              math.sin(yaw))
+    an, ae, ad = accel_ned
+    ad -= GRAVITY  # specific force = kinematic acceleration - gravity, in the world frame, then R_nb^T
+    fx = cp * cy * an + cp * sy * ae - sp * ad
+    fy = (sr * sp * cy - cr * sy) * an + (sr * sp * sy + cr * cy) * ae + sr * cp * ad
+    fz = (cr * sp * cy + sr * sy) * an + (cr * sp * sy - sr * cy) * ae + cr * cp * ad
+    qw, qx, qy, qz = quaternion_from_rpy(roll, pitch, yaw)
+    return (f'\n{{"timestamp":{time_s:.6f},"imu":{{"gyro":[{p:.9g},{q:.9g},{r:.9g}],'
+            f'"accel_body":[{fx:.9g},{fy:.9g},{fz:.9g}]}},"position":[{n:.9g},{e:.9g},{d:.9g}],'
+            f'"velocity":[{vn:.9g},{ve:.9g},{vd:.9g}],"quaternion":[{qw:.12g},{qx:.12g},{qy:.12g},{qz:.12g}]'
+            f'{rng}}}\n').encode()
+
+
+class JsonWorld:
+    """N FINkens for N JSON firmwares, lockstep between them (and with the agents when `gate` is given)."""
+
+    def __init__(self, genome: Genome, mission, n_copters: int, seed: int = 0,
+                 physics_rate_hz: float = PHYSICS_RATE_HZ, fdm_rate_hz: float = FDM_RATE_HZ, speed: float = 0.0, initial_positions_ned=None,
+                 rangefinder_genes: list[int | None] | None = None, host: str = "127.0.0.1",
+                 ports: list[int] | None = None):
+        from .jsbsim.fdm import FinkenFDM
+
+        self.genome, self.mission, self.n = genome, mission, int(n_copters)
+        self.dt_s = 1.0 / float(physics_rate_hz)  # one firmware frame
+        self.frames_per_fdm_step = max(1, int(round(physics_rate_hz / fdm_rate_hz)))
+        self.fdm_dt_s = self.dt_s * self.frames_per_fdm_step
+        self.speed = float(speed)
+        if initial_positions_ned is None:
+            init = formation(self.n, mission)
+            init[:, 2] = 0.0  # on the ground: the firmware arms and takes off
+        else:
+            init = np.array(initial_positions_ned, float).reshape(self.n, 3)
+        yaw0 = math.radians(mission.scenario.initial_yaw_deg)
+        self.fdms = [FinkenFDM(mission, genome, self.fdm_dt_s, init[k], yaw0) for k in range(self.n)]
+        self.rotors = self.fdms[0].rotor_count
+        self._rows = self._fdm_rows = self._prev = [f.read() for f in self.fdms]
+        self._acc_rows = [[0.0, 0.0, 0.0] for _ in range(self.n)]
+        # the collision rule every 1/200 s, as the simulated-vehicle world checks it at each of its 200 Hz steps
+        self.collision_every = max(1, int(round(physics_rate_hz / 200.0)))
+        self.steps = 0
+        self.source = uuid.uuid4().hex[:12]
+        rng = np.random.default_rng(int(seed))  # as the runtime draws it: the (unused) gust seed, then the sonars
+        rng.integers(2**63)
+        self.ranges = RangeService(genome, mission, self.n, rng, self.source)
+        self._rng_text = [""] * self.n
+        self.per_tick = max(1, int(round(self.ranges.interval_s / self.dt_s)))
+        # rng_k: RNGFNDk of the exported file (k = 1: the altitude sonar, the others a genome sensor each)
+        self.rangefinder_genes = list(rangefinder_genes or [None])[:N_RNG]
+        self.links = []
+        try:
+            for i in range(self.n):
+                self.links.append(JsonLink.bind(i, host, ports[i] if ports else 0))
+        except OSError:
+            self.close()
+            raise
+        self.collision_s: float | None = None
+        self.overruns = 0
+        self.waited_frames_wall_s = 0.0
+        self._started_wall: float | None = None
+        self.sampled()
+
+    @property
+    def time_s(self) -> float:
+        return self.steps * self.dt_s
+
+    @property
+    def ports(self) -> list[int]:
+        return [link.port for link in self.links]
+
+    def positions_ned(self) -> np.ndarray:
+        return np.array([r[0:3] for r in self._rows])
+
+    def yaws_rad(self) -> np.ndarray:
+        return np.array([r[8] for r in self._rows])
+
+    # ---- frames --------------------------------------------------------------------------------
+    def wait_frames(self, stop: threading.Event) -> bool:
+        """Until every live firmware's next frame is here (True), or stop / all gone (False). One blocking receive
+        per firmware in turn: they all run meanwhile, so the wait is the slowest one's (no select loop per frame)."""
+        t0 = time.monotonic()
+        if self._started_wall is None:
+            self._started_wall = t0
+            for lk in self.links:
+                lk.last_rx_wall = t0
+        for lk in self.links:
+            if lk.alive and not lk.wait_pending(stop, FIRST_FRAME_TIMEOUT_S if lk.last_count is None else DEAD_AFTER_S):
+                if stop.is_set():
+                    return False
+                lk.dead_at_s = self.time_s
+                log.error("copter %d: no frame from its firmware: gone at sim time %.2f s; its FINken's motors stop",
+                          lk.copter_id, self.time_s)
+        self.waited_frames_wall_s += time.monotonic() - t0
+        return any(lk.alive for lk in self.links)
+
+    def step(self) -> None:
+        """One firmware frame for every copter. JSBSim steps once per `frames_per_fdm_step` frames (at 1/dt of
+        `fdm_rate_hz`) with the pending motor outputs of the frame that starts the step; the frames inside a step
+        see the state interpolated linearly in time (angles the short way round), so the firmware's IMU samples a
+        smooth state at the frame rate. ArduCopter sets its motors once per 400 Hz main loop, so both frames of a
+        400 Hz step carry the same outputs but for the odd loop that straddles two steps. Plain lists: numpy on
+        7 x 12 numbers per frame costs more than it saves."""
+        k = self.steps % self.frames_per_fdm_step
+        if k == 0:
+            zero = [0.0] * self.rotors
+            inv_dt = 1.0 / self.fdm_dt_s
+            self._prev = self._fdm_rows
+            rows, acc = [], []
+            for f, lk, old in zip(self.fdms, self.links, self._prev):
+                row = f.step(motor_commands(lk.pending.pwm_us, self.rotors) if lk.pending is not None else zero)
+                rows.append(row)
+                acc.append([(row[3] - old[3]) * inv_dt, (row[4] - old[4]) * inv_dt, (row[5] - old[5]) * inv_dt])
+            self._fdm_rows, self._acc_rows = rows, acc
+        self.steps += 1
+        k += 1
+        if k == self.frames_per_fdm_step:
+            self._rows = self._fdm_rows
+        else:
+            a = k / self.frames_per_fdm_step
+            self._rows = [_interpolate(p, q, a) for p, q in zip(self._prev, self._fdm_rows)]
+        if self.steps % self.collision_every == 0 and self.collision_s is None and collided_now(
+                [r[:3] for r in self._fdm_rows], self.mission):
+            self.collision_s = self.time_s  # the next tick reports it (the coordinator counts it in the swarm phase)
+
+    @property
+    def state(self) -> np.ndarray:
+        """(C, 12) raw states (see `FinkenFDM.read`)."""
+        return np.array(self._rows)
+
+    def sampled(self) -> None:
+        """The sonars were sampled (10 Hz, every sonar of the FINken, the downward one included): the firmwares'
+        rangefinders read these until the next sample, as the JSON reply's rng_1.. (formatted once here)."""
+        latest = self.ranges.latest_m.tolist()
+        self._rng_text = ["".join(f',"rng_{k + 1}":{x:.4f}' for k, x in enumerate(self.rng_m(i, latest)))
+                          for i in range(self.n)]
+
+    def rng_m(self, i: int, latest) -> list[float]:
+        """rng_1..: the altitude sonar (height above the ground), then the instances' genome sensors."""
+        return [max(-self._rows[i][2], 0.0) + 0.05 if gene is None else latest[i][gene]  # sonar ~5 cm above feet
+                for gene in self.rangefinder_genes]
+
+    def reply_all(self) -> None:
+        t = self.time_s
+        for i, lk in enumerate(self.links):
+            if lk.pending is not None:
+                lk.reply(fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
+
+    def close(self) -> None:
+        for lk in self.links:
+            lk.close()
+
+    def stats(self) -> dict:
+        return {"sim_time_s": round(self.time_s, 6), "steps": self.steps, "physics_rate_hz": 1.0 / self.dt_s,
+                "overruns": self.overruns,
+                "links": {lk.copter_id: {**lk.counts, "dead_at_s": lk.dead_at_s} for lk in self.links}}
+
+
+class JsonWorldRuntime:
+    """The world's loop with the bus: ranges and poses at the sonar rate, the boot, then lockstep ticks."""
+
+    def __init__(self, world: JsonWorld, session=None, fleet: str = "sim", lockstep: bool = False,
+                 grace_s: float = 10.0, coordinator: bool = True):
+        check_fleet_name(fleet)
+        self.world, self.session, self.fleet = world, session, fleet
+        self.bus = self.gate = None
+        self._stop = threading.Event()
+        self.ticks = 0
+        self._report_wall = time.monotonic()
+        self.booting = lockstep
+        self._phases: dict[int, str] = {}
+        self._status_sub = None
+        if session is not None:
+            from spoc_fleet.core.bus import FleetPublisher
+
+            self.bus = FleetPublisher(session, fleet, world.n, world.source)
+        if lockstep:
+            if session is None:
+                raise ValueError("lockstep needs the bus")
+            from .lockstep import LockstepGate
+
+            self.gate = LockstepGate(session, fleet, world.n, world.source, grace_s, coordinator=coordinator)
+            self._status_sub = session.declare_subscriber(copter_key(fleet, "*", "status"), self._on_status)
+
+    def _on_status(self, sample) -> None:  # Zenoh's thread
+        msg = decode_lockstep(StatusMessage, sample.payload.to_bytes())
+        if msg is not None:
+            self._phases[msg.copter_id] = msg.phase
+
+    def boot_done(self) -> bool:
+        return len(self._phases) >= self.world.n and all(
+            self._phases.get(i) in BOOT_DONE_PHASES for i in range(self.world.n))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _publish(self, t: float) -> None:
+        w = self.world
+        w.ranges.sample(t, w.positions_ned(), w.yaws_rad())
+        w.sampled()
+        if self.bus is None:
+            return
+        for i in range(w.n):
+            self.bus.publish_ranges(w.ranges.message(i))
+        for i in range(w.n):
+            n, e, d, vn, ve, vd, roll, pitch, yaw = w._rows[i][:9]
+            self.bus.publish_pose(PoseMessage(copter_id=i, time_s=t, source=w.source, position_ned_m=(n, e, d),
+                                              velocity_ned_mps=(vn, ve, vd), attitude_rpy_rad=(roll, pitch, yaw)))
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve the firmwares until stop(), `duration_s` of sim time, or every firmware is gone."""
+        w, stop = self.world, self._stop
+        wall0 = sim0 = None
+        while not stop.is_set():
+            if not w.wait_frames(stop):
+                break
+            if w.speed > 0:
+                if wall0 is None:
+                    wall0, sim0 = time.monotonic(), w.time_s
+                wait = wall0 + (w.time_s + w.dt_s - sim0) / w.speed - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                elif wait < -0.25:
+                    w.overruns += 1
+                    wall0 -= wait
+            w.step()
+            t = w.time_s
+            if w.steps % w.per_tick == 0:
+                if w.steps % (w.per_tick * 100) == 0:
+                    now = time.monotonic()
+                    log.warning("sim time %.1f s, wall %.1f s since the last report (%s)", t,
+                                now - self._report_wall, "booting" if self.booting else f"tick {self.ticks}")
+                    self._report_wall = now
+                self._publish(t)
+                if self.gate is not None and not (self.booting and not self.boot_done()):
+                    if self.booting:
+                        self.booting = False
+                        log.warning("every agent is %s at sim time %.2f s: lockstep ticks from here",
+                                    "/".join(sorted(set(self._phases.values()))), t)
+                    self.gate.wait(self.ticks, t, [], (), stop, w.collision_s)
+                    w.collision_s = None
+                    self.ticks += 1
+                    if not self.gate.active:
+                        log.info("every participant has left at sim time %.2f s", t)
+                    wall0 = None  # pace again from here: the stand took wall time, not sim time
+                    for lk in w.links:  # a stand is not silence
+                        lk.last_rx_wall = max(lk.last_rx_wall, time.monotonic())
+            w.reply_all()
+            if duration_s is not None and t + 1e-9 >= duration_s:
+                break
+
+    def close(self) -> None:
+        self._stop.set()
+        for x in (self._status_sub,):
+            if x is not None:
+                try:
+                    x.undeclare()
+                except Exception:
+                    pass
+        if self.gate is not None:
+            self.gate.close()
+        self.world.close()
+
+    def stats(self) -> dict:
+        out = self.world.stats()
+        out["ticks"] = self.ticks
+        if self.gate is not None:
+            out["lockstep"] = {"dropped": list(self.gate.dropped), "waited_wall_s": round(self.gate.waited_wall_s, 3)}
+        return out
+
+
+
+def rangefinder_genes(genome: Genome, firmware: str) -> list[int | None]:
+    """rng_k -> the genome sensor RNGFNDk of the exported file holds (None: the downward altitude sonar)."""
+    from spoc_fleet.core.rangefinders import rangefinder_instances
+
+    by_instance = {ri.instance: ri.gene for ri in rangefinder_instances(genome, firmware)}
+    return [by_instance.get(k) for k in range(1, N_RNG + 1)]
+
+
+def json_world_command(genome_path, mission_path, copters: int = 1, instance: int = 0, free_ports: bool = False,
+                       seed: int = 0, speed: float = 0.0, fleet: str = "sim", zenoh_connect=(), zenoh_listen=(),
+                       zenoh: bool = True, lockstep: bool = False, grace_s: float = 10.0, coordinator: bool = True,
+                       duration_s: float = 0.0, firmware: str = "copter-4.7") -> dict:
+    """`spoc-fleet sim --backend ardupilot-json`: one world for `copters` JSON firmwares until SIGINT/SIGTERM (or
+    `duration_s` of sim time). Prints one line per copter naming its UDP port (`--sim-port-out` of its firmware)."""
+    import json
+    import signal
+    import sys
+
+    from spoc_fleet.core.errors import SpocInputError
+    from spoc_fleet.core.genome import load_genome
+    from spoc_fleet.core.mission import load_mission
+
+    from .jsbsim_backend import validate
+
+    if genome_path is None:
+        raise SpocInputError("--genome", "missing; give the genome file the FINkens carry")
+    top = (65535 - BASE_PORT) // 10 - copters + 1
+    if not free_ports and not 0 <= instance <= top:
+        raise SpocInputError("--instance", f"must lie in [0, {top}] (UDP 9002 + 10 x instance, one per copter)")
+    if not duration_s >= 0:
+        raise SpocInputError("--duration", f"must be >= 0 (got {duration_s})")
+    m = load_mission(mission_path)
+    g = load_genome(genome_path, m.sensors)
+    validate([g], m, copters)
+    ports = None if free_ports else [BASE_PORT + 10 * (instance + k) for k in range(copters)]
+    try:
+        world = JsonWorld(g, m.with_changes(scenario={"swarm_size": copters}), copters, seed=seed, speed=speed,
+                          rangefinder_genes=rangefinder_genes(g, firmware), ports=ports)
+    except OSError as exc:
+        raise SpocInputError("--instance", f"UDP ports {ports} are not free ({exc.strerror}); is another world "
+                                           f"running? pick another --instance") from None
+    session = None
+    if zenoh:
+        from spoc_fleet.core.bus import open_session
+
+        session = open_session(tuple(zenoh_listen), tuple(zenoh_connect))
+    rt = JsonWorldRuntime(world, session, fleet, lockstep, grace_s, coordinator)
+    old = {s: signal.signal(s, lambda _s, _f: rt.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for i, p in enumerate(world.ports):
+            print(f"copter {i}: json udp 127.0.0.1:{p}")
+        how = ("arducopter --model JSON:127.0.0.1 ... --sim-port-out PORT (each copter's port above)" if free_ports
+               else "; ".join(launch_line(instance + k) for k in range(copters)))
+        print(f"ardupilot-json: {copters} FINkens, {1 / world.dt_s:g} Hz frames (genome {g.sha256()[:12]}, mission "
+              f"{m.name}); start ArduPilot with: {how}")
+        sys.stdout.flush()
+        rt.run(duration_s if duration_s > 0 else None)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        stats = rt.stats()
+        rt.close()
+        if session is not None:
+            session.close()
+    print(f"stopped at sim time {world.time_s:.3f} s: " + json.dumps(
+        {k: v for k, v in stats.items() if k != "sim_time_s"}, sort_keys=True), file=sys.stderr)
+    return stats

@@ -1,0 +1,280 @@
+"""`fly --sim --arducopter PATH`: N real ArduCopter SITL firmwares flying on ONE JSBSim world, in lockstep.
+
+The world (`spoc-fleet sim --backend ardupilot-json`, `sim_bridge.json_world`) holds every FINken and binds one
+free UDP port per copter; each firmware (`spoc_fleet.fly.arducopter.ArduCopterSitl`, `--model JSON`, its own
+working directory and free TCP ports) sends its servo outputs there (`--sim-port-out`). Each copter's agent
+flies its firmware over MAVSDK on SERIAL2 (TELEM2, the companion port), the coordinator runs the mission as in
+`fly --sim`. Until every agent is ready the world runs free (the firmware handles MAVLink only while its clock
+runs: EKF, arming, take-off); from then on it stands at every control tick until every agent and the
+coordinator answered (docs/fly.md, "Real firmware in the loop").
+
+Each firmware carries the genome's stock FINken file for its release (`genome_export.params`, the facts of
+`copter-<major.minor>`), with what SITL needs as a user's SITL setup has it: ArduPilot's own SITL defaults
+(copter.parm beside the binary, as ArduPilot's autotest loads them), rangefinders of TYPE 100 (SITL: the
+readings come in the JSON reply as rng_1..rng_6) and FRAME_TYPE 1 (quad-X, the FINken; copter.parm says 0 =
+plus). Names the binary does not have (its apm.pdef.xml) are left out and named.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gzip
+import logging
+import re
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.fc_params import FIRMWARES as STOCK_FIRMWARES, FcParam, sim_copter_sysid
+
+from .arducopter import ArduCopterBinary, ArduCopterSitl, SitlPorts, check_arducopter
+
+log = logging.getLogger("spoc_fleet.fly.realfw")
+
+RNGFND_TYPE_SITL = 100  # AP_RangeFinder_SITL: reads the simulator's rangefinder (the JSON reply's rng_N)
+JSON_RANGEFINDERS = 6  # SIM_JSON.cpp's keytable has rng_1..rng_6; other instances would report "No Data" (TYPE 0)
+FRAME_TYPE_X = 1  # the FINken is a quad-X (libraries/AP_Motors/AP_Motors_Class.h: MOTOR_FRAME_TYPE_X = 1)
+SITL_DEFAULTS = "copter.parm"  # ArduPilot's Tools/autotest/default_params/copter.parm, beside the binary
+PDEF_NAME = "apm.pdef.xml.gz"
+FIRMWARE_SPEEDUP = 100.0  # the world paces; the firmware must never sleep on its own (SIM_JSON time_advance)
+_PDEF_PARAM = re.compile(rb'<param [^>]*?name="(?:[A-Za-z]+:)?([A-Z0-9_]+)"')
+
+
+@dataclass(frozen=True)
+class RealFirmware:
+    """The binary, the facts its FINken file is built from, the names it has, what was decided and why."""
+
+    binary: ArduCopterBinary
+    facts: str  # "copter-4.7"
+    names: frozenset[str] | None  # the binary's parameter names (its apm.pdef.xml), None when not known
+    pdef: Path | None
+    sitl_defaults: Path | None
+    notes: tuple[str, ...] = ()
+
+
+def pdef_names(path: Path, option: str = "--pdef") -> frozenset[str]:
+    """Every parameter name of an ArduPilot apm.pdef.xml[.gz] (param_parse.py --format xml)."""
+    try:
+        raw = path.read_bytes()
+        data = gzip.decompress(raw) if raw[:2] == b"\x1f\x8b" else raw
+    except (OSError, EOFError, gzip.BadGzipFile) as exc:
+        raise SpocInputError(option, f"{path} cannot be read ({exc})") from None
+    names = frozenset(m.decode() for m in _PDEF_PARAM.findall(data))
+    if not names or b"<paramfile" not in data[:2000]:
+        raise SpocInputError(option, f"{path} is not ArduPilot parameter metadata (apm.pdef.xml: <paramfile> with "
+                                     f"<param name=...>)")
+    return names
+
+
+def resolve_firmware(path, pdef: Path | None = None) -> RealFirmware:
+    """Check everything before anything starts: the binary, its release's facts, its metadata (--pdef, or the
+    apm.pdef.xml.gz beside it). A binary with no facts file and no metadata is refused (SpocInputError)."""
+    binary = check_arducopter(path)
+    major_minor = ".".join(binary.release.split(".")[:2])
+    facts = f"copter-{major_minor}"
+    notes = []
+    if pdef is None and (binary.path.parent / PDEF_NAME).exists():
+        pdef = binary.path.parent / PDEF_NAME
+        notes.append(f"parameter metadata: {pdef} (beside the binary)")
+    if facts not in STOCK_FIRMWARES:
+        known = ", ".join(STOCK_FIRMWARES)
+        nearest = min(STOCK_FIRMWARES, key=lambda f: abs(float(f.split("-")[1]) - float(major_minor)))
+        if pdef is None:
+            raise SpocInputError("--arducopter", f"ArduCopter {binary.version} has no facts file here ({known}); give "
+                                                 f"its parameter metadata with --pdef (apm.pdef.xml from "
+                                                 f"Tools/autotest/param_metadata/param_parse.py)")
+        notes.append(f"ArduCopter {binary.version}: no facts file, the FINken file of {nearest} is used with the "
+                     f"names its metadata has")
+        facts = nearest
+    names = pdef_names(Path(pdef)) if pdef is not None else None
+    if not binary.is_release:
+        if names is None:
+            raise SpocInputError("--arducopter", f"ArduCopter {binary.version} is a development build: its parameters "
+                                                 f"may differ from {facts}'s; give its metadata with --pdef "
+                                                 f"(apm.pdef.xml from param_parse.py on its source)")
+        notes.append(f"ArduCopter {binary.version} is a development build: the {facts} FINken file, limited to the "
+                     f"names its metadata has")
+    defaults = binary.path.parent / SITL_DEFAULTS
+    return RealFirmware(binary, facts, names, Path(pdef) if pdef else None, defaults if defaults.exists() else None,
+                        tuple(notes))
+
+
+def finken_params(genome, mission, fw: RealFirmware, sysid: int) -> tuple[list[FcParam], list[str], list[str]]:
+    """The copter's stock FINken file as this SITL firmware holds it, the names left out (not in the binary) and
+    the rangefinder instances SITL cannot serve (set to TYPE 0)."""
+    from genome_export.params import build_parameters
+
+    pset = build_parameters(genome, mission, "ardupilot", fw.facts, sysid=sysid)
+    out, dropped, unserved = [], [], []
+    for p in pset.params:
+        m = re.fullmatch(r"RNGFND([1-9A])_TYPE", p.name)
+        if m and p.value != 0:  # SITL's rangefinder reads rng_N of the JSON reply, which has rng_1..rng_6 only
+            served = int(m.group(1), 16) <= JSON_RANGEFINDERS
+            p = replace(p, value=float(RNGFND_TYPE_SITL if served else 0))
+            if not served:
+                unserved.append(f"RNGFND{m.group(1)}")
+        g = re.fullmatch(r"RNGFND([1-9A])_(?!TYPE)\w+", p.name)
+        if g and int(g.group(1), 16) > JSON_RANGEFINDERS:
+            continue  # with TYPE 0 the firmware hides the instance's other parameters
+        if fw.names is not None and p.name not in fw.names:
+            dropped.append(p.name)
+            continue
+        out.append(p)
+    if not any(p.name == "FRAME_TYPE" for p in out):
+        out.append(FcParam("FRAME_TYPE", float(FRAME_TYPE_X), 2, "quad-X, the FINken"))
+    # the ids last, as the exported file has them (a GCS loading the file keeps talking to the id it knew)
+    out.sort(key=lambda p: p.name in ("MAV_SYSID", "SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS"))
+    return out, dropped, unserved
+
+
+def param_file_text(params: list[FcParam]) -> str:
+    from genome_export.params import format_value
+
+    return "".join(f"{p.name},{format_value(p)}\n" for p in params)
+
+
+def home_of_site() -> tuple[float, float, float, float]:
+    """The JSBSim site (docs/simulation-jsbsim.md: Magdeburg) as SITL's --home lat,lng,alt,heading."""
+    from sim_bridge.jsbsim.params import load_params
+
+    site = load_params().site
+    return (site.latitude_deg, site.longitude_deg, 50.0, 0.0)
+
+
+@dataclass
+class FirmwareDeath:
+    copter_id: int
+    wall_s: float
+    status: int | None
+    sim_time_s: float | None
+
+
+async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=print, log_dir: Path | None = None,
+                             on_pose=None):
+    """Fly `cfg` (a launcher.SimFlight) with real firmware; returns the coordinator's FlightRecord with
+    `firmware` (per copter: AUTOPILOT_VERSION, the parameter file, deaths) attached."""
+    from spoc_fleet.core.bus import open_router
+
+    from .coordinator import Coordinator
+    from .launcher import Children, FaultInjector, _spoc, _wait_world, _watch, free_tcp_port
+
+    n = cfg.copters
+    files = {}
+    dropped: list[str] = []
+    unserved: list[str] = []
+    for i in range(n):
+        params, dropped, unserved = finken_params(cfg.genome, cfg.mission, fw, sim_copter_sysid(i))
+        files[i] = params
+    port = free_tcp_port()
+    hub = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    sitls: list[ArduCopterSitl] = []
+    session = None
+    deaths: list[FirmwareDeath] = []
+    try:
+        session = open_router([hub])
+        world_args = ["sim", "--backend", "ardupilot-json", "--json-free-ports", "--copters", n, "--genome",
+                      cfg.genome_path, "--speed", cfg.speed, "--fleet", cfg.fleet, "--zenoh-connect", hub,
+                      "--seed", cfg.seed, "--firmware", fw.facts, "--lockstep", "--lockstep-grace",
+                      cfg.lockstep_grace_s]
+        if cfg.mission_path is not None:
+            world_args += ["--mission", cfg.mission_path]
+        world = kids.start("world", _spoc(*world_args))
+        ports = [int(u.rsplit(":", 1)[1]) for u in await _wait_world(world, n, 120.0)]  # "json udp 127.0.0.1:P"
+        home = home_of_site()
+        for i in range(n):
+            wd = work_dir / f"firmware-{i}"
+            wd.mkdir(parents=True, exist_ok=True)
+            pfile = wd / "finken.param"
+            pfile.write_text(param_file_text(files[i]))
+            free = SitlPorts.free()
+            sitl = ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
+                                  defaults=[d for d in (fw.sitl_defaults, pfile) if d is not None],
+                                  speedup=FIRMWARE_SPEEDUP, sysid=sim_copter_sysid(i), home=home, wipe=True,
+                                  ports=replace(free, sim_out=ports[i]))
+            sitls.append(sitl.launch())
+            kids.procs[f"firmware-{i}"] = sitl.proc  # faults (kill-firmware) and the exit watcher see it
+        progress(f"world: {n} JSBSim FINkens for {n} ArduCopter {fw.binary.version} SITL (JSON), Zenoh hub {hub}, "
+                 f"speed {cfg.speed:g} (lockstep once the copters are ready)")
+        for s in sitls:
+            await asyncio.get_running_loop().run_in_executor(None, s.wait_ports, 120.0)
+        for i, s in enumerate(sitls):
+            args = ["agent", "--connection", s.url(2), "--copter-id", i, "--sysid", sim_copter_sysid(i),
+                    "--genome", cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", 1,
+                    "--ranges", cfg.ranges_source, "--lockstep", "--lockstep-join", "ready", "--test-faults",
+                    "--firmware", fw.facts]
+            if cfg.mission_path is not None:
+                args += ["--mission", cfg.mission_path]
+            if log_dir is not None:
+                args.append("--verbose")
+            kids.start(f"agent-{i}", _spoc(*args))
+        progress(f"agents: {n} processes (MAVSDK on each firmware's SERIAL2)")
+        loop = asyncio.get_running_loop()
+        versions_task = asyncio.gather(*(loop.run_in_executor(None, autopilot_version, s) for s in sitls))
+        coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
+                            duration_s=cfg.duration_s, leader_id=0, expected_params=files, progress=progress,
+                            on_pose=on_pose, lockstep=True)
+        faults = FaultInjector(kids, cfg)
+        coord.on_tick = faults.due
+        watcher = asyncio.create_task(_watch(kids, coord, cfg, None))
+        fw_watch = asyncio.create_task(_watch_firmware(sitls, coord, deaths))
+        try:
+            record = await coord.fly(ready_timeout_s=cfg.mission.safety.coordinator_ready_fleet_s)
+        finally:
+            for t in (watcher, fw_watch):
+                t.cancel()
+            await asyncio.gather(watcher, fw_watch, return_exceptions=True)
+        record.firmware = {"binary": str(fw.binary.path), "version": fw.binary.version, "git_hash": fw.binary.git_hash,
+                           "facts": fw.facts, "pdef": str(fw.pdef) if fw.pdef else None, "notes": list(fw.notes),
+                           "left_out": dropped, "rangefinders_off": unserved, "deaths": [d.__dict__ for d in deaths],
+                           "autopilot_version": dict(enumerate(await versions_task))}
+        return record
+    finally:
+        if session is not None:
+            session.close()
+        for s in sitls:
+            s.stop()
+        kids.stop()
+
+
+async def _watch_firmware(sitls, coord, deaths: list) -> None:
+    """A firmware process that exits mid-flight: an error event naming the copter and the sim time."""
+    seen = set()
+    t0 = time.monotonic()
+    while True:
+        for i, s in enumerate(sitls):
+            if i not in seen and s.proc is not None and s.proc.poll() is not None:
+                seen.add(i)
+                now = coord.now_s()
+                deaths.append(FirmwareDeath(i, round(time.monotonic() - t0, 2), s.proc.returncode, now))
+                coord.log_event(f"firmware-{i}", f"ArduCopter SITL of copter {i} exited with status "
+                                                 f"{s.proc.returncode} at sim time {now:.2f} s: {s.tail(3)}", "error")
+        await asyncio.sleep(0.2)
+
+
+VERSION_TYPES = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}  # FIRMWARE_VERSION_TYPE
+
+
+def autopilot_version(sitl: ArduCopterSitl, timeout_s: float = 60.0) -> dict:
+    """AUTOPILOT_VERSION as the firmware reports it on SERIAL0 (MAV_CMD_REQUEST_MESSAGE 148, asked every second
+    until it answers): {"version": "4.7.0", "type": "dev", "git": "90700977"} or {"error": ...}."""
+    from pymavlink import mavutil
+
+    try:
+        m = mavutil.mavlink_connection(sitl.pymavlink_url(0), source_system=254, source_component=190)
+    except OSError as exc:
+        return {"error": str(exc)}
+    try:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m.mav.command_long_send(1 if sitl.sysid is None else sitl.sysid, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)
+            msg = m.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=1.0)
+            if msg is not None:
+                v = msg.flight_sw_version
+                git = bytes(msg.flight_custom_version).rstrip(b"\0").decode(errors="replace")
+                return {"version": f"{v >> 24 & 255}.{v >> 16 & 255}.{v >> 8 & 255}",
+                        "type": VERSION_TYPES.get(v & 255, str(v & 255)), "git": git}
+        return {"error": f"no AUTOPILOT_VERSION within {timeout_s:g} s"}
+    finally:
+        m.close()

@@ -1,0 +1,217 @@
+"""`fly --sim --arducopter PATH`: real ArduCopter SITL firmwares on one JSBSim world (sim_bridge.json_world), the
+agents on their SERIAL2, lockstep once ready; bad input refused before anything starts; faults."""
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from sim_bridge.ardupilot_json import SERVO_16, MAGIC_16
+from sim_bridge.json_world import JsonWorld, fdm_reply, rangefinder_genes
+from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.genome import reference_genome
+from spoc_fleet.core.mission import load_mission
+from spoc_fleet.fly.realfw import JSON_RANGEFINDERS, finken_params, pdef_names, resolve_firmware
+
+REFERENCE = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
+MARK = "SPOC_TEST_FLIGHT"
+
+
+def fake_binary(path: Path, banner: bytes) -> Path:
+    path.write_bytes(b"\x7fELF " + banner + b" Starting SITL input\n")
+    path.chmod(0o755)
+    return path
+
+
+def mine(marker: str) -> list[int]:
+    """Processes whose command line or environment names `marker` (the firmware's argv does not name the test)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if marker.encode() in (d / "cmdline").read_bytes() or marker.encode() in (d / "environ").read_bytes():
+                    out.append(int(d.name))
+            except OSError:
+                continue
+    return out
+
+
+def leftovers(marker: str, wait_s: float = 15.0) -> list[int]:
+    end = time.monotonic() + wait_s
+    while mine(marker) and time.monotonic() < end:
+        time.sleep(0.2)
+    return mine(marker)
+
+
+def fly(tmp_path, *args, timeout=900, wait=True):
+    genome = tmp_path / "genome.json"
+    genome.write_text(REFERENCE.read_text())
+    argv = [sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--genome", str(genome), "--out",
+            str(tmp_path / "run"), *map(str, args)]
+    env = dict(os.environ, **{MARK: str(tmp_path)})
+    if not wait:
+        return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=tmp_path, env=env)
+
+
+# ---- refused before anything starts ---------------------------------------------------------------------------
+def test_a_path_that_is_no_arducopter_is_one_line_exit_2_and_nothing_starts(tmp_path):
+    script = tmp_path / "not-ardu"
+    script.write_text("#!/bin/sh\necho hello\n")
+    script.chmod(0o755)
+    cases = [(tmp_path / "missing", "does not exist"), (tmp_path, "not an executable"),
+             (script, "is not ArduCopter"),
+             (fake_binary(tmp_path / "old", b"ArduCopter V4.3.7 (12345678)"), "no facts file.*--pdef"),
+             (fake_binary(tmp_path / "dev", b"ArduCopter V4.7.0-dev (90700977)"), "development build.*--pdef")]
+    for path, why in cases:
+        r = fly(tmp_path, "--arducopter", path, "--copters", 1, timeout=60)
+        assert r.returncode == 2, (path, r.stdout, r.stderr)
+        lines = [x for x in r.stderr.strip().splitlines() if x.strip()]
+        assert "--arducopter" in r.stderr and __import__("re").search(why, r.stderr.replace("\n", " ")), r.stderr
+        assert len(lines) <= 3, r.stderr  # one message (rich may wrap it)
+        assert not (tmp_path / "run").exists()
+    assert leftovers(str(tmp_path), 1.0) == []
+
+
+def test_resolve_firmware_checks_facts_and_metadata(tmp_path, arducopter, arducopter_pdef):
+    old = fake_binary(tmp_path / "old", b"ArduCopter V4.3.7 (12345678)")
+    with pytest.raises(SpocInputError, match="no facts file"):
+        resolve_firmware(old)
+    fw = resolve_firmware(old, arducopter_pdef)  # metadata given: the nearest facts, limited to its names
+    assert fw.facts == "copter-4.5" and any("no facts file" in n for n in fw.notes)
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<html/>")
+    with pytest.raises(SpocInputError, match="--pdef.*not ArduPilot parameter metadata"):
+        resolve_firmware(old, bad)
+    fw = resolve_firmware(arducopter.path, arducopter_pdef)
+    assert fw.facts == "copter-4.7" and fw.binary.version == "4.7.0-dev" and "MAV_SYSID" in fw.names
+
+
+def test_the_finken_file_for_sitl_is_quad_x_with_sitl_rangefinders_and_only_the_binarys_names(arducopter,
+                                                                                             arducopter_pdef):
+    fw = resolve_firmware(arducopter.path, arducopter_pdef)
+    names = pdef_names(arducopter_pdef)
+    params, left_out, off = finken_params(reference_genome(), load_mission(), fw, sysid=3)
+    by = {p.name: p.value for p in params}
+    assert by["FRAME_CLASS"] == 1 and by["FRAME_TYPE"] == 1  # quad-X (copter.parm says FRAME_TYPE 0 = plus)
+    assert by["MAV_SYSID"] == 3 and by["MAV_GCS_SYSID"] == 3
+    assert set(by) <= names
+    assert "ATC_ANGLE_MAX" in left_out and "PILOT_TKO_ALT_M" in left_out  # 4.7 renames this build predates
+    for k in range(1, JSON_RANGEFINDERS + 1):
+        assert by[f"RNGFND{k}_TYPE"] == 100  # SITL: the JSON reply's rng_k
+    assert by["RNGFND7_TYPE"] == 0 and "RNGFND7_ORIENT" not in by and "RNGFND7" in off
+    assert [p.name for p in params][-2:] == ["MAV_SYSID", "MAV_GCS_SYSID"] or \
+        {p.name for p in params[-2:]} == {"MAV_SYSID", "MAV_GCS_SYSID"}
+
+
+# ---- the world's side of the JSON protocol, with real sockets ------------------------------------------------
+class FakeFirmware:
+    """What SIM_JSON.cpp does, in Python: one servo packet per frame from its own socket, wait for the reply."""
+
+    def __init__(self, port: int, pwm: int = 1000):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(2.0)
+        self.port, self.pwm, self.count = port, pwm, 0
+        self.replies: list[dict] = []
+
+    def frame(self) -> None:
+        self.sock.sendto(SERVO_16.pack(MAGIC_16, 1200, self.count, *([self.pwm] * 4 + [0] * 12)), ("127.0.0.1", self.port))
+
+    def answer(self) -> dict:
+        data = self.sock.recv(4096)
+        self.replies.append(json.loads(data))
+        self.count += 1
+        return self.replies[-1]
+
+
+def test_the_world_steps_every_copter_together_and_answers_each_frame_once(mission):
+    g = reference_genome()
+    w = JsonWorld(g, mission.with_changes(scenario={"swarm_size": 2}), 2, rangefinder_genes=rangefinder_genes(g, "copter-4.7"))
+    fws = [FakeFirmware(p) for p in w.ports]
+    stop = threading.Event()
+    try:
+        fws[0].frame()
+        t = threading.Thread(target=lambda: (w.wait_frames(stop), w.step(), w.reply_all()))
+        t.start()
+        time.sleep(0.3)
+        assert w.steps == 0  # copter 1 has not sent its frame: nobody is stepped
+        fws[0].frame()  # a re-send of the same frame: not a second frame
+        fws[1].frame()
+        t.join(5)
+        assert w.steps == 1
+        r0, r1 = fws[0].answer(), fws[1].answer()
+        assert r0["timestamp"] == r1["timestamp"] == pytest.approx(1 / 800)
+        with pytest.raises(socket.timeout):
+            fws[0].sock.settimeout(0.3)
+            fws[0].sock.recv(4096)  # the re-send was not answered twice
+        for key in ("imu", "position", "velocity", "quaternion", "rng_1", "rng_6"):
+            assert key in r0
+        assert r0["imu"]["accel_body"][2] == pytest.approx(-9.80665, abs=0.5)  # at rest: an IMU reads -g
+        assert r0["rng_1"] == pytest.approx(0.05, abs=0.02)  # the altitude sonar on the ground
+    finally:
+        stop.set()
+        w.close()
+
+
+def test_a_silent_firmware_is_declared_gone_and_the_others_go_on(mission, monkeypatch):
+    import sim_bridge.json_world as jw
+
+    g = reference_genome()
+    w = JsonWorld(g, mission.with_changes(scenario={"swarm_size": 2}), 2)
+    fws = [FakeFirmware(p) for p in w.ports]
+    stop = threading.Event()
+    try:
+        for f in fws:
+            f.frame()
+        assert w.wait_frames(stop)
+        w.step()
+        w.reply_all()
+        for f in fws:
+            f.answer()
+        monkeypatch.setattr(jw, "DEAD_AFTER_S", 0.5)
+        fws[0].frame()  # copter 1 stops sending
+        t0 = time.monotonic()
+        assert w.wait_frames(stop)
+        assert 0.4 < time.monotonic() - t0 < 3.0
+        assert w.links[1].dead_at_s == pytest.approx(w.time_s) and w.links[0].alive
+        w.step()
+        w.reply_all()
+        assert fws[0].answer()["timestamp"] == pytest.approx(2 / 800)
+    finally:
+        w.close()
+
+
+def test_reply_is_the_specific_force_in_the_body_frame():
+    import math
+
+    state = [0, 0, -5, 0, 0, 0, math.radians(30), 0, 0, 0, 0, 0]  # hovering, rolled 30 deg, not accelerating
+    r = json.loads(fdm_reply(1.0, state, [0.0, 0.0, 0.0], ""))
+    fx, fy, fz = r["imu"]["accel_body"]
+    assert fx == pytest.approx(0, abs=1e-9)
+    assert fy == pytest.approx(-9.80665 * math.sin(math.radians(30)))
+    assert fz == pytest.approx(-9.80665 * math.cos(math.radians(30)))
+
+
+# ---- real firmware, end to end --------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter, arducopter_pdef):
+    r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
+            "--speed", 0, "--seed", 5)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    fw = s["firmware"]
+    assert {v["version"] + " " + v["type"] for v in fw["autopilot_version"].values()} == {"4.7.0 dev"}
+    assert len(fw["autopilot_version"]) == 3 and fw["deaths"] == []
+    rows = list(csv.DictReader((tmp_path / "run" / "trajectory.csv").open()))
+    assert {r["copter"] for r in rows} == {"0", "1", "2"}
+    assert all(-6.0 < float(r["down_m"]) < -4.0 for r in rows)  # at the mission altitude the whole swarm phase
+    assert s["clock"]["sim_s"] >= 15
+    assert leftovers(str(tmp_path)) == []
