@@ -215,3 +215,42 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
     assert all(-6.0 < float(r["down_m"]) < -4.0 for r in rows)  # at the mission altitude the whole swarm phase
     assert s["clock"]["sim_s"] >= 15
     assert leftovers(str(tmp_path)) == []
+
+
+@pytest.mark.slow
+def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter, arducopter_pdef):
+    r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 10,
+            "--speed", 0, "--fault", "kill-firmware:1@3")
+    assert r.returncode == 1, r.stdout[-4000:] + r.stderr[-4000:]
+    assert "firmware died mid-flight: copter 1" in r.stderr.replace("\n", " ")
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    deaths = s["firmware"]["deaths"]
+    assert [d["copter_id"] for d in deaths] == [1] and deaths[0]["sim_time_s"] > 0
+    texts = [e["text"] for e in s["events"]]
+    assert any("ArduCopter SITL of copter 1 exited" in t for t in texts)
+    for cid in (0, 2):  # the others landed
+        assert any(e["source"] == f"copter {cid}" and e["text"] == "landed" for e in s["events"]) or \
+            (s["copter_status"].get(str(cid)) or {}).get("phase") == "landed", (s["copter_status"], s["events"])
+    assert leftovers(str(tmp_path)) == []
+
+
+@pytest.mark.slow
+def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arducopter_pdef):
+    p = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 60,
+            "--speed", 0, wait=False)
+    try:
+        end = time.monotonic() + 600  # boot, EKF, take-off: not timed against anything but a hang
+        seen = ""
+        while "swarm phase starts" not in seen and time.monotonic() < end and p.poll() is None:
+            seen += p.stdout.readline()
+        assert "swarm phase starts" in seen, seen[-3000:]
+        assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+        seen += out
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert "command land" in seen, seen[-3000:]
+    assert leftovers(str(tmp_path)) == []

@@ -231,11 +231,33 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                            "autopilot_version": dict(enumerate(await versions_task))}
         return record
     finally:
+        _land_agents(kids)  # Ctrl-C in the air: the agents land on SIGTERM while firmware, world and bus still run
         if session is not None:
             session.close()
         for s in sitls:
             s.stop()
         kids.stop()
+
+
+AGENT_LAND_GRACE_S = 90.0  # wall: for an agent told to stop in the air to land its copter and exit
+
+
+def _land_agents(kids) -> None:
+    """SIGTERM to the agents still running (an agent in the air lands first, then exits) and wait for them."""
+    import signal
+
+    agents = [p for name, p in kids.procs.items() if name.startswith("agent-") and p.poll() is None]
+    for p in agents:
+        try:
+            p.send_signal(signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    end = time.monotonic() + AGENT_LAND_GRACE_S
+    for p in agents:
+        try:
+            p.wait(max(0.0, end - time.monotonic()))
+        except Exception:  # still running: Children.stop() kills it
+            pass
 
 
 async def _watch_firmware(sitls, coord, deaths: list) -> None:

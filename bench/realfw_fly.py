@@ -1,0 +1,115 @@
+"""`fly --sim --arducopter PATH` against `fly --sim` (the simulated vehicle): sim seconds per wall second, --speed 0.
+
+Prints
+  realfw_sim_per_wall=<x> x     real ArduCopter SITL, N copters, from the first lockstep tick to the record
+                                (swarm phase + landing; the boot, EKF and take-off run before it, free)
+  realfw_boot_wall_s=<s> s      the whole command's wall time minus that lockstep part (start-up, EKF on GPS,
+                                arming, take-off: the firmware needs ~40 s of sim time before it arms)
+  simvehicle_sim_per_wall=<x> x the same flight with the simulated vehicle (`fly --sim`), in the same run
+  realfw_over_simvehicle=<r>    the ratio of the two
+  realfw_cpu_per_wall=...       CPU seconds per wall second over the whole command: world, firmwares, agents and
+                                their mavsdk_servers, the launcher (coordinator)
+  load=<1 min load average> before and after
+  ratio_to_yardstick=           realfw_sim_per_wall against the shared yardstick, run before and after
+Usage: python bench/realfw_fly.py [--arducopter PATH] [--pdef F] [--copters 7] [--duration 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from yardstick_ref import ROOT, ratio_line, yardstick_evals_per_s  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "ardupilot"
+
+
+def kind(cmdline: str) -> str:
+    if "arducopter" in cmdline and "--model" in cmdline:
+        return "firmware"
+    if "mavsdk_server" in cmdline:
+        return "mavsdk_server"
+    if " sim " in cmdline:
+        return "world"
+    if " agent " in cmdline:
+        return "agent"
+    if " fly " in cmdline:
+        return "launcher"
+    return "other"
+
+
+def fly(out: Path, extra: list[str]) -> tuple[float, dict, dict]:
+    """Run one `fly --sim`; CPU per process kind sampled from /proc until it ends (children included)."""
+    import psutil
+
+    t0 = time.monotonic()
+    p = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--speed", "0", "--seed", "5", "--out",
+                          str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cpu: dict[int, tuple[str, float]] = {}
+    root = psutil.Process(p.pid)
+
+    def sample():
+        while p.poll() is None:
+            try:
+                procs = [root] + root.children(recursive=True)
+            except psutil.Error:
+                break
+            for q in procs:
+                try:
+                    t = q.cpu_times()
+                    cpu[q.pid] = (kind(" ".join(q.cmdline())), t.user + t.system)
+                except psutil.Error:
+                    pass
+            time.sleep(0.5)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    stdout, stderr = p.communicate(timeout=3600)
+    th.join(2)
+    wall = time.monotonic() - t0
+    if p.returncode != 0:
+        raise SystemExit(f"fly failed ({p.returncode}):\n{stdout[-3000:]}\n{stderr[-3000:]}")
+    by = defaultdict(float)
+    for k, c in cpu.values():
+        by[k] += c
+    return wall, json.loads((out / "summary.json").read_text()), {k: round(v / wall, 3) for k, v in by.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--arducopter", default=os.environ.get("SPOC_ARDUCOPTER", str(SHARED / "arducopter")))
+    ap.add_argument("--pdef", default=None)
+    ap.add_argument("--copters", type=int, default=7)
+    ap.add_argument("--duration", type=float, default=20.0)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-realfw-"))
+    common = ["--copters", str(args.copters), "--duration", str(args.duration)]
+    load0 = os.getloadavg()[0]
+    y0 = yardstick_evals_per_s()
+    real = common + ["--arducopter", args.arducopter] + (["--pdef", args.pdef] if args.pdef else [])
+    wall_r, s_r, cpu_r = fly(tmp / "realfw", real)
+    wall_s, s_s, _ = fly(tmp / "simvehicle", common)
+    y1 = yardstick_evals_per_s()
+    load1 = os.getloadavg()[0]
+    r, v = s_r["clock"]["sim_per_wall"], s_s["clock"]["sim_per_wall"]
+    print(f"realfw_sim_per_wall={r:.3g} x  ({args.copters} copters, {s_r['clock']['sim_s']:g} s of sim in "
+          f"{s_r['clock']['wall_s']:g} s of wall, ArduCopter {s_r['firmware']['version']})")
+    print(f"realfw_boot_wall_s={wall_r - s_r['clock']['wall_s']:.1f} s  (command {wall_r:.1f} s)")
+    print(f"simvehicle_sim_per_wall={v:.3g} x  (command {wall_s:.1f} s)")
+    print(f"realfw_over_simvehicle={r / v:.3g}")
+    print("realfw_cpu_per_wall=" + ",".join(f"{k}:{c}" for k, c in sorted(cpu_r.items())))
+    print(f"load={load0:.1f} before, {load1:.1f} after (2 cores: {os.cpu_count()})")
+    print(ratio_line(y0, y1, r, "realfw_sim_per_wall"))
+
+
+if __name__ == "__main__":
+    main()
