@@ -8,6 +8,7 @@ are slow (each boots a SITL and waits for its EKF)."""
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -256,3 +257,37 @@ def test_distance_sensor_ids_and_orientations(fc):
         else:
             assert m.orientation == orient[i], (fc.kind, i, m.orientation)
     assert seen[0].orientation == 25  # the downward altitude sonar is instance 1
+
+
+def test_guid_timeout_keeps_the_last_acceleration_then_stops_in_guided(fc):
+    """ModeGuided::accel_control_run: an acceleration target (type_mask 3135, what MAVSDK's set_acceleration_ned
+    sends) is kept until GUID_TIMEOUT s after the last setpoint, then the targets are zeroed and the copter stops,
+    still in GUIDED. Tolerances: 1.5 s after the last setpoint (inside a 3 s GUID_TIMEOUT) it is not slower than at
+    the last setpoint; 6 s after the timeout it moves at under 0.5 m/s; the mode is GUIDED throughout."""
+    c, sysid = fc.conn, fc.sysid
+    c.mav.param_set_send(sysid, 1, b"GUID_TIMEOUT", 3.0, mav.MAV_PARAM_TYPE_REAL32)
+    recv(c, "PARAM_VALUE", 10.0, lambda m: m.param_id == "GUID_TIMEOUT" and abs(m.param_value - 3.0) < 1e-6)
+    assert command(c, sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 5e4,
+                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    set_mode(fc, "GUIDED")
+    assert command(c, sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    assert command(c, sysid, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    recv(c, "LOCAL_POSITION_NED", 90.0, lambda m: abs(m.z + 3.0) < 0.2 and abs(m.vz) < 0.15
+         and math.hypot(m.vx, m.vy) < 0.15)
+    first = recv(c, "LOCAL_POSITION_NED", 5.0)
+    last = first
+    while last.time_boot_ms < first.time_boot_ms + 1000:  # 1 s of the vehicle's time at 1 m/s^2 east, 20 Hz
+        c.mav.set_position_target_local_ned_send(0, sysid, 1, mav.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0,
+                                                 0.0, 1.0, 0.0, 0, 0)
+        time.sleep(0.05)
+        while (m := c.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
+            last = m
+    stop_ms, v_stop = last.time_boot_ms, math.hypot(last.vx, last.vy)
+    assert v_stop > 0.5, (fc.kind, v_stop)  # it followed the setpoints
+    kept = recv(c, "LOCAL_POSITION_NED", 10.0, lambda m: m.time_boot_ms >= stop_ms + 1500)
+    assert math.hypot(kept.vx, kept.vy) >= v_stop - 0.05, (fc.kind, v_stop, kept)
+    stopped = recv(c, "LOCAL_POSITION_NED", 20.0, lambda m: m.time_boot_ms >= stop_ms + 9000)
+    assert math.hypot(stopped.vx, stopped.vy) < 0.5, (fc.kind, stopped)
+    hb = recv(c, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
+    assert hb.custom_mode == MODES["GUIDED"], (fc.kind, hb.custom_mode)
+    assert command(c, sysid, mav.MAV_CMD_NAV_LAND, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
