@@ -259,29 +259,75 @@ def test_distance_sensor_ids_and_orientations(fc):
     assert seen[0].orientation == 25  # the downward altitude sonar is instance 1
 
 
+def set_param(fc: Fc, name: str, value: float, mav_type: int) -> None:
+    fc.conn.mav.param_set_send(fc.sysid, 1, name.encode(), value, mav_type)
+    recv(fc.conn, "PARAM_VALUE", 10.0, lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6)
+
+
+def hover(fc: Fc, alt_m: float = 3.0) -> None:
+    """GUIDED, arm, NAV_TAKEOFF (ArduPilot's order) and wait until it hovers, still, at `alt_m`."""
+    c, sysid = fc.conn, fc.sysid
+    for msg_id in (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE):
+        assert command(c, sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 5e4, timeout=10.0) == \
+            mav.MAV_RESULT_ACCEPTED
+    set_mode(fc, "GUIDED")
+    assert command(c, sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    assert command(c, sysid, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m, timeout=10.0) == \
+        mav.MAV_RESULT_ACCEPTED
+    recv(c, "LOCAL_POSITION_NED", 90.0, lambda m: abs(m.z + alt_m) < 0.2 and abs(m.vz) < 0.15
+         and math.hypot(m.vx, m.vy) < 0.15)
+
+
+def fly_east(fc: Fc, seconds: float, accel_mps2: float = 1.0, on_msg=None):
+    """Acceleration-only setpoints (type_mask 3135) east at 20 Hz for `seconds` of the vehicle's time; returns the
+    last LOCAL_POSITION_NED seen (every message read is also given to `on_msg`)."""
+    c, sysid = fc.conn, fc.sysid
+    first = recv(c, "LOCAL_POSITION_NED", 5.0)
+    last = first
+    while last.time_boot_ms < first.time_boot_ms + seconds * 1000:
+        c.mav.set_position_target_local_ned_send(0, sysid, 1, mav.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0,
+                                                 0.0, accel_mps2, 0.0, 0, 0)
+        time.sleep(0.05)
+        while (m := c.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=False)) is not None:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                last = m
+            if on_msg is not None:
+                on_msg(m)
+    return last
+
+
+@pytest.mark.parametrize("behaviour", [0, 2])
+def test_heading_under_wp_yaw_behavior(fc, behaviour):
+    """autoyaw.cpp default_mode: a setpoint without yaw (MAVSDK's 3135) holds the heading under WP_YAW_BEHAVIOR 0
+    and turns the nose along the velocity under 2 (look ahead: once above ~1 m/s). Flying east (90 deg) for 4 s at
+    0.5 m/s^2. Tolerances: under 0 the yaw stays within 5 deg of the hover heading; under 2 it ends within 20 deg
+    of east."""
+    set_param(fc, "WP_YAW_BEHAVIOR", float(behaviour), mav.MAV_PARAM_TYPE_INT8)
+    hover(fc)
+    yaws: list[float] = []
+    start_yaw = recv(fc.conn, "ATTITUDE", 5.0).yaw
+    fly_east(fc, 4.0, 0.5, lambda m: yaws.append(m.yaw) if m.get_type() == "ATTITUDE" else None)
+    end_yaw = recv(fc.conn, "ATTITUDE", 5.0).yaw
+
+    def off_deg(a, b):
+        return abs(math.degrees(math.remainder(a - b, 2 * math.pi)))
+    if behaviour == 0:
+        assert max(off_deg(y, start_yaw) for y in yaws + [end_yaw]) < 5.0, (fc.kind, start_yaw, end_yaw)
+    else:
+        assert off_deg(start_yaw, math.pi / 2) > 45.0, (fc.kind, math.degrees(start_yaw))  # it had to turn
+        assert off_deg(end_yaw, math.pi / 2) < 20.0, (fc.kind, math.degrees(end_yaw))
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_NAV_LAND, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+
+
 def test_guid_timeout_keeps_the_last_acceleration_then_stops_in_guided(fc):
     """ModeGuided::accel_control_run: an acceleration target (type_mask 3135, what MAVSDK's set_acceleration_ned
     sends) is kept until GUID_TIMEOUT s after the last setpoint, then the targets are zeroed and the copter stops,
     still in GUIDED. Tolerances: 1.5 s after the last setpoint (inside a 3 s GUID_TIMEOUT) it is not slower than at
     the last setpoint; 6 s after the timeout it moves at under 0.5 m/s; the mode is GUIDED throughout."""
     c, sysid = fc.conn, fc.sysid
-    c.mav.param_set_send(sysid, 1, b"GUID_TIMEOUT", 3.0, mav.MAV_PARAM_TYPE_REAL32)
-    recv(c, "PARAM_VALUE", 10.0, lambda m: m.param_id == "GUID_TIMEOUT" and abs(m.param_value - 3.0) < 1e-6)
-    assert command(c, sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 5e4,
-                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
-    set_mode(fc, "GUIDED")
-    assert command(c, sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
-    assert command(c, sysid, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
-    recv(c, "LOCAL_POSITION_NED", 90.0, lambda m: abs(m.z + 3.0) < 0.2 and abs(m.vz) < 0.15
-         and math.hypot(m.vx, m.vy) < 0.15)
-    first = recv(c, "LOCAL_POSITION_NED", 5.0)
-    last = first
-    while last.time_boot_ms < first.time_boot_ms + 1000:  # 1 s of the vehicle's time at 1 m/s^2 east, 20 Hz
-        c.mav.set_position_target_local_ned_send(0, sysid, 1, mav.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0,
-                                                 0.0, 1.0, 0.0, 0, 0)
-        time.sleep(0.05)
-        while (m := c.recv_match(type="LOCAL_POSITION_NED", blocking=False)) is not None:
-            last = m
+    set_param(fc, "GUID_TIMEOUT", 3.0, mav.MAV_PARAM_TYPE_REAL32)
+    hover(fc)
+    last = fly_east(fc, 1.0)
     stop_ms, v_stop = last.time_boot_ms, math.hypot(last.vx, last.vy)
     assert v_stop > 0.5, (fc.kind, v_stop)  # it followed the setpoints
     kept = recv(c, "LOCAL_POSITION_NED", 10.0, lambda m: m.time_boot_ms >= stop_ms + 1500)
