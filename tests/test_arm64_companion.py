@@ -25,7 +25,26 @@ sys.path.insert(0, str(ROOT / ".ci"))
 import arm64_root  # noqa: E402
 
 HEAVY = ("numba", "llvmlite", "scipy", "matplotlib", "jsbsim", "rerun", "dask", "distributed", "deap")
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]  # a first debootstrap on a busy 2-core box
+def test_the_debian_mirror_comes_from_this_machines_apt_sources(tmp_path):
+    """Both apt formats; disabled, other-suite, security-only and cdrom entries are passed over."""
+    apt = tmp_path / "apt"
+    (apt / "sources.list.d").mkdir(parents=True)
+    (apt / "sources.list").write_text("# deb http://old.example/debian bookworm main\n"
+                                      "deb cdrom:[Debian 12]/ bookworm main\n"
+                                      "deb [arch=amd64] http://one.example/debian bullseye main\n")
+    (apt / "sources.list.d" / "a.sources").write_text(
+        "Types: deb\nURIs: http://off.example/debian\nSuites: bookworm\nComponents: main\nEnabled: no\n\n"
+        "Types: deb\nURIs: http://sec.example/debian-security\nSuites: bookworm-security\nComponents: main\n\n"
+        "Types: deb deb-src\nURIs: https://mirror.example/debian\nSuites: bookworm bookworm-updates\n"
+        "Components: main contrib\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n")
+    assert arm64_root.debian_mirror(apt) == "https://mirror.example/debian"
+    (apt / "sources.list").write_text("deb [signed-by=/k.gpg] http://line.example/debian bookworm main\n")
+    assert arm64_root.debian_mirror(apt) == "http://line.example/debian"  # sources.list is read first, as apt does
+    (apt / "sources.list").write_text("")
+    (apt / "sources.list.d" / "a.sources").write_text("Types: deb\nURIs: http://x.example/ubuntu\nSuites: jammy\n"
+                                                      "Components: main\n")
+    with pytest.raises(RuntimeError, match="no apt source for Debian bookworm main"):
+        arm64_root.debian_mirror(apt)
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +76,8 @@ def lab(arm64, tmp_path_factory) -> Path:
     return fd
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_the_root_is_arm64_with_the_base_set_only_and_its_native_wheels_work(arm64):
     venv = arm64_root.VENV
     code = ("import platform, importlib.util as u, sys; print(platform.machine(), sys.version_info[:2]); "
@@ -83,6 +104,8 @@ def test_the_root_is_arm64_with_the_base_set_only_and_its_native_wheels_work(arm
     assert r.returncode == 0 and re.search(r"\d+\.\d+", r.stdout), r.stdout + r.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_a_bundle_made_on_the_host_verifies_in_the_root(arm64, lab, tmp_path):
     b = tmp_path / "bundle"
     r = subprocess.run([sys.executable, "-c", "from genome_export.cli import main; main()", "bundle",
@@ -98,6 +121,8 @@ def test_a_bundle_made_on_the_host_verifies_in_the_root(arm64, lab, tmp_path):
     assert r.returncode == 1 and "agent.toml" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_the_agent_in_the_root_flies_a_native_sim_copter_over_udp_and_tls(arm64, lab, tmp_path):
     from spoc_fleet.core.genome import reference_genome
     from spoc_fleet.core.mission import load_mission
