@@ -63,7 +63,8 @@ def _interpolate(p, q, a: float) -> list[float]:
         out[i] = _wrap_pi(p[i] + a * _wrap_pi(q[i] - p[i]))
     return out
 FIRST_FRAME_TIMEOUT_S = 120.0  # wall: every firmware's first servo packet (process start, eeprom wipe)
-DEAD_AFTER_S = 5.0  # wall without a packet from a firmware that was sending: it is gone (it re-sends every 1 s)
+DEAD_AFTER_S = 15.0  # wall without a packet from a firmware that was sending: gone (it re-sends every 1 s; a
+#                     reboot, which re-executes SITL, is silent for a second or two, more on a loaded machine)
 RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop and silence
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)

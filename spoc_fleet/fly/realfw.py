@@ -18,7 +18,6 @@ plus). Names the binary does not have (its apm.pdef.xml) are left out and named.
 from __future__ import annotations
 
 import asyncio
-import gzip
 import logging
 import re
 import time
@@ -38,7 +37,6 @@ FRAME_TYPE_X = 1  # the FINken is a quad-X (libraries/AP_Motors/AP_Motors_Class.
 SITL_DEFAULTS = "copter.parm"  # ArduPilot's Tools/autotest/default_params/copter.parm, beside the binary
 PDEF_NAME = "apm.pdef.xml.gz"
 FIRMWARE_SPEEDUP = 100.0  # the world paces; the firmware must never sleep on its own (SIM_JSON time_advance)
-_PDEF_PARAM = re.compile(rb'<param [^>]*?name="(?:[A-Za-z]+:)?([A-Z0-9_]+)"')
 
 
 @dataclass(frozen=True)
@@ -51,20 +49,14 @@ class RealFirmware:
     pdef: Path | None
     sitl_defaults: Path | None
     notes: tuple[str, ...] = ()
+    reboot_names: frozenset[str] = frozenset()  # RebootRequired in its metadata: the load reboots for these
 
 
 def pdef_names(path: Path, option: str = "--pdef") -> frozenset[str]:
-    """Every parameter name of an ArduPilot apm.pdef.xml[.gz] (param_parse.py --format xml)."""
-    try:
-        raw = path.read_bytes()
-        data = gzip.decompress(raw) if raw[:2] == b"\x1f\x8b" else raw
-    except (OSError, EOFError, gzip.BadGzipFile) as exc:
-        raise SpocInputError(option, f"{path} cannot be read ({exc})") from None
-    names = frozenset(m.decode() for m in _PDEF_PARAM.findall(data))
-    if not names or b"<paramfile" not in data[:2000]:
-        raise SpocInputError(option, f"{path} is not ArduPilot parameter metadata (apm.pdef.xml: <paramfile> with "
-                                     f"<param name=...>)")
-    return names
+    """Every parameter name of an ArduPilot apm.pdef.xml[.gz] (`spoc_fleet.core.pdef`, the one reader)."""
+    from spoc_fleet.core.pdef import load_pdef
+
+    return frozenset(load_pdef(path, option=option).params)
 
 
 def resolve_firmware(path, pdef: Path | None = None) -> RealFirmware:
@@ -87,7 +79,12 @@ def resolve_firmware(path, pdef: Path | None = None) -> RealFirmware:
         notes.append(f"ArduCopter {binary.version}: no facts file, the FINken file of {nearest} is used with the "
                      f"names its metadata has")
         facts = nearest
-    names = pdef_names(Path(pdef)) if pdef is not None else None
+    meta = None
+    if pdef is not None:
+        from spoc_fleet.core.pdef import load_pdef
+
+        meta = load_pdef(Path(pdef))
+    names = frozenset(meta.params) if meta is not None else None
     if not binary.is_release:
         if names is None:
             raise SpocInputError("--arducopter", f"ArduCopter {binary.version} is a development build: its parameters "
@@ -97,7 +94,7 @@ def resolve_firmware(path, pdef: Path | None = None) -> RealFirmware:
                      f"names its metadata has")
     defaults = binary.path.parent / SITL_DEFAULTS
     return RealFirmware(binary, facts, names, Path(pdef) if pdef else None, defaults if defaults.exists() else None,
-                        tuple(notes))
+                        tuple(notes), meta.reboot_required() if meta is not None else frozenset())
 
 
 def finken_params(genome, mission, fw: RealFirmware, sysid: int) -> tuple[list[FcParam], list[str], list[str]]:
@@ -140,6 +137,12 @@ def home_of_site() -> tuple[float, float, float, float]:
 
     site = load_params().site
     return (site.latitude_deg, site.longitude_deg, 50.0, 0.0)
+
+
+def _load(sitl: ArduCopterSitl, path: Path, fw: RealFirmware):
+    from spoc_fleet.core.param_load import load_param_file
+
+    return load_param_file(sitl.pymavlink_url(0), path, reboot_names=fw.reboot_names, connect_timeout_s=120.0)
 
 
 @dataclass
@@ -189,16 +192,28 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
             pfile = wd / "finken.param"
             pfile.write_text(param_file_text(files[i]))
             free = SitlPorts.free()
+            # a copter as it comes from the bench (system id 1, SITL's defaults); its file is loaded below
             sitl = ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
-                                  defaults=[d for d in (fw.sitl_defaults, pfile) if d is not None],
-                                  speedup=FIRMWARE_SPEEDUP, sysid=sim_copter_sysid(i), home=home, wipe=True,
+                                  defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
+                                  speedup=FIRMWARE_SPEEDUP, home=home, wipe=True,
                                   ports=replace(free, sim_out=ports[i]))
             sitls.append(sitl.launch())
             kids.procs[f"firmware-{i}"] = sitl.proc  # faults (kill-firmware) and the exit watcher see it
         progress(f"world: {n} JSBSim FINkens for {n} ArduCopter {fw.binary.version} SITL (JSON), Zenoh hub {hub}, "
                  f"speed {cfg.speed:g} (lockstep once the copters are ready)")
+        loop = asyncio.get_running_loop()
         for s in sitls:
-            await asyncio.get_running_loop().run_in_executor(None, s.wait_ports, 120.0)
+            await loop.run_in_executor(None, s.wait_ports, 120.0)
+        # each copter's FINken file as a user loads it: over MAVLink in file order (SERIAL0), then a reboot for
+        # the parameters that need one (its metadata's RebootRequired: rangefinder types, ...)
+        reports = await asyncio.gather(*(loop.run_in_executor(None, _load, s, work_dir / f"firmware-{i}" /
+                                                              "finken.param", fw) for i, s in enumerate(sitls)))
+        progress(f"loaded each copter's FINken file over MAVLink ({len(files[0])} parameters"
+                 + (f", rebooted for {', '.join(reports[0].reboot_required[:3])}..." if reports[0].reboot_required
+                    else "") + f", {max(r.seconds for r in reports):.1f} s)")
+        for i, s in enumerate(sitls):
+            s.sysid = sim_copter_sysid(i)
+            await loop.run_in_executor(None, s.wait_ports, 120.0)
         for i, s in enumerate(sitls):
             args = ["agent", "--connection", s.url(2), "--copter-id", i, "--sysid", sim_copter_sysid(i),
                     "--genome", cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", 1,
@@ -210,7 +225,6 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                 args.append("--verbose")
             kids.start(f"agent-{i}", _spoc(*args))
         progress(f"agents: {n} processes (MAVSDK on each firmware's SERIAL2)")
-        loop = asyncio.get_running_loop()
         versions_task = asyncio.gather(*(loop.run_in_executor(None, autopilot_version, s) for s in sitls))
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0, expected_params=files, progress=progress,
