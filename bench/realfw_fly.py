@@ -38,10 +38,10 @@ def kind(cmdline: str) -> str:
         return "firmware"
     if "mavsdk_server" in cmdline:
         return "mavsdk_server"
+    if " agent " in cmdline:  # before " sim ": an agent's argv names --fleet sim
+        return "agent"
     if " sim " in cmdline:
         return "world"
-    if " agent " in cmdline:
-        return "agent"
     if " fly " in cmdline:
         return "launcher"
     return "other"
