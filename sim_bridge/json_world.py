@@ -63,8 +63,9 @@ def _interpolate(p, q, a: float) -> list[float]:
         out[i] = _wrap_pi(p[i] + a * _wrap_pi(q[i] - p[i]))
     return out
 FIRST_FRAME_TIMEOUT_S = 120.0  # wall: every firmware's first servo packet (process start, eeprom wipe)
-DEAD_AFTER_S = 15.0  # wall without a packet from a firmware that was sending: gone (it re-sends every 1 s; a
-#                     reboot, which re-executes SITL, is silent for a second or two, more on a loaded machine)
+DEAD_AFTER_S = 5.0  # wall without a packet from a firmware that was sending: gone (it re-sends every 1 s); the
+#                    others stand meanwhile, so not longer: their agents' MAVLink links would time out. A firmware
+#                    that sends again (a reboot, slow under load) is served again (`revive`).
 RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop and silence
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
@@ -256,8 +257,27 @@ class JsonWorld:
                 lk.dead_at_s = self.time_s
                 log.error("copter %d: no frame from its firmware: gone at sim time %.2f s; its FINken's motors stop",
                           lk.copter_id, self.time_s)
+        for lk in self.links:
+            if not lk.alive:
+                self._revive(lk)
         self.waited_frames_wall_s += time.monotonic() - t0
         return any(lk.alive for lk in self.links)
+
+    def _revive(self, lk: JsonLink) -> None:
+        """A link declared gone that sends again (its firmware rebooted slowly) is served from the next frame."""
+        lk.sock.setblocking(False)
+        try:
+            while True:
+                data, addr = lk.sock.recvfrom(2048)
+                lk.handle(data, addr)
+        except (BlockingIOError, InterruptedError, OSError):
+            pass
+        finally:
+            lk.sock.settimeout(RECV_POLL_S)
+        if lk.pending is not None:
+            log.warning("copter %d: its firmware sends again at sim time %.2f s: served again", lk.copter_id,
+                        self.time_s)
+            lk.dead_at_s = None
 
     def step(self) -> None:
         """One firmware frame for every copter. JSBSim steps once per `frames_per_fdm_step` frames (at 1/dt of
