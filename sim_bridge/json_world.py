@@ -36,11 +36,12 @@ import numpy as np
 from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY
 from spoc_fleet.core.episode import collided_now
 from spoc_fleet.core.genome import Genome
-from spoc_fleet.core.messages import PoseMessage, StatusMessage, check_fleet_name, copter_key, decode_lockstep
+from spoc_fleet.core.messages import (PoseMessage, SimControlMessage, StatusMessage, check_fleet_name, copter_key,
+                                      decode_lockstep, sim_control_key)
 
 from .ardupilot_json import (BASE_PORT, MalformedPacket, launch_line, motor_commands, parse_servo_packet,
                              quaternion_from_rpy)
-from .batch.simulator import formation
+from spoc_fleet.core.episode import formation
 from .ranges import RangeService
 
 log = logging.getLogger("sim_bridge.json_world")
@@ -85,6 +86,7 @@ class JsonLink:
     last_rx_wall: float = 0.0
     last_reply_wall: float = 0.0
     dead_at_s: float | None = None  # sim time it stopped sending
+    gone: bool = False  # its process has exited (the launcher says so): do not wait for its frames
     counts: dict = field(default_factory=lambda: {"frames": 0, "resend": 0, "malformed": 0, "reset": 0})
 
     @classmethod
@@ -133,7 +135,7 @@ class JsonLink:
     def wait_pending(self, stop: threading.Event, limit_s: float) -> bool:
         """Block until this firmware's next frame is pending (True); False when stopped or silent for `limit_s`."""
         while self.pending is None:
-            if stop.is_set():
+            if stop.is_set() or self.gone:
                 return False
             try:
                 data, addr = self.sock.recvfrom(2048)
@@ -354,7 +356,7 @@ class JsonWorldRuntime:
         self._report_wall = time.monotonic()
         self.booting = lockstep
         self._phases: dict[int, str] = {}
-        self._status_sub = None
+        self._status_sub = self._control_sub = None
         if session is not None:
             from spoc_fleet.core.bus import FleetPublisher
 
@@ -366,11 +368,20 @@ class JsonWorldRuntime:
 
             self.gate = LockstepGate(session, fleet, world.n, world.source, grace_s, coordinator=coordinator)
             self._status_sub = session.declare_subscriber(copter_key(fleet, "*", "status"), self._on_status)
+        if session is not None:
+            self._control_sub = session.declare_subscriber(sim_control_key(fleet), self._on_control)
 
     def _on_status(self, sample) -> None:  # Zenoh's thread
         msg = decode_lockstep(StatusMessage, sample.payload.to_bytes())
         if msg is not None:
             self._phases[msg.copter_id] = msg.phase
+
+    def _on_control(self, sample) -> None:  # Zenoh's thread
+        msg = decode_lockstep(SimControlMessage, sample.payload.to_bytes())
+        for i in (msg.firmware_gone if msg is not None else ()):
+            if 0 <= i < self.world.n:
+                self.world.links[i].gone = True
+                log.warning("copter %d: its firmware process exited (the launcher says): not waiting for it", i)
 
     def boot_done(self) -> bool:
         return len(self._phases) >= self.world.n and all(
@@ -436,7 +447,7 @@ class JsonWorldRuntime:
 
     def close(self) -> None:
         self._stop.set()
-        for x in (self._status_sub,):
+        for x in (self._status_sub, self._control_sub):
             if x is not None:
                 try:
                     x.undeclare()

@@ -240,10 +240,12 @@ class ParamRequestMessage(_CoordinatorMessage):
 
 
 class SimControlMessage(_CoordinatorMessage):
-    """Tell a simulated world to stop publishing some copters' ranges (a sonar fault, for tests)."""
+    """Tell a simulated world to stop publishing some copters' ranges (a sonar fault, for tests), or that some copters'
+    firmware processes have exited (real firmware in the loop: the world stops waiting for their frames at once)."""
 
     schema_: Literal["spoc.simcontrol/1"] = Field("spoc.simcontrol/1", alias="schema")
     mute_ranges: tuple[int, ...] = Field((), max_length=1000)
+    firmware_gone: tuple[int, ...] = Field((), max_length=1000)
 
 
 BusMessage = Union[RangesMessage, PoseMessage, StatusMessage, EventMessage, HeartbeatMessage, CommandMessage,

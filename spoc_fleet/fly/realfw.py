@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.messages import SimControlMessage, sim_control_key
 from spoc_fleet.core.fc_params import FIRMWARES as STOCK_FIRMWARES, FcParam, sim_copter_sysid
 
 from .arducopter import ArduCopterBinary, ArduCopterSitl, SitlPorts, check_arducopter
@@ -284,6 +285,8 @@ async def _watch_firmware(sitls, coord, deaths: list) -> None:
                 seen.add(i)
                 now = coord.now_s()
                 deaths.append(FirmwareDeath(i, round(time.monotonic() - t0, 2), s.proc.returncode, now))
+                coord.pub.put(sim_control_key(coord.fleet), SimControlMessage(  # the world stops waiting for it
+                    time_s=max(now, 0.0), source=coord.run_id, firmware_gone=(i,)))
                 coord.log_event(f"firmware-{i}", f"ArduCopter SITL of copter {i} exited with status "
                                                  f"{s.proc.returncode} at sim time {now:.2f} s: {s.tail(3)}", "error")
         await asyncio.sleep(0.2)
