@@ -554,8 +554,8 @@ def methods_table(res: dict) -> Table:
     t.add_column("experiment", justify="left", no_wrap=True)
     for m in res["methods"]:
         t.add_column(m, justify="right")
-        if m != "spoc":
-            t.add_column(f"p vs {m}", justify="right")
+        if m != "spoc":  # the header stays whole (cells wrap instead) however narrow the terminal
+            t.add_column(f"p vs {m}", justify="right", min_width=len(f"p vs {m}"))
             t.add_column("A12", justify="right")
     for e in res["experiments"]:
         cells = [e["configuration"]]
