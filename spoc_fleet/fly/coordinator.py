@@ -37,6 +37,9 @@ HEARTBEAT_PERIOD_S = 0.1  # wall
 PARAM_REQUEST_PERIOD_S = 1.0  # wall: the preflight request is repeated for agents that connect later
 
 
+STATUS_CATCH_UP_S = 2.0  # wall: after the ticks say landed, for the agents' own last status to arrive (0.25 s period)
+
+
 class PreflightRefused(RuntimeError):
     """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy); `problems` one line each."""
 
@@ -441,6 +444,11 @@ class Coordinator:
                                     "landing")
         except FleetNotReady as exc:
             self.log_event("coordinator", str(exc), "warning")
+        else:  # the ticks' phases come first; each copter's own status (what the record keeps) follows
+            end = time.monotonic() + STATUS_CATCH_UP_S
+            while time.monotonic() < end and not all(t.lost or (t.status is not None and t.status.phase in (
+                    "landed", "error")) for t in tr.values()):
+                await asyncio.sleep(0.05)
         return self.record(start_sim)
 
     def _sim_now(self) -> float:
