@@ -85,5 +85,5 @@ MAX_INSTANCE = (65535 - BASE_PORT) // 10
 def launch_line(instance: int) -> str:
     """The ArduPilot command line for instance `instance` of `spoc-fleet sim --backend ardupilot-json` (UDP
     9002 + 10 x instance). `finken.param` is the genome's FINken file as `fly --sim --arducopter` loads it (the
-    stock export with SITL rangefinders and FRAME_TYPE 1, quad-X: copter.parm alone says 0, plus)."""
+    stock export, quad-X by its own FRAME_CLASS 1 / FRAME_TYPE 1 over copter.parm's 0 = plus, with SITL rangefinders)."""
     return f"arducopter --model JSON:127.0.0.1 --defaults copter.parm,finken.param -I{instance}"

@@ -265,3 +265,24 @@ def test_any_genome_round_trips_through_mavparm(mission, sensors, pa, dpb):
         assert abs(back[f"RNGFND{instance_suffix(k + 2)}_YAW"] - s.yaw_rad) <= 4e-7 * 2 * math.pi
         assert abs(back[f"RNGFND{instance_suffix(k + 2)}_MAX_CM"] / 100 - s.range_m) <= 0.005
     assert len([k for k in back if k.endswith("_YAW")]) == len(enabled)
+
+
+# ArduPilot's quad motor matrices (libraries/AP_Motors/AP_MotorsMatrix.cpp, setup_quad_matrix at ArduPilot 90700977):
+# FRAME_TYPE -> each motor's (azimuth deg clockwise from the nose, spins counter-clockwise), motor 1 first
+ARDUPILOT_QUAD = {0: ((90, -90, 0, 180), (True, True, False, False)),  # MOTOR_FRAME_TYPE_PLUS
+                  1: ((45, -135, -45, 135), (True, True, False, False))}  # MOTOR_FRAME_TYPE_X
+
+
+@pytest.mark.parametrize("firmware", ["copter-4.5", "copter-4.6", "copter-4.7"])
+def test_the_exported_airframe_is_the_jsbsim_finkens_rotor_layout(mission, ref3, firmware):
+    """FRAME_CLASS 1 (quad) and FRAME_TYPE are what the FINken's rotors are (sim_bridge/jsbsim/finken.toml, the layout
+    the JSBSim world flies and the JSON world's motor order assumes): the ArduPilot matrix whose motor n sits at the
+    same azimuth with the same spin. copter.parm (SITL's defaults) says FRAME_TYPE 0: the file must say it."""
+    from sim_bridge.jsbsim.params import load_params
+
+    motors = load_params().motors
+    layout = (tuple(round(a) % 360 for a in motors.rotor_azimuth_deg), tuple(motors.rotor_spin_ccw))
+    matching = [t for t, (az, spin) in ARDUPILOT_QUAD.items() if (tuple(a % 360 for a in az), spin) == layout]
+    by = {p.name: p.value for p in build_parameters(ref3, mission, "ardupilot", firmware, sysid=2).params}
+    assert mission.vehicle.rotor_count == len(motors.rotor_azimuth_deg) == 4 and by["FRAME_CLASS"] == 1
+    assert matching == [1] and by["FRAME_TYPE"] == matching[0]

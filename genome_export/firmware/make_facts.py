@@ -53,7 +53,7 @@ TYPES = [
     (r"^ANGLE_MAX$", "INT16"),  # aparm.angle_max AP_Int16 (cdeg)
     (r"^ATC_ANGLE_MAX$", "REAL32"),  # _angle_max_deg AP_Float
     (r"^(GUID_TIMEOUT|FENCE_RADIUS|FENCE_ALT_MAX|PILOT_TKOFF_ALT|PILOT_TKO_ALT_M)$", "REAL32"),
-    (r"^(FS_GCS_ENABLE|WP_YAW_BEHAVIOR|FENCE_ENABLE|FENCE_TYPE|FENCE_ACTION|FRAME_CLASS)$", "INT8"),
+    (r"^(FS_GCS_ENABLE|WP_YAW_BEHAVIOR|FENCE_ENABLE|FENCE_TYPE|FENCE_ACTION|FRAME_CLASS|FRAME_TYPE)$", "INT8"),
 ]
 # RNGFNDn_MIN_CM / _MAX_CM defaults: 20 / 700 cm. The 4.7 source converts MIN_CM -> MIN and MAX_CM -> MAX by a
 # factor 0.01 (AP_RangeFinder_Params::convert_min_max_params) with metre defaults 0.20 / 7.00.

@@ -18,7 +18,7 @@ RF="libraries/AP_RangeFinder/AP_RangeFinder_Params.cpp@0259ea51b30eaf80d5a2ed097
     --defaults "$W:$T/empty_4.6.x/00_default.param" --defaults "$W:$T/TarotFY680Hexacopter/00_default.param" \
     -o "$OUT/copter-4.6.json"
 "${PYTHON:-python}" -m genome_export.firmware.make_facts --firmware copter-4.7 --pdef "$TMP/Copter-4.7.apm.pdef.xml" \
-    --pdef-ref "ArduPilot/ParameterRepository@194a9e6548b35dd3cecd8745b4a4f2755109cad6:Copter-4.7/apm.pdef.xml: ArduPilot's param_parse.py at a Copter 4.7 release-line tag (the repository's scripts/run_parsers.py), the newest whose names hold every parameter of the 4.7 board file (its 93 parameters here are the same in the next commit, 48513ed)" \
+    --pdef-ref "ArduPilot/ParameterRepository@194a9e6548b35dd3cecd8745b4a4f2755109cad6:Copter-4.7/apm.pdef.xml: ArduPilot's param_parse.py at a Copter 4.7 release-line tag (the repository's scripts/run_parsers.py), the newest whose names hold every parameter of the 4.7 board file (its 94 parameters here are the same in the next commit, 48513ed)" \
     --defaults "$W:$T/empty_4.7.x/00_default.param" \
     --defaults-from "$SRC" --source-ref "$RF (defaults of RNGFNDn_ORIENT/ADDR/PIN/SCALING/MIN/MAX, which a board's file lacks while RNGFNDn_TYPE = 0; same declarations)" \
     --define ROTATION_PITCH_270=25 -o "$OUT/copter-4.7.json"

@@ -233,6 +233,10 @@ FENCE_TYPE_ALT_CIRCLE = 3  # bitmask: 0 max altitude + 1 circle centred on home
 FENCE_ACTION_LAND = 2  # Always Land: a swarm should not fly home on crossing paths
 WP_YAW_NEVER = 0  # WP_YAW_BEHAVIOR 0: never change yaw (the genome's sensor yaws are body-fixed)
 FRAME_CLASS_QUAD = 1
+# The FINken's rotors sit at 45/135/225/315 deg with ArduPilot's quad-X spins (sim_bridge/jsbsim/finken.toml): ArduPilot's
+# FRAME_TYPE 1 = X (AP_MotorsMatrix::setup_quad_matrix; apm.pdef.xml FRAME_TYPE 0:Plus, 1:X). Without it a
+# firmware keeps its own default: ArduPilot's SITL copter.parm says 0 (plus), which would mix the FINken wrongly.
+FRAME_TYPE_X = 1
 SERIAL_PROTOCOL_MAVLINK2 = 2
 SERIAL_BAUD_921600 = 921
 # Companion link stream rates (Hz): what the agent reads, nothing it does not.
@@ -324,6 +328,7 @@ def stock_parameters(genome: Genome, mission: Mission, firmware: str = DEFAULT_F
     add("FENCE_RADIUS", sf.geofence_radius_m, REAL32, "mission [safety].geofence_radius_m")
     add("FENCE_ALT_MAX", sf.geofence_max_altitude_m, REAL32, "mission [safety].geofence_max_altitude_m")
     add("FRAME_CLASS", FRAME_CLASS_QUAD, INT8, "the FINken is a quad")
+    add("FRAME_TYPE", FRAME_TYPE_X, INT8, "quad-X: rotors at 45/135/225/315 deg (motor 1 front right), ArduPilot's X")
     unit = names.takeoff_alt_unit
     add(names.takeoff_alt, round(mission.scenario.takeoff_altitude_m * names.takeoff_alt_per_m, 2), REAL32,
         f"take-off altitude ({unit}) of the mission, for a take-off that names none")
@@ -353,7 +358,7 @@ def all_parameter_names(firmware: str, fc: FlightController | None = None) -> li
     out += [names.stream_prefix(port) + s for s, _hz, _w in COMPANION_STREAMS]
     out += [names.sysid, names.gcs_sysid, "FS_GCS_ENABLE", "GUID_TIMEOUT", "WP_YAW_BEHAVIOR", names.angle_max,
             "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS", "FENCE_ALT_MAX", "FRAME_CLASS",
-            names.takeoff_alt]
+            "FRAME_TYPE", names.takeoff_alt]
     return out
 
 

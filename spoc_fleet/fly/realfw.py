@@ -11,8 +11,8 @@ coordinator answered (docs/fly.md, "Real firmware in the loop").
 Each firmware carries the genome's stock FINken file for its release (`genome_export.params`, the facts of
 `copter-<major.minor>`), with what SITL needs as a user's SITL setup has it: ArduPilot's own SITL defaults
 (copter.parm beside the binary, as ArduPilot's autotest loads them), rangefinders of TYPE 100 (SITL: the
-readings come in the JSON reply as rng_1..rng_6) and FRAME_TYPE 1 (quad-X, the FINken; copter.parm says 0 =
-plus). Names the binary does not have (its apm.pdef.xml) are left out and named.
+readings come in the JSON reply as rng_1..rng_6). The export itself says quad-X (FRAME_CLASS 1, FRAME_TYPE 1), over
+copter.parm's FRAME_TYPE 0 (plus). Names the binary does not have (its apm.pdef.xml) are left out and named.
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ log = logging.getLogger("spoc_fleet.fly.realfw")
 
 RNGFND_TYPE_SITL = 100  # AP_RangeFinder_SITL: reads the simulator's rangefinder (the JSON reply's rng_N)
 JSON_RANGEFINDERS = 6  # SIM_JSON.cpp's keytable has rng_1..rng_6; other instances would report "No Data" (TYPE 0)
-FRAME_TYPE_X = 1  # the FINken is a quad-X (libraries/AP_Motors/AP_Motors_Class.h: MOTOR_FRAME_TYPE_X = 1)
 SITL_DEFAULTS = "copter.parm"  # ArduPilot's Tools/autotest/default_params/copter.parm, beside the binary
 PDEF_NAME = "apm.pdef.xml.gz"
 FIRMWARE_SPEEDUP = 100.0  # the world paces; the firmware must never sleep on its own (SIM_JSON time_advance)
@@ -119,8 +118,6 @@ def finken_params(genome, mission, fw: RealFirmware, sysid: int) -> tuple[list[F
             dropped.append(p.name)
             continue
         out.append(p)
-    if not any(p.name == "FRAME_TYPE" for p in out):
-        out.append(FcParam("FRAME_TYPE", float(FRAME_TYPE_X), 2, "quad-X, the FINken"))
     # the ids last, as the exported file has them (a GCS loading the file keeps talking to the id it knew)
     out.sort(key=lambda p: p.name in ("MAV_SYSID", "SYSID_THISMAV", "MAV_GCS_SYSID", "SYSID_MYGCS"))
     return out, dropped, unserved
