@@ -17,14 +17,12 @@ import typer
 
 from spoc_fleet.core.cli import choice, console, err_console, guarded, new_app, run_app
 from spoc_fleet.core.errors import SpocInputError
+from spoc_fleet.core.choices import FLAVOUR, FLAVOURS, PAPERS_MM, STOCK_FLAVOURS
 from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomic
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import Mission, load_mission
 
-from .params import (
-    DEFAULT_FIRMWARE, FIRMWARES, FLAVOURS, RNGFND_TYPE_SITL, STOCK_FLAVOURS, build_parameters, header_lines, render,
-)
-from .sheet import PAPERS_MM
+from .params import DEFAULT_FIRMWARE, FIRMWARES, RNGFND_TYPE_SITL, build_parameters, header_lines, render
 
 app = new_app("spoc-export", "Export a SPOC genome to hardware: ArduPilot parameters, a printable mounting sheet, "
               "a deployment bundle.")
@@ -110,7 +108,7 @@ def params_cmd(
     from spoc_fleet.core.pdef import load_pdef
 
     _check_sysid(sysid)
-    stock = flavour in STOCK_FLAVOURS
+    stock = FLAVOUR[flavour].stock
     if pdef is not None and firmware is not None:
         raise SpocInputError("--pdef", "give --pdef (any firmware, by its metadata) or --firmware (a release), not both")
     if pdef is not None and not stock:

@@ -38,6 +38,7 @@ from spoc_fleet.core.rangefinders import (
     ORIENT_NAMES, SITL_MAXSONAR_ADDRESSES, STOCK_INSTANCES, RangefinderInstance, instance_suffix, orientation, rangefinder_instances,
     stock_selection,
 )
+from spoc_fleet.core.choices import FLAVOUR, FLAVOURS, check_choice
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.param_load import read_param_lines
@@ -47,8 +48,6 @@ from spoc_fleet.core.sonar_catalogue import RNGFND_TYPE_SITL, Catalogue, suggest
 from .firmware import check_params
 
 PARAMS_SCHEMA = "spoc.params/1"
-FLAVOURS = ("spoc-fork", "ardupilot", "qgc", "qgc-ardupilot")
-STOCK_FLAVOURS = ("ardupilot", "qgc-ardupilot")
 
 
 
@@ -104,11 +103,6 @@ def format_value(p: Param) -> str:
 
 
 # ---- building -----------------------------------------------------------------------------
-def _check_choice(value: str, field_name: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise SpocInputError(field_name, f"must be one of {', '.join(allowed)} (got {value!r})")
-
-
 def build_parameters(
     genome: Genome,
     mission: Mission,
@@ -126,11 +120,11 @@ def build_parameters(
 
     `pdef` (`spoc_fleet.core.pdef.Pdef`, stock flavours): the file for exactly that firmware, names and units from
     its metadata, every value checked against it. `sitl` (stock flavours): the file a SITL copter arms with."""
-    _check_choice(flavour, "flavour", FLAVOURS)
+    check_choice(flavour, "flavour", FLAVOURS)
     check_stock_firmware(firmware, "firmware")
     if not 1 <= int(sysid) <= 255:
         raise SpocInputError("--sysid", f"must be a MAVLink system id in 1..255 (got {sysid})")
-    if flavour in ("spoc-fork", "qgc"):
+    if not FLAVOUR[flavour].stock:
         instances = sensor_instances(genome)
         params = fork_parameters(genome, mission, catalogue=catalogue, rangefinder_type=rangefinder_type)
         notes = []
@@ -273,7 +267,7 @@ def render_qgc(pset: ParamSet, header: list[str], component_id: int = 1) -> str:
 
 
 def render(pset: ParamSet, header: list[str]) -> str:
-    return render_qgc(pset, header) if pset.flavour.startswith("qgc") else render_param_file(pset, header)
+    return render_qgc(pset, header) if FLAVOUR[pset.flavour].qgc else render_param_file(pset, header)
 
 
 def parse_param_text(text: str, source: str = "(params)") -> dict[str, tuple[float, int | None]]:
@@ -289,8 +283,7 @@ def read_param_file(path: str | Path) -> dict[str, float]:
 
 
 def suggested_file_name(flavour: str) -> str:
-    return {"spoc-fork": "spoc-fork.param", "ardupilot": "ardupilot.param", "qgc": "spoc-fork.params",
-            "qgc-ardupilot": "ardupilot.params"}[flavour]
+    return FLAVOUR[flavour].file_name
 
 
 __all__ = [

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from spoc_fleet.core.behaviour import ar_force
+from spoc_fleet.core.choices import PAPERS_MM, check_choice
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.behaviour import AR
 from spoc_fleet.core.genome import Genome
@@ -28,7 +29,6 @@ from .params import sensor_instances
 
 MM_PER_IN = 25.4
 PT_PER_MM = 72.0 / MM_PER_IN
-PAPERS_MM = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}
 SCALE_BAR_MM = 100.0
 SCALE_BAR_RGB = (0.1, 0.2, 0.3)  # unique stroke colour: tests find the bar in the PDF by it
 SCALE_BAR_GID = "scale-bar-100mm"
@@ -55,9 +55,7 @@ class Mark:
 
 
 def check_paper(paper: str) -> tuple[float, float]:
-    if paper not in PAPERS_MM:
-        raise SpocInputError("--paper", f"must be one of {', '.join(PAPERS_MM)} (got {paper!r})")
-    return PAPERS_MM[paper]
+    return PAPERS_MM[check_choice(paper, "--paper", PAPERS_MM)]
 
 
 def marks(genome: Genome, mission: Mission) -> list[Mark]:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spoc_fleet.core.choices import check_choice
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
 from spoc_fleet.core.firmware import FIRMWARE
 from spoc_fleet.core.rangefinders import check_firmware, rangefinder_instances
@@ -78,8 +79,7 @@ class SimRuntime:
     """The world with its MAVLink vehicles and Zenoh publisher. Use as a context manager, or call close()."""
 
     def __init__(self, genome: Genome, mission: Mission, config: SimConfig = SimConfig(), world_factory=None):
-        if config.autopilot not in IDENTITIES:
-            raise ValueError(f"autopilot must be one of {', '.join(IDENTITIES)}")
+        check_choice(config.autopilot, "autopilot", IDENTITIES)
         check_fleet_name(config.fleet)
         self.genome, self.mission, self.config = genome, mission, config
         self.source = uuid.uuid4().hex[:12]

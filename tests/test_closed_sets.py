@@ -68,3 +68,79 @@ def test_backend_rows_keep_the_contract():
         assert callable(b.validate) and callable(b.simulate), name
     with pytest.raises(SpocInputError, match=f"backend: must be one of {', '.join(backends.BACKENDS)}"):
         backends.backend("gazebo")
+
+
+# ---- the sets of core.choices and their readers -------------------------------------------------------------
+from spoc_fleet.core import choices  # noqa: E402
+
+
+def test_every_must_be_one_of_is_the_one_check():
+    """No reader writes its own "must be one of": the message comes from core.choices.check_choice alone."""
+    hits = []
+    for pkg in ("spoc_fleet", "sim_bridge", "genome_export"):
+        for p in (ROOT / pkg).rglob("*.py"):
+            if p.name != "choices.py" and "must be one of" in p.read_text(encoding="utf-8"):
+                hits.append(str(p.relative_to(ROOT)))
+    assert hits == []
+
+
+def test_choice_check_names_the_field_and_the_rows():
+    with pytest.raises(SpocInputError, match=r"^--paper: must be one of a4, letter \(got 'a3'\)$"):
+        choices.check_choice("a3", "--paper", choices.PAPERS_MM)
+    with pytest.raises(SpocInputError, match=r"^f.toml: --methods: each must be one of spoc, random, nsga2"):
+        choices.check_choice("hill", "--methods", choices.ALGORITHMS, "f.toml", each=True)
+    assert choices.check_choice("qgc", "flavour", choices.FLAVOURS) == "qgc"
+
+
+def test_readers_are_held_to_the_rows():
+    from genome_export.params import build_parameters, suggested_file_name
+    from genome_export.sheet import check_paper
+    from spoc_fleet.core.fleet import AgentConfig, Copter
+    from spoc_fleet.core.genome import reference_genome
+    from spoc_fleet.core.mission import load_mission
+    from spoc_fleet.core.rangefinders import RangefinderInstance
+    from spoc_fleet.core.sonar_catalogue import Part
+    from spoc_fleet.evolution.baselines import baseline_experiment
+    from spoc_fleet.evolution.compare import compare
+    from spoc_fleet.evolution.experiment import Evolution
+
+    ev = Evolution.model_fields
+    assert typing.get_args(ev["algorithm"].annotation) == choices.ALGORITHMS
+    assert typing.get_args(ev["selection"].annotation) == choices.SELECTIONS
+    assert typing.get_args(AgentConfig.model_fields["ranges_source"].annotation) == choices.RANGES_SOURCES
+    assert typing.get_args(Copter.model_fields["ranges_source"].annotation) == choices.RANGES_SOURCES
+    assert typing.get_args(Part.model_fields["interface"].annotation) == choices.INTERFACES
+    hint = typing.get_type_hints(RangefinderInstance)["interface"]
+    assert typing.get_args(typing.get_args(hint)[0]) == choices.INTERFACES
+    assert set(choices.BASELINES) < set(choices.ALGORITHMS) and "spoc" not in choices.BASELINES
+    assert check_paper("letter") == choices.PAPERS_MM["letter"]
+    assert {suggested_file_name(f) for f in choices.FLAVOURS} == {f.file_name for f in choices.FLAVOUR.values()}
+    g, m = reference_genome("III"), load_mission()
+    for name, f in choices.FLAVOUR.items():  # a stock flavour writes the stock file, a QGC flavour QGC's format
+        pset = build_parameters(g, m, name, "copter-4.7")
+        assert ("SWARM_AP_FUNC" in {p.name for p in pset.params}) != f.stock, name
+    with pytest.raises(SpocInputError, match="flavour: must be one of " + ", ".join(choices.FLAVOURS)):
+        build_parameters(g, m, "px4")
+    with pytest.raises(SpocInputError, match="seeds: must be one of common, independent"):
+        compare(ROOT, None, seeds="paired")
+    with pytest.raises(SpocInputError, match="method: must be one of " + ", ".join(choices.BASELINES)):
+        baseline_experiment(None, "spoc")
+
+
+def test_cli_choices_and_docs_list_the_rows():
+    def run(*args):
+        cmd = ["-m", *args] if args[0] == "spoc_fleet" else ["-c", "from genome_export.cli import main; main()", *args[1:]]
+        return subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=120)
+
+    flat = run("spoc-export", "params", "--help").stdout.replace(" ", "").replace("\n", "")
+    assert "|".join(choices.FLAVOURS) in flat
+    assert "|".join(choices.PAPERS_MM) in run("spoc-export", "sheet", "--help").stdout.replace(" ", "")
+    r = run("spoc_fleet", "sim", "--backend", "gazebo")
+    assert r.returncode == 2 and "--backend: must be one of mavlink, ardupilot-json (got 'gazebo')" in r.stderr
+    r = run("spoc_fleet", "baseline", "--help")
+    for name in choices.BASELINES:
+        assert name in r.stdout
+    assert ",".join(choices.ALGORITHMS) in run("spoc_fleet", "baseline", "study", "--help").stdout
+    doc = (ROOT / "docs" / "export.md").read_text(encoding="utf-8").split("| flavour | for | content |")[1]
+    rows = [line.split("|")[1].split("`")[1] for line in doc.split("\n\n")[0].splitlines()[2:]]
+    assert rows == list(choices.FLAVOURS)  # the docs' flavour table has one row per flavour, in the rows' order

@@ -14,6 +14,7 @@ import math
 import sys
 from pathlib import Path
 
+from spoc_fleet.core.choices import RANGES_SOURCES, check_choice
 from spoc_fleet.core.cli import EXIT_CODES_HELP, guarded, run_async, warn_insecure
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.firmware import FIRMWARES
@@ -140,7 +141,6 @@ def run(o: argparse.Namespace) -> int:
                                  ranges_source=o.ranges or "zenoh", speed=o.speed, publish_pose=o.publish_pose,
                                  **extra, lockstep=o.lockstep, sysid=sysid,
                                  lockstep_join_ready=o.lockstep_join == "ready")
-    if settings.ranges_source not in ("zenoh", "mavlink"):
-        raise SpocInputError("--ranges", f"must be zenoh or mavlink (got {settings.ranges_source!r})")
+    check_choice(settings.ranges_source, "--ranges", RANGES_SOURCES)
     agent_app = Agent(settings)
     return run_async(agent_app.run(), first_signal=agent_app.request_land)

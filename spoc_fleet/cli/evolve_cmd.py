@@ -14,7 +14,8 @@ from rich.text import Text
 from spoc_fleet.core.behaviour import AR_FUNCTIONS
 from spoc_fleet.core.errors import SpocInputError
 
-from ..core.cli import check_workers, console, guarded, option_choice
+from ..core.choices import ALGORITHMS, SEED_SCHEMES, SELECTIONS, check_choice
+from ..core.cli import check_workers, console, guarded
 
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
 
@@ -99,9 +100,7 @@ def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
     if opts.get("backend") is not None:
         from spoc_fleet.evaluation import BACKENDS
 
-        if opts["backend"] not in BACKENDS:
-            raise SpocInputError("--backend", f"must be one of {', '.join(BACKENDS)} (got {opts['backend']!r})")
-        top["backend"] = opts["backend"]
+        top["backend"] = check_choice(opts["backend"], "--backend", BACKENDS)
     try:
         e = base.with_evolution(**changes) if changes else base
     except Exception as exc:  # pydantic ValidationError
@@ -138,7 +137,7 @@ def evolve_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the run"),
     cohesion: Optional[bool] = typer.Option(None, "--cohesion/--no-cohesion",
                                             help="add the cohesion objective (beyond the thesis)"),
-    selection: Optional[str] = typer.Option(None, "--selection", help="nsga2 (thesis) or mann-whitney"),
+    selection: Optional[str] = typer.Option(None, "--selection", help=f"{SELECTIONS[0]} (thesis) or {SELECTIONS[1]}"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     backend: Optional[str] = typer.Option(None, "--backend", help="simulator backend"),
     resume: bool = typer.Option(False, "--resume", help="continue the run stored in --out"),
@@ -267,9 +266,7 @@ def compare_cmd(
     from spoc_fleet.evolution.distributed import Evaluator
     from spoc_fleet.core.fileio import check_writable, write_json_atomic
 
-    from spoc_fleet.evolution.compare import SEED_SCHEMES
-
-    option_choice(seeds, "--seeds", tuple(SEED_SCHEMES))
+    check_choice(seeds, "--seeds", SEED_SCHEMES)
     if repeats < 5:  # with 4 pairs the smallest one-sided Wilcoxon p is 1/2^4 = 0.0625
         raise SpocInputError("--repeats", f"must be at least 5 for the significance tests (got {repeats})")
     if not 0 < alpha < 1:
@@ -475,7 +472,7 @@ def register_baseline(app: typer.Typer) -> None:
         file: Path = typer.Argument(..., help="campaign file, e.g. missions/experiments/thesis-main.toml"),
         out: Path = typer.Option(..., "--out", "-o", help="new study folder (study.json, one archive per run)"),
         seeds: int = typer.Option(10, "--seeds", help="independent runs per method and experiment"),
-        methods: str = typer.Option("spoc,random,nsga2", "--methods", help="comma-separated: spoc and baselines"),
+        methods: str = typer.Option(",".join(ALGORITHMS), "--methods", help="comma-separated: spoc and baselines"),
         generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
         resume: bool = typer.Option(False, "--resume", help="continue the study stored in --out"),
         workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),

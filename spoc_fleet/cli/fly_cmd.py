@@ -14,6 +14,7 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.behaviour import parse_ar_function
+from spoc_fleet.core.choices import RANGES_SOURCES
 from spoc_fleet.core.constants import MAX_JSBSIM_SWARM, check_swarm
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
@@ -24,7 +25,7 @@ from spoc_fleet.core.mission import default_mission_path, load_mission
 from ..core.cli import choice, console, err_console, guarded, run_async, warn_insecure
 from .agent_cmd import check_speed
 
-Autopilot, Firmware, Ranges = choice(*AUTOPILOTS), choice(*FIRMWARES), choice("zenoh", "mavlink")
+Autopilot, Firmware, Ranges = choice(*AUTOPILOTS), choice(*FIRMWARES), choice(*RANGES_SOURCES)
 
 EXIT_PREFLIGHT = 3
 

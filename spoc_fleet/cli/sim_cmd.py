@@ -10,6 +10,7 @@ from typing import Optional
 
 import typer
 
+from spoc_fleet.core.choices import WORLD_BACKENDS, check_choice
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.constants import MAX_MAVLINK_COPTERS, check_swarm
 from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
@@ -67,8 +68,7 @@ def sim(
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
         return
-    if backend not in ("mavlink", "ardupilot-json"):
-        raise SpocInputError("--backend", f"must be mavlink or ardupilot-json (got {backend!r})")
+    check_choice(backend, "--backend", WORLD_BACKENDS)
     if backend == "ardupilot-json":  # real firmwares on one JSBSim world (sim_bridge.json_world)
         from sim_bridge.json_world import json_world_command
 

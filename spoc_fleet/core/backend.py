@@ -97,8 +97,6 @@ def backend(name: str) -> Backend:
     """The backend called `name` (its module imported on first use: jsbsim stays out of the batch path)."""
     import importlib
 
-    from .errors import SpocInputError
+    from .choices import check_choice
 
-    if name not in BACKENDS:
-        raise SpocInputError("backend", f"must be one of {', '.join(BACKENDS)} (got {name!r})")
-    return importlib.import_module(BACKENDS[name].module).BACKEND
+    return importlib.import_module(BACKENDS[check_choice(name, "backend", BACKENDS)].module).BACKEND

@@ -71,12 +71,12 @@ AR_FUNCTIONS = tuple(AR)  # ("I", "II", "III")
 
 def parse_ar_function(name, field: str = "ar_function") -> ARFunction:
     """The AR function called `name` ("III", "ar3" and "AR III" too); a SpocInputError naming `field` otherwise."""
-    from .errors import SpocInputError
+    from .choices import check_choice
 
     key = name.upper().replace(" ", "").removeprefix("AR") if isinstance(name, str) else name
     key = {str(f.id + 1): n for n, f in AR.items()}.get(key, key)  # "AR3" is AR III
     if key not in AR:
-        raise SpocInputError(field, f"must be one of {', '.join(AR_FUNCTIONS)} (got {name!r})")
+        check_choice(name, field, AR_FUNCTIONS)
     return AR[key]
 
 

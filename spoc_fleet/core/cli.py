@@ -193,12 +193,5 @@ def check_workers(workers: int) -> int:
     return workers
 
 
-def option_choice(value: str, field: str, allowed: tuple[str, ...]) -> str:
-    """Validate a string option against a fixed set, with the CLI's usual error."""
-    if value not in allowed:
-        raise SpocInputError(field, f"must be one of {', '.join(allowed)} (got {value!r})")
-    return value
-
-
-__all__ = ["console", "err_console", "fail", "run_app", "guarded", "option_choice", "fail_missing_extra", "choice",
+__all__ = ["console", "err_console", "fail", "run_app", "guarded", "fail_missing_extra", "choice",
            "version_option", "warn_insecure", "run_async", "EXIT_CODES_HELP", "sys"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import SpocInputError
+from .choices import check_choice
 
 
 @dataclass(frozen=True)
@@ -42,9 +42,7 @@ AUTOPILOTS = ("ardupilot", "px4")
 
 
 def check_firmware(firmware: str, field: str = "--firmware", allowed: tuple[str, ...] = FIRMWARES) -> str:
-    if firmware not in allowed:
-        raise SpocInputError(field, f"must be one of {', '.join(allowed)} (got {firmware!r})")
-    return firmware
+    return check_choice(firmware, field, allowed)
 
 
 def check_stock_firmware(firmware: str, field: str = "--firmware") -> str:

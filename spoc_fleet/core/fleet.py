@@ -26,6 +26,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from .choices import RANGES_SOURCES
 from .constants import MAX_MAVLINK_COPTERS
 from .fc_params import FlightController
 from .errors import SpocInputError, validate_file
@@ -232,7 +233,7 @@ class Copter(_Model):
     id: int = Field(ge=1, le=MAX_MAVLINK_COPTERS, description="copter id, also its MAVLink system id")
     connection: str = Field(description="MAVLink connection URL (mavsdk >= 4 form)")
     genome: str | None = Field(None, description="genome file for this copter, relative to the fleet file")
-    ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
+    ranges_source: Literal[RANGES_SOURCES] = "mavlink"
     home_ne_m: tuple[float, float] = Field((0.0, 0.0), description="where the copter stands before take-off, "
                                            "north/east in m of the fleet's frame (its place in the formation); the "
                                            "agent publishes its pose in that frame")
@@ -390,7 +391,7 @@ class AgentConfig(_Model):
     connection: str
     genome: str = Field(description="genome file, relative to this file's folder")
     mission: str = Field(description="mission file, relative to this file's folder")
-    ranges_source: Literal["zenoh", "mavlink"] = "mavlink"
+    ranges_source: Literal[RANGES_SOURCES] = "mavlink"
     params: str | None = Field(None, description="expected spoc-fork parameter file (the agent may check the FC)")
     firmware: Literal[FIRMWARES] = Field(
         "spoc-fork", description="the flight controller's firmware: its rangefinder instance table (the bundle's)")

@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Mapping
 
+from .choices import INTERFACES, check_choice
 from .errors import SpocInputError
 from .firmware import FIRMWARE, FIRMWARES, STOCK_FIRMWARES, check_firmware  # noqa: F401 (re-exported)
 
@@ -72,7 +73,7 @@ class RangefinderInstance:
     gene: int | None  # genome sensor index; None for the downward altitude sonar
     orient: int  # RNGFNDn_ORIENT (Rotation enum)
     yaw_error_deg: float = 0.0  # sensor yaw minus the ORIENT direction (0 for the altitude sonar)
-    interface: Literal["i2c", "analog"] | None = None  # None when the table was asked without wiring
+    interface: Literal[INTERFACES] | None = None  # None when the table was asked without wiring
     address: int | None = None  # 7-bit I2C address (RNGFNDn_ADDR)
     pin: int | None = None  # analog input (RNGFNDn_PIN)
 
@@ -140,8 +141,7 @@ def rangefinder_instances(genome, firmware: str = "spoc-fork", *, interfaces: Ma
     addresses from I2C_ADDRESSES, analog pins from `fc.analog_pins` (a `FlightController`) in instance order;
     more analog sonars than pins is a SpocInputError naming both counts.
     """
-    if firmware not in FIRMWARES:
-        raise ValueError(f"firmware must be one of {', '.join(FIRMWARES)} (got {firmware!r})")
+    check_firmware(firmware, "firmware")
     genes = (stock_selection(genome) if FIRMWARE[firmware].stock
              else [i for i, s in enumerate(genome.sensors) if s.enabled])
     rows = [RangefinderInstance(ALTITUDE_INSTANCE, None, ORIENT_DOWN)]
@@ -165,8 +165,7 @@ def rangefinder_instances(genome, firmware: str = "spoc-fork", *, interfaces: Ma
     out = []
     for r in rows:
         kind = interfaces[r.gene]
-        if kind not in ("i2c", "analog"):
-            raise ValueError(f"interface of gene {r.gene} must be i2c or analog (got {kind!r})")
+        check_choice(kind, f"interface of gene {r.gene}", INTERFACES)
         out.append(RangefinderInstance(r.instance, r.gene, r.orient, r.yaw_error_deg, kind,
                                        address=next(addresses) if kind == "i2c" else None,
                                        pin=next(pins) if kind == "analog" else None))

@@ -17,6 +17,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from .choices import INTERFACES
 from .errors import SpocInputError, from_pydantic
 from .genome import Sensor
 
@@ -33,7 +34,7 @@ class Part(BaseModel):
 
     part: str
     name: str
-    interface: Literal["analog", "i2c"]
+    interface: Literal[INTERFACES]
     beam_deg: float = Field(gt=0, lt=180, description="full cone angle on a copter-sized target (beam plot C/D)")
     beam_small_deg: float = Field(gt=0, lt=180, description="full cone angle on a 1 in dowel (beam plot B)")
     max_range_m: float = Field(gt=0)

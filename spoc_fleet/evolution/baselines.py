@@ -24,6 +24,7 @@ import numpy as np
 
 import spoc_fleet
 from spoc_fleet.core.behaviour import AR
+from spoc_fleet.core.choices import ALGORITHMS, BASELINES, check_choice
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import write_json_atomic
 from spoc_fleet.core.mission import Mission
@@ -31,9 +32,8 @@ from spoc_fleet.core.mission import Mission
 from .archive import ARCHIVE_FILE, Archive
 from .campaign import CAMPAIGN_FILE, CAMPAIGN_RUN_SCHEMA, experiment_folders
 from .ea import EvolutionRun
-from .experiment import ALGORITHMS, CAMPAIGN_SCHEMA, EXPERIMENT_SCHEMA, Experiment, load_campaign, load_experiment
+from .experiment import CAMPAIGN_SCHEMA, EXPERIMENT_SCHEMA, Experiment, load_campaign, load_experiment
 
-BASELINES = tuple(a for a in ALGORITHMS if a != "spoc")
 STUDY_SCHEMA = "spoc.baseline-study/1"
 STUDY_FILE = "study.json"
 
@@ -96,8 +96,7 @@ def like(path: Path) -> list[Template]:
 
 def baseline_experiment(t: Template, algorithm: str, budget: int | None = None, seed: int | None = None) -> Experiment:
     """The baseline's experiment: the template's settings, `algorithm`, exactly `budget` evaluations."""
-    if algorithm not in BASELINES:
-        raise SpocInputError("method", f"must be one of {', '.join(BASELINES)} (got {algorithm!r})")
+    check_choice(algorithm, "method", BASELINES)
     b = t.budget if budget is None else budget
     if b < 1:
         where = f" ({t.source} holds no finished generation)" if budget is None else ""
@@ -145,8 +144,7 @@ def study_plan(campaign_file: Path, seeds: int, methods: tuple[str, ...], genera
     if seeds < 1:
         raise SpocInputError("--seeds", f"must be at least 1 (got {seeds})")
     for m in methods:
-        if m not in ALGORITHMS:
-            raise SpocInputError("--methods", f"each must be one of {', '.join(ALGORITHMS)} (got {m!r})")
+        check_choice(m, "--methods", ALGORITHMS, each=True)
     if "spoc" not in methods or len(methods) < 2:
         raise SpocInputError("--methods", "needs spoc and at least one baseline")
     base = load_campaign(campaign_file).experiments()

@@ -21,6 +21,7 @@ import numpy as np
 import spoc_fleet
 from spoc_fleet.evaluation import run_seed
 from spoc_fleet.core.behaviour import AR_FUNCTIONS
+from spoc_fleet.core.choices import ALGORITHMS, SEED_SCHEMES, check_choice
 from spoc_fleet.core.genome import Genome, parse_genome, reference_genome
 from spoc_fleet.core.mission import Mission
 
@@ -67,21 +68,10 @@ def pareto_candidates(campaign_dir: Path, objectives=("aggregation", "motion")) 
     return front, missions
 
 
-SEED_SCHEMES = {
-    "common": ("wilcoxon-signed-rank", "every entry meets the same seeds run_seed(seed, k), k < repeats (common "
-               "random numbers): run k of two entries is a pair",
-               "one-sided Wilcoxon signed-rank per objective on the per-seed differences (less for minimised, "
-               "greater for maximised)"),
-    "independent": ("mann-whitney-u", "entry i meets its own seeds run_seed(seed, k, unit=i): independent samples",
-                    "one-sided Mann-Whitney U per objective (less for minimised, greater for maximised)"),
-}
-
-
 def compare(campaign_dir: Path, evaluator, repeats: int = 31, seed: int = 0, alpha: float = 0.05,
             objectives=("aggregation", "motion"), seeds: str = "independent") -> dict:
-    if seeds not in SEED_SCHEMES:
-        raise ValueError(f"seed scheme must be one of {', '.join(SEED_SCHEMES)} (got {seeds!r})")
-    test_id, scheme_text, test_text = SEED_SCHEMES[seeds]
+    scheme = SEED_SCHEMES[check_choice(seeds, "seeds", SEED_SCHEMES)]
+    test_id, scheme_text, test_text = scheme.test, scheme.scheme, scheme.test_text
     paired = seeds == "common"
     front, missions = pareto_candidates(campaign_dir, objectives)
     ars = sorted({r["ar_function"] for r in front} | set(AR_FUNCTIONS))
@@ -201,7 +191,7 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
     from scipy.stats import mannwhitneyu, wilcoxon
 
     configs = configurations(results)
-    methods = [m for m in ("spoc", "random", "nsga2") if any(r["method"] == m for r in results)]
+    methods = [m for m in ALGORITHMS if any(r["method"] == m for r in results)]
     baselines = [m for m in methods if m != "spoc"]
     exps = []
     for c in configs:

@@ -16,6 +16,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from spoc_fleet.core.behaviour import AR_FUNCTIONS
+from spoc_fleet.core.choices import ALGORITHMS, SELECTIONS, check_choice
 from spoc_fleet.core.constants import MAX_BATCH_SWARM
 from spoc_fleet.core.errors import SpocInputError, from_pydantic, validate_file
 from spoc_fleet.core.fileio import read_toml
@@ -25,7 +26,6 @@ EXPERIMENT_SCHEMA = "spoc.experiment/1"
 CAMPAIGN_SCHEMA = "spoc.campaign/1"
 EXPLORE_SCHEMA = "spoc.explore/1"
 OBJECTIVES = ("aggregation", "motion", "cohesion")
-ALGORITHMS = ("spoc", "random", "nsga2")  # SPOC's EA and the two baselines (docs/evolution.md, "Baselines")
 
 
 def _fraction(v) -> str:
@@ -55,11 +55,11 @@ class Evolution(BaseModel):
     generations: int = Field(150, ge=1, le=1_000_000)
     seed: int = Field(0, ge=0)
     cohesion_objective: bool = Field(False, description="also minimise the mean distance to the swarm centre")
-    selection: Literal["nsga2", "mann-whitney"] = "nsga2"
+    selection: Literal[SELECTIONS] = "nsga2"
     hypervolume_ref: tuple[float, float] = Field(
         (10000.0, 0.0), description="reference point (aggregation m^2, motion) of the per-generation hypervolume"
     )
-    algorithm: Literal["spoc", "random", "nsga2"] = Field(
+    algorithm: Literal[ALGORITHMS] = Field(
         "spoc", description="spoc (Algorithm 2) or a baseline: random search, plain NSGA-II (no archive, no age)")
     budget: int | None = Field(None, ge=1, description="baselines: evaluations in all (default population x "
                                                        "generations); the last generation may be smaller")
@@ -229,8 +229,7 @@ def _parse(data: dict, model, schema: str, path: Path, what: str):
     if data.get("schema") == schema:  # find the mission relative to this file; validate_file reports a bad schema
         data = _resolve_mission(data, path)
     obj = validate_file(model, data, schema, str(path), what)
-    if obj.backend not in _backends():
-        raise SpocInputError("backend", f"must be one of {', '.join(_backends())} (got {obj.backend!r})", str(path))
+    check_choice(obj.backend, "backend", _backends(), str(path))
     return obj
 
 
