@@ -198,6 +198,13 @@ def names_to_compare(expected: list[Param]) -> list[str]:
     return list(names)
 
 
+def missing_names(expected: list[Param], actual: dict[str, float]) -> dict[str, tuple[str, ...]]:
+    """The names `expected` sets that the copter lacks -> the other spellings of each it has instead (`renames()`;
+    empty: none). A name in another release's spelling means the file was made for another firmware."""
+    other = renames()
+    return {p.name: tuple(n for n in other.get(p.name, ()) if n in actual) for p in expected if p.name not in actual}
+
+
 def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[str]:
     """Human-readable mismatches of a copter's parameters against the expected ones; [] when they agree.
 
@@ -206,10 +213,10 @@ def compare_parameters(expected: list[Param], actual: dict[str, float]) -> list[
     Parameters the copter has beyond `expected` are not mismatches.
     """
     problems = []
-    other = renames()
+    missing = missing_names(expected, actual)
     for p in expected:
-        if p.name not in actual:
-            has = [n for n in other.get(p.name, ()) if n in actual]
+        if p.name in missing:
+            has = missing[p.name]
             hint = (f"; the copter has {', '.join(has)} instead: its firmware spells it as another release does "
                     f"(renames from the firmware facts, spoc_fleet.core.fc_params.renames), so the file is for another "
                     f"firmware: export it for this one with --pdef its apm.pdef.xml" if has else "")

@@ -11,7 +11,7 @@ import pytest
 
 from arducopter_flight import agent_argv, agent_log, fleet_bus, flight_mission, fly, ready_sitl, write_mission
 from genome_export.params import genome_parameters, names_to_compare
-from spoc_fleet.fly.coordinator import PreflightRefused
+from spoc_fleet.fly.coordinator import FirmwareMismatch, PreflightRefused
 
 
 @pytest.fixture
@@ -45,6 +45,12 @@ def test_preflight_reads_the_whole_real_parameter_table_and_names_each_mismatch(
     assert "missing on the copter" in text, text
     assert "PILOT_TKO_ALT_M: missing on the copter (expected 3); the copter has PILOT_TKOFF_ALT instead" in text, text
     assert "ATC_ANGLE_MAX: missing on the copter (expected 30); the copter has ANGLE_MAX instead" in text, text
+    # typed: the firmware mismatch carries the flight controller's own AUTOPILOT_VERSION and the names it has
+    assert isinstance(outcome, FirmwareMismatch), outcome
+    (rep,) = outcome.reports
+    assert rep.copter_id == 1 and rep.firmware.startswith("4.7.0"), rep
+    assert rep.has_instead["PILOT_TKO_ALT_M"] == ("PILOT_TKOFF_ALT",) and rep.has_instead["ATC_ANGLE_MAX"] == \
+        ("ANGLE_MAX",), rep
     assert "Dictionary should have at most" not in log and "dropped malformed" not in log, log[-2000:]
     assert codes == {1: 0}, (codes, log[-2000:])  # abort before take-off: the agent stays on the ground, exit 0
     assert took < 90.0, took  # connect, health, read ~1500 parameters, answer: seconds once the EKF is ready

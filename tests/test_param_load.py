@@ -46,6 +46,7 @@ def test_a_file_loads_in_file_order_and_every_failure_is_named(sitl, tmp_path):
         assert set(failed) == {"NOT_A_PARAM", "RNGFND1_TYPE"}
         assert failed["NOT_A_PARAM"].line == 4 and "has no parameter NOT_A_PARAM" in failed["NOT_A_PARAM"].reason
         assert "holds 127, the file says 300" in failed["RNGFND1_TYPE"].reason  # an INT8 cannot hold 300
+        assert failed["NOT_A_PARAM"].missing and not failed["RNGFND1_TYPE"].missing  # typed: no text parsed back
         assert report.confirmed == ["FENCE_RADIUS", "GUID_TIMEOUT", "WP_YAW_BEHAVIOR", "FENCE_RADIUS"]
         got = pl.fetch_params(conn)
         assert len(got) > 1000  # the whole list, as a GCS fetches it

@@ -291,12 +291,16 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
 
 def _guard_flight(run):
     """A refused preflight is exit 3, a fleet that never got ready exit 1; both say why."""
-    from spoc_fleet.fly.coordinator import FleetNotReady, PreflightRefused
+    from spoc_fleet.fly.coordinator import FirmwareMismatch, FleetNotReady, PreflightRefused
 
     try:
         return run()
     except PreflightRefused as exc:
         err_console.print(f"[bold red]{exc}[/]", highlight=False)
+        for r in exc.reports if isinstance(exc, FirmwareMismatch) else ():
+            err_console.print(f"copter {r.copter_id}: its flight controller runs "
+                              f"{r.firmware or 'a firmware that sent no AUTOPILOT_VERSION'}, not the one its file was "
+                              "made for: export the file for that firmware (--pdef its apm.pdef.xml)", highlight=False)
         raise SystemExit(EXIT_PREFLIGHT) from None
     except FleetNotReady as exc:
         err_console.print(f"[bold red]the fleet did not get ready:[/] {exc}", highlight=False)

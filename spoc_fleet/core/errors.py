@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 
 class SpocInputError(ValueError):
     """Bad input from a user or a peer: names the field and what is allowed.
@@ -73,3 +75,39 @@ class VehicleRefused(RuntimeError):
 
     def __reduce__(self):
         return (type(self), (self.action, self.result, self.reasons))
+
+
+class PreflightRefused(RuntimeError):
+    """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy); `problems` one line each.
+    The CLI's exit status 3."""
+
+    def __init__(self, text: str, problems: tuple[str, ...] = ()):
+        super().__init__(text)
+        self.problems = tuple(problems)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.problems))
+
+
+@dataclass(frozen=True)
+class FirmwareReport:
+    """What one copter's flight controller says of itself where it does not match the file made for it."""
+
+    copter_id: int
+    firmware: str  # its own AUTOPILOT_VERSION as its agent read it ('4.7.0 dev (90700977)'; "" when it sent none)
+    has_instead: dict[str, tuple[str, ...]]  # a name the file sets -> the spellings the flight controller has of it
+    # (empty: it has the name in no spelling at all)
+
+
+class FirmwareMismatch(PreflightRefused):
+    """A copter's flight controller runs another firmware than its parameter file or bundle was made for: it lacks
+    names the file sets (having another release's spellings of them, or none). `reports` carry each flight
+    controller's own AUTOPILOT_VERSION and the names it has; the remedy is a file exported for exactly that firmware
+    (`--pdef` its apm.pdef.xml). A PreflightRefused: exit 3, nothing leaves the ground."""
+
+    def __init__(self, text: str, problems: tuple[str, ...] = (), reports: tuple[FirmwareReport, ...] = ()):
+        super().__init__(text, problems)
+        self.reports = tuple(reports)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.problems, self.reports))

@@ -98,6 +98,7 @@ class ParamFailure:
     name: str
     line: int
     reason: str
+    missing: bool = False  # the vehicle has no parameter of that name (a file made for another firmware)
 
     def __str__(self) -> str:
         return f"{self.name} (line {self.line}): {self.reason}"
@@ -230,7 +231,7 @@ class _Watch:
 
 
 def set_param(conn, line: ParamLine, *, target_system: int, target_component: int = AUTOPILOT_COMPONENT_ID,
-              timeout_s: float = 1.0, retries: int = 3, watch: _Watch | None = None) -> str | None:
+              timeout_s: float = 1.0, retries: int = 3, watch: _Watch | None = None) -> ParamFailure | None:
     """PARAM_SET one parameter and wait for its PARAM_VALUE: None when the vehicle confirms the value, else why not."""
     watch = watch or _Watch(conn, target_system)
     watch.texts.clear()
@@ -246,15 +247,19 @@ def set_param(conn, line: ParamLine, *, target_system: int, target_component: in
     texts = f" (the vehicle said: {' | '.join(watch.texts)})" if watch.texts else ""
     if echo is None:
         if watch.answers_as is not None and watch.answers_as != target_system:
-            return (f"no PARAM_VALUE from system {target_system} after {max(1, retries)} PARAM_SETs of {timeout_s:g} s: "
-                    f"the vehicle now answers as system {watch.answers_as} (a system-id parameter set earlier in "
-                    f"the file took effect at once){texts}")
+            return ParamFailure(line.name, line.line, f"no PARAM_VALUE from system {target_system} after "
+                                f"{max(1, retries)} PARAM_SETs of {timeout_s:g} s: the vehicle now answers as system "
+                                f"{watch.answers_as} (a system-id parameter set earlier in the file took effect at "
+                                f"once){texts}")
         conn.mav.param_request_read_send(target_system, target_component, line.name.encode("ascii"), -1)
         if watch.wait_param(line.name, timeout_s) is None:
-            return f"the vehicle has no parameter {line.name} (no PARAM_VALUE for PARAM_SET nor PARAM_REQUEST_READ){texts}"
-        return f"no PARAM_VALUE after {max(1, retries)} PARAM_SETs of {timeout_s:g} s{texts}"
+            return ParamFailure(line.name, line.line, f"the vehicle has no parameter {line.name} (no PARAM_VALUE for "
+                                f"PARAM_SET nor PARAM_REQUEST_READ){texts}", missing=True)
+        return ParamFailure(line.name, line.line, f"no PARAM_VALUE after {max(1, retries)} PARAM_SETs of "
+                            f"{timeout_s:g} s{texts}")
     if not same_value(float(echo.param_value), line.value, echo.param_type):
-        return f"the vehicle holds {echo.param_value:g}, the file says {line.value:g}{texts}"
+        return ParamFailure(line.name, line.line, f"the vehicle holds {echo.param_value:g}, the file says "
+                            f"{line.value:g}{texts}")
     return None
 
 
@@ -271,16 +276,16 @@ def load_params(conn, lines: Sequence[ParamLine], *, target_system: int | None =
     needs_reboot = set(reboot_names)
     t0 = time.monotonic()
     for line in lines:
-        why = set_param(conn, line, target_system=target, target_component=target_component, timeout_s=timeout_s,
+        failed = set_param(conn, line, target_system=target, target_component=target_component, timeout_s=timeout_s,
                         retries=retries, watch=watch)
-        if why is None:
+        if failed is None:
             report.confirmed.append(line.name)
             if line.name in SYSID_PARAMS:
                 watch.answers_as = int(line.value)
             if line.name in needs_reboot:
                 report.reboot_required.append(line.name)
         else:
-            report.failures.append(ParamFailure(line.name, line.line, why))
+            report.failures.append(failed)
     report.answers_as = watch.answers_as if watch.answers_as is not None else target
     report.seconds = time.monotonic() - t0
     return report

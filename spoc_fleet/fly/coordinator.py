@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spoc_fleet.core.errors import FirmwareMismatch, FirmwareReport, PreflightRefused  # noqa: F401 (re-exported)
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import (MAX_PREFLIGHT_PARAMS, CommandMessage, EventMessage, HeartbeatMessage,
                                  ParamRequestMessage, PoseMessage, RangesMessage, StatusMessage, command_key, copter_key,
@@ -38,14 +39,6 @@ PARAM_REQUEST_PERIOD_S = 1.0  # wall: the preflight request is repeated for agen
 
 
 STATUS_CATCH_UP_S = 2.0  # wall: after the ticks say landed, for the agents' own last status to arrive (0.25 s period)
-
-
-class PreflightRefused(RuntimeError):
-    """A copter is not fit to fly this genome (its parameters differ, or it is unhealthy); `problems` one line each."""
-
-    def __init__(self, text: str, problems: tuple[str, ...] = ()):
-        super().__init__(text)
-        self.problems = tuple(problems)
 
 
 class FleetNotReady(RuntimeError):
@@ -250,11 +243,11 @@ class Coordinator:
 
     def preflight(self) -> None:
         """Every copter healthy, flying this genome, with its flight controller's parameters as exported."""
-        from genome_export.params import compare_parameters
+        from genome_export.params import compare_parameters, missing_names
 
         from .firmware import HEADING_PARAM, heading_problem
 
-        problems = []
+        problems, mismatched = [], []
         for i, tr in self.tracks.items():
             st = tr.answer
             if st.genome_sha256 != self.genome.sha256():
@@ -268,8 +261,19 @@ class Coordinator:
                 for m in compare_parameters(expected, st.params or {}):
                     if heading is None or not m.startswith(HEADING_PARAM + ":"):
                         problems.append(f"copter {i}: {m}")
+                missing = missing_names(expected, st.params or {})
+                if any(missing.values()):  # another release's spellings: the file is for another firmware
+                    mismatched.append(FirmwareReport(i, st.firmware, missing))
+        for r in mismatched:
+            has = ", ".join(f"{'/'.join(h)} for {n}" for n, h in r.has_instead.items() if h)
+            self.log_event("coordinator", f"copter {r.copter_id}: its flight controller "
+                           f"({r.firmware or 'sent no AUTOPILOT_VERSION'}) runs another firmware than its file was "
+                           f"made for: it has {has}", "error")
         if problems:
-            raise PreflightRefused("preflight refused:\n  " + "\n  ".join(problems), tuple(problems))
+            text = "preflight refused:\n  " + "\n  ".join(problems)
+            if mismatched:
+                raise FirmwareMismatch(text, tuple(problems), tuple(mismatched))
+            raise PreflightRefused(text, tuple(problems))
         self.log_event("coordinator", f"preflight passed: {len(self.tracks)} copters healthy, parameters match")
 
     async def fly(self, ready_timeout_s: float | None = None, until_up=None) -> FlightRecord:

@@ -513,7 +513,7 @@ async def _load_sitls(sitl, ids, work: Path, reboot_names, progress) -> None:
     from genome_export.bundle import FILES
     from spoc_fleet.core.param_load import ParamLoadError
 
-    from .coordinator import FleetNotReady, PreflightRefused
+    from .coordinator import FirmwareMismatch, FirmwareReport, FleetNotReady, PreflightRefused
 
     loop = asyncio.get_running_loop()
     cid = None
@@ -526,7 +526,11 @@ async def _load_sitls(sitl, ids, work: Path, reboot_names, progress) -> None:
         sitl.stop()
         raise
     except ParamLoadError as exc:  # the flight controller did not take its file: preflight's verdict (exit 3)
-        raise PreflightRefused(f"preflight refused: copter {cid}'s flight controller did not take its bundle's "
-                               f"{FILES['stock_params']}: {exc}") from None
+        text = f"preflight refused: copter {cid}'s flight controller did not take its bundle's " \
+               f"{FILES['stock_params']}: {exc}"
+        missing = {f.name: () for f in exc.report.failures if f.missing}
+        if missing:  # names the firmware does not have: the bundle was made for another firmware
+            raise FirmwareMismatch(text, (text,), (FirmwareReport(cid, "", missing),)) from None
+        raise PreflightRefused(text) from None
     except (RuntimeError, TimeoutError, OSError) as exc:  # a firmware that died or never got ready (exit 1)
         raise FleetNotReady(str(exc)) from None
