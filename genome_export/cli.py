@@ -91,7 +91,7 @@ def _notes(notes) -> None:
 @guarded
 @os_errors
 def params_cmd(
-    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/2; /1 read as damping 0)"),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="parameter file to write; default: stdout"),
     flavour: Flavour = typer.Option("spoc-fork", "--flavour", help="parameter file flavour"),
     firmware: Optional[Firmware] = typer.Option(None, "--firmware", help=f"stock firmware release (default "
@@ -141,7 +141,7 @@ def params_cmd(
 @guarded
 @os_errors
 def sheet_cmd(
-    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/2; /1 read as damping 0)"),
     output: Path = typer.Option(..., "-o", "--output", help="PDF to write"),
     svg: Optional[Path] = typer.Option(None, "--svg", help="also the whole template at 1:1 as SVG"),
     png: Optional[Path] = typer.Option(None, "--png", help="also a PNG preview of the template"),
@@ -181,7 +181,7 @@ def _bundle_mission(mission: Optional[Path], fleet_path: Path, fleet) -> Mission
 @guarded
 @os_errors
 def bundle_cmd(
-    genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+    genome: Path = typer.Argument(..., help="genome file (spoc.genome/2; /1 read as damping 0)"),
     copter_id: int = typer.Option(..., "--copter-id", help="the copter's id in the fleet file"),
     fleet: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1); default missions/fleets/finken.toml"),
     output: Path = typer.Option(..., "-o", "--output", help="bundle folder to create (must not exist or be empty)"),

@@ -2,7 +2,8 @@
 
 Three flavours:
 - ``spoc-fork`` (default): what the thesis's swarm-mode firmware reads, and exactly what the simulated
-  MAVLink vehicle serves over the parameter protocol: ``SWARM_AP_PRM_A/B/C``, ``SWARM_AP_FUNC``,
+  MAVLink vehicle serves over the parameter protocol: ``SWARM_AP_PRM_A/B/C``, ``SWARM_AP_FUNC``, ``SWARM_AP_DAMP``
+  (N s/m; only for a genome with the damping gene, beyond the thesis),
   ``SWARM_N_SENSORS`` and per enabled sensor ``RNGFNDx_YAW``, ``RNGFNDx_TYPE``, ``RNGFNDx_MAX_CM``.
 - ``ardupilot``: stock firmware (10 rangefinder instances, 8 horizontal orientations, proximity from
   rangefinders); the behaviour genes have no stock parameter and live in the genome the agent loads.
@@ -165,7 +166,7 @@ def build_parameters(
                      f"{len(stock.not_held)} sensor(s) cannot be held: {names}; the spoc-fork firmware or the agent's "
                      f"own ranges (ranges_source = \"zenoh\") must serve them. Kept: one sensor per orientation "
                      f"first; instance numbers here differ from the spoc-fork file (see the comments)")
-    notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc) is read by the "
+    notes.append("stock firmware has no swarm parameters: the AR behaviour (function, Pa, Pb, Pc, damping) is read by the "
                  "companion agent from the genome file named in its config (agent.toml in the bundle)")
     if sitl:
         changed = [p.name for p in stock.params if p.name.endswith("_TYPE") and p.name.startswith("RNGFND")

@@ -324,6 +324,8 @@ def ar_page(genome: Genome, mission: Mission, page_mm, provenance: str):
             ar.formula,
             f"Detection ranges of the enabled sensors: {', '.join(f'{x:g}' for x in ranges) or 'none'} m.",
             "Each sensor that detects a copter nearer than its range adds F(reading) along its axis;",
+            *([f"minus damping {genome.damping_n_s_per_m:.4g} N s/m x the copter's own velocity (SWARM_AP_DAMP);"]
+              if genome.damping_n_s_per_m else []),
             f"the sum divided by the copter's mass ({genome.mass_kg(mission.vehicle, mission.sensors) * 1000:.0f} g) "
             "is the acceleration command."]
     y = 0.36

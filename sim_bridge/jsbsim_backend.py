@@ -162,7 +162,7 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
                     phase[i] = "ready"
                 continue
             if swarming:
-                a_ne = swarm_acceleration(own, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission)
+                a_ne = swarm_acceleration(own, readings[0, i], det[0, i], float(yaw[i]), i == 0, mission, vel[i, :2])
             else:
                 if anchor[i] is None:
                     anchor[i] = pos[i, :2].copy()

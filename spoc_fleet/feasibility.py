@@ -33,21 +33,38 @@ ABLATION_GENOME = ("I", 16, 45.0, 7.65, 0.2, 2.5)
 CLEAN_ACCEL = ["simulator.sensing=true-neighbours", "simulator.latency_s=0", "simulator.response_lag_s=0", *CALM]
 
 
-def stability_bound_n_per_m(latency_s: float, lag_s: float, drag_per_s: float, mass_kg: float) -> float:
+def stability_bound_n_per_m(latency_s: float, lag_s: float, drag_per_s: float, mass_kg: float,
+                            damping_n_s_per_m: float = 0.0) -> float:
     """The largest total stiffness k [N/m] (sum of dF/dr over a copter's readings) for which one copter held by
     a spring is stable in the thesis model: force/mass is an acceleration command, delayed by `latency_s`,
-    followed through a first-order lag `lag_s`, with linear drag. Open loop L(s) = (k/m) e^(-s latency) /
-    ((1 + s lag) s (s + drag)); k_max is |1/L| at the phase crossover. inf when the loop has no delay."""
+    followed through a first-order lag `lag_s`, with linear drag; the genome's damping c subtracts c x velocity
+    from the force. Open loop L(s) = (k + c s) e^(-s latency) / (m (1 + s lag) s (s + drag)); k_max is the
+    largest k whose gain margin exceeds 1 (the loop's phase falls through -180 deg once). Without damping that is
+    |1/L| at the phase crossover; with it, a bisection on k. inf when the loop has no delay; 0 when the damping
+    alone is unstable."""
     from scipy.optimize import brentq
 
     if latency_s <= 0 and lag_s <= 0:
         return math.inf
+    c, m = damping_n_s_per_m, mass_kg
 
-    def phase_excess(w):
-        return w * latency_s + math.atan(w * lag_s) + math.atan(w / drag_per_s) - math.pi / 2
+    def crossover(k):  # the phase crossover of L for stiffness k (the phase of k + c s depends on k)
+        def phase_excess(w):
+            return w * latency_s + math.atan(w * lag_s) + math.atan(w / drag_per_s) - math.pi / 2 - math.atan2(c * w, k)
+        return brentq(phase_excess, 1e-9, 1e4)
 
-    w = brentq(phase_excess, 1e-9, 1e3)
-    return mass_kg * math.sqrt(1 + (w * lag_s) ** 2) * w * math.sqrt(w * w + drag_per_s ** 2)
+    def gain_margin(k):
+        w = crossover(k)
+        return m * math.sqrt(1 + (w * lag_s) ** 2) * w * math.sqrt(w * w + drag_per_s ** 2) / math.hypot(k, c * w)
+
+    if c == 0:
+        return gain_margin(1.0)  # |L| is linear in k at a k-independent crossover
+    if gain_margin(1e-9) <= 1:
+        return 0.0
+    lo, hi = 1e-9, 1.0
+    while gain_margin(hi) > 1:
+        lo, hi = hi, 2 * hi
+    return brentq(lambda k: gain_margin(k) - 1, lo, hi)
 
 
 def uniform_genome(ar: str, n: int, fov_deg: float, range_m: float, pa: float, shape: float) -> Genome:

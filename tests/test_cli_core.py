@@ -28,7 +28,7 @@ def test_genome_new_and_show(tmp_path):
     r = run("genome", "new", "--reference", "--ar", "III", "-o", ref)
     assert r.returncode == 0, r.stderr
     data = json.loads(ref.read_text())
-    assert data["schema"] == "spoc.genome/1" and data["ar_function"] == "III" and len(data["sensors"]) == 16
+    assert data["schema"] == "spoc.genome/2" and data["ar_function"] == "III" and len(data["sensors"]) == 16
     g = tmp_path / "g.json"
     assert run("genome", "new", "--random", "--seed", "4", "-o", g).returncode == 0
     g2 = tmp_path / "g2.json"

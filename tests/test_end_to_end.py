@@ -17,7 +17,7 @@ def test_evolve_export_and_fly_an_evolved_genome(tmp_path):
     r = spoc("evolve", "--ar", "I", "--swarm", "3", "--generations", "2", "--seed", "3", "--out", tmp_path / "ev")
     assert r.returncode == 0, r.stderr[-2000:]
     genome = sorted((tmp_path / "ev" / "front").glob("*.json"))[0]
-    assert json.loads(genome.read_text())["schema"] == "spoc.genome/1"
+    assert json.loads(genome.read_text())["schema"] == "spoc.genome/2"
     r = subprocess.run([sys.executable, "-c", "from genome_export.cli import main; main()", "bundle", str(genome),
                         "--copter-id", "1", "-o", str(tmp_path / "bundle")], capture_output=True, text=True,
                        timeout=120)

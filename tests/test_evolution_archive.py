@@ -180,7 +180,7 @@ def test_evolve_command_writes_front_genomes(tmp_path, short_mission_file):
     files = sorted((out / "front").glob("*.genome.json"))
     assert files
     g = json.loads(files[0].read_text())
-    assert g["schema"] == "spoc.genome/1" and g["ar_function"] == "II"
+    assert g["schema"] == "spoc.genome/2" and g["ar_function"] == "II"
     assert g["meta"]["experiment"] == "ARII 4 25" and "fitness" in g["meta"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["schema"] == "spoc.evolution-summary/1" and summary["counts"]["evaluations"] == 30

@@ -86,14 +86,14 @@ def test_swarm_acceleration_is_the_behaviour_over_mass(mission):
     g = reference_genome("I")
     genes = copter_genes(g, mission)
     readings, det = readings_vector(genes, [4], [2.0])  # sensor 4 at 90 deg sees a copter 2 m east
-    a = swarm_acceleration(genes, readings, det, 0.0, False, mission)
+    a = swarm_acceleration(genes, readings, det, 0.0, False, mission, (0.0, 0.0))
     f = 2.0 * 2.0 - 1.0 / 2.0  # AR I: Pa r - Pb / r
     assert a[1] == pytest.approx(min(f / g.mass_kg(mission.vehicle, mission.sensors), mission.simulator.max_accel_mps2))
     assert abs(a[0]) < 1e-9
     # the leader adds its force; a copter facing east sees the same copter with the sensor pointing south
-    a_l = swarm_acceleration(genes, *readings_vector(genes, [], []), 0.0, True, mission)
+    a_l = swarm_acceleration(genes, *readings_vector(genes, [], []), 0.0, True, mission, (0.0, 0.0))
     assert math.degrees(math.atan2(a_l[1], a_l[0])) == pytest.approx(mission.scenario.leader_heading_deg)
-    a_e = swarm_acceleration(genes, readings, det, math.pi / 2, False, mission)
+    a_e = swarm_acceleration(genes, readings, det, math.pi / 2, False, mission, (0.0, 0.0))
     assert a_e[0] < 0 and abs(a_e[1]) < 1e-9
 
 
@@ -105,6 +105,8 @@ def test_the_agents_law_is_the_batched_algorithm_1(mission, ar):
 
     rng = np.random.default_rng(7)
     genomes = [random_genome(rng, mission.sensors, ar) for _ in range(20)]
+    genomes = [g.model_copy(update={"damping_n_s_per_m": float(rng.uniform(0, 2))}) if k % 2 else g
+               for k, g in enumerate(genomes)]  # the damping gene (issue 24) on half of them
     if ar == "III":
         genomes += [genomes[0].model_copy(update={"pa": 0.0}), genomes[1].model_copy(update={"pa": genomes[1].pb})]
     for k, g in enumerate(genomes):
@@ -113,10 +115,12 @@ def test_the_agents_law_is_the_batched_algorithm_1(mission, ar):
         readings = rng.uniform(0.2, 8.0, len(own.range_m))
         detected = (readings < np.asarray(own.range_m)) & np.asarray(own.enabled)
         yaw, leader = rng.uniform(-math.pi, math.pi), k % 3 == 0
-        a = swarm_acceleration(own, readings.tolist(), detected.tolist(), yaw, leader, mission)
+        velocity_ne = rng.uniform(-3, 3, 2)
+        a = swarm_acceleration(own, readings.tolist(), detected.tolist(), yaw, leader, mission, velocity_ne)
         force = swarm_force(batch.ar_id, batch.pa, batch.pb, batch.pc, readings[None, None], detected[None, None],
                             world_bearing(np.array([[yaw]]), batch.yaw_rad),
-                            np.array(mission.leader_force_ne if leader else (0.0, 0.0))[None, None])
+                            np.array(mission.leader_force_ne if leader else (0.0, 0.0))[None, None],
+                            velocity_ne=velocity_ne[None, None], damping_n_s_per_m=batch.damping_n_s_per_m)
         want = acceleration_command(force, batch.mass_kg, mission.simulator.max_accel_mps2)[0, 0]
         np.testing.assert_allclose(a, want, rtol=1e-12, atol=1e-12)
 

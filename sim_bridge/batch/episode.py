@@ -38,9 +38,10 @@ def compile_kernel(fn):
     return numba.njit(error_model="numpy")(clone)
 
 
-KERNELS = (sensing.cone_test, sensing.sonar_error, behaviour.ar_magnitude, behaviour.acceleration_scalar,
-           episode_model.centres_collide)
-cone_test, sonar_error, ar_magnitude, acceleration_scalar, centres_collide = (compile_kernel(k) for k in KERNELS)
+KERNELS = (sensing.cone_test, sensing.sonar_error, behaviour.ar_magnitude, behaviour.damped_force_scalar,
+           behaviour.acceleration_scalar, episode_model.centres_collide)
+cone_test, sonar_error, ar_magnitude, damped_force_scalar, acceleration_scalar, centres_collide = (
+    compile_kernel(k) for k in KERNELS)
 
 SECTOR_BINS = 64  # angular bins of the sector lookup: bin -> the sonars whose cone overlaps it
 GRID_MIN_COPTERS = 32  # from this swarm size on, pairs come from a neighbour grid instead of all pairs
@@ -176,8 +177,8 @@ def vehicle_response(commands_ne, substeps, delay_steps, dt, alpha, drag, max_sp
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, mass, hold_m, fp, ip,
-         rec, collided, first_collision):
+def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, damping, mass, hold_m,
+         fp, ip, rec, collided, first_collision):
     nc, ns = pos0.shape[1], sensor_yaw.shape[1]
     ticks, substeps, record_every, delay_steps = ip[I_TICKS], ip[I_SUBSTEPS], ip[I_RECORD_EVERY], ip[I_DELAY_STEPS]
     true_neighbours, reciprocal = ip[I_TRUE_NEIGHBOURS] != 0, ip[I_RECIPROCAL] != 0
@@ -304,6 +305,9 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
                         force[j, 1] -= f_sensor[i, s] * sin_b[s]
         slot = k % nbuf
         for i in range(nc):
+            if damping[b] != 0.0:  # the genome's damping on the copter's own velocity (0: the thesis's behaviour)
+                force[i, 0], force[i, 1] = damped_force_scalar(force[i, 0], force[i, 1], vel[i, 0], vel[i, 1],
+                                                               damping[b])
             if vel_tau > 0.0:  # velocity control: the setpoint is gain x force, limited to the top speed
                 vx, vy = force[i, 0] * vel_gain, force[i, 1] * vel_gain
                 norm = math.sqrt(vx * vx + vy * vy)
@@ -338,16 +342,16 @@ def _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_i
 
 
 @numba.njit(cache=True, error_model="numpy")
-def run_episodes(pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, mass, hold_m,
-                 fp, ip, rec, collided, first_collision):
+def run_episodes(pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, damping, mass,
+                 hold_m, fp, ip, rec, collided, first_collision):
     """Every run b of the batch, one after the other, filling rec (B, T, C, 3), collided, first_collision.
 
-    pos0 (B, C, 3); seeds (B,) uint64; per-run genes (B,) and sensors (B, S); hold_m (B,) the AR III hold
+    pos0 (B, C, 3); seeds (B,) uint64; per-run genes (B,) (damping in N s/m) and sensors (B, S); hold_m (B,) the AR III hold
     distance (0: none); fp, ip the model's scalars (F_*, I_*).
     """
     for b in range(pos0.shape[0]):
-        _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, mass, hold_m, fp,
-             ip, rec, collided, first_collision)
+        _run(b, pos0, seeds, sensor_yaw, half_fov, cos2_half, range_m, enabled, ar_id, pa, pb, pc, damping, mass,
+             hold_m, fp, ip, rec, collided, first_collision)
 
 
 def _drop_stale_cache() -> None:

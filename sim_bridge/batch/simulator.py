@@ -99,7 +99,7 @@ def _episode(genes: GenomeArrays, mission: Mission, seeds: list[int], pos, ticks
         pos, np.array([s & (2**64 - 1) for s in seeds], dtype=np.uint64), f64(genes.yaw_rad), f64(genes.half_fov_rad),
         f64(np.cos(genes.half_fov_rad) ** 2), f64(genes.range_m), np.ascontiguousarray(genes.enabled, dtype=np.bool_),
         np.ascontiguousarray(genes.ar_id, dtype=np.int64), f64(genes.pa), f64(genes.pb), f64(genes.pc),
-        f64(genes.mass_kg), f64(hold_m), fp, ip, rec, collided, first_collision,
+        f64(genes.damping_n_s_per_m), f64(genes.mass_kg), f64(hold_m), fp, ip, rec, collided, first_collision,
     )
     return rec, collided, first_collision
 

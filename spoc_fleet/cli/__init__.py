@@ -17,7 +17,7 @@ import sys
 # "argparse": the module's main(argv) is the command, run without typer (the agent, which a companion runs).
 # tests/test_cli_startup.py checks each line against the loaded command's own help.
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "genome": ("genome_cmd", "app", "Make and inspect genome files (spoc.genome/1)."),
+    "genome": ("genome_cmd", "app", "Make and inspect genome files (spoc.genome/2)."),
     "evaluate": ("evaluate_cmd", "register", "Evaluate a genome: objective means +- sd over repeats, flight paths, "
                                              "trajectory CSV."),
     "evolve": ("evolve_cmd", "register", "Run SPOC's EA (thesis Algorithm 2) into a resumable SQLite archive."),

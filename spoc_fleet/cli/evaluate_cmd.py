@@ -27,7 +27,7 @@ def register(app: typer.Typer) -> None:
     @app.command("evaluate")
     @guarded
     def evaluate_cmd(
-        genome: Path = typer.Argument(..., help="genome file (spoc.genome/1)"),
+        genome: Path = typer.Argument(..., help="genome file (spoc.genome/2; /1 read as damping 0)"),
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
         settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
                                            help="change one mission field, e.g. simulator.latency_s=0 (repeatable; "

@@ -183,7 +183,7 @@ def evolve_cmd(
     c = run.archive.counts()
     console.print(front_table(f"non-dominated set of {run.experiment.label} after {run.generation} generations "
                               f"({c['evaluated']} individuals, {c['evaluations']} evaluations)", front))
-    console.print(f"archive: {run.archive.path}\ngenomes (spoc.genome/1): {folder}/\nsummary: {out / 'summary.json'}")
+    console.print(f"archive: {run.archive.path}\ngenomes (spoc.genome/2): {folder}/\nsummary: {out / 'summary.json'}")
     run.archive.close()
 
 @guarded

@@ -19,7 +19,7 @@ from spoc_fleet.core.constants import MAX_JSBSIM_SWARM, check_swarm
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.genome import load_genome, reference_genome
+from spoc_fleet.core.genome import default_genome_path, load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
 from ..core.cli import choice, console, err_console, guarded, run_async, warn_insecure
@@ -66,8 +66,10 @@ def register(app: typer.Typer) -> None:
         sim: bool = typer.Option(False, "--sim", help="fly in simulation: world, agents and coordinator on this machine"),
         fleet_file: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1) of a real fleet"),
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
-        reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual (default)"),
+        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/2; /1 read as damping 0); default the "
+                                              "shipped cohesive genome missions/genomes/cohesive-ARI.json"),
+        reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual instead "
+                                       "of the cohesive default (it collides)"),
         ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
         copters: Optional[int] = typer.Option(None, "--copters", "-n", help="swarm size (default: the mission's)"),
         duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
@@ -167,7 +169,7 @@ def register(app: typer.Typer) -> None:
                 return fly_sim_arducopter(cfg, real_fw, work, progress=_progress, log_dir=log_dir, on_pose=on_pose)
             return fly_sim(cfg, progress=_progress, log_dir=log_dir, on_pose=on_pose)
 
-        summary = flight_run_folder(out, "fly", genome, ar, m, mission, n, logs, rerun, run,
+        summary = flight_run_folder(out, "fly", genome, ar if reference else None, m, mission, n, logs, rerun, run,
                           lambda record: {"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock,
                                           "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults],
                                           **({"firmware": record.firmware} if real_fw else {})})
@@ -190,9 +192,10 @@ def _progress(text: str) -> None:
     console.print(f"  {text}", highlight=False)
 
 
-def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], ar: str, m, mission: Optional[Path],
-                      n: int, logs: bool, rerun: bool, run, extra) -> None:
-    """What `fly --sim` and `rehearse` share: the genome and effective mission in a temporary folder, the
+def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], ar: Optional[str], m,
+                      mission: Optional[Path], n: int, logs: bool, rerun: bool, run, extra) -> None:
+    """What `fly --sim` and `rehearse` share: the genome (`genome`, else the reference of AR function `ar`, else the
+    shipped cohesive default) and effective mission in a temporary folder, the
     flight (`run(genome, genome_path, mission_path, log_dir, on_pose)` -> coroutine of a FlightRecord), the
     live viewer, then the run folder (built beside `out` and renamed into place) and the summary table.
     `extra`: summary fields, a dict or a function of the FlightRecord."""
@@ -204,13 +207,19 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
     check_out_dir(out)
     tmp = Path(tempfile.mkdtemp(prefix=f"spoc-{prefix}-"))
     try:
-        if genome is None:
+        if genome is None and ar is not None:
             g = reference_genome(ar.upper().removeprefix("AR"))
             gpath = tmp / f"reference-AR{g.ar_function}.json"
             gpath.write_text(g.to_json())
         else:
-            g = load_genome(genome, m.sensors)
-            gpath = genome.resolve()
+            gpath = (genome or default_genome_path()).resolve()
+            try:
+                g = load_genome(gpath, m.sensors)
+            except SpocInputError as e:
+                if genome is not None:
+                    raise
+                raise SpocInputError(e.field, f"{e.problem} (the default genome {gpath.name} does not fit this "
+                                              "mission: give --genome or --reference)", e.source) from None
         mpath = tmp / "mission.toml"  # the effective mission (swarm size) for every process
         mpath.write_text(m.to_toml())
         log_dir = tmp / "logs" if logs else None
@@ -230,7 +239,7 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
         finally:
             if live is not None:
                 live.close()
-        summary = write_run_folder(out, record, g, m, genome_path=str(genome) if genome else f"reference AR{ar}",
+        summary = write_run_folder(out, record, g, m, genome_path=str(genome or (f"reference AR{ar}" if ar else gpath)),
                                    mission_path=str(mission or default_mission_path()),
                                    extra={**(extra(record) if callable(extra) else extra),
                                           "wall_s": round(time.monotonic() - t0, 2)})

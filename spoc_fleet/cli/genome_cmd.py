@@ -18,7 +18,7 @@ from spoc_fleet.core.mission import load_mission
 
 from ..core.cli import console, guarded
 
-app = typer.Typer(help="Make and inspect genome files (spoc.genome/1).", no_args_is_help=True)
+app = typer.Typer(help="Make and inspect genome files (spoc.genome/2).", no_args_is_help=True)
 
 
 def _ar(value: str) -> str:

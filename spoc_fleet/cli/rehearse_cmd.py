@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
     def rehearse(
         fleet_file: Path = typer.Option(..., "--fleet", help="fleet file (spoc.fleet/1), secure (spoc-fleet fleet init)"),
         genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (default: the fleet's, "
-                                              "else the reference individual)"),
+                                              "else the shipped cohesive genome)"),
         reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual"),
         ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default the fleet's, "
@@ -144,7 +144,8 @@ def register(app: typer.Typer) -> None:
                 folder.parent.mkdir(parents=True, exist_ok=True)
             info = {**extra, **({"mission_of": [k, missions]} if missions > 1 else {}),
                     **(real.summary(sitls) if real else {})}
-            flight_run_folder(folder, "rehearse", genome, ar, m, mission, len(ids), logs, rerun, run, info)
+            flight_run_folder(folder, "rehearse", genome, ar if reference else None, m, mission, len(ids), logs, rerun,
+                              run, info)
 
         if real is None:
             flight(None, 1)

@@ -33,7 +33,7 @@ def sim(
     ctx: typer.Context,
     copters: Optional[int] = typer.Option(None, "--copters", "-n", help="copters in the world (default 7; "
                                           "ardupilot-json: 1)"),
-    genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/1)"),
+    genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/2; /1 read as damping 0)"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="vehicle identity"),
     firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="ArduPilot identity: serve the stock "

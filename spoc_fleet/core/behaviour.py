@@ -80,6 +80,13 @@ def parse_ar_function(name, field: str = "ar_function") -> ARFunction:
     return AR[key]
 
 
+def damped_force_scalar(fx, fy, vx_mps, vy_mps, damping_n_s_per_m):
+    """The swarm force (north, east) [N] minus damping x the copter's own velocity (beyond the thesis, issue 24):
+    a delayed spring (the AR forces reach the motors 0.1 s late through a 0.3 s lag) is undamped, and a velocity
+    term gives the loop the phase margin back (docs/evolution.md). Scalars: the compiled batch episode, the agent."""
+    return fx - damping_n_s_per_m * vx_mps, fy - damping_n_s_per_m * vy_mps
+
+
 def acceleration_scalar(fx, fy, mass_kg, max_accel_mps2):
     """`acceleration_command` for one copter's force (north, east): scalars (the compiled batch episode, the agent)."""
     ax, ay = fx / mass_kg, fy / mass_kg
@@ -133,12 +140,14 @@ def world_bearing(copter_yaw_rad, sensor_yaw_rad):
 
 
 def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_force_ne=None, axes=None,
-                min_reading_m=None):
-    """Algorithm 1: sum of F(reading) along each detecting sensor's world bearing, plus the leader's force.
+                min_reading_m=None, velocity_ne=None, damping_n_s_per_m=None):
+    """Algorithm 1: sum of F(reading) along each detecting sensor's world bearing, plus the leader's force, minus
+    the genome's damping x each copter's own velocity (`damped_force_scalar`, beyond the thesis).
 
     ar_id, pa, pb, pc: (B,); readings_m, detected, bearing_rad: (B, C, S); leader_force_ne: (B, C, 2) or None
     (zero for followers); axes: (cos, sin) of bearing_rad if already known; min_reading_m: (B,) or None, readings
-    below it count as it (the ablation's "held-at-peak" AR III). Returns (B, C, 2) force north/east in N.
+    below it count as it (the ablation's "held-at-peak" AR III); velocity_ne (B, C, 2) m/s and damping_n_s_per_m
+    (B,), or None (no damping). Returns (B, C, 2) force north/east in N.
     """
     import numpy as np
 
@@ -153,6 +162,10 @@ def swarm_force(ar_id, pa, pb, pc, readings_m, detected, bearing_rad, leader_for
     force = np.stack([(f * cos_b).sum(axis=-1), (f * sin_b).sum(axis=-1)], axis=-1)
     if leader_force_ne is not None:
         force = force + leader_force_ne
+    if velocity_ne is not None and damping_n_s_per_m is not None:
+        c = np.reshape(damping_n_s_per_m, (-1,) + (1,) * (np.ndim(readings_m) - 2))
+        force = np.stack(damped_force_scalar(force[..., 0], force[..., 1], velocity_ne[..., 0], velocity_ne[..., 1], c),
+                         axis=-1)
     return force
 
 

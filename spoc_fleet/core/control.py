@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from spoc_fleet.core.behaviour import acceleration_scalar, ar_magnitude
+from spoc_fleet.core.behaviour import acceleration_scalar, ar_magnitude, damped_force_scalar
 from spoc_fleet.core.genome import CopterGenes
 from spoc_fleet.core.mission import Mission
 
@@ -31,9 +31,10 @@ def readings_vector(genes: CopterGenes, sensor_index, ranges_m) -> tuple[list[fl
 
 
 def swarm_acceleration(genes: CopterGenes, readings_m, detected, copter_yaw_rad: float, is_leader: bool,
-                       mission: Mission) -> tuple[float, float]:
+                       mission: Mission, velocity_ne) -> tuple[float, float]:
     """Algorithm 1 for one copter: the sum of F(reading) along each detecting sensor's world bearing (copter yaw
-    + sensor yaw), plus the leader's force, over the genome's mass, limited: (north, east) m/s^2."""
+    + sensor yaw), plus the leader's force, minus the genome's damping x the copter's own velocity `velocity_ne`
+    (m/s, north/east), over the genome's mass, limited: (north, east) m/s^2."""
     fx = fy = 0.0
     for s, hit in enumerate(detected):
         if hit:
@@ -43,6 +44,7 @@ def swarm_acceleration(genes: CopterGenes, readings_m, detected, copter_yaw_rad:
             fy += f * math.sin(bearing)
     if is_leader:
         fx, fy = fx + mission.leader_force_ne[0], fy + mission.leader_force_ne[1]
+    fx, fy = damped_force_scalar(fx, fy, float(velocity_ne[0]), float(velocity_ne[1]), genes.damping_n_s_per_m)
     return acceleration_scalar(fx, fy, genes.mass_kg, mission.simulator.max_accel_mps2)
 
 

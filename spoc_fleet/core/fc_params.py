@@ -365,7 +365,8 @@ def all_parameter_names(firmware: str, fc: FlightController | None = None) -> li
 # ---- the swarm-mode fork's file (thesis listing 5.1) ---------------------------------------------
 def fork_parameters(genome: Genome, mission: Mission, *, catalogue=None, rangefinder_type: int | None = None
                     ) -> list[FcParam]:
-    """The thesis's swarm-mode firmware's set: SWARM_AP_PRM_A/B/C, SWARM_AP_FUNC, SWARM_N_SENSORS, and per enabled
+    """The thesis's swarm-mode firmware's set: SWARM_AP_PRM_A/B/C, SWARM_AP_FUNC, (SWARM_AP_DAMP for a genome with
+    damping), SWARM_N_SENSORS, and per enabled
     sensor RNGFNDx_YAW (rad), RNGFNDx_TYPE (the suggested part's driver, or `rangefinder_type`), RNGFNDx_MAX_CM;
     plus WP_YAW_BEHAVIOR and GUID_TIMEOUT, which flying by a companion's acceleration setpoints needs.
 
@@ -392,6 +393,9 @@ def fork_parameters(genome: Genome, mission: Mission, *, catalogue=None, rangefi
         FcParam("SWARM_AP_FUNC", func, INT8, "AR function: 0 = I, 1 = II, 2 = III"),
         FcParam("SWARM_N_SENSORS", len(instances), INT8, "enabled proximity sonars"),
     ]
+    if genome.damping_n_s_per_m:  # beyond the thesis (issue 24); an undamped genome's set is the listing's
+        params.insert(4, FcParam("SWARM_AP_DAMP", genome.damping_n_s_per_m, REAL32,
+                                 "damping gene, N s/m: the swarm force minus this x the copter's own velocity"))
     for gene, sfx in instances.items():
         s = genome.sensors[gene]
         p = suggest_part(s, catalogue).part

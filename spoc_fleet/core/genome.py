@@ -1,4 +1,8 @@
-"""The genome (`spoc.genome/1`, JSON): AR function, two AR genes and up to 16 sonar sensors.
+"""The genome (`spoc.genome/2`, JSON): AR function, two AR genes, a damping gene and up to 16 sonar sensors.
+
+`damping_n_s_per_m` (beyond the thesis, issue 24) subtracts damping x the copter's own horizontal velocity from
+its swarm force; 0, the thesis's pure AR behaviour, is what every `spoc.genome/1` file reads as, and a genome
+without damping is written (bar the schema tag), hashed and flown exactly as before.
 
 A sensor whose yaw lies outside [0, 2*pi) is disabled, so the sensor count evolves. Disabled
 sensors stay in the genome (their genes may mutate back), but weigh nothing and sense nothing.
@@ -48,6 +52,7 @@ class Genome(BaseModel):
     ar_function: Literal[AR_FUNCTIONS]
     pa: float = Field(ge=0)
     pb: float = Field(ge=0)
+    damping_n_s_per_m: float = Field(0.0, ge=0, description="force per m/s of the copter's own velocity, against it")
     sensors: tuple[Sensor, ...] = Field(max_length=16)
     meta: dict = Field(default_factory=dict, description="free-form provenance; not part of the genes")
 
@@ -89,10 +94,14 @@ class Genome(BaseModel):
         return ar3_pc(self.pa, self.pb, behaviour.comfort_distance_m)
 
     def genes_dict(self) -> dict:
+        """The genes as the file holds them; no damping (the thesis's behaviour) is left out, so an undamped
+        genome keeps its file and its hash."""
+        damping = {"damping_n_s_per_m": self.damping_n_s_per_m} if self.damping_n_s_per_m else {}
         return {
             "ar_function": self.ar_function,
             "pa": self.pa,
             "pb": self.pb,
+            **damping,
             "sensors": [s.model_dump() for s in self.sensors],
         }
 
@@ -174,6 +183,17 @@ def parse_genome(data, source: str | None = None, catalogue: SensorCatalogue | N
     return genome
 
 
+DEFAULT_GENOME = "cohesive-ARI"  # missions/genomes/: 100 % cohesive flight on the thesis mission (docs/evolution.md)
+
+
+def default_genome_path() -> Path:
+    """The genome `fly --sim` flies when given none: the shipped cohesive one (issue 24), not the thesis's
+    reference, which collides in every run (`--reference` flies that)."""
+    from importlib import resources
+
+    return Path(str(resources.files("missions").joinpath(f"genomes/{DEFAULT_GENOME}.json")))
+
+
 def load_genome(path: str | Path, catalogue: SensorCatalogue | None = None) -> Genome:
     """Load and validate a genome file; with a catalogue, also check the sensor bounds."""
     p = Path(path)
@@ -197,6 +217,7 @@ class CopterGenes:
     pa: float
     pb: float
     pc: float  # AR III only (inf/0 limits elsewhere)
+    damping_n_s_per_m: float  # force against the copter's own velocity (0: the thesis's behaviour)
     yaw_rad: tuple[float, ...]  # (S,)
     half_fov_rad: tuple[float, ...]  # (S,)
     range_m: tuple[float, ...]  # (S,)
@@ -215,6 +236,7 @@ def copter_genes(genome: Genome, mission: Mission) -> CopterGenes:
         pa=float(genome.pa),
         pb=float(genome.pb),
         pc=ar3_pc(genome.pa, genome.pb, mission.behaviour.comfort_distance_m),
+        damping_n_s_per_m=float(genome.damping_n_s_per_m),
         yaw_rad=yaw,
         half_fov_rad=tuple(math.radians(f) / 2.0 for f in fov),
         range_m=tuple(x.range_m for x in genome.sensors) + (1.0,) * pad,
@@ -232,6 +254,7 @@ class GenomeArrays:
     pa: np.ndarray  # (B,)
     pb: np.ndarray  # (B,)
     pc: np.ndarray  # (B,) AR III only (inf/0 limits elsewhere)
+    damping_n_s_per_m: np.ndarray  # (B,)
     yaw_rad: np.ndarray  # (B, S)
     half_fov_rad: np.ndarray  # (B, S)
     range_m: np.ndarray  # (B, S)
@@ -257,6 +280,7 @@ def genome_arrays(genomes: list[Genome], mission: Mission) -> GenomeArrays:
         a = np.array([getattr(r, name) for r in rows], dtype=dtype)
         return a.reshape(-1, s) if name in ("yaw_rad", "half_fov_rad", "range_m", "enabled") else a
 
-    return GenomeArrays(ar_id=col("ar_id", np.int64), pa=col("pa"), pb=col("pb"), pc=col("pc"), yaw_rad=col("yaw_rad"),
+    return GenomeArrays(ar_id=col("ar_id", np.int64), pa=col("pa"), pb=col("pb"), pc=col("pc"),
+                        damping_n_s_per_m=col("damping_n_s_per_m"), yaw_rad=col("yaw_rad"),
                         half_fov_rad=col("half_fov_rad"), range_m=col("range_m"), enabled=col("enabled", bool),
                         mass_kg=col("mass_kg"))

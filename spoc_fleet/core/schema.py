@@ -18,7 +18,7 @@ from .errors import SpocInputError
 
 # format -> the version this code writes
 CURRENT: dict[str, int] = {
-    "spoc.genome": 1,
+    "spoc.genome": 2,
     "spoc.mission": 2,
     "spoc.fleet": 1,
     "spoc.agent": 1,
@@ -57,6 +57,9 @@ MIGRATIONS: tuple[Migration, ...] = (
     Migration("spoc.mission", 1, _rename("safety", "agent_takeoff_timeout_s", "takeoff_timeout_s"),
               "the take-off budget became one field for the agent and the JSBSim backend (commit b9ca64b); "
               "archives store their mission and were unreadable after the rename"),
+    Migration("spoc.genome", 1, lambda data: data,
+              "the damping gene `damping_n_s_per_m` (issue 24) is new in version 2; a version 1 genome has none, "
+              "which is damping 0, the field's default: its behaviour, file and hash stay as they were"),
 )
 
 

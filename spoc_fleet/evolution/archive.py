@@ -32,7 +32,7 @@ CREATE TABLE sessions (
 );
 CREATE TABLE individuals (
     id INTEGER PRIMARY KEY,              -- 1, 2, ... in order of creation
-    genome TEXT NOT NULL,                -- spoc.genome/1 JSON
+    genome TEXT NOT NULL,                -- spoc.genome/2 JSON
     genome_sha256 TEXT NOT NULL,         -- Genome.sha256(): hash of the genes
     parent1 INTEGER REFERENCES individuals(id),
     parent2 INTEGER REFERENCES individuals(id),

@@ -286,7 +286,7 @@ class EvolutionRun:
         return sorted(out, key=lambda d: d["aggregation"])
 
     def write_front(self) -> tuple[Path, list[dict]]:
-        """Write each non-dominated genome as a spoc.genome/1 file under out_dir/front/."""
+        """Write each non-dominated genome as a spoc.genome/2 file under out_dir/front/."""
         import spoc_fleet
         from spoc_fleet.core.fileio import write_json_atomic, write_text_atomic
 

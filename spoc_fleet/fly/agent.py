@@ -790,7 +790,7 @@ class Agent:
                                              d.anchor_ne, s.mission)
                 else:
                     a_ne = swarm_acceleration(self.genes, la.readings, la.detected, la.yaw_rad,
-                                              la.leader_id == s.copter_id, s.mission)
+                                              la.leader_id == s.copter_id, s.mission, la.velocity_ned[:2])
                 await self._send(off, setpoint(a_ne, la.position_ned[2], la.velocity_ned, s.mission))
                 if fresh:
                     self.latencies_ms.append((time.monotonic() - rx_wall) * 1000.0)
