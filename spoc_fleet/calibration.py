@@ -198,6 +198,27 @@ class Gap:
     spearman: dict  # "before" / "after" -> objective -> rho
     ceiling: dict = field(default_factory=dict)  # objective -> rho of the last batch variant against itself, other seed
     sitl: dict = field(default_factory=dict)  # objective -> {"spearman", "max_rel_diff"} of sitl against JSBSim
+    levels: dict = field(default_factory=dict)  # "lower~upper" -> objective -> rho (LEVELS: adjacent and vs batch)
+    wall_s: dict = field(default_factory=dict)  # backend label -> wall seconds of its evaluation
+
+
+# The levels of the reality gap, bottom to top: the batch simulator (calibrated), the JSBSim backend, the
+# simulated vehicle behind the whole fleet stack (sitl), the real ArduCopter firmware (ardupilot).
+LEVELS = ("after", "jsbsim", "sitl", "ardupilot")
+LEVEL_NAMES = {"before": "batch (mission values)", "after": "batch (calibrated)", "jsbsim": "JSBSim backend",
+               "sitl": "simulated vehicle (fleet stack)", "ardupilot": "real firmware (ArduCopter SITL)"}
+
+
+def level_pairs(labels) -> list[tuple[str, str]]:
+    """Each level against the next one up that was flown, then every level above the batch against the batch
+    (calibrated, and with the mission's values when there is the real firmware)."""
+    flown = [x for x in LEVELS if x in labels]
+    pairs = list(zip(flown[:-1], flown[1:]))
+    for x in flown[2:]:
+        pairs.append(("after", x))
+    if "ardupilot" in labels and "before" in labels:
+        pairs.append(("before", "ardupilot"))
+    return pairs
 
 
 def spearman(x, y) -> float:
@@ -209,73 +230,107 @@ def spearman(x, y) -> float:
     return float(spearmanr(x, y).statistic)
 
 
-def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, workers: int, sitl: bool = False) -> Gap:
+def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, workers: int, sitl: bool = False,
+                ardupilot: dict | None = None, progress=None) -> Gap:
     """Evaluate `genomes` on JSBSim (mission `truth`) and on the batch backend with each mission of `fast`
     ({"before": mission, "after": calibrated}); Spearman per objective of each batch variant against JSBSim.
 
     The ceiling is the same statistic for the last batch variant against itself with independent repeats (another
     seed): with few repeats the per-genome means are noisy, and no backend can rank another better than that.
     With `sitl`, the same runs also fly through the whole fleet stack (`evaluate --backend sitl`): its Spearman
-    and largest relative difference of the per-genome means against JSBSim."""
+    and largest relative difference of the per-genome means against JSBSim. With `ardupilot` (the backend's
+    options: {"arducopter": path, "pdef": path}) they fly on the real firmware too, the top level; `levels` then
+    holds the Spearman of adjacent levels and of each level against the batch (`level_pairs`).
+    `progress(label, done, total, line)`: after each run of a per-run backend."""
+    import time
+
     from spoc_fleet.evaluation import evaluate
 
-    def means_at(backend, mission, at_seed):
-        runs = evaluate(genomes, mission, repeats, at_seed, backend, workers)
+    walls = {}
+
+    def means_at(backend, mission, at_seed, label=None, options=None):
+        t0 = time.monotonic()
+        said = None if progress is None else (lambda done, total, line: progress(label or backend, done, total, line))
+        runs = evaluate(genomes, mission, repeats, at_seed, backend, workers, backend_options=options, progress=said)
+        if label is not None:
+            walls[label] = round(time.monotonic() - t0, 1)
         return ({o: np.array([float(np.mean(getattr(r, o))) for r in runs]) for o in OBJECTIVES},
                 np.array([float(np.mean(r.collided)) for r in runs]))
 
-    def means(backend, mission):
-        return means_at(backend, mission, seed)
+    def means(backend, mission, label, options=None):
+        return means_at(backend, mission, seed, label, options)
 
     m, c = {}, {}
-    m["jsbsim"], c["jsbsim"] = means("jsbsim", truth)
+    m["jsbsim"], c["jsbsim"] = means("jsbsim", truth, "jsbsim")
     for label, mission in fast.items():
-        m[label], c[label] = means("batch", mission)
+        m[label], c[label] = means("batch", mission, label)
     rho = {label: {o: spearman(m[label][o], m["jsbsim"][o]) for o in OBJECTIVES} for label in fast}
     label = list(fast)[-1]
     retest = means_at("batch", fast[label], seed + 1)[0]
     ceiling = {o: spearman(retest[o], m[label][o]) for o in OBJECTIVES}
     sitl_rho = {}
     if sitl:
-        m["sitl"], c["sitl"] = means("sitl", truth)
+        m["sitl"], c["sitl"] = means("sitl", truth, "sitl")
         for o in OBJECTIVES:
             a, b = m["sitl"][o], m["jsbsim"][o]
             rel = np.abs(a - b) / np.maximum(np.abs(b), 1e-12)
             sitl_rho[o] = {"spearman": spearman(a, b), "max_rel_diff": float(rel.max())}
-    return Gap(list(genomes), m, c, rho, ceiling, sitl_rho)
+    levels = {}
+    if ardupilot is not None:
+        m["ardupilot"], c["ardupilot"] = means("ardupilot", truth, "ardupilot", ardupilot)
+        levels = {f"{a}~{b}": {o: spearman(m[a][o], m[b][o]) for o in OBJECTIVES} for a, b in level_pairs(m)}
+    return Gap(list(genomes), m, c, rho, ceiling, sitl_rho, levels, walls)
+
+
+def _scatter_axes(ax, o, series, ylabel: str, xlabel: str) -> None:
+    """One objective: (x, y, label, style) per series, the diagonal, log axes for positive aggregation/cohesion."""
+    from matplotlib.ticker import NullFormatter
+
+    for x, y, label, style in series:
+        ax.scatter(x, y, s=28, label=label, **style)
+    lo = min(min(np.min(x), np.min(y)) for x, y, _, _ in series)
+    hi = max(max(np.max(x), np.max(y)) for x, y, _, _ in series)
+    if o != "motion" and lo > 0:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.plot([lo, hi], [lo, hi], "k:", lw=1)
+    goal = "maximise" if o == "motion" else "minimise"
+    ax.set_title(f"{o} ({goal})", fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3, which="both")
 
 
 def plot_gap(gap: Gap, path, footer: str = "") -> None:
-    """Per objective: batch (x) against JSBSim (y) per genome, before and after calibration, with Spearman's rho."""
+    """Per objective: batch (x) against JSBSim (y) per genome, before and after calibration, with Spearman's rho;
+    with the real firmware a second row: the firmware (y) against each level below it (x)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), constrained_layout=True)
+    top = "ardupilot" in gap.means
+    fig, axes = plt.subplots(2 if top else 1, 3, figsize=(13, 9.2 if top else 4.6), constrained_layout=True,
+                             squeeze=False)
     style = {"before": dict(marker="o", facecolors="none", edgecolors="tab:red"),
-             "after": dict(marker="o", color="tab:green")}
-    for ax, o in zip(axes, OBJECTIVES):
-        y = gap.means["jsbsim"][o]
-        for label in gap.spearman:
-            x = gap.means[label][o]
-            ax.scatter(x, y, s=28, label=f"{label} calibration: ρ = {gap.spearman[label][o]:.2f}", **style.get(label, {}))
-        lo = min(np.min(y), *(np.min(gap.means[k][o]) for k in gap.spearman))
-        hi = max(np.max(y), *(np.max(gap.means[k][o]) for k in gap.spearman))
-        if o != "motion" and lo > 0:
-            from matplotlib.ticker import NullFormatter
-
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.plot([lo, hi], [lo, hi], "k:", lw=1)
-        goal = "maximise" if o == "motion" else "minimise"
-        ax.set_title(f"{o} ({goal})", fontsize=10)
-        ax.set_xlabel("batch simulator (mean over repeats)")
-        ax.set_ylabel("JSBSim FINken (mean over repeats)")
-        ax.legend(fontsize=8, loc="upper left")
-        ax.grid(alpha=0.3, which="both")
-    fig.suptitle(f"reality gap: {len(gap.genomes)} random genomes on both backends", fontsize=11)
+             "after": dict(marker="o", color="tab:green"), "jsbsim": dict(marker="s", color="tab:blue"),
+             "sitl": dict(marker="x", color="tab:purple")}
+    for ax, o in zip(axes[0], OBJECTIVES):
+        series = [(gap.means[label][o], gap.means["jsbsim"][o], f"{label} calibration: ρ = "
+                   f"{gap.spearman[label][o]:.2f}", style.get(label, {})) for label in gap.spearman]
+        _scatter_axes(ax, o, series, "JSBSim FINken (mean over repeats)", "batch simulator (mean over repeats)")
+    if top:
+        below = [x for x in LEVELS if x in gap.means and x != "ardupilot"]
+        for ax, o in zip(axes[1], OBJECTIVES):
+            series = [(gap.means[x][o], gap.means["ardupilot"][o],
+                       f"{LEVEL_NAMES[x]}: ρ = {spearman(gap.means[x][o], gap.means['ardupilot'][o]):.2f}",
+                       style.get(x, {})) for x in below]
+            _scatter_axes(ax, o, series, "real firmware (mean over repeats)", "level below (mean over repeats)")
+    fig.suptitle(f"reality gap: {len(gap.genomes)} random genomes on "
+                 + (", ".join(LEVEL_NAMES[x] for x in LEVELS if x in gap.means) if top else "both backends"),
+                 fontsize=11)
     if footer:
         fig.text(0.5, -0.02, footer, ha="center", va="top", fontsize=7, color="0.35")
     fig.savefig(path, dpi=110, bbox_inches="tight")

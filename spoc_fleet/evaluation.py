@@ -54,9 +54,11 @@ class RunSet:
         }
 
 
-def _run_chunk(args):
-    backend, genomes, mission, seeds, keep = args
-    res = get_backend(backend).simulate(genomes, mission, seeds)
+def _run_chunk(args, progress=None):
+    backend, genomes, mission, seeds, keep, options = args
+    be = get_backend(backend, options)
+    res = be.simulate(genomes, mission, seeds) if progress is None else be.simulate(genomes, mission, seeds,
+                                                                                   progress=progress)
     o = res.objectives
     return (o.aggregation, o.motion, o.cohesion, o.collided, o.success, res.times_s,
             res.positions_ned if keep else None)
@@ -69,20 +71,24 @@ def evaluate_runs(
     backend: str = "batch",
     workers: int = 1,
     keep_trajectories: bool = False,
+    backend_options: dict | None = None,
+    progress=None,
 ):
-    """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes. Returns per-run arrays
-    (aggregation, motion, cohesion, collided, success), the record times and the trajectories (or None)."""
-    get_backend(backend).validate(list(genomes), mission)  # bad input fails here, not inside a worker process
+    """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes (at most the backend's
+    `max_workers`). Returns per-run arrays (aggregation, motion, cohesion, collided, success), the record times
+    and the trajectories (or None). `backend_options`: the backend's own (`--arducopter PATH`); `progress(done,
+    total, line)`: a per-run backend's word after each run, when the runs fly in this process."""
+    get_backend(backend, backend_options).validate(list(genomes), mission)  # bad input fails here, not in a worker
     n = len(genomes)
-    workers = max(1, min(workers, n))
+    workers = max(1, min(workers, n, BACKENDS[backend].max_workers or n))
     bounds = np.linspace(0, n, workers + 1).astype(int)
     jobs = [
-        (backend, list(genomes[a:b]), mission, list(seeds[a:b]), keep_trajectories)
+        (backend, list(genomes[a:b]), mission, list(seeds[a:b]), keep_trajectories, backend_options)
         for a, b in zip(bounds[:-1], bounds[1:])
         if b > a
     ]
     if len(jobs) == 1:
-        parts = [_run_chunk(jobs[0])]
+        parts = [_run_chunk(jobs[0], progress if BACKENDS[backend].per_run else None)]
     else:
         with ProcessPoolExecutor(max_workers=len(jobs), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             parts = list(pool.map(_run_chunk, jobs))
@@ -99,15 +105,19 @@ def evaluate(
     backend: str = "batch",
     workers: int | None = None,
     keep_trajectories: bool = False,
+    backend_options: dict | None = None,
+    progress=None,
 ) -> list[RunSet]:
-    """Evaluate each genome `repeats` times; the repeat seeds are shared across genomes."""
+    """Evaluate each genome `repeats` times; the repeat seeds are shared across genomes (options and progress:
+    `evaluate_runs`)."""
     if repeats < 1:
         raise SpocInputError("repeats", f"must be at least 1 (got {repeats})")
     workers = workers or os.cpu_count() or 1
     seeds = [run_seed(seed, r) for r in range(repeats)]
     flat_g = [g for g in genomes for _ in range(repeats)]
     flat_s = seeds * len(genomes)
-    agg, mot, coh, col, ok, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories)
+    agg, mot, coh, col, ok, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories,
+                                                       backend_options, progress)
     out = []
     for i, g in enumerate(genomes):
         sl = slice(i * repeats, (i + 1) * repeats)

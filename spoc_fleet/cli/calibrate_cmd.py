@@ -12,7 +12,7 @@ from rich.table import Table
 import spoc_fleet
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.fileio import check_writable, write_json_atomic, write_text_atomic
-from spoc_fleet.core.mission import default_mission_path, load_mission
+from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
 from ..core.cli import check_workers, console, guarded
 
@@ -25,6 +25,9 @@ def register(app: typer.Typer) -> None:
     @guarded
     def calibrate_cmd(
         mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+        settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
+                                           help="change one mission field, e.g. scenario.swarm_size=3 (repeatable; "
+                                                "VALUE is a TOML scalar, validated like the file)"),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="write the calibrated mission (TOML)"),
         plot: Optional[Path] = typer.Option(None, "--plot", help="step responses before/after the fit (PNG/SVG/PDF)"),
         reality_gap: int = typer.Option(0, "--reality-gap", help="also evaluate N random genomes on both backends "
@@ -39,6 +42,11 @@ def register(app: typer.Typer) -> None:
                                               "objective, e.g. docs/figures/reality-gap.png"),
         gap_json: Optional[Path] = typer.Option(None, "--gap-json", help="reality gap: per-genome means and "
                                                 "correlations as JSON (spoc.reality-gap/1)"),
+        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="reality gap: also fly every run on "
+                                                  "this real ArduCopter SITL binary (evaluate --backend ardupilot: "
+                                                  "the top level; minutes per run)"),
+        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
+                                            "(apm.pdef.xml[.gz]); default the one beside the binary"),
     ):
         """Fit latency, lag, acceleration/speed limits and drag to JSBSim step responses; print the fit error."""
         if reality_gap < 0 or reality_gap == 1 or reality_gap > MAX_GAP_GENOMES:
@@ -51,14 +59,24 @@ def register(app: typer.Typer) -> None:
             raise SpocInputError("--sitl", "only with --reality-gap N")
         if not reality_gap and (figure is not None or gap_json is not None):
             raise SpocInputError("--figure/--gap-json", "only with --reality-gap N")
+        if not reality_gap and arducopter is not None:
+            raise SpocInputError("--arducopter", "only with --reality-gap N")
+        if pdef is not None and arducopter is None:
+            raise SpocInputError("--pdef", "only with --arducopter PATH")
         for p, name in ((output, "--output"), (plot, "--plot"), (figure, "--figure"), (gap_json, "--gap-json")):
             if p is not None:
                 check_writable(p, name)
-        m = load_mission(mission)
+        m = apply_settings(load_mission(mission), settings)
         from spoc_fleet.calibration import calibrate, calibrated_mission, plot_fit
         from sim_bridge.jsbsim_backend import validate
 
         validate([], m, 1)
+        firmware = None
+        if arducopter is not None:  # the binary, its facts or metadata, the mission's swarm: before anything starts
+            from spoc_fleet.core.backend import backend
+
+            firmware = {k: v for k, v in (("arducopter", arducopter), ("pdef", pdef)) if v is not None}
+            backend("ardupilot", firmware).validate([], m, m.scenario.swarm_size)
         src = str(mission) if mission is not None else f"{default_mission_path().stem} (shipped)"
         with console.status("flying the JSBSim FINken through the step program and fitting", spinner="dots"):
             fit = calibrate(m)
@@ -83,16 +101,29 @@ def register(app: typer.Typer) -> None:
             plot_fit(fit, plot, f"batch simulator fitted to JSBSim acceleration-setpoint steps ({m.name})")
             console.print(f"wrote {plot}")
         if reality_gap:
-            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json, sitl)
+            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json, sitl,
+                 firmware, settings)
 
 
-def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False) -> None:
-    from spoc_fleet.calibration import FIT_FIELDS, OBJECTIVES, gap_genomes, plot_gap, reality_gap
+def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, firmware=None, settings=()) -> None:
+    import time
+
+    from spoc_fleet.calibration import FIT_FIELDS, LEVEL_NAMES, OBJECTIVES, gap_genomes, plot_gap, reality_gap
 
     genomes = gap_genomes(n, m, seed)
+    t0 = time.monotonic()
+
+    def said(label, done, total, line):
+        console.print(f"  {label}: {line}", highlight=False)
+
     with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim" + (", sitl" if sitl else "")
+                        + (", ardupilot (real firmware: minutes per run)" if firmware else "")
                         + " and batch backends", spinner="dots"):
-        gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers, sitl)
+        from .evaluate_cmd import interrupted_exits_130
+
+        with interrupted_exits_130():
+            gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers, sitl, firmware, said)
+    wall_s = time.monotonic() - t0
     t = Table(title=f"reality gap: Spearman rank correlation batch vs JSBSim ({n} random genomes, {repeats} repeats, "
                     f"seed {seed})")
     t.add_column("objective")
@@ -109,9 +140,25 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False) -
               f"spearman_{o}_ceiling={gap.ceiling[o]:.3f}")
     for o, v in gap.sitl.items():  # batch vs JSBSim above; the fleet stack against JSBSim here
         print(f"sitl_{o}_spearman={v['spearman']:.3f} sitl_{o}_max_rel_diff={v['max_rel_diff']:.2e}")
+    if gap.levels:
+        t = Table(title=f"reality gap, level by level: Spearman per objective ({n} genomes, {repeats} repeats)")
+        t.add_column("levels")
+        for o in OBJECTIVES:
+            t.add_column(o, justify="right")
+        for pair, rho in gap.levels.items():
+            a, b = pair.split("~")
+            t.add_row(f"{LEVEL_NAMES[a]} vs {LEVEL_NAMES[b]}", *(f"{rho[o]:.3f}" for o in OBJECTIVES))
+        console.print(t)
+        for pair, rho in gap.levels.items():
+            a, b = pair.split("~")
+            print(" ".join(f"level_{a}_{b}_{o}_spearman={rho[o]:.3f}" for o in OBJECTIVES))
     cr = {k: float(v.mean()) for k, v in gap.collision_rate.items()}
     console.print("collision rate: " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
-    footer = (f"spoc-fleet {spoc_fleet.__version__} calibrate --reality-gap {n} --repeats {repeats} --seed {seed}; "
+    console.print("wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in gap.wall_s.items())
+                  + f"; reality gap in all {wall_s:.0f} s")
+    sets = "".join(f" --set {x}" for x in settings)
+    footer = (f"spoc-fleet {spoc_fleet.__version__} calibrate --reality-gap {n} --repeats {repeats} --seed {seed}"
+              f"{sets}{' --sitl' if sitl else ''}{' --arducopter' if firmware else ''}; "
               f"mission {src} ({m.scenario.swarm_size} copters, {m.scenario.swarm_phase_s:g} s); "
               f"collision rate " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
     if figure is not None:
@@ -130,6 +177,10 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False) -
             "spearman": gap.spearman,
             "spearman_ceiling": gap.ceiling,
             "sitl_vs_jsbsim": gap.sitl,
+            "levels": gap.levels,
+            "firmware": _firmware_json(firmware),
+            "set": list(settings),
+            "wall_s": {**gap.wall_s, "reality_gap": round(wall_s, 1)},
             "collision_rate": {k: v.tolist() for k, v in gap.collision_rate.items()},
             "genomes": [{"sha256": g.sha256(), "ar_function": g.ar_function,
                          **{f"{b}_{o}": float(gap.means[b][o][i]) for b in gap.means for o in OBJECTIVES}}
@@ -137,3 +188,13 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False) -
         }, "--gap-json")
         console.print(f"wrote {gap_json}")
 
+
+
+def _firmware_json(firmware: dict | None) -> dict | None:
+    """The real firmware of the top level: the paths given and the version its banner names."""
+    if not firmware:
+        return None
+    from spoc_fleet.fly.arducopter import check_arducopter
+
+    b = check_arducopter(firmware["arducopter"])
+    return {**{k: str(v) for k, v in firmware.items()}, "version": b.version, "git_hash": b.git_hash}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -18,7 +19,7 @@ from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
-from ..core.cli import check_workers, choice, console, guarded
+from ..core.cli import EXIT_INTERRUPTED, check_workers, choice, console, err_console, guarded
 
 Backend = choice(*BACKENDS)
 
@@ -41,6 +42,11 @@ def register(app: typer.Typer) -> None:
         plot: Optional[Path] = typer.Option(None, "--plot", help="flight paths of the first repeats (PNG/SVG/PDF)"),
         trajectory_out: Optional[Path] = typer.Option(None, "--trajectory-out", help="CSV of the first repeat"),
         rerun: Optional[Path] = typer.Option(None, "--rerun", help="rerun recording (.rrd) of the first repeat"),
+        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="--backend ardupilot: the ArduCopter "
+                                                  "SITL binary each run flies (one per copter, `--model JSON`)"),
+        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--backend ardupilot: the binary's parameter "
+                                            "metadata (apm.pdef.xml[.gz]); default the one beside the binary; needed "
+                                            "for a build that is not a release the project has facts for"),
     ):
         """Evaluate a genome: objective means +- sd over repeats, flight paths, trajectory CSV."""
         if repeats < 1:
@@ -56,9 +62,13 @@ def register(app: typer.Typer) -> None:
             m = m.with_changes(scenario={"swarm_size": swarm})
         g = load_genome(genome, m.sensors)
         keep = plot is not None or trajectory_out is not None or rerun is not None
-        with console.status(f"evaluating {repeats} runs on the {backend} backend", spinner="dots") if not as_json \
-                else _null():
-            (rs,) = evaluate([g], m, repeats, seed, backend, workers or os.cpu_count(), keep_trajectories=keep)
+        options = backend_options(backend, arducopter, pdef)
+        with console.status(f"evaluating {repeats} runs on the {backend} backend"
+                            + (" (real firmware: minutes per run)" if backend == "ardupilot" else ""),
+                            spinner="dots") if not as_json else _null():
+            with interrupted_exits_130():
+                (rs,) = evaluate([g], m, repeats, seed, backend, workers or os.cpu_count(), keep_trajectories=keep,
+                                 backend_options=options, progress=run_progress(err_console if as_json else console))
         summ = rs.summary()
         if as_json:
             out = {
@@ -123,6 +133,34 @@ def register(app: typer.Typer) -> None:
                        suptitle=f"{genome.name}: AR {g.ar_function}, {m.scenario.swarm_size} copters")
             if not as_json:
                 console.print(f"wrote {plot}")
+
+
+def backend_options(backend: str, arducopter: Optional[Path], pdef: Optional[Path]) -> dict:
+    """`--arducopter`/`--pdef` as the backend's options; a backend that takes none refuses them (exit 2). The
+    binary itself is checked by the backend's validate, before any run starts."""
+    from spoc_fleet.core.backend import backend as get_backend
+
+    if pdef is not None and arducopter is None:
+        raise SpocInputError("--pdef", "only with --arducopter PATH")
+    options = {k: v for k, v in (("arducopter", arducopter), ("pdef", pdef)) if v is not None}
+    get_backend(backend, options)
+    return options
+
+
+@contextmanager
+def interrupted_exits_130():
+    """Ctrl-C between two runs of a per-run backend (inside a run its flight lands and stops what it started,
+    then exits 130 itself): the same message, exit 130."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        err_console.print("interrupted: stopped every process this run started")
+        raise SystemExit(EXIT_INTERRUPTED) from None
+
+
+def run_progress(out):
+    """A per-run backend's line after each run (`core.backend.Progress`), indented under the status."""
+    return lambda done, total, line: out.print(f"  {line}", highlight=False)
 
 
 class _null:

@@ -149,6 +149,8 @@ def register(app: typer.Typer) -> None:
                                  f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
         m = m.with_changes(scenario={"swarm_size": n})
         if real_fw is not None:
+            from spoc_fleet.fly.realfw import arducopter_mission
+
             m = arducopter_mission(m)
         def run(g, gpath, mpath, log_dir, on_pose):
             from spoc_fleet.evaluation import run_seed
@@ -178,14 +180,6 @@ def register(app: typer.Typer) -> None:
                 f"copter {d['copter_id']} (status {d['status']}, sim time {d['sim_time_s']:.1f} s)"
                 for d in summary["firmware"]["deaths"]), highlight=False)
             raise SystemExit(1)
-
-
-def arducopter_mission(m):
-    """Real firmware boots as a real flight controller does: its EKF takes tens of seconds of sim time to use GPS
-    (about 40 s here), more wall time on a loaded machine; the agents wait for health as long as a real fleet's
-    coordinator waits for readiness (safety.coordinator_ready_fleet_s), not the simulated vehicle's 60 s."""
-    sf = m.safety
-    return m.with_changes(safety={"agent_health_timeout_s": max(sf.agent_health_timeout_s, sf.coordinator_ready_fleet_s)})
 
 
 def _progress(text: str) -> None:

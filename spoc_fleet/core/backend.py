@@ -7,12 +7,14 @@ record rate from the start of the swarm phase, (B, T, C, 3) NED, per-run collisi
 objectives scored by `core.objectives.score`. A run depends on its seed alone (the same seed, the same flight),
 whatever else is in the batch. Each backend lives in its own module and exposes `BACKEND`, an object keeping the
 contract; `BACKENDS` below is the only place that names them (strings, so the core imports no simulator).
+A backend with `options` (the real firmware's binary) is built by its module's `configure(**options)`; the
+options are plain values (paths), so a configured backend is rebuilt the same in a worker process.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Protocol, Sequence
 
 if TYPE_CHECKING:  # numpy and the records load with the backends, not with the core
     import numpy as np
@@ -42,8 +44,11 @@ class Backend(Protocol):
                  swarm_size: int | None = None) -> BatchResult: ...
 
 
-# One run as a per-run backend flies it: (positions (T, C, 3), collided, first_collision_s or nan).
+# One run as a per-run backend flies it: (positions (T, C, 3), collided, first_collision_s or nan[, a note for
+# the progress line: where the run's time went]).
 FlyRun = Callable[["Genome", "Mission", int, "int | None"], tuple]
+# What a per-run backend says between runs: (runs done, runs in all, one line).
+Progress = Callable[[int, int, str], None]
 
 
 @dataclass(frozen=True)
@@ -56,7 +61,9 @@ class PerRunBackend:
     def validate(self, genomes, mission, swarm_size=None) -> None:
         self.check(list(genomes), mission, swarm_size)
 
-    def simulate(self, genomes, mission, seeds, swarm_size=None) -> BatchResult:
+    def simulate(self, genomes, mission, seeds, swarm_size=None, progress: Progress | None = None) -> BatchResult:
+        import time
+
         import numpy as np
 
         from .objectives import score
@@ -65,7 +72,15 @@ class PerRunBackend:
         if len(genomes) != len(seeds):
             raise ValueError(f"{len(genomes)} genomes but {len(seeds)} seeds")
         self.validate(genomes, mission, swarm_size)
-        runs = [self.fly_run(g, mission, s, swarm_size) for g, s in zip(genomes, seeds)]
+        runs = []
+        for i, (g, s) in enumerate(zip(genomes, seeds)):
+            t0 = time.monotonic()
+            runs.append(self.fly_run(g, mission, s, swarm_size))
+            if progress is not None:
+                progress(i + 1, len(genomes), f"run {i + 1}/{len(genomes)} (genome {g.sha256()[:12]}, seed {s}): "
+                                              f"{'collided' if runs[-1][1] else 'no collision'}, "
+                                              f"{time.monotonic() - t0:.0f} s wall"
+                                              + (f" ({runs[-1][3]})" if len(runs[-1]) > 3 else ""))
         pos = np.stack([r[0] for r in runs])
         collided = np.array([r[1] for r in runs], dtype=bool)
         first = np.array([r[2] for r in runs], dtype=float)
@@ -82,6 +97,8 @@ class BackendInfo:
     summary: str
     per_run: bool  # flies one run at a time (slow: for checking, not evolving)
     starts_processes: bool  # starts processes and sockets of its own (world, agents, firmware)
+    options: tuple[str, ...] = ()  # what `configure` takes (the CLI option is `--` + the name)
+    max_workers: int | None = None  # runs at once at most (None: one per core)
 
 
 BACKENDS: dict[str, BackendInfo] = {b.name: b for b in (
@@ -90,13 +107,25 @@ BACKENDS: dict[str, BackendInfo] = {b.name: b for b in (
                 "lockstep", True, False),
     BackendInfo("sitl", "spoc_fleet.fly.sitl_backend", "the whole fleet stack (world, one agent per copter, "
                 "coordinator) in lockstep at speed 0", True, True),
+    BackendInfo("ardupilot", "spoc_fleet.fly.ardupilot_backend", "real ArduCopter SITL firmware, one per copter, "
+                "on one JSBSim world, with the whole fleet stack (fly --sim --arducopter) at speed 0", True, True,
+                options=("arducopter", "pdef"), max_workers=1),
 )}
 
 
-def backend(name: str) -> Backend:
-    """The backend called `name` (its module imported on first use: jsbsim stays out of the batch path)."""
+def backend(name: str, options: Mapping[str, Any] | None = None) -> Backend:
+    """The backend called `name` (its module imported on first use: jsbsim stays out of the batch path), built
+    with `options` (None values are left out) when the backend takes them."""
     import importlib
 
     from .choices import check_choice
+    from .errors import SpocInputError
 
-    return importlib.import_module(BACKENDS[check_choice(name, "backend", BACKENDS)].module).BACKEND
+    info = BACKENDS[check_choice(name, "backend", BACKENDS)]
+    given = {k: v for k, v in (options or {}).items() if v is not None}
+    for k in given:
+        if k not in info.options:
+            takers = [b.name for b in BACKENDS.values() if k in b.options]
+            raise SpocInputError(f"--{k}", f"only with --backend {' or '.join(takers) or '(none)'} (not {name})")
+    module = importlib.import_module(info.module)
+    return module.configure(**given) if info.options else module.BACKEND

@@ -123,6 +123,14 @@ def finken_params(genome, mission, fw: RealFirmware, sysid: int) -> tuple[list[F
     return out, dropped, unserved
 
 
+def arducopter_mission(m):
+    """Real firmware boots as a real flight controller does: its EKF takes tens of seconds of sim time to use GPS
+    (about 40 s here), more wall time on a loaded machine; the agents wait for health as long as a real fleet's
+    coordinator waits for readiness (safety.coordinator_ready_fleet_s), not the simulated vehicle's 60 s."""
+    sf = m.safety
+    return m.with_changes(safety={"agent_health_timeout_s": max(sf.agent_health_timeout_s, sf.coordinator_ready_fleet_s)})
+
+
 def param_file_text(params: list[FcParam]) -> str:
     from genome_export.params import format_value
 

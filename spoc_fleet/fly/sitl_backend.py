@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
@@ -28,23 +29,38 @@ def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None
     jsbsim_validate(genomes, mission, swarm_size)
 
 
-def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None):
-    """One lockstep flight; returns (positions (T, C, 3), collided, first_collision_s)."""
-    from .launcher import SimFlight, fly_sim
+@contextmanager
+def lockstep_flight(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None,
+                    prefix: str = "spoc-sitl-"):
+    """The SimFlight of one run (lockstep, speed 0, the run's seed) and its temporary folder holding the genome
+    and the effective mission (the swarm size) every process of the flight reads; the folder goes afterwards."""
+    from .launcher import SimFlight
 
     c = int(mission.scenario.swarm_size if swarm_size is None else swarm_size)
     m = mission.with_changes(scenario={"swarm_size": c})
-    with tempfile.TemporaryDirectory(prefix="spoc-sitl-") as tmp:
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
         gpath, mpath = Path(tmp) / "genome.json", Path(tmp) / "mission.toml"
         gpath.write_text(genome.to_json())
         mpath.write_text(m.to_toml())
-        cfg = SimFlight(genome=genome, genome_path=gpath, mission=m, mission_path=mpath, copters=c, speed=0.0,
-                        seed=int(seed), lockstep=True)
-        record = asyncio.run(fly_sim(cfg, progress=lambda text: None))
+        yield SimFlight(genome=genome, genome_path=gpath, mission=m, mission_path=mpath, copters=c, speed=0.0,
+                        seed=int(seed), lockstep=True), Path(tmp)
+
+
+def run_of(record, what: str) -> tuple:
+    """A per-run backend's run from the coordinator's record: (positions (T, C, 3), collided, first_collision_s)."""
     if np.isnan(record.positions_ned).any():
-        raise RuntimeError("sitl run: a copter's poses are missing from the record")
+        raise RuntimeError(f"{what}: a copter's poses are missing from the record")
     first = np.nan if record.first_collision_s is None else float(record.first_collision_s)
     return record.positions_ned, bool(record.collided), first
+
+
+def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None):
+    """One lockstep flight; returns (positions (T, C, 3), collided, first_collision_s)."""
+    from .launcher import fly_sim
+
+    with lockstep_flight(genome, mission, seed, swarm_size) as (cfg, _):
+        record = asyncio.run(fly_sim(cfg, progress=lambda text: None))
+    return run_of(record, "sitl run")
 
 
 # core.backend's contract: one lockstep flight per (genome, seed) pair
