@@ -1,9 +1,10 @@
 """Conformance: the same scripted exchanges against the simulated ArduPilot (`sim_bridge.mavlink`, stock copter-4.7
 file) and the real ArduCopter SITL (V4.7.0-dev, its companion port TELEM2), over pymavlink and MAVSDK: the idle link
 and SET_MESSAGE_INTERVAL, arm refusals and their texts, PARAM_SET/READ, DISTANCE_SENSOR ids and orientations,
-offboard stop -> BRAKE and landing -> LAND. Where they differed, the simulated vehicle was changed (arm refusals:
+offboard stop -> BRAKE and landing -> LAND, parameters over a reboot (refused while armed; kept; boot-only
+rangefinder types applied after it; a new system id). Where they differed, the simulated vehicle was changed (arm refusals:
 MAV_RESULT_FAILED and "Arm: <MODE> mode not armable"; LAND accepted on the ground; a disarm keeps the mode, so a
-landing ends in LAND). Tolerances are stated per check; times are the vehicle's own (time_boot_ms). The real cases
+landing ends in LAND; the reboot, UNSUPPORTED before, now ACCEPTED and done as the real one does it). Tolerances are stated per check; times are the vehicle's own (time_boot_ms). The real cases
 are slow (each boots a SITL and waits for its EKF)."""
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class Fc:
     kind: str  # "sim" or "sitl"
     conn: object
     sysid: int = 1
+    url: str | None = None  # the real SITL's TCP port: a reboot drops the link, this connects again
 
 
 @pytest.fixture(params=["sim", pytest.param("sitl", marks=pytest.mark.slow)])  # each sitl case boots a SITL
@@ -50,11 +52,12 @@ def fc(request, ref3, mission, tmp_path):
     arducopter, parm = request.getfixturevalue("arducopter"), request.getfixturevalue("arducopter_defaults")
     with ready_sitl(arducopter, parm, tmp_path / "fc", SITL_VALUES) as (s, _pilot):
         c = mavutil.mavlink_connection(s.pymavlink_url(2), source_system=GCS, dialect="ardupilotmega")
+        fc = Fc("sitl", c, url=s.pymavlink_url(2))
         try:
             assert c.wait_heartbeat(timeout=30) is not None
-            yield Fc("sitl", c)
+            yield fc
         finally:
-            c.close()
+            fc.conn.close()  # a reboot replaced the connection
 
 
 def spacing_ms(conn, msg_type, n=6):
@@ -337,3 +340,146 @@ def test_guid_timeout_keeps_the_last_acceleration_then_stops_in_guided(fc):
     hb = recv(c, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
     assert hb.custom_mode == MODES["GUIDED"], (fc.kind, hb.custom_mode)
     assert command(c, sysid, mav.MAV_CMD_NAV_LAND, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+
+
+# ---- parameter set / get / reboot ---------------------------------------------------------------------------------
+REBOOT = mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+STABILIZE = 0
+
+
+def heartbeat(fc: Fc, timeout_s: float = 5.0):
+    return recv(fc.conn, "HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1)
+
+
+def link_dropped(conn, timeout_s: float) -> bool:
+    """Read the real SITL's TCP link until the firmware closes it (EOF); False if it stays open `timeout_s`."""
+    import select
+
+    sock, end = conn.port, time.monotonic() + timeout_s
+    sock.setblocking(False)
+    while time.monotonic() < end:
+        if select.select([sock], [], [], 0.05)[0]:
+            try:
+                if not sock.recv(65536):
+                    return True
+            except OSError:
+                return True
+    return False
+
+
+def reboot(fc: Fc) -> float:
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 1) to an idle copter: ACCEPTED, then the vehicle is gone and comes
+    back; returns the seconds from the ACK to the rebooted firmware's first HEARTBEAT. The real SITL re-executes and
+    drops its TCP links (connect again); the simulated vehicle is silent on its UDP socket meanwhile."""
+    assert command(fc.conn, fc.sysid, REBOOT, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED, fc.kind
+    t_ack = time.monotonic()
+    if fc.kind == "sitl":
+        assert link_dropped(fc.conn, 10.0), "the real SITL kept its link after a reboot"
+        fc.conn.close()
+        end = time.monotonic() + 60.0
+        while True:
+            assert time.monotonic() < end, "the real SITL did not come back within 60 s"
+            try:
+                c = mavutil.mavlink_connection(fc.url, source_system=GCS, dialect="ardupilotmega", autoreconnect=False)
+            except OSError:  # not listening yet
+                time.sleep(0.05)
+                continue
+            try:
+                if c.wait_heartbeat(timeout=0.5) is not None:
+                    fc.conn = c
+                    break
+            except OSError:  # accepted by the old process in its last 0.2 s, then reset by its exec
+                pass
+            c.close()
+    else:
+        heartbeat(fc, 30.0)  # the first since the ACK: nothing is sent while it reboots
+    return time.monotonic() - t_ack
+
+
+def distance_sensor_ids(fc: Fc, seconds: float = 3.0) -> dict[int, int]:
+    """id -> orientation of the DISTANCE_SENSORs that arrive within `seconds` (asked for at 10 Hz first)."""
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1e5,
+                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    drain_until = time.monotonic() + 0.5  # what was on the way before
+    while time.monotonic() < drain_until:
+        fc.conn.recv_match(blocking=True, timeout=0.1)
+    seen: dict[int, int] = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m = fc.conn.recv_match(type="DISTANCE_SENSOR", blocking=True, timeout=0.2)
+        if m is not None:
+            seen[m.id] = m.orientation
+    return seen
+
+
+def test_reboot_is_refused_while_armed(fc):
+    """GCS_Common.cpp handle_preflight_reboot: "refuse reboot when armed" (MAV_RESULT_FAILED, no text), checked
+    before param1 (so param1 0 is FAILED too, UNSUPPORTED once disarmed); the copter stays armed in GUIDED. Exact."""
+    set_mode(fc, "GUIDED")
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    assert command(fc.conn, fc.sysid, REBOOT, 1, timeout=10.0) == mav.MAV_RESULT_FAILED, fc.kind
+    assert command(fc.conn, fc.sysid, REBOOT, 0, timeout=10.0) == mav.MAV_RESULT_FAILED, fc.kind
+    time.sleep(1.5)  # a reboot would have dropped the link by now (the real SITL: 0.2 s)
+    hb = heartbeat(fc)
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == MODES["GUIDED"], (fc.kind, hb)
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    assert command(fc.conn, fc.sysid, REBOOT, 0, timeout=10.0) == mav.MAV_RESULT_UNSUPPORTED, fc.kind
+
+
+def test_parameters_survive_a_reboot_and_boot_only_ones_apply_after_it(fc):
+    """PARAM_SET, reboot, read back, as a ground station loading a file does. The reboot: ACK ACCEPTED, the vehicle
+    gone, back disarmed in STABILIZE as the same system, every parameter kept, the SET_MESSAGE_INTERVAL rates gone,
+    time_boot_ms counting from the reboot. RNGFND1_TYPE (the downward sonar, DISTANCE_SENSOR id 0): set to 0 it
+    stops at once; set back it sends again only after the next reboot (drivers are found at boot). Tolerances: the
+    first HEARTBEAT 0.5-30 s after the ACK (the real SITL: 1.2 s idle; the sim: ardupilot.REBOOT_S = 1.2 s);
+    time_boot_ms after the reboot at most the wall time since the ACK + 0.5 s; values exact."""
+    c = fc.conn
+    for group in STREAM_GROUPS:  # no stream but what the test asks for (ArduPilot's default 0; kept over reboots)
+        c.mav.param_set_send(fc.sysid, 1, f"MAV3_{group}".encode(), 0.0, mav.MAV_PARAM_TYPE_INT16)
+    rng_type = read_param(fc, "RNGFND1_TYPE")
+    assert rng_type and read_param(fc, "RNGFND1_ORIENT") == 25, fc.kind
+    assert 0 in distance_sensor_ids(fc), fc.kind
+    set_param(fc, "GUID_TIMEOUT", 2.5, mav.MAV_PARAM_TYPE_REAL32)
+    set_param(fc, "RNGFND1_TYPE", 0.0, mav.MAV_PARAM_TYPE_INT8)
+    assert 0 not in distance_sensor_ids(fc), f"{fc.kind}: a rangefinder set to TYPE 0 kept sending"
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5,
+                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    before_ms = recv(fc.conn, "ATTITUDE", 5.0).time_boot_ms
+
+    t0 = time.monotonic()
+    gap_s = reboot(fc)
+    assert 0.5 <= gap_s <= 30.0, (fc.kind, gap_s)
+    hb = heartbeat(fc)
+    assert (hb.get_srcSystem(), hb.custom_mode, hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED) == \
+        (fc.sysid, STABILIZE, 0), (fc.kind, hb)
+    assert read_param(fc, "GUID_TIMEOUT") == 2.5 and read_param(fc, "RNGFND1_TYPE") == 0, fc.kind
+    assert read_param(fc, "MAV3_EXTRA1") == 0, fc.kind
+    assert fc.conn.recv_match(type="ATTITUDE", blocking=True, timeout=2.0) is None, \
+        f"{fc.kind}: the ATTITUDE rate asked before the reboot outlived it"
+    assert command(fc.conn, fc.sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5,
+                   timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    after_ms = recv(fc.conn, "ATTITUDE", 5.0).time_boot_ms
+    assert after_ms < before_ms and after_ms <= (time.monotonic() - t0) * 1000 + 500, (fc.kind, before_ms, after_ms)
+
+    assert 0 not in distance_sensor_ids(fc), fc.kind
+    set_param(fc, "RNGFND1_TYPE", rng_type, mav.MAV_PARAM_TYPE_INT8)
+    assert read_param(fc, "RNGFND1_TYPE") == rng_type
+    assert 0 not in distance_sensor_ids(fc), f"{fc.kind}: a rangefinder enabled without a reboot sent"
+    reboot(fc)
+    assert distance_sensor_ids(fc).get(0) == 25, fc.kind
+
+
+def test_a_new_system_id_applies_at_once_and_after_a_reboot(fc):
+    """GCS::update_send copies MAV_SYSID into the MAVLink system id every loop: the PARAM_VALUE confirming it comes
+    from the new id, heartbeats follow, a reboot keeps it. Exact ids."""
+    c = fc.conn
+    c.mav.param_set_send(fc.sysid, 1, b"MAV_SYSID", 3.0, mav.MAV_PARAM_TYPE_INT16)
+    echo = recv(c, "PARAM_VALUE", 10.0, lambda m: m.param_id == "MAV_SYSID")
+    assert (echo.param_value, echo.get_srcSystem()) == (3.0, 3), fc.kind
+    fc.sysid = 3
+    assert recv(c, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1).get_srcSystem() == 3, fc.kind
+    reboot(fc)
+    assert heartbeat(fc).get_srcSystem() == 3, fc.kind
+    set_param(fc, "MAV_SYSID", 1.0, mav.MAV_PARAM_TYPE_INT16)
+    fc.sysid = 1
+    assert recv(fc.conn, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1 and m.get_srcSystem() == 1)

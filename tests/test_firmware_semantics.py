@@ -36,6 +36,12 @@ def set_param(conn, sysid, name, value, mav_type):
     recv(conn, "PARAM_VALUE", 10.0, lambda m: m.param_id == name and abs(m.param_value - value) < 1e-6)
 
 
+def reboot(conn, sysid):
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and the rebooted vehicle's first HEARTBEAT (what is read at boot is read)."""
+    assert command(conn, sysid, mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, timeout=10.0) == mav.MAV_RESULT_ACCEPTED
+    recv(conn, "HEARTBEAT", 30.0, lambda m: m.get_srcComponent() == 1)
+
+
 def interval(conn, sysid, msg_id, hz):
     assert command(conn, sysid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, timeout=10.0) == \
         mav.MAV_RESULT_ACCEPTED
@@ -137,10 +143,12 @@ def test_distance_sensor_one_per_rangefinder_instance(sim, ref3, noiseless):
 def test_proximity_from_rangefinders_sends_sectors(sim, ref3, noiseless):
     """PRX1_TYPE = 4: GCS_MAVLINK::send_distance_sensor leaves out the horizontal rangefinders (ORIENT <= 7) and
     send_proximity() sends one DISTANCE_SENSOR per 45 deg sector, id 10 + sector, orientation = sector, type
-    LASER, only for sectors that have had a valid reading (AP_Proximity_RangeFinder: nearest reading wins)."""
+    LASER, only for sectors that have had a valid reading (AP_Proximity_RangeFinder: nearest reading wins).
+    PRX1_TYPE is read at boot (RebootRequired): set, then reboot."""
     rt, conns = sim(n=5, mission_=noiseless)
     c0 = conns[0]
     set_param(c0, 1, "PRX1_TYPE", 4, INT8)
+    reboot(c0, 1)
     interval(c0, 1, mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 10)
     table = rangefinder_instances(ref3, "spoc-fork")
     v = rt.vehicles[0]

@@ -2,6 +2,8 @@
 ground station loads it (file order, PARAM_SET each, confirmed by PARAM_VALUE), failures named, read back,
 rebooted when the firmware's metadata says a parameter needs it."""
 
+import time
+
 import pytest
 
 from spoc_fleet.core import param_load as pl
@@ -74,3 +76,54 @@ def test_reboot_required_parameters_are_applied_by_a_reboot_and_kept(sitl, arduc
         bad = tmp_path / "z.param"
         bad.write_text("NOPE,1\n")
         pl.load_param_file(sitl.pymavlink_url(0), bad, timeout_s=0.5, retries=1)
+
+
+def test_a_file_loads_into_the_simulated_vehicle_which_reboots_as_the_real_one(ref3, mission, tmp_path):
+    """`load_param_file` against the simulated ArduPilot (stock copter-4.7 file, PRX1_TYPE 4): the file in order,
+    each confirmed, then the reboot a RebootRequired name asks for (ACK, the vehicle silent, back as system 1); the
+    values kept, and PRX1_TYPE 0 changes what it sends only after that reboot (the horizontal sonars come as their
+    own DISTANCE_SENSOR ids instead of proximity sectors)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from sim_bridge.runtime import SimConfig, SimRuntime
+    from sim_helpers import free_udp_base, wait_sim_time, world_factory
+
+    def instance_ids(url):
+        conn = pl.connect(url)
+        try:
+            conn.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                       mav.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1e5, 0, 0, 0, 0, 0)
+            ids, end = set(), time.monotonic() + 2.0
+            while time.monotonic() < end:
+                m = conn.recv_match(type="DISTANCE_SENSOR", blocking=True, timeout=0.2)
+                if m is not None:
+                    ids.add(m.id)
+            return {i for i in ids if i < 10}  # rangefinder instances; 10 + sector are proximity sectors
+        finally:
+            conn.close()
+
+    base = free_udp_base(1)
+    url = f"udpin:127.0.0.1:{base}"
+    rt = SimRuntime(ref3, mission, SimConfig(n_copters=1, base_port=base, zenoh=False, firmware="copter-4.7"),
+                    world_factory=world_factory())
+    try:
+        rt.start()
+        wait_sim_time(rt, 0.3, timeout_s=600.0)
+        v = rt.vehicles[0]
+        assert v.params.get("PRX1_TYPE") == 4 and instance_ids(url) == {0}  # horizontal sonars: sectors only
+        f = tmp_path / "load.param"
+        f.write_text("GUID_TIMEOUT,2.5\nPRX1_TYPE,0\n")
+        before = pl.load_param_file(url, f, reboot_after=False)
+        assert before.ok and v.stats["reboots"] == 0 and instance_ids(url) == {0}  # read at boot only
+        report = pl.load_param_file(url, f, reboot_names={"PRX1_TYPE"})
+        assert report.ok and report.reboot_required == ["PRX1_TYPE"] and report.answers_as == 1
+        assert v.stats["reboots"] == 1
+        conn = pl.connect(url)
+        try:
+            got = pl.fetch_params(conn)
+        finally:
+            conn.close()
+        assert got["GUID_TIMEOUT"][0] == 2.5 and got["PRX1_TYPE"][0] == 0
+        assert instance_ids(url) == {row.mavlink_id for row in v.instances}  # every sonar as itself now
+    finally:
+        rt.close()

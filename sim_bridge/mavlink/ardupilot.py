@@ -32,6 +32,31 @@ def companion_names(firmware: str) -> tuple[str, str]:
     return n.stream_prefix(COMPANION_SERIAL), n.gcs_sysid
 
 
+def sysid_param(firmware: str) -> str:
+    """The vehicle's own system-id parameter as `firmware` spells it (MAV_SYSID in 4.7, SYSID_THISMAV before)."""
+    from spoc_fleet.core.fc_params import Naming
+
+    return Naming(FIRMWARE[firmware].spells_like).sysid
+
+
+# MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN as ArduPilot handles it (libraries/GCS_MAVLink/GCS_Common.cpp
+# GCS_MAVLINK::handle_preflight_reboot, ArduPilot/ardupilot @ 0009b323): refused with MAV_RESULT_FAILED (no text)
+# while armed unless COMMAND_INT.y (COMMAND_LONG param6) is this magic, checked before param1; param1 must be
+# 1 (REBOOT_SHUTDOWN_ACTION_REBOOT) or 3 (reboot to the bootloader; SITL re-executes for both), else UNSUPPORTED;
+# then the ACK, AP_Vehicle::reboot: 200 ms, and the process re-executes. Measured on the real ArduCopter SITL
+# (V4.7.0-dev 90700977): ACK ACCEPTED in 5 ms, TCP links dropped 0.20 s after it, first HEARTBEAT 1.20-1.21 s after
+# it, disarmed, STABILIZE, parameters kept, SET_MESSAGE_INTERVAL rates gone, time_boot_ms from 0 again.
+FORCE_REBOOT_MAGIC = 20190226
+REBOOT_ACTIONS = (1.0, 3.0)
+REBOOT_S = 1.2  # wall seconds from the ACK to the first HEARTBEAT of the rebooted firmware (the measured 1.20-1.21 s)
+# What ArduPilot reads only at boot, of what the simulated vehicle models: PRX1_TYPE (RebootRequired in apm.pdef.xml:
+# the proximity backend is chosen in AP_Proximity::init) and each RNGFNDn_TYPE (not so marked, but drivers are
+# detected in RangeFinder::init only: measured on the real SITL, a TYPE set from 0 to 2 sends no DISTANCE_SENSOR
+# until a reboot, while a TYPE set to 0 stops that instance at once, RangeFinder::update "allow user to disable a
+# rangefinder at runtime")
+PROXIMITY_TYPE = "PRX1_TYPE"
+
+
 def takeoff_param(firmware: str, identity) -> tuple[str, float]:
     """(parameter, its unit in m) of the take-off altitude a NAV_TAKEOFF without one climbs to
     (ModeGuided::do_user_takeoff_start via g.pilot_takeoff_alt): the identity's (PILOT_TKOFF_ALT in cm), except

@@ -93,6 +93,12 @@ class Identity:
     arm_refused_result: int = mav.MAV_RESULT_DENIED
     # ArduPilot never changes mode on a disarm (after a landing it stays in LAND, not armable); PX4 goes idle
     disarm_keeps_mode: bool = False
+    # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN reboots it (ArduPilot: GCS_Common.cpp handle_preflight_reboot, the vehicle's
+    # `_cmd_reboot`); PX4 answers UNSUPPORTED here
+    reboots: bool = False
+    # a PARAM_SET of its own system id (MAV_SYSID / SYSID_THISMAV) takes effect at once (ArduPilot: GCS::update_send
+    # copies the parameter into mavlink_system.sysid every loop), the confirming PARAM_VALUE already from the new id
+    sysid_at_once: bool = False
 
     def flown_firmware(self, firmware: str) -> str:
         """The firmware whose parameters the copters serve when `firmware` is asked for: the choice itself where it
@@ -152,6 +158,8 @@ ARDUPILOT = Identity(
     arm_mode_text="{} mode not armable",
     arm_refused_result=mav.MAV_RESULT_FAILED,
     disarm_keeps_mode=True,
+    reboots=True,
+    sysid_at_once=True,
 )
 
 PX4 = Identity(

@@ -110,6 +110,7 @@ class MavlinkVehicle:
         # the firmware's spelling of the companion link's stream rates and of the GCS id (SR2_/SYSID_MYGCS up
         # to 4.6 and in the fork, MAV3_/MAV_GCS_SYSID in 4.7)
         self.stream_prefix, self.gcs_sysid_param = ap.companion_names(firmware)
+        self.sysid_param = ap.sysid_param(firmware) if identity.sysid_at_once else None
         self.takeoff_param, self.takeoff_param_to_m = ap.takeoff_param(firmware, identity)
         self.flight_sw_version = ap.flight_sw_version(firmware, identity)
         self.min_distance_m = min_distance_m
@@ -147,6 +148,12 @@ class MavlinkVehicle:
         self.lockstep = False  # set by the runtime: setpoints act only as a tick's answer (see answered())
         self.lockstep_out = False  # this copter's agent missed a tick: its setpoints are ignored, so it holds
         self._tick_setpoints: list = []
+        # reboot (ArduPilot): wall time the rebooted firmware is up again; sim time of the last boot (time_boot_ms
+        # counts from it); the values read at boot only (ap.PROXIMITY_TYPE, RNGFNDn_TYPE)
+        self._rebooting_until: float | None = None
+        self._reboot_after_ack = False
+        self._boot_s = 0.0
+        self._boot_values = self._boot_snapshot()
 
     # ---- plumbing --------------------------------------------------------------------------
     @property
@@ -175,6 +182,8 @@ class MavlinkVehicle:
 
     def receive(self, max_datagrams: int = 256) -> int:
         """Read and handle what is waiting on the socket; returns the datagrams read."""
+        if self.rebooting:
+            return self._drain()
         n = 0
         while n < max_datagrams:
             try:
@@ -204,6 +213,19 @@ class MavlinkVehicle:
                 self._peers.seen[addr] = time.monotonic()
         return n
 
+    def _drain(self) -> int:
+        """While rebooting: what arrives is lost, as on a real firmware that is not running (nor listening)."""
+        n = 0
+        while True:
+            try:
+                self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError:
+                continue
+            n += 1
+            self.stats["received_while_rebooting"] += 1
+
     @property
     def sending_params(self) -> bool:
         """A PARAM_REQUEST_LIST is being answered: the world serves this vehicle often (`service`) until done."""
@@ -214,7 +236,7 @@ class MavlinkVehicle:
         step and, while a lockstep tick stands, every lockstep.SERVICE_PERIOD_S (at 200 Hz 1000 a second; the real
         ArduCopter SITL sent its 1349 in 0.7 s over TCP)."""
         i = self._param_queue
-        if i is None:
+        if i is None or self.rebooting:
             return
         end = min(i + PARAMS_PER_SERVICE, len(self.params))
         for k in range(i, end):
@@ -222,6 +244,9 @@ class MavlinkVehicle:
         self._param_queue = end if end < len(self.params) else None
 
     def _send(self, msg) -> None:
+        if self._rebooting_until is not None:  # not running: nothing goes out until it is up again
+            self.stats["unsent_while_rebooting"] += 1
+            return
         try:
             self.mav.send(msg)
             self.stats["sent"] += 1
@@ -287,6 +312,9 @@ class MavlinkVehicle:
                 log.warning("copter %d: command %d failed: %s", self.copter_id, command, exc)
                 result = mav.MAV_RESULT_FAILED
         self._send(self.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        if self._reboot_after_ack:  # handle_preflight_reboot sends its ACK first, then reboots
+            self._reboot_after_ack = False
+            self._begin_reboot()
 
     def _on_set_mode(self, m) -> None:
         ok = (m.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and self._set_mode(
@@ -357,6 +385,9 @@ class MavlinkVehicle:
         self.stats["params_set"] += 1
         if name.startswith(self.stream_prefix):
             self._refresh_intervals()
+        if name == self.sysid_param and 1 <= e.value <= 255:  # ArduPilot answers as the new id at once
+            self.sysid = int(e.value)
+            self.mav.srcSystem = self.sysid
         self._send_param(self.params.index[name])
 
     def _on_mission_request_list(self, m) -> None:
@@ -515,7 +546,67 @@ class MavlinkVehicle:
         self._send(self._home_position()[0])
         return mav.MAV_RESULT_ACCEPTED
 
+    def _cmd_reboot(self, p) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN as GCS_Common.cpp handle_preflight_reboot (ardupilot.FORCE_REBOOT_MAGIC):
+        FAILED while armed (param6 = the magic forces it: the motors stop), UNSUPPORTED unless param1 is 1 or 3,
+        else ACCEPTED and, once the ACK is out, the reboot (`_begin_reboot`)."""
+        if not self.identity.reboots:
+            return mav.MAV_RESULT_UNSUPPORTED
+        armed = self.vehicle.state().armed
+        if armed and _int(p[5]) != ap.FORCE_REBOOT_MAGIC:
+            return mav.MAV_RESULT_FAILED
+        if p[0] not in ap.REBOOT_ACTIONS:
+            return mav.MAV_RESULT_UNSUPPORTED
+        if armed:
+            self.vehicle.disarm(force=True)
+        self._reboot_after_ack = True
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _begin_reboot(self) -> None:
+        """The firmware stops: silent, deaf, for ardupilot.REBOOT_S of wall time (what a ground station waits in)."""
+        self.stats["reboots"] += 1
+        self._rebooting_until = time.monotonic() + ap.REBOOT_S
+        self._param_queue = None
+
+    @property
+    def rebooting(self) -> bool:
+        """True while the firmware reboots; the first call after REBOOT_S boots it (`_boot`)."""
+        if self._rebooting_until is None:
+            return False
+        if time.monotonic() < self._rebooting_until:
+            return True
+        self._boot()
+        return False
+
+    def _boot(self) -> None:
+        """Up again as the real SITL comes back: parameters kept (eeprom), boot-only values read now, disarmed in
+        STABILIZE, requested message rates and the GCS-failsafe state gone, time_boot_ms from 0, no peers."""
+        self._rebooting_until = None
+        self._boot_s = self.time_s
+        self._boot_values = self._boot_snapshot()
+        self.mode = IDLE  # INITIAL_MODE 0 = STABILIZE
+        self._following, self._pending_setpoint, self._last_setpoint_s = False, None, -math.inf
+        self._accel_target = np.zeros(3)
+        self._interval_override.clear()
+        self._refresh_intervals()
+        self._next_due = dict.fromkeys(self._next_due, self.time_s)
+        self._gcs_heartbeat_s, self._gcs_failsafe = None, False
+        self._proximity_ever_valid.clear()
+        self._peers.seen.clear()
+
+    def _boot_snapshot(self) -> dict[str, float | None]:
+        """The values ArduPilot reads at boot only (ardupilot.PROXIMITY_TYPE, each instance's RNGFNDn_TYPE)."""
+        names = [ap.PROXIMITY_TYPE] + [row.prefix + "TYPE" for row in self.instances]
+        return {n: self.params.get(n) for n in names}
+
+    def _instance_enabled(self, row) -> bool:
+        """A rangefinder instance sends only if its driver was found at boot and its TYPE is not 0 now."""
+        name = row.prefix + "TYPE"
+        at_boot, now = self._boot_values.get(name), self.params.get(name)
+        return (at_boot is None or at_boot != 0) and (now is None or now != 0)
+
     _commands = {
+        mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: _cmd_reboot,
         mav.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm_disarm,
         mav.MAV_CMD_NAV_TAKEOFF: _cmd_takeoff,
         mav.MAV_CMD_NAV_LAND: _cmd_land,
@@ -650,6 +741,8 @@ class MavlinkVehicle:
 
     def keepalive(self) -> None:
         """While the lockstep clock stands still: send every enabled stream now (the link stays alive in wall time)."""
+        if self.rebooting:
+            return
         for mid, interval in self._intervals.items():
             if interval is not None and mid != mav.MAVLINK_MSG_ID_DISTANCE_SENSOR:
                 for msg in self._builders[mid](self):
@@ -661,6 +754,9 @@ class MavlinkVehicle:
         self.time_s = time_s
         st = self.vehicle.state()
         self._state = st
+        if self.rebooting:
+            self._was_armed = st.armed
+            return
         if self._was_armed and not st.armed:  # disarmed by the vehicle itself (touchdown, idle timeout)
             self._disarmed()
         self._was_armed = st.armed
@@ -728,7 +824,7 @@ class MavlinkVehicle:
         return [self.mav.ekf_status_report_encode(EKF_HEALTHY, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)]
 
     def _boot_ms(self) -> int:
-        return int(self.time_s * 1000.0) & 0xFFFFFFFF
+        return int((self.time_s - self._boot_s) * 1000.0) & 0xFFFFFFFF
 
     def _st(self):
         st = getattr(self, "_state", None)
@@ -827,9 +923,11 @@ class MavlinkVehicle:
         boot = self._boot_ms()
         min_cm = int(round(self.min_distance_m * 100.0))
         by_gene = {idx: range_m for idx, _yaw, _fov, range_m in self.sensors}
-        proximity = int(self.params.get("PRX1_TYPE") or 0) == ap.PRX_TYPE_RANGEFINDER
+        proximity = int(self._boot_values.get(ap.PROXIMITY_TYPE) or 0) == ap.PRX_TYPE_RANGEFINDER
         out, horizontal = [], []
         for row in self.instances:
+            if not self._instance_enabled(row):
+                continue
             if row.gene is None:
                 max_m = ALTITUDE_SONAR_MAX_M
                 dist_m = min(max(float(self.home_ned[2] - self._st().position_ned[2]), 0.0), max_m)
