@@ -182,10 +182,34 @@ def plot_fit(fit: Fit, path, title: str = "") -> None:
 
 
 # ---- the reality gap ---------------------------------------------------------------------------------------------
-def gap_genomes(n: int, mission: Mission, seed: int) -> list[Genome]:
-    """n random initial individuals (thesis 4.3), AR I, II, III in turn, from one seeded generator."""
+def gap_genomes(n: int, mission: Mission, seed: int, wired: bool = False) -> list[Genome]:
+    """n random initial individuals (thesis 4.3), AR I, II, III in turn, from one seeded generator.
+
+    `wired`: only genomes whose stock FINken file builds for the mission's flight controller (the simulated
+    vehicle serves that file and the real firmware is given it; a genome with more analog sonars than the default
+    board, a Pixhawk, has inputs cannot be flown there); the others are drawn past, at most 20 n draws."""
+    from spoc_fleet.core.errors import SpocInputError
+
     rng = np.random.default_rng(seed)
-    return [random_genome(rng, mission.sensors, AR_FUNCTIONS[i % len(AR_FUNCTIONS)]) for i in range(n)]
+    out: list[Genome] = []
+    why = ""
+    for _ in range(20 * max(n, 1)):
+        if len(out) == n:
+            return out
+        g = random_genome(rng, mission.sensors, AR_FUNCTIONS[len(out) % len(AR_FUNCTIONS)])
+        if wired:
+            from genome_export.params import genome_parameters
+
+            try:
+                genome_parameters(g, mission, "ardupilot")
+            except SpocInputError as exc:
+                why = str(exc)
+                continue
+        out.append(g)
+    if len(out) < n:
+        raise SpocInputError("--reality-gap", f"only {len(out)} of {20 * n} random genomes can be flown with the stock "
+                                              f"FINken file (the last refusal: {why})")
+    return out
 
 
 @dataclass(frozen=True)

@@ -110,7 +110,7 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, f
 
     from spoc_fleet.calibration import FIT_FIELDS, LEVEL_NAMES, OBJECTIVES, gap_genomes, plot_gap, reality_gap
 
-    genomes = gap_genomes(n, m, seed)
+    genomes = gap_genomes(n, m, seed, wired=sitl or bool(firmware))  # flown with the stock FINken file on the board
     t0 = time.monotonic()
 
     def said(label, done, total, line):

@@ -52,11 +52,16 @@ def _firmware(arducopter: Path, pdef: Path | None):
 
 def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None = None, *,
              arducopter=None, pdef=None) -> None:
-    """The firmware (an ArduCopter SITL build with facts or metadata) and what the JSBSim FINken cannot fly."""
+    """The firmware (an ArduCopter SITL build with facts or metadata), what the JSBSim FINken cannot fly and a genome
+    whose FINken file cannot be built for the firmware (more analog sonars than the board has inputs)."""
     from sim_bridge.jsbsim_backend import validate as jsbsim_validate
 
-    _firmware(_binary(arducopter), Path(pdef) if pdef is not None else None)
+    from .realfw import finken_params
+
+    fw = _firmware(_binary(arducopter), Path(pdef) if pdef is not None else None)
     jsbsim_validate(genomes, mission, swarm_size)
+    for g in genomes:  # each firmware is given the genome's stock FINken file: it must build for the board
+        finken_params(g, mission, fw, 1)
 
 
 def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None = None, *, arducopter=None,

@@ -23,10 +23,14 @@ from spoc_fleet.core.mission import Mission
 
 
 def validate(genomes: Sequence[Genome], mission: Mission, swarm_size: int | None = None) -> None:
-    """What the JSBSim FINken cannot fly (the world is the same physics)."""
+    """What the JSBSim FINken cannot fly (the world is the same physics), and a genome whose stock FINken file
+    cannot be built (the simulated vehicle serves it: e.g. more analog sonars than the board has inputs)."""
+    from genome_export.params import genome_parameters
     from sim_bridge.jsbsim_backend import validate as jsbsim_validate
 
     jsbsim_validate(genomes, mission, swarm_size)
+    for g in genomes:
+        genome_parameters(g, mission, "ardupilot")
 
 
 @contextmanager
