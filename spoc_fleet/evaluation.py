@@ -7,7 +7,7 @@ Run seeds depend only on (seed, repeat), so every genome meets the same noise in
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -77,21 +77,29 @@ def evaluate_runs(
     """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes (at most the backend's
     `max_workers`). Returns per-run arrays (aggregation, motion, cohesion, collided, success), the record times
     and the trajectories (or None). `backend_options`: the backend's own (`--arducopter PATH`); `progress(done,
-    total, line)`: a per-run backend's word after each run, when the runs fly in this process."""
+    total, line)`: a per-run backend's word after each run (its own line when the runs fly in this process)."""
     get_backend(backend, backend_options).validate(list(genomes), mission)  # bad input fails here, not in a worker
     n = len(genomes)
+    per_run = BACKENDS[backend].per_run
     workers = max(1, min(workers, n, BACKENDS[backend].max_workers or n))
-    bounds = np.linspace(0, n, workers + 1).astype(int)
+    # a per-run backend in a pool: one job per run, so that each finished run can be said
+    bounds = np.arange(n + 1) if per_run and progress is not None and workers > 1 else \
+        np.linspace(0, n, workers + 1).astype(int)
     jobs = [
         (backend, list(genomes[a:b]), mission, list(seeds[a:b]), keep_trajectories, backend_options)
         for a, b in zip(bounds[:-1], bounds[1:])
         if b > a
     ]
-    if len(jobs) == 1:
-        parts = [_run_chunk(jobs[0], progress if BACKENDS[backend].per_run else None)]
+    if len(jobs) == 1 or workers == 1:
+        parts = [_run_chunk(job, progress if per_run else None) for job in jobs]
     else:
-        with ProcessPoolExecutor(max_workers=len(jobs), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-            parts = list(pool.map(_run_chunk, jobs))
+        with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            futures = [pool.submit(_run_chunk, job) for job in jobs]
+            if per_run and progress is not None:
+                for done, fut in enumerate(as_completed(futures), 1):
+                    fut.result()
+                    progress(done, n, f"run {done}/{n} done ({workers} at once)")
+            parts = [f.result() for f in futures]
     agg, mot, coh, col, ok = (np.concatenate([p[i] for p in parts]) for i in range(5))
     pos = np.concatenate([p[6] for p in parts]) if keep_trajectories else None
     return agg, mot, coh, col, ok, parts[0][5], pos

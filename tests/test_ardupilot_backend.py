@@ -53,6 +53,32 @@ def test_the_backend_table_names_the_real_firmware_and_its_options(monkeypatch):
         backend("ardupilot", {"arducopter": "/nonexistent/arducopter"}).validate([], load_mission(), 3)
 
 
+def test_the_upper_levels_fly_only_genomes_whose_finken_file_builds_for_the_board(arducopter):
+    """A random genome with more analog sonars than the Pixhawk's inputs has no stock FINken file: the simulated
+    vehicle cannot serve it nor the firmware be given it. The reality gap draws past it; the backends refuse it."""
+    from genome_export.params import genome_parameters
+    from spoc_fleet.calibration import gap_genomes
+
+    m = load_mission()
+    plain, wired = gap_genomes(12, m, 0), gap_genomes(12, m, 0, wired=True)
+    refused = []
+    for g in plain:
+        try:
+            genome_parameters(g, m, "ardupilot")
+        except SpocInputError as exc:
+            refused.append((g, str(exc)))
+    assert refused and all("analog inputs" in why for _, why in refused)  # seed 0 draws such genomes
+    for g in wired:
+        genome_parameters(g, m, "ardupilot")
+    assert [g.ar_function for g in wired] == ["I", "II", "III"] * 4
+    first_bad = plain.index(refused[0][0])
+    assert [g.sha256() for g in wired[:first_bad]] == [g.sha256() for g in plain[:first_bad]]  # the same draws
+    bad = refused[0][0]
+    for name, opts in (("sitl", None), ("ardupilot", {"arducopter": arducopter.path})):
+        with pytest.raises(SpocInputError, match="analog inputs"):
+            backend(name, opts).validate([bad], m, 3)
+
+
 def test_bad_firmware_input_is_one_line_exit_2_and_nothing_starts(tmp_path):
     script = tmp_path / "not-ardu"
     script.write_text("#!/bin/sh\necho hello\n")
