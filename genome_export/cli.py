@@ -17,7 +17,8 @@ import typer
 
 from spoc_fleet.core.cli import choice, console, err_console, guarded, new_app, run_app
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.choices import FLAVOUR, FLAVOURS, PAPERS_MM, STOCK_FLAVOURS
+from spoc_fleet.core.choices import PAPERS_MM
+from spoc_fleet.core.firmware import FLAVOUR, FLAVOURS, STOCK_FLAVOURS
 from spoc_fleet.core.fileio import atomic_path, check_writable, write_text_atomic
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import Mission, load_mission

@@ -39,7 +39,8 @@ from spoc_fleet.core.rangefinders import (
     ORIENT_NAMES, SITL_MAXSONAR_ADDRESSES, STOCK_INSTANCES, RangefinderInstance, instance_suffix, orientation, rangefinder_instances,
     stock_selection,
 )
-from spoc_fleet.core.choices import FLAVOUR, FLAVOURS, check_choice
+from spoc_fleet.core.choices import check_choice
+from spoc_fleet.core.firmware import FLAVOUR, FLAVOURS
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.param_load import read_param_lines

@@ -11,7 +11,7 @@ import pytest
 from spoc_fleet.core import backend as backends
 from spoc_fleet.core.behaviour import AR, AR_FUNCTIONS, ar_force, ar_magnitude, parse_ar_function
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARE, FIRMWARES, STOCK_FIRMWARES
+from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARE, FIRMWARES, FLAVOUR, FLAVOURS, STOCK_FIRMWARES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +89,7 @@ def test_choice_check_names_the_field_and_the_rows():
         choices.check_choice("a3", "--paper", choices.PAPERS_MM)
     with pytest.raises(SpocInputError, match=r"^f.toml: --methods: each must be one of spoc, random, nsga2"):
         choices.check_choice("hill", "--methods", choices.ALGORITHMS, "f.toml", each=True)
-    assert choices.check_choice("qgc", "flavour", choices.FLAVOURS) == "qgc"
+    assert choices.check_choice("qgc", "flavour", FLAVOURS) == "qgc"
 
 
 def test_readers_are_held_to_the_rows():
@@ -114,12 +114,12 @@ def test_readers_are_held_to_the_rows():
     assert typing.get_args(typing.get_args(hint)[0]) == choices.INTERFACES
     assert set(choices.BASELINES) < set(choices.ALGORITHMS) and "spoc" not in choices.BASELINES
     assert check_paper("letter") == choices.PAPERS_MM["letter"]
-    assert {suggested_file_name(f) for f in choices.FLAVOURS} == {f.file_name for f in choices.FLAVOUR.values()}
+    assert {suggested_file_name(f) for f in FLAVOURS} == {f.file_name for f in FLAVOUR.values()}
     g, m = reference_genome("III"), load_mission()
-    for name, f in choices.FLAVOUR.items():  # a stock flavour writes the stock file, a QGC flavour QGC's format
+    for name, f in FLAVOUR.items():  # a stock flavour writes the stock file, a QGC flavour QGC's format
         pset = build_parameters(g, m, name, "copter-4.7")
         assert ("SWARM_AP_FUNC" in {p.name for p in pset.params}) != f.stock, name
-    with pytest.raises(SpocInputError, match="flavour: must be one of " + ", ".join(choices.FLAVOURS)):
+    with pytest.raises(SpocInputError, match="flavour: must be one of " + ", ".join(FLAVOURS)):
         build_parameters(g, m, "px4")
     with pytest.raises(SpocInputError, match="seeds: must be one of common, independent"):
         compare(ROOT, None, seeds="paired")
@@ -133,7 +133,7 @@ def test_cli_choices_and_docs_list_the_rows():
         return subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=120)
 
     flat = run("spoc-export", "params", "--help").stdout.replace(" ", "").replace("\n", "")
-    assert "|".join(choices.FLAVOURS) in flat
+    assert "|".join(FLAVOURS) in flat
     assert "|".join(choices.PAPERS_MM) in run("spoc-export", "sheet", "--help").stdout.replace(" ", "")
     r = run("spoc_fleet", "sim", "--backend", "gazebo")
     assert r.returncode == 2 and "--backend: must be one of mavlink, ardupilot-json (got 'gazebo')" in r.stderr
@@ -143,4 +143,4 @@ def test_cli_choices_and_docs_list_the_rows():
     assert ",".join(choices.ALGORITHMS) in run("spoc_fleet", "baseline", "study", "--help").stdout
     doc = (ROOT / "docs" / "export.md").read_text(encoding="utf-8").split("| flavour | for | content |")[1]
     rows = [line.split("|")[1].split("`")[1] for line in doc.split("\n\n")[0].splitlines()[2:]]
-    assert rows == list(choices.FLAVOURS)  # the docs' flavour table has one row per flavour, in the rows' order
+    assert rows == list(FLAVOURS)  # the docs' flavour table has one row per flavour, in the rows' order

@@ -3,7 +3,7 @@
 Each set is written once, as rows carrying what varies with a member; CLI choices (`core.cli.choice`),
 validation messages (`check_choice`), pydantic field types (`Literal[NAMES]`) and the docs tables read the rows.
 The sets with a domain of their own live there: AR functions (`core.behaviour.AR`), firmwares and autopilots
-(`core.firmware`), backends (`core.backend`), flight and safety modes (`core.modes`), file schemas (`core.schema`).
+(`core.firmware`, with the export's parameter-file flavours), backends (`core.backend`), flight and safety modes (`core.modes`), file schemas (`core.schema`).
 """
 
 from __future__ import annotations
@@ -29,13 +29,15 @@ def check_choice(value, field: str, allowed: Iterable[str], source: str | None =
 class Algorithm:
     name: str  # as experiment files, archives and `baseline` / `--methods` spell it
     baseline: bool  # a competitor of SPOC's EA (`spoc-fleet baseline NAME`, docs/evolution.md "Baselines")
-    summary: str
+    summary: str  # `spoc-fleet baseline NAME --help`
 
 
 ALGORITHM: dict[str, Algorithm] = {a.name: a for a in (
-    Algorithm("spoc", False, "SPOC's EA (thesis Algorithm 2)"),
-    Algorithm("random", True, "random search: fresh random genomes (the initial population's distribution)"),
-    Algorithm("nsga2", True, "plain NSGA-II (mu + lambda, DEAP selNSGA2): no archive, no age, no re-evaluation"),
+    Algorithm("spoc", False, "SPOC's EA (thesis Algorithm 2)."),
+    Algorithm("random", True, "Random search: fresh random genomes (the initial population's distribution) at "
+              "SPOC's budget."),
+    Algorithm("nsga2", True, "Plain NSGA-II (mu + lambda, DEAP selNSGA2): SPOC's operators without archive, age or "
+              "re-evaluation, at SPOC's budget."),
 )}
 ALGORITHMS = tuple(ALGORITHM)  # ("spoc", "random", "nsga2")
 BASELINES = tuple(n for n, a in ALGORITHM.items() if a.baseline)
@@ -70,26 +72,8 @@ WORLD_BACKENDS = ("mavlink", "ardupilot-json")  # sim's own MAVLink vehicles, or
 INTERFACES = ("i2c", "analog")
 
 
-# ---- export: parameter-file flavours and the mounting sheet's paper ---------------------------------------------
-@dataclass(frozen=True)
-class Flavour:
-    name: str  # as `spoc-export params --flavour` spells it
-    stock: bool  # for stock ArduPilot (the stock FINken file: 4 sonars at 45 deg steps), else the swarm fork's
-    qgc: bool  # QGroundControl's .params format, else Mission Planner's .param
-    file_name: str  # the name the export suggests
-
-
-FLAVOUR: dict[str, Flavour] = {f.name: f for f in (
-    Flavour("spoc-fork", False, False, "spoc-fork.param"),
-    Flavour("ardupilot", True, False, "ardupilot.param"),
-    Flavour("qgc", False, True, "spoc-fork.params"),
-    Flavour("qgc-ardupilot", True, True, "ardupilot.params"),
-)}
-FLAVOURS = tuple(FLAVOUR)
-STOCK_FLAVOURS = tuple(n for n, f in FLAVOUR.items() if f.stock)
-
+# ---- export: the mounting sheet's paper (the parameter-file flavours are core.firmware.FLAVOUR) ----------------
 PAPERS_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}  # (width, height)
 
 __all__ = ["check_choice", "Algorithm", "ALGORITHM", "ALGORITHMS", "BASELINES", "SELECTIONS", "SeedScheme",
-           "SEED_SCHEMES", "RANGES_SOURCES", "WORLD_BACKENDS", "INTERFACES", "Flavour", "FLAVOUR", "FLAVOURS",
-           "STOCK_FLAVOURS", "PAPERS_MM"]
+           "SEED_SCHEMES", "RANGES_SOURCES", "WORLD_BACKENDS", "INTERFACES", "PAPERS_MM"]

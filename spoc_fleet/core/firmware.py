@@ -1,5 +1,6 @@
 """The flight-controller firmwares the project knows: one row each, read by the export, the simulated vehicles,
-the agent and every `--firmware` / `--autopilot` option.
+the agent and every `--firmware` / `--autopilot` option; and the parameter-file flavours the export writes for them
+(`FLAVOUR`: the swarm fork's file or a stock firmware's, as .param or QGC .params).
 
 A firmware that is not one of these (a dev build, a point release, a vendor fork) is described by its own
 parameter metadata instead (`--pdef apm.pdef.xml`, `core.pdef`, `fc_params.Naming.from_names`).
@@ -39,6 +40,26 @@ STOCK_FIRMWARES = tuple(n for n, f in FIRMWARE.items() if f.stock)
 DEFAULT_FIRMWARE = "copter-4.7"
 # The autopilots a simulated vehicle can stand for (sim_bridge.mavlink.IDENTITIES has one identity each).
 AUTOPILOTS = ("ardupilot", "px4")
+
+
+# The parameter files the export writes (`spoc-export params --flavour`): the swarm fork's or a stock firmware's,
+# each as Mission Planner's .param or QGroundControl's .params.
+@dataclass(frozen=True)
+class Flavour:
+    name: str  # as `spoc-export params --flavour` spells it
+    stock: bool  # for stock ArduPilot (the stock FINken file: 4 sonars at 45 deg steps), else the swarm fork's
+    qgc: bool  # QGroundControl's .params format, else Mission Planner's .param
+    file_name: str  # the name the export suggests
+
+
+FLAVOUR: dict[str, Flavour] = {f.name: f for f in (
+    Flavour("spoc-fork", False, False, "spoc-fork.param"),
+    Flavour("ardupilot", True, False, "ardupilot.param"),
+    Flavour("qgc", False, True, "spoc-fork.params"),
+    Flavour("qgc-ardupilot", True, True, "ardupilot.params"),
+)}
+FLAVOURS = tuple(FLAVOUR)
+STOCK_FLAVOURS = tuple(n for n, f in FLAVOUR.items() if f.stock)
 
 
 def check_firmware(firmware: str, field: str = "--firmware", allowed: tuple[str, ...] = FIRMWARES) -> str:
