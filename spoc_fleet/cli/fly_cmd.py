@@ -7,6 +7,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Optional
@@ -60,142 +61,202 @@ def _has_display() -> bool:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("fly")
-    @guarded
-    def fly(
-        sim: bool = typer.Option(False, "--sim", help="fly in simulation: world, agents and coordinator on this machine"),
-        fleet_file: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1) of a real fleet"),
-        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/2; /1 read as damping 0); default the "
-                                              "shipped cohesive genome missions/genomes/cohesive-ARI.json"),
-        reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual instead "
-                                       "of the cohesive default (it collides)"),
-        ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
-        copters: Optional[int] = typer.Option(None, "--copters", "-n", help="swarm size (default: the mission's)"),
-        duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
-        speed: float = typer.Option(1.0, "--speed", help="simulation: pace sim time at k x wall time for watching; "
-                                    "0 = as fast as lockstep allows (the flight is the same at any speed)"),
-        lockstep: bool = typer.Option(True, "--lockstep/--no-lockstep", help="simulation: the world stands at every "
-                                      "control tick until every agent and the coordinator answered it (sim time is the "
-                                      "only clock); --no-lockstep: wall-clock pacing, for faults about wall time"),
-        lockstep_grace: float = typer.Option(10.0, "--lockstep-grace", help="simulation: wall seconds an agent may "
-                                             "take to answer one tick before it is left out (a fault; it holds)"),
-        seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
-                                 "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
-        autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
-        firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware: preflight "
-                                          "compares every parameter of its file"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
-        fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
-                                        "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
-                                        "loop hangs 6 s), T in s after the start (repeatable)"),
-        param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
-                                                 "flight controller another value, ID:NAME=VALUE (repeatable)"),
-        ranges: Ranges = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
-                                   "publication) or mavlink (the flight controller's DISTANCE_SENSOR)"),
-        rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
-                                   "display; the run folder's run.rrd is written either way)"),
-        logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
-        insecure: bool = typer.Option(False, "--insecure", help="--fleet: fly a fleet whose bus lacks mutual TLS, "
-                                      "authentication or the ACL (refused otherwise)"),
-        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="simulation: fly real ArduCopter SITL "
-                                                  "firmware (this binary, `--model JSON`, one per copter) on the "
-                                                  "JSBSim world instead of the simulated vehicle"),
-        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
-                                            "(apm.pdef.xml[.gz]); default the one beside the binary; needed for a "
-                                            "build that is not a release the project has facts for"),
-    ):
-        """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
-        from spoc_fleet.fly.launcher import SimFlight, fly_sim, parse_fault
+    app.command("fly")(fly)
 
-        if sim == (fleet_file is not None):
-            raise SpocInputError("--sim/--fleet", "give --sim to fly in simulation or --fleet FILE for a real fleet")
-        if genome is not None and reference:
-            raise SpocInputError("--genome/--reference", "give one of them")
-        parse_ar_function(ar, "--ar")
-        check_speed(speed, sim and lockstep)
-        if not 0 < lockstep_grace <= 600:
-            raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {lockstep_grace})")
-        if duration is not None and not duration > 0:
-            raise SpocInputError("--duration", f"must be > 0 (got {duration})")
-        real_fw = None
-        if arducopter is not None or pdef is not None:
-            from spoc_fleet.fly.realfw import resolve_firmware
 
-            if not sim or arducopter is None:
-                raise SpocInputError("--arducopter", "give --sim --arducopter PATH (and --pdef only with it)")
-            if autopilot != "ardupilot" or not lockstep:
-                raise SpocInputError("--arducopter", "flies ArduCopter in lockstep: no --autopilot px4, no --no-lockstep")
-            if param_override:
-                raise SpocInputError("--param-override", "is for the simulated vehicle; with --arducopter the "
-                                                         "firmware holds its own parameters")
-            real_fw = resolve_firmware(arducopter, pdef)  # checked before anything starts
-        m = load_mission(mission)
-        if fleet_file is not None:
-            return _fly_fleet(fleet_file, m, mission, genome, duration or 0.0, out, insecure, firmware)
-        from spoc_fleet.core.extras import require
+@guarded
+def fly(
+    sim: bool = typer.Option(False, "--sim", help="fly in simulation: world, agents and coordinator on this machine"),
+    fleet_file: Optional[Path] = typer.Option(None, "--fleet", help="fleet file (spoc.fleet/1) of a real fleet"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+    genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (spoc.genome/2; /1 read as damping 0); default the "
+                                          "shipped cohesive genome missions/genomes/cohesive-ARI.json"),
+    reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual instead "
+                                   "of the cohesive default (it collides)"),
+    ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
+    copters: Optional[int] = typer.Option(None, "--copters", "-n", help="swarm size (default: the mission's)"),
+    duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
+    speed: float = typer.Option(1.0, "--speed", help="simulation: pace sim time at k x wall time for watching; "
+                                "0 = as fast as lockstep allows (the flight is the same at any speed)"),
+    lockstep: bool = typer.Option(True, "--lockstep/--no-lockstep", help="simulation: the world stands at every "
+                                  "control tick until every agent and the coordinator answered it (sim time is the "
+                                  "only clock); --no-lockstep: wall-clock pacing, for faults about wall time"),
+    lockstep_grace: float = typer.Option(10.0, "--lockstep-grace", help="simulation: wall seconds an agent may "
+                                         "take to answer one tick before it is left out (a fault; it holds)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the simulated world: the same seed flies the same "
+                             "flight, and the same run as `evaluate --backend jsbsim --seed S`"),
+    autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
+    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware: preflight "
+                                      "compares every parameter of its file"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
+    fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
+                                    "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
+                                    "loop hangs 6 s), T in s after the start (repeatable)"),
+    param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
+                                             "flight controller another value, ID:NAME=VALUE (repeatable)"),
+    ranges: Ranges = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
+                               "publication) or mavlink (the flight controller's DISTANCE_SENSOR)"),
+    rerun: bool = typer.Option(False, "--rerun", help="watch the flight live in the rerun viewer (needs a "
+                               "display; the run folder's run.rrd is written either way)"),
+    logs: bool = typer.Option(False, "--logs", help="keep the world's and agents' logs in the run folder"),
+    insecure: bool = typer.Option(False, "--insecure", help="--fleet: fly a fleet whose bus lacks mutual TLS, "
+                                  "authentication or the ACL (refused otherwise)"),
+    arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="simulation: fly real ArduCopter SITL "
+                                              "firmware (this binary, `--model JSON`, one per copter) on the "
+                                              "JSBSim world instead of the simulated vehicle"),
+    pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
+                                        "(apm.pdef.xml[.gz]); default the one beside the binary; needed for a "
+                                        "build that is not a release the project has facts for"),
+):
+    """Fly the swarm: preflight, take-off, synchronised start, swarm phase, land-all, run folder."""
+    src = FlightSource(sim, fleet_file, mission, genome, reference, ar, duration, firmware, insecure)
+    world = SimOptions(copters, speed, lockstep, lockstep_grace, seed, autopilot, ranges, tuple(fault),
+                       tuple(param_override), arducopter, pdef)
+    real_fw = check_flight(src, world)
+    m = load_mission(mission)
+    if fleet_file is not None:
+        return _fly_fleet(src, out, m)
+    fly_simulation(src, world, FlightOutput(out, rerun, logs), m, real_fw)
 
-        require("jsbsim", "numba", "matplotlib", "rerun")  # the world, its controller, paths.png, run.rrd
-        n = m.scenario.swarm_size if copters is None else copters
-        check_swarm("--copters", n, MAX_JSBSIM_SWARM, "for a simulated flight")
-        faults = [parse_fault(f, n) for f in fault]
-        if real_fw is None and any(f.kind == "kill-firmware" for f in faults):
-            raise SpocInputError("--fault", "kill-firmware needs --arducopter (a real firmware process to kill)")
-        for o in param_override:
-            if ":" not in o or "=" not in o:
-                raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")
-        if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
-            raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
-                                 f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
-        m = m.with_changes(scenario={"swarm_size": n})
+
+@dataclass(frozen=True)
+class FlightSource:
+    """What flies: in simulation or a real fleet, the mission, the genome (or the reference of an AR function),
+    the swarm phase, the copters' firmware."""
+
+    sim: bool
+    fleet_file: Path | None
+    mission: Path | None
+    genome: Path | None
+    reference: bool
+    ar: str
+    duration_s: float | None  # None: the mission's swarm phase
+    firmware: str
+    insecure: bool = False  # a real fleet whose bus lacks TLS, auth or the ACL
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the simulated world flies: its copters, clock, seed, vehicle identity, ranges, faults, real firmware."""
+
+    copters: int | None  # None: the mission's swarm size
+    speed: float
+    lockstep: bool
+    lockstep_grace_s: float
+    seed: int
+    autopilot: str
+    ranges: str  # RANGES_SOURCES
+    faults: tuple[str, ...]  # KIND:ID@T
+    param_overrides: tuple[str, ...]  # ID:NAME=VALUE
+    arducopter: Path | None  # real ArduCopter SITL instead of the simulated vehicle
+    pdef: Path | None
+
+
+@dataclass(frozen=True)
+class FlightOutput:
+    """Where a flight goes: the run folder, the live viewer, the processes' logs."""
+
+    out: Path | None  # None: runs/<prefix>-<time>
+    rerun: bool = False
+    logs: bool = False
+
+
+def check_flight(src: FlightSource, world: SimOptions):
+    """Every option checked before anything starts; the real firmware resolved (`realfw.RealFirmware`) or None."""
+    if src.sim == (src.fleet_file is not None):
+        raise SpocInputError("--sim/--fleet", "give --sim to fly in simulation or --fleet FILE for a real fleet")
+    if src.genome is not None and src.reference:
+        raise SpocInputError("--genome/--reference", "give one of them")
+    parse_ar_function(src.ar, "--ar")
+    check_speed(world.speed, src.sim and world.lockstep)
+    if not 0 < world.lockstep_grace_s <= 600:
+        raise SpocInputError("--lockstep-grace", f"must lie in (0, 600] s (got {world.lockstep_grace_s})")
+    if src.duration_s is not None and not src.duration_s > 0:
+        raise SpocInputError("--duration", f"must be > 0 (got {src.duration_s})")
+    if world.arducopter is None and world.pdef is None:
+        return None
+    from spoc_fleet.fly.realfw import resolve_firmware
+
+    if not src.sim or world.arducopter is None:
+        raise SpocInputError("--arducopter", "give --sim --arducopter PATH (and --pdef only with it)")
+    if world.autopilot != "ardupilot" or not world.lockstep:
+        raise SpocInputError("--arducopter", "flies ArduCopter in lockstep: no --autopilot px4, no --no-lockstep")
+    if world.param_overrides:
+        raise SpocInputError("--param-override", "is for the simulated vehicle; with --arducopter the "
+                                                 "firmware holds its own parameters")
+    return resolve_firmware(world.arducopter, world.pdef)  # checked before anything starts
+
+
+def fly_simulation(src: FlightSource, world: SimOptions, output: FlightOutput, m, real_fw=None) -> None:
+    """`fly --sim`: the world, one agent per copter and the coordinator on this machine, then the run folder."""
+    from spoc_fleet.core.extras import require
+    from spoc_fleet.fly.launcher import SimFlight, fly_sim, parse_fault
+
+    require("jsbsim", "numba", "matplotlib", "rerun")  # the world, its controller, paths.png, run.rrd
+    n = m.scenario.swarm_size if world.copters is None else world.copters
+    check_swarm("--copters", n, MAX_JSBSIM_SWARM, "for a simulated flight")
+    faults = [parse_fault(f, n) for f in world.faults]
+    if real_fw is None and any(f.kind == "kill-firmware" for f in faults):
+        raise SpocInputError("--fault", "kill-firmware needs --arducopter (a real firmware process to kill)")
+    for o in world.param_overrides:
+        if ":" not in o or "=" not in o:
+            raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")
+    duration = src.duration_s
+    if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
+        raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
+                             f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
+    m = m.with_changes(scenario={"swarm_size": n})
+    if real_fw is not None:
+        from spoc_fleet.fly.realfw import arducopter_mission
+
+        m = arducopter_mission(m)
+
+    def run(g, gpath, mpath, log_dir, on_pose):
+        from spoc_fleet.evaluation import run_seed
+
+        cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
+                        duration_s=duration or None, speed=world.speed, seed=run_seed(world.seed, 0),
+                        autopilot=world.autopilot, faults=faults, param_overrides=list(world.param_overrides),
+                        ranges_source=world.ranges, lockstep=world.lockstep, lockstep_grace_s=world.lockstep_grace_s,
+                        firmware=src.firmware)
+        console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
+                      f"speed {world.speed:g}" + (f", ArduCopter {real_fw.binary.version} SITL" if real_fw else ""))
         if real_fw is not None:
-            from spoc_fleet.fly.realfw import arducopter_mission
+            from spoc_fleet.fly.realfw import fly_sim_arducopter
 
-            m = arducopter_mission(m)
-        def run(g, gpath, mpath, log_dir, on_pose):
-            from spoc_fleet.evaluation import run_seed
+            for note in real_fw.notes:
+                console.print(f"  note: {note}", highlight=False)
+            work = log_dir if log_dir is not None else mpath.parent  # each firmware's folder (eeprom, logs)
+            return fly_sim_arducopter(cfg, real_fw, work, progress=_progress, log_dir=log_dir, on_pose=on_pose)
+        return fly_sim(cfg, progress=_progress, log_dir=log_dir, on_pose=on_pose)
 
-            cfg = SimFlight(genome=g, genome_path=gpath, mission=m, mission_path=mpath, copters=n,
-                            duration_s=duration or None, speed=speed, seed=run_seed(seed, 0), autopilot=autopilot,
-                            faults=faults, param_overrides=list(param_override), ranges_source=ranges,
-                            lockstep=lockstep, lockstep_grace_s=lockstep_grace,
-                            firmware=firmware)
-            console.print(f"flying {n} copters in simulation: AR {g.ar_function}, genome {g.sha256()[:12]}, "
-                          f"speed {speed:g}" + (f", ArduCopter {real_fw.binary.version} SITL" if real_fw else ""))
-            if real_fw is not None:
-                from spoc_fleet.fly.realfw import fly_sim_arducopter
-
-                for note in real_fw.notes:
-                    console.print(f"  note: {note}", highlight=False)
-                work = log_dir if log_dir is not None else mpath.parent  # each firmware's folder (eeprom, logs)
-                return fly_sim_arducopter(cfg, real_fw, work, progress=_progress, log_dir=log_dir, on_pose=on_pose)
-            return fly_sim(cfg, progress=_progress, log_dir=log_dir, on_pose=on_pose)
-
-        summary = flight_run_folder(out, "fly", genome, ar if reference else None, m, mission, n, logs, rerun, run,
-                          lambda record: {"speed": speed, "seed": seed, "lockstep": lockstep, "clock": record.clock,
-                                          "autopilot": autopilot, "sim": True, "faults": [f.__dict__ for f in faults],
-                                          **({"firmware": record.firmware} if real_fw else {})})
-        if real_fw is not None and summary["firmware"]["deaths"]:
-            err_console.print("[bold red]firmware died mid-flight:[/] " + ", ".join(
-                f"copter {d['copter_id']} (status {d['status']}, sim time {d['sim_time_s']:.1f} s)"
-                for d in summary["firmware"]["deaths"]), highlight=False)
-            raise SystemExit(1)
+    summary = flight_run_folder(src, output, "fly", m, n, run,
+                                lambda record: {"speed": world.speed, "seed": world.seed, "lockstep": world.lockstep,
+                                                "clock": record.clock, "autopilot": world.autopilot, "sim": True,
+                                                "faults": [f.__dict__ for f in faults],
+                                                **({"firmware": record.firmware} if real_fw else {})})
+    if real_fw is not None and summary["firmware"]["deaths"]:
+        err_console.print("[bold red]firmware died mid-flight:[/] " + ", ".join(
+            f"copter {d['copter_id']} (status {d['status']}, sim time {d['sim_time_s']:.1f} s)"
+            for d in summary["firmware"]["deaths"]), highlight=False)
+        raise SystemExit(1)
 
 
 def _progress(text: str) -> None:
     console.print(f"  {text}", highlight=False)
 
 
-def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], ar: Optional[str], m,
-                      mission: Optional[Path], n: int, logs: bool, rerun: bool, run, extra) -> None:
-    """What `fly --sim` and `rehearse` share: the genome (`genome`, else the reference of AR function `ar`, else the
-    shipped cohesive default) and effective mission in a temporary folder, the
+def flight_run_folder(src: FlightSource, output: FlightOutput, prefix: str, m, n: int, run, extra) -> dict:
+    """What `fly --sim` and `rehearse` share: the genome (`src.genome`, else with `src.reference` the reference of
+    AR function `src.ar`, else the shipped cohesive default) and effective mission in a temporary folder, the
     flight (`run(genome, genome_path, mission_path, log_dir, on_pose)` -> coroutine of a FlightRecord), the
     live viewer, then the run folder (built beside `out` and renamed into place) and the summary table.
     `extra`: summary fields, a dict or a function of the FlightRecord."""
     from spoc_fleet.fly.run_folder import check_out_dir, write_run_folder
 
-    out = out or Path("runs") / f"{prefix}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    genome, ar, mission, logs, rerun = src.genome, src.ar if src.reference else None, src.mission, output.logs, \
+        output.rerun
+    out = output.out or Path("runs") / f"{prefix}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
     if out.parent and not out.parent.exists() and out.parent == Path("runs"):
         out.parent.mkdir()
     check_out_dir(out)
@@ -245,8 +306,7 @@ def flight_run_folder(out: Optional[Path], prefix: str, genome: Optional[Path], 
     return summary
 
 
-def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, out: Optional[Path],
-               insecure: bool = False, firmware: str = DEFAULT_FIRMWARE) -> None:
+def _fly_fleet(src: FlightSource, out: Optional[Path], m) -> None:
     """The real coordinator: connect to the fleet's Zenoh, preflight every copter, fly, write the folder."""
     from genome_export.params import genome_parameters
     from spoc_fleet.core.fleet import load_fleet
@@ -256,6 +316,8 @@ def _fly_fleet(fleet_file: Path, m, mission_path, genome_path, duration: float, 
 
     from spoc_fleet.core.fleet import fleet_security_gaps, read_secret
 
+    fleet_file, mission_path, genome_path, firmware = src.fleet_file, src.mission, src.genome, src.firmware
+    duration, insecure = src.duration_s or 0.0, src.insecure
     fl = load_fleet(fleet_file)
     warn_insecure(fleet_security_gaps(fl), insecure, "fleet")
     base = fleet_file.resolve().parent

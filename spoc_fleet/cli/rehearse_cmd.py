@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
         from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
         from spoc_fleet.fly.launcher import Rehearsal, parse_fault, rehearse as run_rehearsal
 
-        from .fly_cmd import _progress, flight_run_folder
+        from .fly_cmd import FlightOutput, FlightSource, _progress, flight_run_folder
 
         fl = load_fleet(fleet_file)
         gaps = fleet_security_gaps(fl)
@@ -144,8 +144,8 @@ def register(app: typer.Typer) -> None:
                 folder.parent.mkdir(parents=True, exist_ok=True)
             info = {**extra, **({"mission_of": [k, missions]} if missions > 1 else {}),
                     **(real.summary(sitls) if real else {})}
-            flight_run_folder(folder, "rehearse", genome, ar if reference else None, m, mission, len(ids), logs, rerun,
-                              run, info)
+            src = FlightSource(False, fleet_file, mission, genome, reference, ar, duration, firmware)
+            flight_run_folder(src, FlightOutput(folder, rerun, logs), "rehearse", m, len(ids), run, info)
 
         if real is None:
             flight(None, 1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -68,43 +69,100 @@ def sim(
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
         return
-    check_choice(backend, "--backend", WORLD_BACKENDS)
-    if backend == "ardupilot-json":  # real firmwares on one JSBSim world (sim_bridge.json_world)
-        from sim_bridge.json_world import json_world_command
+    world = WorldOptions(check_choice(backend, "--backend", WORLD_BACKENDS), copters, genome, mission, autopilot,
+                         firmware, seed, speed, duration, tuple(param_override), base_port, sysids, instance,
+                         json_free_ports)
+    bus = BusOptions(fleet, tuple(zenoh_listen), tuple(zenoh_connect), not no_zenoh, lockstep, lockstep_grace,
+                     not lockstep_no_coordinator)
+    (run_json_world if world.backend == "ardupilot-json" else run_mavlink_world)(world, bus)
 
-        copters = 1 if copters is None else copters
-        check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one firmware each)")
-        if not (speed >= 0 and speed <= 1000):
-            raise SpocInputError("--speed", f"must lie in [0, 1000] (got {speed})")
-        json_world_command(genome, mission, copters, instance, json_free_ports, seed, speed, fleet, zenoh_connect,
-                           zenoh_listen, not no_zenoh, lockstep, lockstep_grace, not lockstep_no_coordinator, duration,
-                           firmware)
-        return
-    from sim_bridge.runtime import SimConfig, SimRuntime
 
-    copters = 7 if copters is None else copters
-    if genome is None:
-        raise SpocInputError("--genome", "missing; give the genome file the copters carry")
-    check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one MAVLink system id each)")
-    if not 1024 <= base_port <= 65535 - copters + 1:
-        raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
-                                            f"(got {base_port})")
+@dataclass(frozen=True)
+class WorldOptions:
+    """What world `sim` runs: the backend, its copters and what they carry, the vehicles' identity, seed and clock."""
+
+    backend: str  # WORLD_BACKENDS
+    copters: int | None  # None: 7 (mavlink), 1 (ardupilot-json)
+    genome: Path | None
+    mission: Path | None
+    autopilot: str
+    firmware: str
+    seed: int
+    speed: float
+    duration_s: float  # sim time; 0 = until a signal
+    param_overrides: tuple[str, ...]  # ID:NAME=VALUE
+    base_port: int  # mavlink
+    sysids: str  # mavlink: "3,5,7" or ""
+    instance: int  # ardupilot-json
+    json_free_ports: bool  # ardupilot-json
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """Where the world publishes ranges and poses (Zenoh) and whom it keeps lockstep with."""
+
+    fleet: str
+    zenoh_listen: tuple[str, ...]
+    zenoh_connect: tuple[str, ...]
+    zenoh: bool
+    lockstep: bool
+    lockstep_grace_s: float
+    lockstep_coordinator: bool
+
+
+def _check_speed(speed: float) -> None:
     if not (speed >= 0 and speed <= 1000):
         raise SpocInputError("--speed", f"must lie in [0, 1000] (got {speed})")
-    if not duration >= 0:
-        raise SpocInputError("--duration", f"must be >= 0 (got {duration})")
-    check_fleet_name(fleet)
-    if not 0 < lockstep_grace <= 3600:
-        raise SpocInputError("--lockstep-grace", f"must lie in (0, 3600] s (got {lockstep_grace})")
-    if lockstep and no_zenoh:
+
+
+def run_json_world(world: WorldOptions, bus: BusOptions) -> None:
+    """`--backend ardupilot-json`: real firmwares on one JSBSim world (sim_bridge.json_world)."""
+    from sim_bridge.json_world import json_world_command
+
+    copters = 1 if world.copters is None else world.copters
+    check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one firmware each)")
+    _check_speed(world.speed)
+    json_world_command(world.genome, world.mission, copters, world.instance, world.json_free_ports, world.seed,
+                       world.speed, bus.fleet, list(bus.zenoh_connect), list(bus.zenoh_listen), bus.zenoh,
+                       bus.lockstep, bus.lockstep_grace_s, bus.lockstep_coordinator, world.duration_s, world.firmware)
+
+
+def world_setup(world: WorldOptions, bus: BusOptions):
+    """The checked options as the runtime's (SimConfig, genome, mission); bad input is a SpocInputError naming the
+    option, in the order the options are checked: the numbers, then the files, then the overrides."""
+    from sim_bridge.runtime import SimConfig
+
+    copters = 7 if world.copters is None else world.copters
+    if world.genome is None:
+        raise SpocInputError("--genome", "missing; give the genome file the copters carry")
+    check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one MAVLink system id each)")
+    if not 1024 <= world.base_port <= 65535 - copters + 1:
+        raise SpocInputError("--base-port", f"must lie in [1024, {65535 - copters + 1}] for {copters} copters "
+                                            f"(got {world.base_port})")
+    _check_speed(world.speed)
+    if not world.duration_s >= 0:
+        raise SpocInputError("--duration", f"must be >= 0 (got {world.duration_s})")
+    check_fleet_name(bus.fleet)
+    if not 0 < bus.lockstep_grace_s <= 3600:
+        raise SpocInputError("--lockstep-grace", f"must lie in (0, 3600] s (got {bus.lockstep_grace_s})")
+    if bus.lockstep and not bus.zenoh:
         raise SpocInputError("--lockstep", "needs Zenoh: cannot be combined with --no-zenoh")
-    if no_zenoh and (zenoh_listen or zenoh_connect):
+    if not bus.zenoh and (bus.zenoh_listen or bus.zenoh_connect):
         raise SpocInputError("--no-zenoh", "cannot be combined with --zenoh-listen / --zenoh-connect")
-    ids = parse_sysids(sysids, copters)
-    m = load_mission(mission)
-    g = load_genome(genome, m.sensors)
+    ids = parse_sysids(world.sysids, copters)
+    m = load_mission(world.mission)
+    g = load_genome(world.genome, m.sensors)
+    return SimConfig(n_copters=copters, param_overrides=parse_param_overrides(world.param_overrides, copters),
+                     autopilot=world.autopilot, base_port=world.base_port, speed=world.speed, fleet=bus.fleet,
+                     zenoh_listen=bus.zenoh_listen, zenoh_connect=bus.zenoh_connect, zenoh=bus.zenoh,
+                     seed=world.seed, lockstep=bus.lockstep, lockstep_grace_s=bus.lockstep_grace_s,
+                     lockstep_coordinator=bus.lockstep_coordinator, firmware=world.firmware, sysids=ids), g, m
+
+
+def parse_param_overrides(texts, copters: int) -> tuple[tuple[int, str, float], ...]:
+    """`--param-override ID:NAME=VALUE` (repeatable) as (copter, name, value)."""
     overrides = []
-    for o in param_override:
+    for o in texts:
         try:
             cid, rest = o.split(":", 1)
             name, value = rest.split("=", 1)
@@ -113,11 +171,14 @@ def sim(
             raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})") from None
         if not 0 <= overrides[-1][0] < copters:
             raise SpocInputError("--param-override", f"copter {overrides[-1][0]} is not in 0..{copters - 1}")
-    cfg = SimConfig(n_copters=copters, param_overrides=tuple(overrides), autopilot=autopilot, base_port=base_port,
-                    speed=speed, fleet=fleet,
-                    zenoh_listen=tuple(zenoh_listen), zenoh_connect=tuple(zenoh_connect), zenoh=not no_zenoh,
-                    seed=seed, lockstep=lockstep, lockstep_grace_s=lockstep_grace,
-                    lockstep_coordinator=not lockstep_no_coordinator, firmware=firmware, sysids=ids)
+    return tuple(overrides)
+
+
+def run_mavlink_world(world: WorldOptions, bus: BusOptions) -> None:
+    """The world of simulated MAVLink vehicles until SIGINT/SIGTERM or `duration_s`; its statistics on stderr."""
+    from sim_bridge.runtime import SimRuntime
+
+    cfg, g, m = world_setup(world, bus)
     rt = SimRuntime(g, m, cfg)
     stopping = []
 
@@ -131,10 +192,10 @@ def sim(
             for i, url in enumerate(rt.urls()):
                 print(f"copter {i}: {url}")
             if rt.session is not None:
-                where = ", ".join(list(zenoh_listen) + list(zenoh_connect)) or "peer, no endpoints"
-                print(f"zenoh: spoc/{fleet}/copter/<id>/ranges and /pose ({where})")
+                where = ", ".join(list(bus.zenoh_listen) + list(bus.zenoh_connect)) or "peer, no endpoints"
+                print(f"zenoh: spoc/{bus.fleet}/copter/<id>/ranges and /pose ({where})")
             sys.stdout.flush()
-            rt.run(duration if duration > 0 else None)
+            rt.run(world.duration_s if world.duration_s > 0 else None)
             stats = rt.stats()
     finally:
         for s, h in old.items():
