@@ -14,7 +14,7 @@ from rich.text import Text
 from spoc_fleet.core.behaviour import AR_FUNCTIONS
 from spoc_fleet.core.errors import SpocInputError
 
-from ..core.choices import ALGORITHMS, SEED_SCHEMES, SELECTIONS, check_choice
+from ..core.choices import ALGORITHM, ALGORITHMS, BASELINES, SEED_SCHEMES, SELECTIONS, check_choice
 from ..core.cli import check_workers, console, guarded
 
 SCHEDULER_HELP = "Dask scheduler (tcp://HOST:8786); default: a local process pool"
@@ -115,12 +115,12 @@ def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
 
 
 def register(app: typer.Typer) -> None:
-    """evolve, campaign, compare (here), explore, report and baseline (below)."""
+    """evolve, campaign, compare, explore, report and the baseline group: module-level command functions."""
     app.command("evolve")(evolve_cmd)
     app.command("campaign")(campaign_cmd)
     app.command("compare")(compare_cmd)
-    register_explore(app)
-    register_report(app)
+    app.command("explore")(explore_cmd)
+    app.command("report")(report_cmd)
     register_baseline(app)
 
 
@@ -320,191 +320,189 @@ def compare_table(res: dict, limit: int = 40) -> Table:
     return t
 
 
-def register_explore(app: typer.Typer) -> None:
-    @app.command("explore")
-    @guarded
-    @resumable
-    def explore_cmd(
-        file: Optional[Path] = typer.Argument(None, help="exploration file (spoc.explore/1); default the shipped "
-                                              "missions/experiments/thesis-explore.toml (table A.1)"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder: one archive per parameter set"),
-        dry_run: bool = typer.Option(False, "--dry-run", help="print the schedule only"),
-        resume: bool = typer.Option(False, "--resume", help="continue the exploration stored in --out"),
-        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-    ):
-        """Thesis 6.2: successive-halving hyper-parameter exploration over the table A.1 grid."""
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
-        from spoc_fleet.evolution.explore import explore, parameter_sets, schedule
+@guarded
+@resumable
+def explore_cmd(
+    file: Optional[Path] = typer.Argument(None, help="exploration file (spoc.explore/1); default the shipped "
+                                          "missions/experiments/thesis-explore.toml (table A.1)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder: one archive per parameter set"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="print the schedule only"),
+    resume: bool = typer.Option(False, "--resume", help="continue the exploration stored in --out"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+):
+    """Thesis 6.2: successive-halving hyper-parameter exploration over the table A.1 grid."""
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.experiment import EXPLORE_SCHEMA, load_campaign
+    from spoc_fleet.evolution.explore import explore, parameter_sets, schedule
 
-        from spoc_fleet.core.mission import default_mission_path
+    from spoc_fleet.core.mission import default_mission_path
 
-        file = file or default_mission_path().parent / "experiments" / "thesis-explore.toml"
-        camp = load_campaign(file, schema=EXPLORE_SCHEMA)
-        sets = parameter_sets(camp)
-        plan = schedule(len(sets), 2 * camp.evolution.cycle, camp.keep_fraction)
-        t = Table(title=f"{camp.name}: {len(sets)} parameter sets, successive halving")
-        for col in ("round", "sets", "generations per set", "generations this round", "generations so far"):
-            t.add_column(col, justify="right")
-        so_far = 0
-        for rd in plan:
-            so_far += rd.total
-            t.add_row(str(rd.number), str(rd.sets), str(rd.generations), str(rd.total), str(so_far))
-        t.caption = f"then 1 set is left: the winner. Without halving: {len(sets)} x " \
-                    f"{plan[-1].until_generation} = {len(sets) * plan[-1].until_generation} generations"
-        console.print(t)
-        console.print(f"total_generations={so_far}")
-        if dry_run:
-            return
-        if out is None:
-            raise SpocInputError("--out", "needed for a real run (or use --dry-run)")
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
-            console.print(f"evaluating on {ev.where}")
-            with _progress() as prog:
-                task = prog.add_task("explore", total=so_far, info="")
+    file = file or default_mission_path().parent / "experiments" / "thesis-explore.toml"
+    camp = load_campaign(file, schema=EXPLORE_SCHEMA)
+    sets = parameter_sets(camp)
+    plan = schedule(len(sets), 2 * camp.evolution.cycle, camp.keep_fraction)
+    t = Table(title=f"{camp.name}: {len(sets)} parameter sets, successive halving")
+    for col in ("round", "sets", "generations per set", "generations this round", "generations so far"):
+        t.add_column(col, justify="right")
+    so_far = 0
+    for rd in plan:
+        so_far += rd.total
+        t.add_row(str(rd.number), str(rd.sets), str(rd.generations), str(rd.total), str(so_far))
+    t.caption = f"then 1 set is left: the winner. Without halving: {len(sets)} x " \
+                f"{plan[-1].until_generation} = {len(sets) * plan[-1].until_generation} generations"
+    console.print(t)
+    console.print(f"total_generations={so_far}")
+    if dry_run:
+        return
+    if out is None:
+        raise SpocInputError("--out", "needed for a real run (or use --dry-run)")
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        console.print(f"evaluating on {ev.where}")
+        with _progress() as prog:
+            task = prog.add_task("explore", total=so_far, info="")
 
-                def round_done(entry):
-                    kept = [s for s in entry["sets"] if s["kept"]]
-                    prog.console.print(f"round {entry['round']} (generations {entry['generations']}): "
-                                       f"{len(kept)} of {len(entry['sets'])} sets survive: "
-                                       + ", ".join(f"{s['set']} (N={s['population']} M={s['parents']} "
-                                                   f"P_M={s['mutation_rate']} p={s['mutation_scale']})" for s in kept))
+            def round_done(entry):
+                kept = [s for s in entry["sets"] if s["kept"]]
+                prog.console.print(f"round {entry['round']} (generations {entry['generations']}): "
+                                   f"{len(kept)} of {len(entry['sets'])} sets survive: "
+                                   + ", ".join(f"{s['set']} (N={s['population']} M={s['parents']} "
+                                               f"P_M={s['mutation_rate']} p={s['mutation_scale']})" for s in kept))
 
-                res = explore(camp, out, ev, resume, on_round=round_done,
-                              on_generation=lambda r, s: prog.advance(task))
-        w = res["winner"]
-        console.print(f"[bold]winner: {w['set']}[/]: population {w['population']}, M = {w['parents']} "
-                      f"(R = {w['reevaluation_rate']}), P_M = {w['mutation_rate']}, p = {w['mutation_scale']}\n"
-                      f"wrote {out / 'explore.json'}")
+            res = explore(camp, out, ev, resume, on_round=round_done,
+                          on_generation=lambda r, s: prog.advance(task))
+    w = res["winner"]
+    console.print(f"[bold]winner: {w['set']}[/]: population {w['population']}, M = {w['parents']} "
+                  f"(R = {w['reevaluation_rate']}), P_M = {w['mutation_rate']}, p = {w['mutation_scale']}\n"
+                  f"wrote {out / 'explore.json'}")
 
 
-def register_report(app: typer.Typer) -> None:
-    @app.command("report")
-    @guarded
-    def report_cmd(
-        folder: Path = typer.Argument(..., help="campaign folder or one evolve run folder"),
-        repeats: int = typer.Option(6, "--repeats", help="flight-path runs per chosen individual"),
-        seed: int = typer.Option(0, "--seed", help="seed of those runs"),
-        baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
-                                                      "FOLDER (repeatable): SPOC beside its baselines"),
-    ):
-        """Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, hypervolume per generation; on a
-        `baseline study` folder or with --baseline: hypervolume over evaluations and final fronts per method."""
-        from spoc_fleet.evolution.report import report
+@guarded
+def report_cmd(
+    folder: Path = typer.Argument(..., help="campaign folder or one evolve run folder"),
+    repeats: int = typer.Option(6, "--repeats", help="flight-path runs per chosen individual"),
+    seed: int = typer.Option(0, "--seed", help="seed of those runs"),
+    baseline: Optional[list[Path]] = typer.Option(None, "--baseline", help="a baseline folder made --like "
+                                                  "FOLDER (repeatable): SPOC beside its baselines"),
+):
+    """Figures (PNG) and an HTML page: thesis figs. 6.3-6.6 and 6.10-6.15, hypervolume per generation; on a
+    `baseline study` folder or with --baseline: hypervolume over evaluations and final fronts per method."""
+    from spoc_fleet.evolution.report import report
 
-        if not folder.is_dir():
-            raise SpocInputError("FOLDER", f"{folder} is not a folder")
-        for b in baseline or []:
-            if not b.is_dir():
-                raise SpocInputError("--baseline", f"{b} is not a folder")
-        if repeats < 1:
-            raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
-        with console.status("drawing figures"):
-            out = report(folder, repeats=repeats, seed=seed, baselines=baseline)
-        console.print(f"wrote {out / 'index.html'} and {len(list(out.glob('*.png')))} PNG figures in {out}/")
+    if not folder.is_dir():
+        raise SpocInputError("FOLDER", f"{folder} is not a folder")
+    for b in baseline or []:
+        if not b.is_dir():
+            raise SpocInputError("--baseline", f"{b} is not a folder")
+    if repeats < 1:
+        raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+    with console.status("drawing figures"):
+        out = report(folder, repeats=repeats, seed=seed, baselines=baseline)
+    console.print(f"wrote {out / 'index.html'} and {len(list(out.glob('*.png')))} PNG figures in {out}/")
 
 
 def register_baseline(app: typer.Typer) -> None:
-    """`baseline random | nsga2 | study`: SPOC's competitors at its evaluation budget (docs/evolution.md)."""
+    """`baseline random | nsga2 | study`: SPOC's competitors at its evaluation budget (docs/evolution.md); one
+    command per baseline row (core.choices.ALGORITHM), each `baseline_cmd`, which reads its method from its name."""
     group = typer.Typer(help="Baselines at SPOC's evaluation budget: random search, plain NSGA-II, a seed study.",
                         no_args_is_help=True)
     app.add_typer(group, name="baseline")
+    for name in BASELINES:
+        group.command(name, help=ALGORITHM[name].summary)(baseline_cmd)
+    group.command("study")(study_cmd)
 
-    def run_baseline(method, like, out, budget, seed, resume, workers, scheduler):
-        from spoc_fleet.evolution import baselines
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.evolution.ea import run_lockstep
 
-        check_workers(workers)
-        if budget is not None and budget < 1:
-            raise SpocInputError("--budget", f"must be at least 1 evaluation (got {budget})")
-        templates = baselines.like(like)
-        for t in templates:  # every budget checked before the first file
-            baselines.baseline_experiment(t, method, budget, seed)
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
-            runs = baselines.open_baseline(templates, method, out, budget, seed, resume)
-            total = sum(r.evo.generations for r in runs)
-            evals = sum(r.evo.evaluations for r in runs)
-            console.print(f"[bold]{method}[/] like {like}: {len(runs)} experiment(s), {evals} evaluations "
-                          f"(the SPOC budget, re-evaluations included), evaluating on {ev.where}")
-            rate = _Rate()
-            with _progress() as prog:
-                task = prog.add_task(method, total=total, completed=sum(r.generation for r in runs), info="")
+def run_baseline(method, like, out, budget, seed, resume, workers, scheduler):
+    from spoc_fleet.evolution import baselines
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.ea import run_lockstep
 
-                def step(r, s):
-                    prog.advance(task)
-                    prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
+    check_workers(workers)
+    if budget is not None and budget < 1:
+        raise SpocInputError("--budget", f"must be at least 1 evaluation (got {budget})")
+    templates = baselines.like(like)
+    for t in templates:  # every budget checked before the first file
+        baselines.baseline_experiment(t, method, budget, seed)
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        runs = baselines.open_baseline(templates, method, out, budget, seed, resume)
+        total = sum(r.evo.generations for r in runs)
+        evals = sum(r.evo.evaluations for r in runs)
+        console.print(f"[bold]{method}[/] like {like}: {len(runs)} experiment(s), {evals} evaluations "
+                      f"(the SPOC budget, re-evaluations included), evaluating on {ev.where}")
+        rate = _Rate()
+        with _progress() as prog:
+            task = prog.add_task(method, total=total, completed=sum(r.generation for r in runs), info="")
 
-                run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
-        for r in runs:
-            _, front = r.write_front()
-            c = r.archive.counts()
-            console.print(f"{r.experiment.label}: {c['evaluations']} evaluations, {c['evaluated']} individuals, "
-                          f"front {len(front)}, {r.out_dir / 'archive.sqlite'}")
-            r.archive.close()
+            def step(r, s):
+                prog.advance(task)
+                prog.update(task, info=f"{r.experiment.label}: {_info(s, rate)}")
 
-    like_help = "a SPOC evolve run folder, a campaign folder, or an experiment/campaign file to copy"
+            run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
+    for r in runs:
+        _, front = r.write_front()
+        c = r.archive.counts()
+        console.print(f"{r.experiment.label}: {c['evaluations']} evaluations, {c['evaluated']} individuals, "
+                      f"front {len(front)}, {r.out_dir / 'archive.sqlite'}")
+        r.archive.close()
 
-    def add_method(method: str, doc: str) -> None:
-        @group.command(method, help=doc)
-        @guarded
-        @resumable
-        def method_cmd(
-            like: Path = typer.Option(..., "--like", help=like_help),
-            out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/1) per experiment"),
-            budget: Optional[int] = typer.Option(None, "--budget", help="evaluations (default: exactly the SPOC run's)"),
-            seed: Optional[int] = typer.Option(None, "--seed", help="seed (default: the SPOC run's)"),
-            resume: bool = typer.Option(False, "--resume", help="continue the baseline stored in --out"),
-            workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-            scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-        ):
-            run_baseline(method, like, out, budget, seed, resume, workers, scheduler)
 
-    add_method("random", "Random search: fresh random genomes (the initial population's distribution) at SPOC's budget.")
-    add_method("nsga2", "Plain NSGA-II (mu + lambda, DEAP selNSGA2): SPOC's operators without archive, age or "
-                        "re-evaluation, at SPOC's budget.")
+LIKE_HELP = "a SPOC evolve run folder, a campaign folder, or an experiment/campaign file to copy"
 
-    @group.command("study")
-    @guarded
-    @resumable
-    def study_cmd(
-        file: Path = typer.Argument(..., help="campaign file, e.g. missions/experiments/thesis-main.toml"),
-        out: Path = typer.Option(..., "--out", "-o", help="new study folder (study.json, one archive per run)"),
-        seeds: int = typer.Option(10, "--seeds", help="independent runs per method and experiment"),
-        methods: str = typer.Option(",".join(ALGORITHMS), "--methods", help="comma-separated: spoc and baselines"),
-        generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
-        resume: bool = typer.Option(False, "--resume", help="continue the study stored in --out"),
-        workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
-        scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
-    ):
-        """SPOC and its baselines, --seeds independent runs each, every experiment, in lockstep at equal budget."""
-        from spoc_fleet.evolution.baselines import open_study
-        from spoc_fleet.evolution.distributed import Evaluator
-        from spoc_fleet.evolution.ea import run_lockstep
 
-        check_workers(workers)
-        names = tuple(m.strip() for m in methods.split(",") if m.strip())
-        t0 = time.perf_counter()
-        with Evaluator(workers=workers, scheduler=scheduler) as ev:
-            runs = open_study(file, out, seeds, names, generations, resume)
-            total = sum(r.evo.generations for r in runs)
-            console.print(f"study of {file}: {len(runs)} runs ({', '.join(names)} x {seeds} seeds), "
-                          f"{sum(r.evo.evaluations for r in runs)} evaluations, evaluating on {ev.where}")
-            rate = _Rate()
-            with _progress() as prog:
-                task = prog.add_task("study", total=total, completed=sum(r.generation for r in runs), info="")
+@guarded
+@resumable
+def baseline_cmd(
+    ctx: typer.Context,
+    like: Path = typer.Option(..., "--like", help=LIKE_HELP),
+    out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/1) per experiment"),
+    budget: Optional[int] = typer.Option(None, "--budget", help="evaluations (default: exactly the SPOC run's)"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="seed (default: the SPOC run's)"),
+    resume: bool = typer.Option(False, "--resume", help="continue the baseline stored in --out"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+):
+    run_baseline(ctx.info_name, like, out, budget, seed, resume, workers, scheduler)
 
-                def step(r, s):
-                    prog.advance(task)
-                    prog.update(task, info=f"{rate.per_s:.0f} eval/s")
 
-                run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
-        for r in runs:
-            r.write_front()
-            r.archive.close()
-        console.print(f"study folder: {out} ({time.perf_counter() - t0:.0f} s this session); next: "
-                      f"spoc-fleet compare {out} && spoc-fleet report {out}")
+@guarded
+@resumable
+def study_cmd(
+    file: Path = typer.Argument(..., help="campaign file, e.g. missions/experiments/thesis-main.toml"),
+    out: Path = typer.Option(..., "--out", "-o", help="new study folder (study.json, one archive per run)"),
+    seeds: int = typer.Option(10, "--seeds", help="independent runs per method and experiment"),
+    methods: str = typer.Option(",".join(ALGORITHMS), "--methods", help="comma-separated: spoc and baselines"),
+    generations: Optional[int] = typer.Option(None, "--generations", "-g", help="override every experiment's"),
+    resume: bool = typer.Option(False, "--resume", help="continue the study stored in --out"),
+    workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+):
+    """SPOC and its baselines, --seeds independent runs each, every experiment, in lockstep at equal budget."""
+    from spoc_fleet.evolution.baselines import open_study
+    from spoc_fleet.evolution.distributed import Evaluator
+    from spoc_fleet.evolution.ea import run_lockstep
+
+    check_workers(workers)
+    names = tuple(m.strip() for m in methods.split(",") if m.strip())
+    t0 = time.perf_counter()
+    with Evaluator(workers=workers, scheduler=scheduler) as ev:
+        runs = open_study(file, out, seeds, names, generations, resume)
+        total = sum(r.evo.generations for r in runs)
+        console.print(f"study of {file}: {len(runs)} runs ({', '.join(names)} x {seeds} seeds), "
+                      f"{sum(r.evo.evaluations for r in runs)} evaluations, evaluating on {ev.where}")
+        rate = _Rate()
+        with _progress() as prog:
+            task = prog.add_task("study", total=total, completed=sum(r.generation for r in runs), info="")
+
+            def step(r, s):
+                prog.advance(task)
+                prog.update(task, info=f"{rate.per_s:.0f} eval/s")
+
+            run_lockstep(runs, ev, on_generation=step, on_chunk=rate.add)
+    for r in runs:
+        r.write_front()
+        r.archive.close()
+    console.print(f"study folder: {out} ({time.perf_counter() - t0:.0f} s this session); next: "
+                  f"spoc-fleet compare {out} && spoc-fleet report {out}")
 
 
 def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed: int, alpha: float,
