@@ -71,6 +71,10 @@ RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
 BOOT_DONE_PHASES = ("ready", "error", "landed")
+# `--trace FILE`: one row per copter per sonar sample (10 Hz) from the first frame on; tick -1 = before lockstep,
+# restarts = how often its firmware re-executed so far, pwm_max_us = its highest motor output; states exact (repr)
+TRACE_COLUMNS = ("time_s", "tick", "copter", "restarts", "pwm_max_us", "north_m", "east_m", "down_m", "vn_mps",
+                 "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad")
 
 
 @dataclass
@@ -87,6 +91,7 @@ class JsonLink:
     last_reply_wall: float = 0.0
     dead_at_s: float | None = None  # sim time it stopped sending
     gone: bool = False  # its process has exited (the launcher says so): do not wait for its frames
+    restarts: int = 0  # frame_count went back: the firmware re-executed (a reboot)
     counts: dict = field(default_factory=lambda: {"frames": 0, "resend": 0, "malformed": 0, "reset": 0})
 
     @classmethod
@@ -128,6 +133,7 @@ class JsonLink:
             return
         if self.last_count is not None and pkt.frame_count < self.last_count:
             self.counts["reset"] += 1  # the firmware restarted (a reboot re-executes SITL)
+            self.restarts += 1
             log.warning("copter %d: frame_count went back from %d to %d: the firmware restarted",
                         self.copter_id, self.last_count, pkt.frame_count)
         self.pending = pkt
@@ -347,8 +353,12 @@ class JsonWorldRuntime:
     """The world's loop with the bus: ranges and poses at the sonar rate, the boot, then lockstep ticks."""
 
     def __init__(self, world: JsonWorld, session=None, fleet: str = "sim", lockstep: bool = False,
-                 grace_s: float = 10.0, coordinator: bool = True):
+                 grace_s: float = 10.0, coordinator: bool = True, trace_path=None):
         check_fleet_name(fleet)
+        self._trace = None
+        if trace_path is not None:  # every copter's state at every sonar sample, boot included (TRACE_COLUMNS)
+            self._trace = open(trace_path, "w", buffering=1 << 16)
+            self._trace.write(",".join(TRACE_COLUMNS) + "\n")
         self.world, self.session, self.fleet = world, session, fleet
         self.bus = self.gate = None
         self._stop = threading.Event()
@@ -394,6 +404,11 @@ class JsonWorldRuntime:
         w = self.world
         w.ranges.sample(t, w.positions_ned(), w.yaws_rad())
         w.sampled()
+        if self._trace is not None:
+            tick = -1 if self.booting or self.gate is None else self.ticks
+            for i, (row, lk) in enumerate(zip(w._rows, w.links)):
+                pwm = max(lk.pending.pwm_us[:w.rotors]) if lk.pending is not None else 0
+                self._trace.write(f"{t:.6f},{tick},{i},{lk.restarts},{pwm}," + ",".join(repr(x) for x in row[:9]) + "\n")
         if self.bus is None:
             return
         for i in range(w.n):
@@ -447,6 +462,9 @@ class JsonWorldRuntime:
 
     def close(self) -> None:
         self._stop.set()
+        if self._trace is not None:
+            self._trace.close()
+            self._trace = None
         for x in (self._status_sub, self._control_sub):
             if x is not None:
                 try:
@@ -477,7 +495,7 @@ def rangefinder_genes(genome: Genome, firmware: str) -> list[int | None]:
 def json_world_command(genome_path, mission_path, copters: int = 1, instance: int = 0, free_ports: bool = False,
                        seed: int = 0, speed: float = 0.0, fleet: str = "sim", zenoh_connect=(), zenoh_listen=(),
                        zenoh: bool = True, lockstep: bool = False, grace_s: float = 10.0, coordinator: bool = True,
-                       duration_s: float = 0.0, firmware: str = "copter-4.7") -> dict:
+                       duration_s: float = 0.0, firmware: str = "copter-4.7", trace_path=None) -> dict:
     """`spoc-fleet sim --backend ardupilot-json`: one world for `copters` JSON firmwares until SIGINT/SIGTERM (or
     `duration_s` of sim time). Prints one line per copter naming its UDP port (`--sim-port-out` of its firmware)."""
     import json
@@ -512,7 +530,7 @@ def json_world_command(genome_path, mission_path, copters: int = 1, instance: in
         from spoc_fleet.core.bus import open_session
 
         session = open_session(tuple(zenoh_listen), tuple(zenoh_connect))
-    rt = JsonWorldRuntime(world, session, fleet, lockstep, grace_s, coordinator)
+    rt = JsonWorldRuntime(world, session, fleet, lockstep, grace_s, coordinator, trace_path)
     old = {s: signal.signal(s, lambda _s, _f: rt.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for i, p in enumerate(world.ports):

@@ -254,3 +254,34 @@ def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arduc
             p.wait()
     assert "command land" in seen, seen[-3000:]
     assert leftovers(str(tmp_path)) == []
+
+
+def _trace(run: Path) -> list[dict]:
+    return list(csv.DictReader((run / "logs" / "world-trace.csv").open()))
+
+
+@pytest.mark.slow
+def test_the_same_seed_boots_the_same_until_the_first_command(tmp_path, arducopter, arducopter_pdef):
+    """The file is loaded on the bench (its reboot there), the flight's firmwares boot from that eeprom at the world's
+    first frame: two runs of one seed are the same frame state for frame state (the world's trace, exact) from the
+    first frame until the first motor output, the agents' arming, which still arrives at a wall-time-dependent
+    firmware instant (docs/fly.md, "Same seed, same flight?")."""
+    runs = []
+    for k in range(2):
+        d = tmp_path / f"run{k}"
+        d.mkdir()
+        r = fly(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 3,
+                "--speed", 0, "--seed", 5, "--logs")
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        runs.append(_trace(d / "run"))
+    keys = ("north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad",
+            "pwm_max_us")
+
+    def before_motors(rows):
+        first = min(float(r["time_s"]) for r in rows if int(r["pwm_max_us"]) > 1000)
+        return {(r["time_s"], r["copter"]): tuple(r[k] for k in keys) for r in rows if float(r["time_s"]) < first}
+    a, b = (before_motors(rows) for rows in runs)
+    common = set(a) & set(b)
+    assert max(float(t) for t, _c in common) > 30.0  # the EKF's start and the GPS fix are in it
+    assert all(r["restarts"] == "0" for rows in runs for r in rows)  # no reboot in the flight: the bench had it
+    assert [k for k in sorted(common) if a[k] != b[k]] == []

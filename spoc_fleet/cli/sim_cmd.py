@@ -65,13 +65,15 @@ def sim(
                                  "10 x I (copter k pairs with -I<I+k>)"),
     json_free_ports: bool = typer.Option(False, "--json-free-ports", help="ardupilot-json: bind free UDP ports and "
                                          "print them (each firmware's --sim-port-out; fly --sim --arducopter)"),
+    json_trace: Path = typer.Option(None, "--json-trace", help="ardupilot-json: write every copter's state at 10 Hz "
+                                    "from the first frame on (boot included) to this CSV, to compare two runs"),
 ):
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
         return
     world = WorldOptions(check_choice(backend, "--backend", WORLD_BACKENDS), copters, genome, mission, autopilot,
                          firmware, seed, speed, duration, tuple(param_override), base_port, sysids, instance,
-                         json_free_ports)
+                         json_free_ports, json_trace)
     bus = BusOptions(fleet, tuple(zenoh_listen), tuple(zenoh_connect), not no_zenoh, lockstep, lockstep_grace,
                      not lockstep_no_coordinator)
     (run_json_world if world.backend == "ardupilot-json" else run_mavlink_world)(world, bus)
@@ -95,6 +97,7 @@ class WorldOptions:
     sysids: str  # mavlink: "3,5,7" or ""
     instance: int  # ardupilot-json
     json_free_ports: bool  # ardupilot-json
+    json_trace: Path | None = None  # ardupilot-json: every copter's state at 10 Hz to this CSV
 
 
 @dataclass(frozen=True)
@@ -124,7 +127,8 @@ def run_json_world(world: WorldOptions, bus: BusOptions) -> None:
     _check_speed(world.speed)
     json_world_command(world.genome, world.mission, copters, world.instance, world.json_free_ports, world.seed,
                        world.speed, bus.fleet, list(bus.zenoh_connect), list(bus.zenoh_listen), bus.zenoh,
-                       bus.lockstep, bus.lockstep_grace_s, bus.lockstep_coordinator, world.duration_s, world.firmware)
+                       bus.lockstep, bus.lockstep_grace_s, bus.lockstep_coordinator, world.duration_s, world.firmware,
+                       world.json_trace)
 
 
 def world_setup(world: WorldOptions, bus: BusOptions):

@@ -6,7 +6,9 @@ working directory and free TCP ports) sends its servo outputs there (`--sim-port
 flies its firmware over MAVSDK on SERIAL2 (TELEM2, the companion port), the coordinator runs the mission as in
 `fly --sim`. Until every agent is ready the world runs free (the firmware handles MAVLink only while its clock
 runs: EKF, arming, take-off); from then on it stands at every control tick until every agent and the
-coordinator answered (docs/fly.md, "Real firmware in the loop").
+coordinator answered (docs/fly.md, "Real firmware in the loop"). Each copter's file is loaded first on the bench (a
+JSON world of this process, the load's reboot there), so the flight's firmwares boot from their eeprom at the flight
+world's first frame: the same boot in every run.
 
 Each firmware carries the genome's stock FINken file for its release (`genome_export.params`, the facts of
 `copter-<major.minor>`), with what SITL needs as a user's SITL setup has it: ArduPilot's own SITL defaults
@@ -36,6 +38,7 @@ RNGFND_TYPE_SITL = 100  # AP_RangeFinder_SITL: reads the simulator's rangefinder
 JSON_RANGEFINDERS = 6  # SIM_JSON.cpp's keytable has rng_1..rng_6; other instances would report "No Data" (TYPE 0)
 SITL_DEFAULTS = "copter.parm"  # ArduPilot's Tools/autotest/default_params/copter.parm, beside the binary
 PDEF_NAME = "apm.pdef.xml.gz"
+WORLD_TRACE = "world-trace.csv"  # every copter's state at 10 Hz, boot included (kept in the run folder with --logs)
 FIRMWARE_SPEEDUP = 100.0  # the world paces; the firmware must never sleep on its own (SIM_JSON time_advance)
 
 
@@ -151,6 +154,53 @@ def _load(sitl: ArduCopterSitl, path: Path, fw: RealFirmware):
     return load_param_file(sitl.pymavlink_url(0), path, reboot_names=fw.reboot_names, connect_timeout_s=120.0)
 
 
+def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool) -> ArduCopterSitl:
+    """One copter's SITL process (not started) on the JSON world's UDP port `sim_port`, free TCP ports."""
+    return ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
+                          defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
+                          speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe,
+                          ports=replace(SitlPorts.free(), sim_out=sim_port))
+
+
+async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict, kids, progress) -> list:
+    """Every copter's file loaded into a fresh firmware (wiped: a copter from the bench, system id 1, SITL's
+    defaults) on a JSON world of this process, rebooted where the file needs it, then the firmwares stopped: their
+    working folders keep the parameters (eeprom.bin). Returns the loads' reports."""
+    import threading
+
+    from sim_bridge.json_world import JsonWorld, JsonWorldRuntime
+
+    n = cfg.copters
+    world = JsonWorld(cfg.genome, cfg.mission.with_changes(scenario={"swarm_size": n}), n, seed=cfg.seed, speed=0.0)
+    rt = JsonWorldRuntime(world)
+    th = threading.Thread(target=rt.run, name="bench-world", daemon=True)
+    th.start()
+    bench: list[ArduCopterSitl] = []
+    loop = asyncio.get_running_loop()
+    try:
+        for i in range(n):
+            wd = work_dir / f"firmware-{i}"
+            wd.mkdir(parents=True, exist_ok=True)
+            (wd / "finken.param").write_text(param_file_text(files[i]))
+            sitl = _firmware(fw, wd, world.ports[i], wipe=True)
+            bench.append(sitl.launch())
+            kids.procs[f"bench-firmware-{i}"] = sitl.proc
+        for s in bench:
+            await loop.run_in_executor(None, s.wait_ports, 120.0)
+        reports = await asyncio.gather(*(loop.run_in_executor(None, _load, s, work_dir / f"firmware-{i}" /
+                                                              "finken.param", fw) for i, s in enumerate(bench)))
+        for s in bench:  # the reboot's process has opened its ports: the file is in its eeprom
+            await loop.run_in_executor(None, s.wait_ports, 120.0)
+        return reports
+    finally:
+        for i, s in enumerate(bench):
+            s.stop()
+            kids.procs.pop(f"bench-firmware-{i}", None)
+        rt.stop()
+        await loop.run_in_executor(None, th.join, 10.0)
+        rt.close()
+
+
 @dataclass
 class FirmwareDeath:
     copter_id: int
@@ -183,42 +233,31 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
     deaths: list[FirmwareDeath] = []
     try:
         session = open_router([hub])
+        # 1. the bench: each copter's FINken file loaded as a user loads it, on a world of this process that only
+        # serves the load (over MAVLink in file order on SERIAL0, then a reboot for the names its metadata marks
+        # RebootRequired); the firmwares then stop with the file in their eeprom.bin
+        reports = await _load_on_the_bench(cfg, fw, work_dir, files, kids, progress)
+        progress(f"loaded each copter's FINken file over MAVLink ({len(files[0])} parameters"
+                 + (f", rebooted for {', '.join(reports[0].reboot_required[:3])}..." if reports[0].reboot_required
+                    else "") + f", {max(r.seconds for r in reports):.1f} s)")
+        # 2. the flight: the world from sim time 0 and each firmware booting from that eeprom at its first frame, so
+        # the boot is the same in every run (the load's wall-timed PARAM_SETs and reboot stay on the bench)
         world_args = ["sim", "--backend", "ardupilot-json", "--json-free-ports", "--copters", n, "--genome",
                       cfg.genome_path, "--speed", cfg.speed, "--fleet", cfg.fleet, "--zenoh-connect", hub,
                       "--seed", cfg.seed, "--firmware", fw.facts, "--lockstep", "--lockstep-grace",
-                      cfg.lockstep_grace_s]
+                      cfg.lockstep_grace_s, "--json-trace", work_dir / WORLD_TRACE]
         if cfg.mission_path is not None:
             world_args += ["--mission", cfg.mission_path]
         world = kids.start("world", _spoc(*world_args))
         ports = [int(u.rsplit(":", 1)[1]) for u in await _wait_world(world, n, 120.0)]  # "json udp 127.0.0.1:P"
-        home = home_of_site()
         for i in range(n):
-            wd = work_dir / f"firmware-{i}"
-            wd.mkdir(parents=True, exist_ok=True)
-            pfile = wd / "finken.param"
-            pfile.write_text(param_file_text(files[i]))
-            free = SitlPorts.free()
-            # a copter as it comes from the bench (system id 1, SITL's defaults); its file is loaded below
-            sitl = ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
-                                  defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
-                                  speedup=FIRMWARE_SPEEDUP, home=home, wipe=True,
-                                  ports=replace(free, sim_out=ports[i]))
-            sitls.append(sitl.launch())
-            kids.procs[f"firmware-{i}"] = sitl.proc  # faults (kill-firmware) and the exit watcher see it
+            sitls.append(_firmware(fw, work_dir / f"firmware-{i}", ports[i], wipe=False).launch())
+            sitls[-1].sysid = sim_copter_sysid(i)  # its eeprom says so (MAV_SYSID); not on its command line
+            kids.procs[f"firmware-{i}"] = sitls[-1].proc  # faults (kill-firmware) and the exit watcher see it
         progress(f"world: {n} JSBSim FINkens for {n} ArduCopter {fw.binary.version} SITL (JSON), Zenoh hub {hub}, "
                  f"speed {cfg.speed:g} (lockstep once the copters are ready)")
         loop = asyncio.get_running_loop()
         for s in sitls:
-            await loop.run_in_executor(None, s.wait_ports, 120.0)
-        # each copter's FINken file as a user loads it: over MAVLink in file order (SERIAL0), then a reboot for
-        # the parameters that need one (its metadata's RebootRequired: rangefinder types, ...)
-        reports = await asyncio.gather(*(loop.run_in_executor(None, _load, s, work_dir / f"firmware-{i}" /
-                                                              "finken.param", fw) for i, s in enumerate(sitls)))
-        progress(f"loaded each copter's FINken file over MAVLink ({len(files[0])} parameters"
-                 + (f", rebooted for {', '.join(reports[0].reboot_required[:3])}..." if reports[0].reboot_required
-                    else "") + f", {max(r.seconds for r in reports):.1f} s)")
-        for i, s in enumerate(sitls):
-            s.sysid = sim_copter_sysid(i)
             await loop.run_in_executor(None, s.wait_ports, 120.0)
         for i, s in enumerate(sitls):
             args = ["agent", "--connection", s.url(2), "--copter-id", i, "--sysid", sim_copter_sysid(i),
