@@ -22,7 +22,7 @@ from spoc_fleet.core.messages import (AnswerMessage, EventMessage, TickMessage, 
 
 log = logging.getLogger("sim_bridge.lockstep")
 
-KEEPALIVE_S = 0.5  # wall: while waiting, re-send the tick and the vehicles' streams this often
+KEEPALIVE_S = 0.5  # wall: re-send the tick and the vehicles' streams this often while the clock is slow or stands
 SERVICE_PERIOD_S = 0.005  # wall: while waiting, serve a vehicle that is sending its parameter list this often
 
 
@@ -50,6 +50,10 @@ class LockstepGate:
         self._sub = session.declare_subscriber(answer_key(fleet, "*"), self._on_answer)
         self._events: dict[int, object] = {}
         self.waited_wall_s = 0.0
+        # when the vehicles' streams last went out in wall time, over ticks: a run that answers every tick but
+        # runs at < 1/3 of real time (a loaded laptop) sends its sim-time 1 Hz HEARTBEATs > 3 s of wall apart,
+        # and MAVSDK declares the link lost after 3 s (every agent then stops: all copters land)
+        self._keepalive_wall_s = time.monotonic()
 
     def _on_answer(self, sample) -> None:  # Zenoh's thread
         msg = decode_lockstep(AnswerMessage, sample.payload.to_bytes())
@@ -84,7 +88,7 @@ class LockstepGate:
         t0 = time.monotonic()
         budget = self.join_timeout_s if tick == 0 else self.grace_s
         self._publish_tick(tick, time_s, muted, collision_s)
-        last_keepalive = t0
+        self._keep_alive(vehicles, t0)
         by_id = {copter_participant(v.copter_id): v for v in vehicles}
         while True:
             with self._lock:
@@ -105,11 +109,8 @@ class LockstepGate:
                 for who in missing:
                     self._drop(who, tick, time_s, budget, by_id.get(who))
                 break
-            if now - last_keepalive >= KEEPALIVE_S:
-                last_keepalive = now
+            if self._keep_alive(vehicles, now):
                 self._publish_tick(tick, time_s, muted, collision_s)
-                for v in vehicles:
-                    v.keepalive()
             sending = [v for v in vehicles if v.sending_params]  # a parameter list goes out while the clock stands
             for v in sending:
                 v.service()
@@ -133,6 +134,16 @@ class LockstepGate:
                 self.phases[who] = a.phase
         self.waited_wall_s += time.monotonic() - t0
         return {w: a for w, a in answers.items() if w in self.live}
+
+    def _keep_alive(self, vehicles, now: float) -> bool:
+        """Every KEEPALIVE_S of wall time, whether the clock stands or creeps: each vehicle sends its enabled
+        streams (HEARTBEAT among them) as of this sim instant. True when it did."""
+        if now - self._keepalive_wall_s < KEEPALIVE_S:
+            return False
+        self._keepalive_wall_s = now
+        for v in vehicles:
+            v.keepalive()
+        return True
 
     def _drop(self, who: str, tick: int, time_s: float, budget: float, vehicle) -> None:
         self.live.discard(who)

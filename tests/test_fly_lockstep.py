@@ -174,3 +174,75 @@ def test_world_stands_at_each_tick_until_answered_and_leaves_out_a_silent_partic
         session.close()
         rt.close()
         router.close()
+
+
+def test_a_slow_lockstep_run_keeps_every_mavlink_link_alive_in_wall_time(ref3, mission):
+    """A participant answers every tick but 0.3 s of wall late (the world at ~0.3x real time, a loaded laptop):
+    the sim-time 1 Hz HEARTBEAT alone would come > 3 s of wall apart and MAVSDK would call the link lost (it
+    did: every agent of `fly --sim` stopped at once under load 9). The gate's wall-time keepalive spans ticks,
+    so heartbeats reach the agent's port at most ~KEEPALIVE_S + one tick apart."""
+    import threading
+
+    from pymavlink import mavutil
+
+    from sim_bridge.runtime import SimConfig, SimRuntime
+    from sim_helpers import free_tcp_port, free_udp_base, world_factory
+    from spoc_fleet.core.bus import open_bus, open_router
+    from spoc_fleet.core.messages import AnswerMessage, TickMessage, answer_key, tick_key
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_router([ep])
+    base = free_udp_base(1)
+    rt = SimRuntime(ref3, mission, SimConfig(n_copters=1, base_port=base, speed=0.0, fleet="slow",
+                                             zenoh_connect=(ep,), lockstep=True, lockstep_coordinator=False,
+                                             lockstep_grace_s=30.0), world_factory=world_factory())
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base}", source_system=255, dialect="ardupilotmega")
+    session = open_bus(connect=[ep])
+    pub = session.declare_publisher(answer_key("slow", "copter-0"))
+    latest: list[TickMessage] = []
+    wake, stop = threading.Event(), threading.Event()
+
+    def on_tick(sample):
+        latest.append(TickMessage.model_validate_json(sample.payload.to_bytes()))
+        wake.set()
+
+    def answerer():  # one answer per tick, 0.3 s of wall after it came (tick 0 at once: joining)
+        answered = -1
+        while not stop.is_set():
+            wake.wait(0.1)
+            wake.clear()
+            if not latest or latest[-1].tick <= answered:
+                continue
+            t = latest[-1]
+            if t.tick > 0:
+                time.sleep(0.3)
+            pub.put(AnswerMessage(who="copter-0", tick=t.tick, time_s=t.time_s, phase="preflight").to_bytes())
+            answered = t.tick
+
+    sub = session.declare_subscriber(tick_key("slow"), on_tick)
+    worker = threading.Thread(target=answerer, daemon=True)
+    try:
+        rt.start()
+        worker.start()
+        end = time.monotonic() + 600  # the first ticks load compiled code (a cold numba cache): not timed
+        while rt.world.time_s < 0.5 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert rt.world.time_s >= 0.5
+        beats, sim0, end = [], rt.world.time_s, time.monotonic() + 8.0
+        while time.monotonic() < end:
+            m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if m is not None:
+                beats.append(time.monotonic())
+        sim_per_wall = (rt.world.time_s - sim0) / 8.0
+        assert sim_per_wall < 0.34, sim_per_wall  # slow enough that sim-time heartbeats alone would be 3 s apart
+        gaps = np.diff(beats)
+        assert len(beats) >= 6 and gaps.max() < 1.5, (len(beats), gaps.round(2).tolist(), sim_per_wall)
+    finally:
+        stop.set()
+        worker.join(5)
+        sub.undeclare()
+        pub.undeclare()
+        session.close()
+        rt.close()
+        conn.close()
+        router.close()
