@@ -200,6 +200,120 @@ def paths_figure(mission: Mission, path: Path) -> None:
     plot_paths(runs, path, titles, suptitle="cohesive flight: before / after the delays")
 
 
+# ---- the damping gene (issue 24): what it buys -----------------------------------------------------------------
+COHESIVE_GENOME = "cohesive-ARI"  # missions/genomes/, the genome fly --sim flies by default
+DAMPING_GRID_N_S_PER_M = (0.0, 0.3, 1.0, 2.0, 4.0)
+
+
+def damping_grid(mission: Mission, repeats: int) -> list[dict]:
+    """The structured family (AR I, II, III x 8/16 sensors x 45/80 deg x 7.65 m x Pa x shape) x each damping value
+    of DAMPING_GRID_N_S_PER_M, `repeats` runs each: per damping, how many genomes fly any / all runs cohesively."""
+    base = [uniform_genome(ar, n, fov, mission.sensors.range_m_max, pa, sh)
+            for ar, shapes in (("I", (1.5, 2.5, 3.5)), ("II", (1.5, 2.5, 3.5)), ("III", (1.5, 3.0, 10.0)))
+            for n in (8, 16) for fov in (45.0, min(80.0, mission.sensors.fov_deg_max))
+            for pa in (0.02, 0.05, 0.1, 0.2, 0.5) for sh in shapes]
+    rows = []
+    for c in DAMPING_GRID_N_S_PER_M:
+        ok, col = success_rates([g.model_copy(update={"damping_n_s_per_m": c}) for g in base], mission, repeats)
+        rate = ok.mean(axis=1)
+        rows.append({"damping_n_s_per_m": c, "genomes": len(base), "with_any_success": int((rate > 0).sum()),
+                     "all_cohesive": int((rate == 1).sum()), "best_rate": float(rate.max()),
+                     "collision_rate": float(col.mean())})
+    return rows
+
+
+def damping_ablation(mission: Mission, repeats: int = VALIDATION_REPEATS) -> list[dict]:
+    """One behaviour term or setting at a time on the shipped cohesive genome (1 N, the shipped mission), `repeats`
+    runs each (seeds run_seed(999, k)): success rate, collision rate, and the margins of the criterion (the
+    largest distance to the centre in the window against the radius, the least centre travel against its minimum)."""
+    from sim_bridge.batch.simulator import simulate
+
+    from .core.genome import default_genome_path, load_genome
+
+    g = load_genome(default_genome_path())
+    ref = reference_genome("III")
+    c = g.damping_n_s_per_m
+    cases = [(f"shipped cohesive genome (damping {c:g} N s/m)", g, []),
+             ("the same without damping (the thesis's pure AR behaviour)", g.model_copy(update={"damping_n_s_per_m": 0.0}), []),
+             *[(f"the same, damping {d:g} N s/m", g.model_copy(update={"damping_n_s_per_m": d}), [])
+               for d in (0.3, 0.6, 0.8, 1.2, 2.0)],
+             ("without damping, latency and lag removed", g.model_copy(update={"damping_n_s_per_m": 0.0}),
+              ["simulator.latency_s=0", "simulator.response_lag_s=0"]),
+             ("its genes and damping on the reference's sensors (16 x 22.5 deg, 7 m)",
+              g.model_copy(update={"sensors": reference_genome("I").sensors}), []),
+             (f"the AR III reference with damping {c:g} N s/m", ref.model_copy(update={"damping_n_s_per_m": c}), []),
+             ("the AR III reference (thesis)", ref, [])]
+    heading = np.array([math.cos(math.radians(mission.scenario.leader_heading_deg)),
+                        math.sin(math.radians(mission.scenario.leader_heading_deg))])
+    w = mission.scenario.objective_window
+    rows = []
+    for label, genome, settings in cases:
+        m = apply_settings(mission, settings)
+        r = simulate([genome] * repeats, m, [run_seed(999, k) for k in range(repeats)])
+        pos = r.positions_ned[..., :2]
+        centre = pos.mean(axis=2)
+        spread = np.linalg.norm(pos[:, -w:] - centre[:, -w:, None], axis=-1).max(axis=(1, 2))
+        travel = (centre[:, -1] - centre[:, 0]) @ heading
+        rows.append({"label": label, "set": settings, "success_rate": float(r.objectives.success.mean()),
+                     "collision_rate": float(r.collided.mean()), "spread_max_m": float(np.median(spread)),
+                     "travel_min_m": float(np.median(travel))})
+    return rows
+
+
+def damping_paths_figure(mission: Mission, path: Path) -> None:
+    """Before / after: the thesis's reference, the cohesive genome without its damping, the cohesive genome (1 N)."""
+    from sim_bridge.batch.simulator import simulate
+
+    from .core.genome import default_genome_path, load_genome
+    from .plots import plot_paths
+
+    g = load_genome(default_genome_path())
+    cases = [("AR III reference (thesis), 1 N", reference_genome("III")),
+             ("cohesive genome without damping, 1 N", g.model_copy(update={"damping_n_s_per_m": 0.0})),
+             (f"cohesive genome, damping {g.damping_n_s_per_m:g} N s/m, 1 N", g)]
+    runs, titles = [], []
+    for title, genome in cases:
+        r = simulate([genome], mission, [run_seed(999, 0)])
+        runs.append(r.positions_ned[0])
+        titles.append(f"{title}: {'cohesive' if r.objectives.success[0] else 'not cohesive'}"
+                      + (" (collision)" if r.collided[0] else ""))
+    plot_paths(runs, path, titles, suptitle="cohesive flight: before / after the damping gene (batch, seed 0)")
+
+
+def damping_markdown(result: dict) -> str:
+    sb = result["stability_bound_by_damping"]
+    lines = ["Stability bound of the delayed loop (the model of the table above) by damping: total stiffness k < "
+             + ", ".join(f"**{r['k_max_n_per_m']:.2f}** N/m at {r['damping_n_s_per_m']:g}" for r in sb) + " N s/m.",
+             "", f"The structured family x damping, leader 1 N, {result['grid_repeats']} runs per genome:", "",
+             "| damping [N s/m] | genomes | with any cohesive run | cohesive in every run | best rate | collision rate |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r['damping_n_s_per_m']:g} | {r['genomes']} | {r['with_any_success']} | {r['all_cohesive']} | "
+              f"{100 * r['best_rate']:.0f} % | {100 * r['collision_rate']:.0f} % |" for r in result["grid"]]
+    lines += ["", f"Ablation on the shipped genome, leader 1 N, {VALIDATION_REPEATS} runs each (median of the runs: the "
+                  "largest distance to the centre in the window, radius 7 m; the centre's travel, at least 7 m):", "",
+              "| genome / model | success rate | collision rate | spread [m] | centre travel [m] |",
+              "| --- | ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r['label']}{' (' + ', '.join(r['set']) + ')' if r['set'] else ''} | {100 * r['success_rate']:.0f} % | "
+              f"{100 * r['collision_rate']:.0f} % | {r['spread_max_m']:.1f} | {r['travel_min_m']:.1f} |"
+              for r in result["ablation"]]
+    return "\n".join(lines) + "\n"
+
+
+def damping_study(mission: Mission, docs: Path, repeats: int) -> dict:
+    """The damping part of the study: bound, grid, ablation, figure; tables into docs/evolution.md."""
+    sim = mission.simulator
+    mass = reference_genome("I").mass_kg(mission.vehicle, mission.sensors)
+    result = {"grid_repeats": repeats,
+              "stability_bound_by_damping": [
+                  {"damping_n_s_per_m": c, "k_max_n_per_m": stability_bound_n_per_m(
+                      sim.latency_s, sim.response_lag_s, sim.drag_per_s, mass, c)} for c in (0.0, 0.3, 1.0, 2.0)],
+              "grid": damping_grid(mission, repeats), "ablation": damping_ablation(mission)}
+    damping_paths_figure(mission, docs / "figures" / "cohesive-damping-paths.png")
+    write_between_markers(docs / "evolution.md", "cohesive-damping", damping_markdown(result))
+    (docs / "figures" / "cohesive-damping.json").write_text(json.dumps(result), encoding="utf-8")
+    return result
+
+
 def tables_markdown(result: dict) -> str:
     lines = ["| leader force | genomes (runs each) | with any cohesive run | best screen rate | best of 5 over 31 "
              "fresh runs | collision rate (all runs) |", "| --- | --- | ---: | ---: | ---: | ---: |"]
@@ -233,6 +347,7 @@ def main(argv=None) -> None:
     ap.add_argument("--race", type=int, default=4, help="rounds of the local racing search at 0.2 N (0: none)")
     ap.add_argument("--docs", type=Path, default=Path(__file__).resolve().parent.parent / "docs")
     ap.add_argument("--mission", type=Path, default=None, help="mission file (default: the shipped thesis mission)")
+    ap.add_argument("--damping-only", action="store_true", help="only the damping gene's part (about a minute)")
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.random < 1:
         raise SystemExit("--repeats and --random must be at least 1")
@@ -241,6 +356,10 @@ def main(argv=None) -> None:
         raise SystemExit(f"{doc} does not exist")
     mission = load_mission(args.mission)
     t0 = time.perf_counter()
+    damping_study(mission, args.docs, args.repeats)
+    print(f"wrote the damping tables of {doc} and {args.docs / 'figures' / 'cohesive-damping-paths.png'}", flush=True)
+    if args.damping_only:
+        return
     sim = mission.simulator
     mass = reference_genome("I").mass_kg(mission.vehicle, mission.sensors)
     result = {"schema": "spoc.cohesive-feasibility/1", "repeats": args.repeats,

@@ -148,3 +148,42 @@ def test_the_export_carries_the_damping_gene_and_undamped_sets_stay_the_listings
     r = subprocess.run([str(Path(sys.executable).parent / "spoc-export"), "sheet", str(COHESIVE), "-o", str(sheet)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and sheet.read_bytes().startswith(b"%PDF"), r.stderr
+
+
+def test_random_genome_draws_the_damping_gene_last_so_the_thesis_draw_is_unchanged(mission):
+    from spoc_fleet.core.genome import random_genome
+
+    a = random_genome(np.random.default_rng(5), mission.sensors, "III", 10.0)
+    b = random_genome(np.random.default_rng(5), mission.sensors, "III", 10.0, damping_range_n_s_per_m=2.0)
+    assert a.damping_n_s_per_m == 0.0 and 0.0 < b.damping_n_s_per_m < 2.0
+    assert a == b.model_copy(update={"damping_n_s_per_m": 0.0})
+
+
+def test_the_damping_gene_evolves_with_the_ar_genes_and_stays_out_when_not_asked(mission):
+    from spoc_fleet.evolution.experiment import Evolution
+    from spoc_fleet.evolution.operators import Chromosome, crossover_ar, make_toolbox, mutate_ar, python_random
+
+    g = load_genome(COHESIVE)
+    assert Chromosome.from_genome(g).ar == [g.pa, g.pb] and Chromosome.from_genome(g).to_genome().damping_n_s_per_m == 0
+    c = Chromosome.from_genome(g, damping=True)
+    assert c.ar == [g.pa, g.pb, 1.0] and c.to_genome() == g.model_copy(update={"meta": {}})
+    other = Chromosome.from_genome(reference_genome("I"), damping=True)  # damping 0
+    with python_random(3):
+        kids = [crossover_ar(c, other) for _ in range(20)]
+        moved = [mutate_ar(c, 1.0, 0.25, 1.0, 2.0) for _ in range(200)]
+    assert {k[0].ar[2] for k in kids} == {0.0}  # one cut point of [Pa, Pb, damping]: the damping always swaps
+    d = np.array([m.ar[2] for m in moved])
+    assert (d >= 0).all() and 0.2 < np.mean(d != 1.0) < 0.5 and 0.3 < np.std(d[d != 1.0]) < 0.7  # P 1/3, sigma 0.5
+    assert make_toolbox(Evolution(damping_init_range_n_s_per_m=2.0), mission.sensors).mutate_ar.keywords[
+        "damping_range_n_s_per_m"] == 2.0
+    with pytest.raises(ValueError, match="damping_init_range_n_s_per_m"):
+        Evolution(damping_init_range_n_s_per_m=-1.0)
+
+
+@pytest.mark.slow
+def test_the_jsbsim_backend_flies_the_cohesive_genome_cohesively(mission):
+    """One level down (FINken model + flight controller, the agent's control law): 3 of 3 runs cohesive flight."""
+    from spoc_fleet.evaluation import evaluate
+
+    rs = evaluate([load_genome(COHESIVE)], mission, repeats=3, seed=0, backend="jsbsim", workers=1)[0]
+    assert not rs.collided.any() and rs.success.all()

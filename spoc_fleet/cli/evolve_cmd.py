@@ -132,6 +132,8 @@ def evolve_cmd(
     ar: Optional[str] = typer.Option(None, "--ar", help=f"AR function: {', '.join(AR_FUNCTIONS)}"),
     swarm: Optional[int] = typer.Option(None, "--swarm", help="swarm size"),
     init_range: Optional[float] = typer.Option(None, "--init-range", help="AR genes start in [0, this]"),
+    damping: Optional[float] = typer.Option(None, "--damping", help="evolve the damping gene (beyond the thesis), "
+                                            "started uniform in [0, this] N s/m; 0 = none (thesis)"),
     generations: Optional[int] = typer.Option(None, "--generations", "-g", help="generations (thesis: 150)"),
     population: Optional[int] = typer.Option(None, "--population", "-n", help="population N (thesis: 10)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the run"),
@@ -149,7 +151,8 @@ def evolve_cmd(
     from spoc_fleet.evolution.distributed import Evaluator
     from spoc_fleet.evolution.ea import EvolutionRun, run_lockstep
 
-    given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, generations=generations,
+    given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, damping_init_range_n_s_per_m=damping,
+                 generations=generations,
                  population=population, seed=seed, cohesion_objective=cohesion, selection=selection)
     check_workers(workers)
     if out.exists() and not out.is_dir():

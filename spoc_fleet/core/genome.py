@@ -155,8 +155,10 @@ def random_genome(
     catalogue: SensorCatalogue,
     ar_function: str = "III",
     init_range: float = 10.0,
+    damping_range_n_s_per_m: float = 0.0,
 ) -> Genome:
-    """A random initial individual (thesis 4.3): all sensors present, genes uniform in their ranges."""
+    """A random initial individual (thesis 4.3): all sensors present, genes uniform in their ranges; with a
+    damping range > 0 the damping gene too, drawn last (so a draw without it is the thesis's, unchanged)."""
     n = catalogue.max_sensors
     yaw = rng.uniform(0.0, TWO_PI, n)
     fov = rng.uniform(catalogue.fov_deg_min, catalogue.fov_deg_max, n)
@@ -164,8 +166,9 @@ def random_genome(
     pa, pb = rng.uniform(0.0, init_range, 2)
     if AR[ar_function].has_comfort_distance and pa > pb:
         pa, pb = pb, pa
+    damping = float(rng.uniform(0.0, damping_range_n_s_per_m)) if damping_range_n_s_per_m > 0 else 0.0
     sensors = tuple(Sensor(yaw_rad=float(y), fov_deg=float(f), range_m=float(r)) for y, f, r in zip(yaw, fov, rng_m))
-    return Genome(ar_function=ar_function, pa=float(pa), pb=float(pb), sensors=sensors)
+    return Genome(ar_function=ar_function, pa=float(pa), pb=float(pb), damping_n_s_per_m=damping, sensors=sensors)
 
 
 # ---- files ------------------------------------------------------------------------------

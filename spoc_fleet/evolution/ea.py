@@ -118,7 +118,7 @@ class EvolutionRun:
             mission = mission if mission is not None else experiment.load_mission()
             rng = np.random.default_rng(experiment.evolution.seed)
             e = experiment.evolution
-            genomes = [random_genome(rng, mission.sensors, e.ar_function, e.init_range)
+            genomes = [random_genome(rng, mission.sensors, e.ar_function, e.init_range, e.damping_init_range_n_s_per_m)
                        for _ in range(e.generation_size(0))]
             meta = {"experiment": json.loads(experiment.model_dump_json(by_alias=True)),
                     "mission": mission.to_toml(), "seed": e.seed, "label": experiment.label,
@@ -235,12 +235,14 @@ class EvolutionRun:
         size = self.evo.generation_size(g + 1)
         if self.evo.algorithm == "random":
             cat, e = self.mission.sensors, self.evo
-            children = [(random_genome(rng, cat, e.ar_function, e.init_range), None, None, "init", "random")
-                        for _ in range(size)]
+            children = [(random_genome(rng, cat, e.ar_function, e.init_range, e.damping_init_range_n_s_per_m), None,
+                         None, "init", "random") for _ in range(size)]
             self._rng_after = rng.bit_generator.state
             return [], children
         carried = [("parent", p) for p in parents] if self.evo.algorithm == "spoc" else []
-        chrom = {p: Chromosome.from_genome(parse_genome(json.loads(self.archive.genome_json(p)))) for p in parents}
+        damping = self.evo.damping_init_range_n_s_per_m > 0
+        chrom = {p: Chromosome.from_genome(parse_genome(json.loads(self.archive.genome_json(p))), damping)
+                 for p in parents}
         n_children = size - len(carried)
         children = []
         with python_random(int(rng.integers(2**63))):

@@ -47,6 +47,9 @@ class Evolution(BaseModel):
     ar_function: Literal[AR_FUNCTIONS] = "III"
     swarm_size: int = Field(6, ge=2, le=MAX_BATCH_SWARM)
     init_range: float = Field(10.0, gt=0, description="AR genes start uniform in [0, init_range]")
+    damping_init_range_n_s_per_m: float = Field(
+        0.0, ge=0, le=100, description="beyond the thesis (issue 24): > 0 evolves the damping gene, which starts "
+                                       "uniform in [0, this] N s/m; 0 = no damping gene (the thesis's genome)")
     population: int = Field(10, ge=3, le=10_000)
     reevaluation_rate: str = Field("1/3", description="R: M = floor(N R) parents re-evaluated each generation")
     mutation_rate: float = Field(0.3, gt=0, le=1, description="P_M, per individual")

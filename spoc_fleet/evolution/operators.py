@@ -1,7 +1,7 @@
 """Variation operators of SPOC (thesis 4.3.2), built on DEAP's and registered in a DEAP toolbox.
 
 A chromosome is two mutable lists, the shape DEAP's sequence operators expect:
-`ar = [Pa, Pb]` and `sensors = [[yaw_rad, fov_deg, range_m], ...]` (one list per sensor, so
+`ar = [Pa, Pb]` (`[Pa, Pb, damping]` when the experiment evolves the damping gene, beyond the thesis) and `sensors = [[yaw_rad, fov_deg, range_m], ...]` (one list per sensor, so
 DEAP's two-point crossover over `sensors` exchanges whole sensors). Each operator works on
 copies and returns new chromosomes. DEAP's operators draw from Python's `random` module; here they
 draw from a generator of this thread alone, seeded by `python_random(seed)` from the run's numpy
@@ -36,12 +36,16 @@ class Chromosome:
     mutated: bool = field(default=False, compare=False)
 
     @classmethod
-    def from_genome(cls, g: Genome) -> "Chromosome":
-        return cls(g.ar_function, [g.pa, g.pb], [[s.yaw_rad, s.fov_deg, s.range_m] for s in g.sensors])
+    def from_genome(cls, g: Genome, damping: bool = False) -> "Chromosome":
+        """With `damping`, the damping gene is the third behaviour gene (it mutates and crosses with Pa, Pb)."""
+        ar = [g.pa, g.pb] + ([g.damping_n_s_per_m] if damping else [])
+        return cls(g.ar_function, ar, [[s.yaw_rad, s.fov_deg, s.range_m] for s in g.sensors])
 
     def to_genome(self) -> Genome:
         sensors = tuple(Sensor(yaw_rad=float(y), fov_deg=float(f), range_m=float(r)) for y, f, r in self.sensors)
-        return Genome(ar_function=self.ar_function, pa=float(self.ar[0]), pb=float(self.ar[1]), sensors=sensors)
+        damping = float(self.ar[2]) if len(self.ar) > 2 else 0.0
+        return Genome(ar_function=self.ar_function, pa=float(self.ar[0]), pb=float(self.ar[1]),
+                      damping_n_s_per_m=damping, sensors=sensors)
 
     def copy(self) -> "Chromosome":
         return Chromosome(self.ar_function, list(self.ar), [list(s) for s in self.sensors], self.mutated)
@@ -89,7 +93,8 @@ def crossover_sensor(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromo
 
 
 def crossover_ar(c1: Chromosome, c2: Chromosome) -> tuple[Chromosome, Chromosome]:
-    """DEAP one-point crossover of [Pa, Pb]: the only cut point swaps Pb; sensors stay."""
+    """DEAP one-point crossover of [Pa, Pb]: the only cut point swaps Pb; sensors stay. With the damping gene,
+    [Pa, Pb, damping] is cut after Pa or after Pb."""
     a, b = c1.copy(), c2.copy()
     cxOnePoint(a.ar, b.ar)
     return a, b
@@ -122,12 +127,15 @@ def mutate_sensor(c: Chromosome, rate: float, scale: float, catalogue: SensorCat
     return out
 
 
-def mutate_ar(c: Chromosome, rate: float, scale: float, init_range: float) -> Chromosome:
+def mutate_ar(c: Chromosome, rate: float, scale: float, init_range: float,
+              damping_range_n_s_per_m: float = 0.0) -> Chromosome:
     """Gaussian mutation of Pa, Pb (each with probability P_M / 2, sigma = p * init_range), kept >= 0;
-    for AR III the genes are then swapped if Pa > Pb (so Pc exists)."""
+    for AR III the genes are then swapped if Pa > Pb (so Pc exists). A damping gene (third) mutates with them
+    (each of the three with probability P_M / 3), sigma = p * its initial range."""
     out = c.copy()
     before = list(out.ar)
-    mutGaussian(out.ar, 0.0, scale * init_range, rate / len(out.ar))
+    sigma = scale * init_range if len(out.ar) == 2 else [scale * init_range] * 2 + [scale * damping_range_n_s_per_m]
+    mutGaussian(out.ar, 0.0, sigma, rate / len(out.ar))
     out.ar = [max(0.0, g) for g in out.ar]
     out.mutated = c.mutated or out.ar != before
     return repair_ar3(out)
@@ -150,7 +158,7 @@ def make_toolbox(evolution, catalogue: SensorCatalogue) -> base.Toolbox:
     tb.register("mutate_sensor", mutate_sensor, rate=evolution.mutation_rate, scale=evolution.mutation_scale,
                 catalogue=catalogue)
     tb.register("mutate_ar", mutate_ar, rate=evolution.mutation_rate, scale=evolution.mutation_scale,
-                init_range=evolution.init_range)
+                init_range=evolution.init_range, damping_range_n_s_per_m=evolution.damping_init_range_n_s_per_m)
     return tb
 
 
