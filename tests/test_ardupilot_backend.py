@@ -129,8 +129,8 @@ def test_evaluate_on_the_real_firmware_gives_objectives_and_success_rate(tmp_pat
     assert 0.0 <= out["success_rate"] <= 1.0 and 0.0 <= out["collision_rate"] <= 1.0
     assert out["success_rate"] == np.mean(out["runs"]["success"])
     # the progress lines (stderr: --json keeps stdout for the object), with where each run's time went
-    assert re.search(r"run 1/2 .*s wall \(boot to tick 0 and teardown \d+ s, lockstep flight \d+ s", r.stderr
-                     .replace("\n", " ")), r.stderr
+    assert re.search(r"run 1/2 .*s wall \(boot to tick 0 and teardown \d+ s, lockstep flight \d+ s",
+                     " ".join(r.stderr.split())), r.stderr  # rich wraps the line where its numbers put the edge
     assert "run 2/2" in r.stderr
     # the record is the swarm phase from its start: the copters stand in the formation at the take-off altitude
     m = load_mission()

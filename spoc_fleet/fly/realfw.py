@@ -171,6 +171,9 @@ async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict,
     from sim_bridge.json_world import JsonWorld, JsonWorldRuntime
 
     n = cfg.copters
+    quiet = logging.getLogger("sim_bridge.json_world")  # the load's reboot is expected here: not a warning to show
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
     world = JsonWorld(cfg.genome, cfg.mission.with_changes(scenario={"swarm_size": n}), n, seed=cfg.seed, speed=0.0)
     rt = JsonWorldRuntime(world)
     th = threading.Thread(target=rt.run, name="bench-world", daemon=True)
@@ -199,6 +202,7 @@ async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict,
         rt.stop()
         await loop.run_in_executor(None, th.join, 10.0)
         rt.close()
+        quiet.setLevel(level)
 
 
 @dataclass
