@@ -119,9 +119,9 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, f
     with console.status(f"reality gap: {n} genomes x {repeats} repeats on the jsbsim" + (", sitl" if sitl else "")
                         + (", ardupilot (real firmware: minutes per run)" if firmware else "")
                         + " and batch backends", spinner="dots"):
-        from .evaluate_cmd import interrupted_exits_130
+        from .evaluate_cmd import flight_exits
 
-        with interrupted_exits_130():
+        with flight_exits():
             gap = reality_gap(genomes, m, {"before": m, "after": cal}, repeats, seed, workers, sitl, firmware, said)
     wall_s = time.monotonic() - t0
     t = Table(title=f"reality gap: Spearman rank correlation batch vs JSBSim ({n} random genomes, {repeats} repeats, "

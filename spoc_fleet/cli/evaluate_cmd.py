@@ -19,7 +19,7 @@ from spoc_fleet.recording import write_trajectory_csv
 from spoc_fleet.core.genome import load_genome
 from spoc_fleet.core.mission import apply_settings, default_mission_path, load_mission
 
-from ..core.cli import EXIT_INTERRUPTED, check_workers, choice, console, err_console, guarded
+from ..core.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_PREFLIGHT, check_workers, choice, console, err_console, guarded
 
 Backend = choice(*BACKENDS)
 
@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
         with console.status(f"evaluating {repeats} runs on the {backend} backend"
                             + (" (real firmware: minutes per run)" if backend == "ardupilot" else ""),
                             spinner="dots") if not as_json else _null():
-            with interrupted_exits_130():
+            with flight_exits():
                 (rs,) = evaluate([g], m, repeats, seed, backend, workers or os.cpu_count(), keep_trajectories=keep,
                                  backend_options=options, progress=run_progress(err_console if as_json else console))
         summ = rs.summary()
@@ -148,14 +148,26 @@ def backend_options(backend: str, arducopter: Optional[Path], pdef: Optional[Pat
 
 
 @contextmanager
-def interrupted_exits_130():
-    """Ctrl-C between two runs of a per-run backend (inside a run its flight lands and stops what it started,
-    then exits 130 itself): the same message, exit 130."""
+def flight_exits():
+    """How a per-run backend's flights end the command, as `fly` ends: Ctrl-C between two runs exit 130 (inside a
+    run its flight lands and stops what it started, then exits 130 itself); a copter's refused preflight exit 3,
+    a fleet that did not get ready exit 1, each one line."""
+    import sys
+
     try:
         yield
     except KeyboardInterrupt:
         err_console.print("interrupted: stopped every process this run started")
         raise SystemExit(EXIT_INTERRUPTED) from None
+    except RuntimeError as exc:
+        coord = sys.modules.get("spoc_fleet.fly.coordinator")  # loaded when a flight ran: its exceptions exist
+        if coord is not None and isinstance(exc, coord.PreflightRefused):
+            err_console.print(f"[bold red]{exc}[/]", highlight=False)
+            raise SystemExit(EXIT_PREFLIGHT) from None
+        if coord is not None and isinstance(exc, coord.FleetNotReady):
+            err_console.print(f"[bold red]the fleet did not get ready:[/] {exc}", highlight=False)
+            raise SystemExit(EXIT_FAILED) from None
+        raise
 
 
 def run_progress(out):
