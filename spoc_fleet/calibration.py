@@ -224,6 +224,7 @@ class Gap:
     sitl: dict = field(default_factory=dict)  # objective -> {"spearman", "max_rel_diff"} of sitl against JSBSim
     levels: dict = field(default_factory=dict)  # "lower~upper" -> objective -> rho (LEVELS: adjacent and vs batch)
     wall_s: dict = field(default_factory=dict)  # backend label -> wall seconds of its evaluation
+    refused: dict = field(default_factory=dict)  # genome sha256 -> why the real firmware would not fly it
 
 
 # The levels of the reality gap, bottom to top: the batch simulator (calibrated), the JSBSim backend, the
@@ -249,6 +250,8 @@ def spearman(x, y) -> float:
     from scipy.stats import spearmanr
 
     x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)  # a genome a level could not fly (the firmware refused it) is left out
+    x, y = x[ok], y[ok]
     if len(x) < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return math.nan
     return float(spearmanr(x, y).statistic)
@@ -299,11 +302,31 @@ def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, wo
             a, b = m["sitl"][o], m["jsbsim"][o]
             rel = np.abs(a - b) / np.maximum(np.abs(b), 1e-12)
             sitl_rho[o] = {"spearman": spearman(a, b), "max_rel_diff": float(rel.max())}
-    levels = {}
+    levels, refused = {}, {}
     if ardupilot is not None:
-        m["ardupilot"], c["ardupilot"] = means("ardupilot", truth, "ardupilot", ardupilot)
+        from spoc_fleet.fly.ardupilot_backend import FirmwareRefused
+
+        t0 = time.monotonic()
+        m["ardupilot"] = {o: np.full(len(genomes), np.nan) for o in OBJECTIVES}
+        c["ardupilot"] = np.full(len(genomes), np.nan)
+        for i, g in enumerate(genomes):  # one genome at a time: the firmware may refuse one and fly the others
+            said = None if progress is None else (
+                lambda done, total, line, i=i: progress("ardupilot", i * repeats + done, len(genomes) * repeats,
+                                                        f"genome {i + 1}/{len(genomes)}, {line}"))
+            try:
+                (r,) = evaluate([g], truth, repeats, seed, "ardupilot", workers, backend_options=ardupilot,
+                                progress=said)
+            except FirmwareRefused as exc:
+                refused[g.sha256()] = str(exc)
+                if progress is not None:
+                    progress("ardupilot", (i + 1) * repeats, len(genomes) * repeats, f"genome {i + 1}: {exc}")
+                continue
+            for o in OBJECTIVES:
+                m["ardupilot"][o][i] = float(np.mean(getattr(r, o)))
+            c["ardupilot"][i] = float(np.mean(r.collided))
+        walls["ardupilot"] = round(time.monotonic() - t0, 1)
         levels = {f"{a}~{b}": {o: spearman(m[a][o], m[b][o]) for o in OBJECTIVES} for a, b in level_pairs(m)}
-    return Gap(list(genomes), m, c, rho, ceiling, sitl_rho, levels, walls)
+    return Gap(list(genomes), m, c, rho, ceiling, sitl_rho, levels, walls, refused)
 
 
 def _scatter_axes(ax, o, series, ylabel: str, xlabel: str) -> None:
@@ -312,8 +335,8 @@ def _scatter_axes(ax, o, series, ylabel: str, xlabel: str) -> None:
 
     for x, y, label, style in series:
         ax.scatter(x, y, s=28, label=label, **style)
-    lo = min(min(np.min(x), np.min(y)) for x, y, _, _ in series)
-    hi = max(max(np.max(x), np.max(y)) for x, y, _, _ in series)
+    lo = min(min(np.nanmin(x), np.nanmin(y)) for x, y, _, _ in series)
+    hi = max(max(np.nanmax(x), np.nanmax(y)) for x, y, _, _ in series)
     if o != "motion" and lo > 0:
         ax.set_xscale("log")
         ax.set_yscale("log")

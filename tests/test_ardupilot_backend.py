@@ -189,7 +189,7 @@ def test_ctrl_c_in_an_evaluation_on_the_real_firmware_leaves_no_process(tmp_path
             p.kill()
             p.wait()
     assert p.returncode == 130, err[-3000:]
-    assert "interrupted" in err and out.strip() == ""
+    assert "interrupted" in err and "schema" not in out  # no result (pymavlink may say "EOF on TCP socket")
     assert leftovers(str(tmp_path)) == []
 
 

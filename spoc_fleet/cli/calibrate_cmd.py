@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.table import Table
 
@@ -152,7 +154,9 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, f
         for pair, rho in gap.levels.items():
             a, b = pair.split("~")
             print(" ".join(f"level_{a}_{b}_{o}_spearman={rho[o]:.3f}" for o in OBJECTIVES))
-    cr = {k: float(v.mean()) for k, v in gap.collision_rate.items()}
+    for sha, why in gap.refused.items():
+        console.print(f"not on the real firmware: genome {sha[:12]}: {why}", highlight=False)
+    cr = {k: float(np.nanmean(v)) for k, v in gap.collision_rate.items()}
     console.print("collision rate: " + ", ".join(f"{k} {v:.2f}" for k, v in cr.items()))
     console.print("wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in gap.wall_s.items())
                   + f"; reality gap in all {wall_s:.0f} s")
@@ -177,17 +181,24 @@ def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, f
             "spearman": gap.spearman,
             "spearman_ceiling": gap.ceiling,
             "sitl_vs_jsbsim": gap.sitl,
-            "levels": gap.levels,
+            "levels": {k: {o: _num(v) for o, v in rho.items()} for k, rho in gap.levels.items()},
             "firmware": _firmware_json(firmware),
             "set": list(settings),
             "wall_s": {**gap.wall_s, "reality_gap": round(wall_s, 1)},
-            "collision_rate": {k: v.tolist() for k, v in gap.collision_rate.items()},
+            "collision_rate": {k: [_num(x) for x in v] for k, v in gap.collision_rate.items()},
+            "refused_by_firmware": gap.refused,
             "genomes": [{"sha256": g.sha256(), "ar_function": g.ar_function,
-                         **{f"{b}_{o}": float(gap.means[b][o][i]) for b in gap.means for o in OBJECTIVES}}
+                         **{f"{b}_{o}": _num(gap.means[b][o][i]) for b in gap.means for o in OBJECTIVES}}
                         for i, g in enumerate(gap.genomes)],
         }, "--gap-json")
         console.print(f"wrote {gap_json}")
 
+
+
+def _num(x) -> float | None:
+    """A number for the JSON file: None where a level has none (a genome the firmware refused)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _firmware_json(firmware: dict | None) -> dict | None:

@@ -30,7 +30,13 @@ from spoc_fleet.core.mission import Mission
 from .arducopter import ENV_VAR, HOW_TO_BUILD
 
 log = logging.getLogger("spoc_fleet.fly.ardupilot_backend")
+ARM_REFUSED = "arm refused by the flight controller"  # the agent's words for a refused MAV_CMD_COMPONENT_ARM_DISARM
 ATTEMPTS = 2  # a run whose fleet failed to fly (a firmware that died, a copter that never got ready) flies again once
+
+
+class FirmwareRefused(RuntimeError):
+    """The real firmware will not fly this genome (its pre-arm checks refuse the genome's FINken file, e.g.
+    `Arm: Proximity 0 deg, 0.58m (want > 0.6m)`): a finding about the genome on that firmware, not a fault."""
 
 
 def _binary(arducopter: str | os.PathLike | None) -> Path:
@@ -76,6 +82,8 @@ def fly_run(genome: Genome, mission: Mission, seed: int, swarm_size: int | None 
         except PreflightRefused:
             raise
         except (RuntimeError, TimeoutError) as exc:  # FleetNotReady, a dead firmware, poses missing
+            if ARM_REFUSED in str(exc):  # the firmware's own pre-arm check, of this genome's file: not by chance
+                raise FirmwareRefused(f"the firmware refuses to arm genome {genome.sha256()[:12]}: {exc}") from None
             if attempt == ATTEMPTS:
                 raise
             log.warning("ardupilot run (seed %d) failed, flying it again: %s", seed, exc)
@@ -100,6 +108,11 @@ def _fly_once(genome, mission, seed, swarm_size, arducopter, pdef):
     lock = float(clock.get("wall_s") or 0.0)
     note = (f"boot to tick 0 and teardown {wall_s - lock:.0f} s, lockstep flight {lock:.0f} s at "
             f"{clock.get('sim_per_wall') or 0:.2f}x real time")
+    end_s = record.start_sim_s + float(record.times_s[-1])
+    faults = [e for e in record.events if e["level"] != "info" and record.start_sim_s <= e["time_s"] <= end_s]
+    if faults:  # what went wrong while the objectives were recorded (a link lost, a failsafe)
+        note += "; in the swarm phase: " + ", ".join(f"{e['source']} {e['text']} at "
+                                                    f"{e['time_s'] - record.start_sim_s:.1f} s" for e in faults[:3])
     return (*run_of(record, f"ardupilot run (seed {seed})"), note)
 
 
