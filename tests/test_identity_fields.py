@@ -19,7 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_vehicle_and_runtime_never_branch_on_the_identity_name():
-    for rel in ("sim_bridge/mavlink/vehicle.py", "sim_bridge/runtime.py"):
+    parts = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sim_bridge/mavlink").glob("*.py")
+                   if p.name not in ("identity.py", "__init__.py"))  # the vehicle and each of its parts
+    assert "sim_bridge/mavlink/vehicle.py" in parts and len(parts) > 5
+    for rel in (*parts, "sim_bridge/runtime.py"):
         text = (ROOT / rel).read_text()
         assert "identity.name" not in text and "self.ardupilot" not in text, rel
         assert '== "px4"' not in text and '== "ardupilot"' not in text, rel
