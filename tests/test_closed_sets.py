@@ -144,3 +144,13 @@ def test_cli_choices_and_docs_list_the_rows():
     doc = (ROOT / "docs" / "export.md").read_text(encoding="utf-8").split("| flavour | for | content |")[1]
     rows = [line.split("|")[1].split("`")[1] for line in doc.split("\n\n")[0].splitlines()[2:]]
     assert rows == list(FLAVOURS)  # the docs' flavour table has one row per flavour, in the rows' order
+
+
+def test_fault_kinds_are_the_rows():
+    from spoc_fleet.fly.launcher import parse_fault
+
+    for name in choices.FAULTS:
+        assert parse_fault(f"{name}:1@2.5", 3).kind == name
+    with pytest.raises(SpocInputError, match="--fault: .*KIND one of " + ", ".join(choices.FAULTS)):
+        parse_fault("explode:1@2", 3)
+    assert [n for n, k in choices.FAULT.items() if k.needs_firmware] == ["kill-firmware"]

@@ -15,7 +15,7 @@ from typing import Optional
 import typer
 
 from spoc_fleet.core.behaviour import parse_ar_function
-from spoc_fleet.core.choices import RANGES_SOURCES
+from spoc_fleet.core.choices import FAULT, RANGES_SOURCES
 from spoc_fleet.core.constants import MAX_JSBSIM_SWARM, check_swarm
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE
 from spoc_fleet.core.firmware import AUTOPILOTS, FIRMWARES
@@ -196,8 +196,9 @@ def fly_simulation(src: FlightSource, world: SimOptions, output: FlightOutput, m
     n = m.scenario.swarm_size if world.copters is None else world.copters
     check_swarm("--copters", n, MAX_JSBSIM_SWARM, "for a simulated flight")
     faults = [parse_fault(f, n) for f in world.faults]
-    if real_fw is None and any(f.kind == "kill-firmware" for f in faults):
-        raise SpocInputError("--fault", "kill-firmware needs --arducopter (a real firmware process to kill)")
+    for f in faults if real_fw is None else ():
+        if FAULT[f.kind].needs_firmware:
+            raise SpocInputError("--fault", f"{f.kind} needs --arducopter (a real firmware process to kill)")
     for o in world.param_overrides:
         if ":" not in o or "=" not in o:
             raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")

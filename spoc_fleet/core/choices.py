@@ -68,6 +68,25 @@ SEED_SCHEMES: dict[str, SeedScheme] = {s.name: s for s in (
 RANGES_SOURCES = ("zenoh", "mavlink")  # the world's Zenoh ranges (sim) or the flight controller's DISTANCE_SENSOR
 WORLD_BACKENDS = ("mavlink", "ardupilot-json")  # sim's own MAVLink vehicles, or FINken physics for real firmware
 
+
+@dataclass(frozen=True)
+class FaultKind:
+    """A fault `fly --sim` / `rehearse` injects on purpose (`--fault KIND:ID@T`, spoc_fleet.fly.launcher)."""
+
+    name: str
+    summary: str
+    needs_firmware: bool  # a real firmware process to act on (fly --sim --arducopter)
+
+
+FAULT: dict[str, FaultKind] = {f.name: f for f in (
+    FaultKind("kill-agent", "the copter's agent process is killed (SIGKILL)", False),
+    FaultKind("mute-ranges", "the copter's ranges stop arriving", False),
+    FaultKind("garbage", "malformed messages on the copter's and the command keys", False),
+    FaultKind("freeze-agent", "the agent's control loop blocks for a few seconds; its MAVSDK threads live on", False),
+    FaultKind("kill-firmware", "the copter's ArduCopter SITL process is killed", True),
+)}
+FAULTS = tuple(FAULT)
+
 # ---- sonars: how a part is wired to the flight controller -------------------------------------------------------
 INTERFACES = ("i2c", "analog")
 
@@ -76,4 +95,4 @@ INTERFACES = ("i2c", "analog")
 PAPERS_MM: dict[str, tuple[float, float]] = {"a4": (210.0, 297.0), "letter": (215.9, 279.4)}  # (width, height)
 
 __all__ = ["check_choice", "Algorithm", "ALGORITHM", "ALGORITHMS", "BASELINES", "SELECTIONS", "SeedScheme",
-           "SEED_SCHEMES", "RANGES_SOURCES", "WORLD_BACKENDS", "INTERFACES", "PAPERS_MM"]
+           "SEED_SCHEMES", "RANGES_SOURCES", "WORLD_BACKENDS", "FaultKind", "FAULT", "FAULTS", "INTERFACES", "PAPERS_MM"]

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from spoc_fleet.core.choices import FAULT, FAULTS
 from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
@@ -30,7 +31,7 @@ from ..core.bus import open_router
 from .coordinator import Coordinator, FleetNotReady
 
 log = logging.getLogger("spoc_fleet.fly")
-FAULT_RE = re.compile(r"^(kill-agent|kill-firmware|mute-ranges|garbage|freeze-agent):(\d+)@([0-9.]+)$")
+FAULT_RE = re.compile(rf"^({'|'.join(map(re.escape, FAULTS))}):(\d+)@([0-9.]+)$")  # the kinds: core.choices.FAULT
 AGENT_EXIT_GRACE_S = 60.0  # wall: for a landed agent to close its links and exit (an emulated CPU is slow)
 GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.ranges/9"}',
            b'{"schema": "spoc.ranges/1", "copter_id": -4}', b'{"schema": "spoc.command/1", "command": "selfdestruct"}')
@@ -40,8 +41,7 @@ GARBAGE = (b"", b"\x00\xff\xfe", b"{not json", b"[1, 2, 3]", b'{"schema": "spoc.
 class Fault:
     """Something that goes wrong on purpose, `at_s` mission seconds after the start of the swarm phase."""
 
-    kind: str  # kill-agent | mute-ranges | garbage (malformed messages on the copter's and the command keys)
-    #          | freeze-agent (the agent's control loop blocks for a few seconds; its MAVSDK threads live on)
+    kind: str  # core.choices.FAULTS (what each does: its row)
     copter_id: int
     at_s: float
 
@@ -50,9 +50,9 @@ def parse_fault(text: str, n_copters: int, ids: list[int] | None = None) -> Faul
     """`ids`: the fleet's copter ids (rehearsal), else copters 0..n_copters-1."""
     m = FAULT_RE.match(text)
     if not m:
-        raise SpocInputError("--fault", f"must look like kill-agent:2@10, mute-ranges:3@5, garbage:0@1, "
-                                        f"freeze-agent:1@5 or (--arducopter) kill-firmware:1@5 "
-                                        f"(got {text!r})")
+        real = ", ".join(n for n, k in FAULT.items() if k.needs_firmware)
+        raise SpocInputError("--fault", f"must look like KIND:ID@T, e.g. kill-agent:2@10, KIND one of "
+                                        f"{', '.join(FAULTS)} ({real} with --arducopter) (got {text!r})")
     f = Fault(m.group(1), int(m.group(2)), float(m.group(3)))
     if ids is not None:
         if f.copter_id not in ids:
