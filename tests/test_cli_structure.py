@@ -27,7 +27,8 @@ def _callbacks(cmd, path=()):
         yield " ".join(path), cb
 
 
-@pytest.mark.parametrize("name", ["evolve", "campaign", "compare", "explore", "report", "baseline", "fly", "sim"])
+@pytest.mark.parametrize("name", ["evolve", "campaign", "compare", "explore", "report", "baseline", "fly", "sim",
+                                  "rehearse", "router", "fleet", "genome"])
 def test_commands_are_module_level_functions(name):
     for path, cb in _callbacks(load_command(name), (name,)):
         assert "<locals>" not in cb.__qualname__, (path, cb.__qualname__)

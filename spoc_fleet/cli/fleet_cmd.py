@@ -146,35 +146,34 @@ def router_config(
                   f"--fleet {fleet_file})")
 
 
+@guarded
+def router(
+    fleet_file: Path = typer.Option(..., "--fleet", help="fleet file (spoc.fleet/1)"),
+    listen: list[str] = typer.Option([], "--listen", help="endpoint (repeatable; default: the fleet's [router])"),
+    insecure: bool = typer.Option(False, "--insecure", help="run a router without mutual TLS/auth/ACL"),
+):
+    """Run the fleet's ground router (Zenoh router mode, TLS + auth + ACL) until Ctrl-C / SIGTERM."""
+    import signal
+    import threading
+
+    from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet, router_config as make_config
+    from spoc_fleet.fly.router import serve
+    from spoc_fleet.core.bus import check_endpoint
+
+    fl = load_fleet(fleet_file)
+    for e in listen:
+        check_endpoint(e, "--listen")
+    cfg = make_config(fl, fleet_file.resolve().parent, list(listen) or None)
+    gaps = fleet_security_gaps(fl)
+    if not all(e.startswith(("tls/", "quic/")) for e in cfg["listen"]["endpoints"]):
+        gaps.append("TLS on every --listen endpoint")
+    warn_insecure(gaps, insecure, "router")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    raise typer.Exit(serve(cfg, stop, ready=lambda s: print(s, flush=True)))
+
+
 def register(root: typer.Typer) -> None:
     """`spoc-fleet router --fleet F`: the ground router in-process."""
-
-    @root.command("router")
-    @guarded
-    def router(
-        fleet_file: Path = typer.Option(..., "--fleet", help="fleet file (spoc.fleet/1)"),
-        listen: list[str] = typer.Option([], "--listen", help="endpoint (repeatable; default: the fleet's [router])"),
-        insecure: bool = typer.Option(False, "--insecure", help="run a router without mutual TLS/auth/ACL"),
-    ):
-        """Run the fleet's ground router (Zenoh router mode, TLS + auth + ACL) until Ctrl-C / SIGTERM."""
-        import signal
-        import threading
-
-        from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet, router_config as make_config
-        from spoc_fleet.fly.router import serve
-        from spoc_fleet.core.bus import check_endpoint
-
-        fl = load_fleet(fleet_file)
-        for e in listen:
-            check_endpoint(e, "--listen")
-        cfg = make_config(fl, fleet_file.resolve().parent, list(listen) or None)
-        gaps = fleet_security_gaps(fl)
-        if not all(e.startswith(("tls/", "quic/")) for e in cfg["listen"]["endpoints"]):
-            gaps.append("TLS on every --listen endpoint")
-        warn_insecure(gaps, insecure, "router")
-        stop = threading.Event()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-        raise typer.Exit(serve(cfg, stop, ready=lambda s: print(s, flush=True)))
-
-
+    root.command("router")(router)

@@ -18,141 +18,143 @@ from ..core.cli import choice, console, guarded
 Autopilot, Firmware = choice(*AUTOPILOTS), choice(*FIRMWARES)
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("rehearse")
-    @guarded
-    def rehearse(
-        fleet_file: Path = typer.Option(..., "--fleet", help="fleet file (spoc.fleet/1), secure (spoc-fleet fleet init)"),
-        genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (default: the fleet's, "
-                                              "else the shipped cohesive genome)"),
-        reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual"),
-        ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
-        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default the fleet's, "
-                                               "else the thesis's"),
-        duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
-        seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
-        autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
-        firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the flight controllers' firmware "
-                                          "(what the world serves and the bundles are made for)"),
-        out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default runs/rehearse-<time>)"),
-        fault: list[str] = typer.Option([], "--fault", help="kill-agent:ID@T or garbage:ID@T, ID the fleet's copter "
-                                        "id, T in s after the start (repeatable)"),
-        param_override: list[str] = typer.Option([], "--param-override", help="give copter ID's flight controller "
-                                                 "another value, ID:NAME=VALUE (repeatable)"),
-        rerun: bool = typer.Option(False, "--rerun", help="watch it live in the rerun viewer (needs a display)"),
-        logs: bool = typer.Option(False, "--logs", help="keep the router's, world's and agents' logs in the run folder"),
-        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="fly real ArduCopter SITL instances "
-                                                  "(this build/sitl/bin/arducopter, their own physics) in place of "
-                                                  "the simulated world, each loaded with its bundle's file"),
-        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter's own parameter metadata "
-                                            "(apm.pdef.xml[.gz]): the files are made for exactly that firmware"),
-        sitl_defaults: Optional[Path] = typer.Option(None, "--sitl-defaults", help="ArduPilot's SITL defaults the "
-                                                     "instances boot with (default: copter.parm beside the binary or "
-                                                     "Tools/autotest/default_params/copter.parm of its source tree)"),
-        sitl_dir: Optional[Path] = typer.Option(None, "--sitl-dir", help="keep the SITL instances' working folders "
-                                                "(eeprom.bin, logs) here; given again, the copters boot as they "
-                                                "were left (default: a temporary folder)"),
-        missions: int = typer.Option(1, "--missions", help="fly this many missions in a row on the same SITL "
-                                     "instances (each arms from where the last left it); run folders OUT/mission-K"),
-        origin: Optional[str] = typer.Option(None, "--origin", help="LAT,LON,ALT of the fleet frame's origin for "
-                                             "--arducopter (default ArduPilot's SITL site CMAC)"),
-    ):
-        """Fly a real fleet's whole stack on this machine: its router, a simulated world over serial links, one
-        agent per copter from its own bundle (as its systemd unit starts it) and the coordinator, all over mutual
-        TLS with authentication and the ACL.
+@guarded
+def rehearse(
+    fleet_file: Path = typer.Option(..., "--fleet", help="fleet file (spoc.fleet/1), secure (spoc-fleet fleet init)"),
+    genome: Optional[Path] = typer.Option(None, "--genome", "-g", help="genome file (default: the fleet's, "
+                                          "else the shipped cohesive genome)"),
+    reference: bool = typer.Option(False, "--reference", help="fly the thesis's reference individual"),
+    ar: str = typer.Option("III", "--ar", help="AR function of --reference"),
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default the fleet's, "
+                                           "else the thesis's"),
+    duration: Optional[float] = typer.Option(None, "--duration", help="swarm phase in s (default: the mission's)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the simulated world"),
+    autopilot: Autopilot = typer.Option("ardupilot", "--autopilot", help="simulated identity"),
+    firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the flight controllers' firmware "
+                                      "(what the world serves and the bundles are made for)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder (default runs/rehearse-<time>)"),
+    fault: list[str] = typer.Option([], "--fault", help="kill-agent:ID@T or garbage:ID@T, ID the fleet's copter "
+                                    "id, T in s after the start (repeatable)"),
+    param_override: list[str] = typer.Option([], "--param-override", help="give copter ID's flight controller "
+                                             "another value, ID:NAME=VALUE (repeatable)"),
+    rerun: bool = typer.Option(False, "--rerun", help="watch it live in the rerun viewer (needs a display)"),
+    logs: bool = typer.Option(False, "--logs", help="keep the router's, world's and agents' logs in the run folder"),
+    arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="fly real ArduCopter SITL instances "
+                                              "(this build/sitl/bin/arducopter, their own physics) in place of "
+                                              "the simulated world, each loaded with its bundle's file"),
+    pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter's own parameter metadata "
+                                        "(apm.pdef.xml[.gz]): the files are made for exactly that firmware"),
+    sitl_defaults: Optional[Path] = typer.Option(None, "--sitl-defaults", help="ArduPilot's SITL defaults the "
+                                                 "instances boot with (default: copter.parm beside the binary or "
+                                                 "Tools/autotest/default_params/copter.parm of its source tree)"),
+    sitl_dir: Optional[Path] = typer.Option(None, "--sitl-dir", help="keep the SITL instances' working folders "
+                                            "(eeprom.bin, logs) here; given again, the copters boot as they "
+                                            "were left (default: a temporary folder)"),
+    missions: int = typer.Option(1, "--missions", help="fly this many missions in a row on the same SITL "
+                                 "instances (each arms from where the last left it); run folders OUT/mission-K"),
+    origin: Optional[str] = typer.Option(None, "--origin", help="LAT,LON,ALT of the fleet frame's origin for "
+                                         "--arducopter (default ArduPilot's SITL site CMAC)"),
+):
+    """Fly a real fleet's whole stack on this machine: its router, a simulated world over serial links, one
+    agent per copter from its own bundle (as its systemd unit starts it) and the coordinator, all over mutual
+    TLS with authentication and the ACL.
 
-        Same run folder as `fly --sim`; wall time (speed 1, as on hardware)."""
-        from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
-        from spoc_fleet.fly.launcher import Rehearsal, parse_fault, rehearse as run_rehearsal
+    Same run folder as `fly --sim`; wall time (speed 1, as on hardware)."""
+    from spoc_fleet.core.fleet import fleet_security_gaps, load_fleet
+    from spoc_fleet.fly.launcher import Rehearsal, parse_fault, rehearse as run_rehearsal
 
-        from .fly_cmd import FlightOutput, FlightSource, _progress, flight_run_folder
+    from .fly_cmd import FlightOutput, FlightSource, _progress, flight_run_folder
 
-        fl = load_fleet(fleet_file)
-        gaps = fleet_security_gaps(fl)
-        if gaps:
-            raise SpocInputError("--fleet", f"a rehearsal flies the fleet as deployed, over mutual TLS, auth and the "
-                                            f"ACL; this fleet lacks {'; '.join(gaps)} (make one: spoc-fleet fleet init)")
-        if fl.router is None or not fl.router.certificate:
-            raise SpocInputError("--fleet", "the fleet has no [router] certificate (spoc-fleet fleet init writes one)")
-        if genome is not None and reference:
-            raise SpocInputError("--genome/--reference", "give one of them")
-        parse_ar_function(ar, "--ar")
-        base = fleet_file.resolve().parent
-        if mission is None and fl.mission:
-            mission = base / fl.mission
-        if genome is None and not reference and fl.genome:
-            genome = base / fl.genome
-        m = load_mission(mission)
-        ids = [c.id for c in fl.copter]
-        if duration is not None and not duration > 0:
-            raise SpocInputError("--duration", f"must be > 0 (got {duration})")
-        if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
-            raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
-                                 f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
-        faults = [parse_fault(f, len(ids), ids) for f in fault]
-        if any(f.kind == "mute-ranges" for f in faults):
-            raise SpocInputError("--fault", "mute-ranges needs the world on Zenoh; in a rehearsal the copters read "
-                                            "their ranges from their flight controllers (use fly --sim)")
-        if any(f.kind == "freeze-agent" for f in faults):
-            raise SpocInputError("--fault", "freeze-agent needs the agents' test hook; a rehearsal starts them as "
-                                            "their systemd units do (use fly --sim)")
-        for o in param_override:
-            cid, _, rest = o.partition(":")
-            if "=" not in rest or not cid.isdigit() or int(cid) not in ids:
-                raise SpocInputError("--param-override", f"must look like {ids[0]}:SWARM_AP_PRM_A=3.5 with a copter "
-                                                         f"id of the fleet {ids} (got {o!r})")
-        m = m.with_changes(scenario={"swarm_size": len(ids)})
-        if missions < 1:
-            raise SpocInputError("--missions", f"must be at least 1 (got {missions})")
-        real = None
-        if arducopter is None:
-            for name, given in (("--pdef", pdef), ("--missions", missions > 1 or None),
-                                ("--sitl-defaults", sitl_defaults), ("--sitl-dir", sitl_dir), ("--origin", origin)):
-                if given is not None:
-                    raise SpocInputError(name, "is for real ArduCopter SITL instances: give --arducopter PATH too")
-        else:
-            if param_override:
-                raise SpocInputError("--param-override", "changes the simulated vehicles; with --arducopter each "
-                                                         "copter holds what its bundle's file says")
-            real = RealFirmware.check(arducopter, pdef, sitl_defaults, sitl_dir, origin, firmware, fl, m)
-            firmware = real.firmware
+    fl = load_fleet(fleet_file)
+    gaps = fleet_security_gaps(fl)
+    if gaps:
+        raise SpocInputError("--fleet", f"a rehearsal flies the fleet as deployed, over mutual TLS, auth and the "
+                                        f"ACL; this fleet lacks {'; '.join(gaps)} (make one: spoc-fleet fleet init)")
+    if fl.router is None or not fl.router.certificate:
+        raise SpocInputError("--fleet", "the fleet has no [router] certificate (spoc-fleet fleet init writes one)")
+    if genome is not None and reference:
+        raise SpocInputError("--genome/--reference", "give one of them")
+    parse_ar_function(ar, "--ar")
+    base = fleet_file.resolve().parent
+    if mission is None and fl.mission:
+        mission = base / fl.mission
+    if genome is None and not reference and fl.genome:
+        genome = base / fl.genome
+    m = load_mission(mission)
+    ids = [c.id for c in fl.copter]
+    if duration is not None and not duration > 0:
+        raise SpocInputError("--duration", f"must be > 0 (got {duration})")
+    if duration and duration * m.scenario.record_rate_hz + 1 < m.scenario.objective_window:
+        raise SpocInputError("--duration", f"must cover the {m.scenario.objective_window}-sample objective window "
+                             f"({(m.scenario.objective_window - 1) / m.scenario.record_rate_hz:g} s at least)")
+    faults = [parse_fault(f, len(ids), ids) for f in fault]
+    if any(f.kind == "mute-ranges" for f in faults):
+        raise SpocInputError("--fault", "mute-ranges needs the world on Zenoh; in a rehearsal the copters read "
+                                        "their ranges from their flight controllers (use fly --sim)")
+    if any(f.kind == "freeze-agent" for f in faults):
+        raise SpocInputError("--fault", "freeze-agent needs the agents' test hook; a rehearsal starts them as "
+                                        "their systemd units do (use fly --sim)")
+    for o in param_override:
+        cid, _, rest = o.partition(":")
+        if "=" not in rest or not cid.isdigit() or int(cid) not in ids:
+            raise SpocInputError("--param-override", f"must look like {ids[0]}:SWARM_AP_PRM_A=3.5 with a copter "
+                                                     f"id of the fleet {ids} (got {o!r})")
+    m = m.with_changes(scenario={"swarm_size": len(ids)})
+    if missions < 1:
+        raise SpocInputError("--missions", f"must be at least 1 (got {missions})")
+    real = None
+    if arducopter is None:
+        for name, given in (("--pdef", pdef), ("--missions", missions > 1 or None),
+                            ("--sitl-defaults", sitl_defaults), ("--sitl-dir", sitl_dir), ("--origin", origin)):
+            if given is not None:
+                raise SpocInputError(name, "is for real ArduCopter SITL instances: give --arducopter PATH too")
+    else:
+        if param_override:
+            raise SpocInputError("--param-override", "changes the simulated vehicles; with --arducopter each "
+                                                     "copter holds what its bundle's file says")
+        real = RealFirmware.check(arducopter, pdef, sitl_defaults, sitl_dir, origin, firmware, fl, m)
+        firmware = real.firmware
+    if missions > 1:
+        from spoc_fleet.fly.run_folder import check_out_dir
+
+        out = out or Path("runs") / f"rehearse-{_stamp()}"
+        check_out_dir(out)  # every mission's folder goes in it
+    extra = {"speed": 1.0, "seed": seed, "autopilot": autopilot, "firmware": firmware, "sim": real is None,
+             "rehearsal": True, "fleet": fl.name, "copter_ids": ids, "faults": [f.__dict__ for f in faults],
+             "security": "mutual TLS, user/password, ACL"}
+
+    def flight(sitls, k: int):
+        def run(g, gpath, mpath, log_dir, on_pose):
+            where = "the simulated world" if sitls is None else f"{len(ids)} ArduCopter SITL instances"
+            console.print(f"rehearsing fleet {fl.name!r}" + (f", mission {k} of {missions}" if missions > 1 else "")
+                          + f": {len(ids)} copters, AR {g.ar_function}, genome {g.sha256()[:12]}; router, {where}, "
+                          "agents and coordinator on this machine (wall time)")
+            return run_rehearsal(Rehearsal(fleet_path=fleet_file, genome=g, genome_path=gpath, mission=m,
+                                           mission_path=mpath, duration_s=duration or None, seed=seed,
+                                           autopilot=autopilot, faults=faults,
+                                           param_overrides=list(param_override), firmware=firmware, sitl=sitls,
+                                           reboot_names=real.reboot_names if real else frozenset(),
+                                           pdef=real.pdef if real else None),
+                                 progress=_progress, log_dir=log_dir, on_pose=on_pose)
+
+        folder = out if missions == 1 else out / f"mission-{k}"
         if missions > 1:
-            from spoc_fleet.fly.run_folder import check_out_dir
+            folder.parent.mkdir(parents=True, exist_ok=True)
+        info = {**extra, **({"mission_of": [k, missions]} if missions > 1 else {}),
+                **(real.summary(sitls) if real else {})}
+        src = FlightSource(False, fleet_file, mission, genome, reference, ar, duration, firmware)
+        flight_run_folder(src, FlightOutput(folder, rerun, logs), "rehearse", m, len(ids), run, info)
 
-            out = out or Path("runs") / f"rehearse-{_stamp()}"
-            check_out_dir(out)  # every mission's folder goes in it
-        extra = {"speed": 1.0, "seed": seed, "autopilot": autopilot, "firmware": firmware, "sim": real is None,
-                 "rehearsal": True, "fleet": fl.name, "copter_ids": ids, "faults": [f.__dict__ for f in faults],
-                 "security": "mutual TLS, user/password, ACL"}
+    if real is None:
+        flight(None, 1)
+        return
+    with real.instances(ids, _progress) as sitls:
+        for k in range(1, missions + 1):
+            flight(sitls, k)
 
-        def flight(sitls, k: int):
-            def run(g, gpath, mpath, log_dir, on_pose):
-                where = "the simulated world" if sitls is None else f"{len(ids)} ArduCopter SITL instances"
-                console.print(f"rehearsing fleet {fl.name!r}" + (f", mission {k} of {missions}" if missions > 1 else "")
-                              + f": {len(ids)} copters, AR {g.ar_function}, genome {g.sha256()[:12]}; router, {where}, "
-                              "agents and coordinator on this machine (wall time)")
-                return run_rehearsal(Rehearsal(fleet_path=fleet_file, genome=g, genome_path=gpath, mission=m,
-                                               mission_path=mpath, duration_s=duration or None, seed=seed,
-                                               autopilot=autopilot, faults=faults,
-                                               param_overrides=list(param_override), firmware=firmware, sitl=sitls,
-                                               reboot_names=real.reboot_names if real else frozenset(),
-                                               pdef=real.pdef if real else None),
-                                     progress=_progress, log_dir=log_dir, on_pose=on_pose)
 
-            folder = out if missions == 1 else out / f"mission-{k}"
-            if missions > 1:
-                folder.parent.mkdir(parents=True, exist_ok=True)
-            info = {**extra, **({"mission_of": [k, missions]} if missions > 1 else {}),
-                    **(real.summary(sitls) if real else {})}
-            src = FlightSource(False, fleet_file, mission, genome, reference, ar, duration, firmware)
-            flight_run_folder(src, FlightOutput(folder, rerun, logs), "rehearse", m, len(ids), run, info)
-
-        if real is None:
-            flight(None, 1)
-            return
-        with real.instances(ids, _progress) as sitls:
-            for k in range(1, missions + 1):
-                flight(sitls, k)
+def register(app: typer.Typer) -> None:
+    app.command("rehearse")(rehearse)
 
 
 def _stamp() -> str:
