@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from spoc_fleet.core.backend import BACKENDS
 from spoc_fleet.core.mission import load_mission
 
 
@@ -153,7 +154,7 @@ def test_version_choices_and_exit_codes_in_help():
         h = subprocess.run([sys.executable, *prog, "--help"], capture_output=True, text=True, timeout=120)
         assert "Exit status: 0 done" in h.stdout and "2 bad input" in h.stdout and "130 interrupted" in h.stdout
     h = run("evaluate", "--help")
-    assert "<batch|jsbsim|sitl>" in h.stdout
+    assert "<" + "|".join(BACKENDS) + ">" in h.stdout  # the choices are the backend table's rows
     genome = Path(__file__).resolve().parents[1] / "missions" / "genomes" / "reference-ARIII.json"
     bad = run("evaluate", genome, "--backend", "nope")
     assert bad.returncode == 2 and "--backend" in bad.stderr and "'batch', 'jsbsim', 'sitl'" in bad.stderr
