@@ -224,7 +224,7 @@ class Gap:
     sitl: dict = field(default_factory=dict)  # objective -> {"spearman", "max_rel_diff"} of sitl against JSBSim
     levels: dict = field(default_factory=dict)  # "lower~upper" -> objective -> rho (LEVELS: adjacent and vs batch)
     wall_s: dict = field(default_factory=dict)  # backend label -> wall seconds of its evaluation
-    refused: dict = field(default_factory=dict)  # genome sha256 -> why the real firmware would not fly it
+    refused: dict = field(default_factory=dict)  # genome sha256 -> why the real firmware did not fly it
 
 
 # The levels of the reality gap, bottom to top: the batch simulator (calibrated), the JSBSim backend, the
@@ -316,7 +316,7 @@ def reality_gap(genomes, truth: Mission, fast: dict, repeats: int, seed: int, wo
             try:
                 (r,) = evaluate([g], truth, repeats, seed, "ardupilot", workers, backend_options=ardupilot,
                                 progress=said)
-            except FirmwareRefused as exc:
+            except (FirmwareRefused, RuntimeError) as exc:  # refused, or a flight that failed twice (said)
                 refused[g.sha256()] = str(exc)
                 if progress is not None:
                     progress("ardupilot", (i + 1) * repeats, len(genomes) * repeats, f"genome {i + 1}: {exc}")

@@ -15,9 +15,11 @@ gap (`calibrate --reality-gap N --arducopter PATH`), not for evolving.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Sequence
@@ -31,6 +33,7 @@ from .arducopter import ENV_VAR, HOW_TO_BUILD
 
 log = logging.getLogger("spoc_fleet.fly.ardupilot_backend")
 ARM_REFUSED = "arm refused by the flight controller"  # the agent's words for a refused MAV_CMD_COMPONENT_ARM_DISARM
+LINK_LOST = "MAVLink link lost"  # the agent's words when MAVSDK stops hearing its firmware (starved under load)
 ATTEMPTS = 2  # a run whose fleet failed to fly (a firmware that died, a copter that never got ready) flies again once
 
 
@@ -98,8 +101,10 @@ def _fly_once(genome, mission, seed, swarm_size, arducopter, pdef):
     fw = _firmware(_binary(arducopter), Path(pdef) if pdef is not None else None)
     with lockstep_flight(genome, arducopter_mission(mission), seed, swarm_size, "spoc-ardupilot-") as (cfg, tmp):
         t0 = time.monotonic()
-        # SIGINT/SIGTERM cancel the flight: the agents land, every process goes, exit 130
-        record = run_async(fly_sim_arducopter(cfg, fw, tmp, progress=lambda text: None))
+        # SIGINT/SIGTERM cancel the flight: the agents land, every process goes, exit 130. pymavlink (the
+        # parameter load, its reboot) prints link notes with print(): stdout is the command's (`evaluate --json`)
+        with contextlib.redirect_stdout(sys.stderr):
+            record = run_async(fly_sim_arducopter(cfg, fw, tmp, progress=lambda text: None))
     wall_s = time.monotonic() - t0
     deaths = (getattr(record, "firmware", None) or {}).get("deaths")
     if deaths:
@@ -110,9 +115,11 @@ def _fly_once(genome, mission, seed, swarm_size, arducopter, pdef):
             f"{clock.get('sim_per_wall') or 0:.2f}x real time")
     end_s = record.start_sim_s + float(record.times_s[-1])
     faults = [e for e in record.events if e["level"] != "info" and record.start_sim_s <= e["time_s"] <= end_s]
-    if faults:  # what went wrong while the objectives were recorded (a link lost, a failsafe)
-        note += "; in the swarm phase: " + ", ".join(f"{e['source']} {e['text']} at "
-                                                    f"{e['time_s'] - record.start_sim_s:.1f} s" for e in faults[:3])
+    said = ", ".join(f"{e['source']} {e['text']} at {e['time_s'] - record.start_sim_s:.1f} s" for e in faults[:3])
+    if any(LINK_LOST in e["text"] for e in faults):  # an agent stopped flying: not the genome's flight
+        raise RuntimeError(f"ardupilot run (seed {seed}): an agent lost its MAVLink link in the swarm phase ({said})")
+    if faults:  # what else went wrong while the objectives were recorded
+        note += f"; in the swarm phase: {said}"
     return (*run_of(record, f"ardupilot run (seed {seed})"), note)
 
 
