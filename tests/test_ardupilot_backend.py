@@ -201,3 +201,30 @@ def _firmware_running(marker: str) -> bool:
         except OSError:
             continue
     return False
+
+
+def test_a_signal_that_stopped_a_flight_exits_130_whatever_the_flight_then_says():
+    """A flight that turns its cancel into another error ("the fleet did not get ready") was stopped by the
+    signal all the same: run_async exits 130, so an evaluation does not fly its next run (seen: SIGTERM to a
+    real-firmware reality gap, which flew on); without a signal the error is the caller's."""
+    import asyncio
+    import threading
+
+    from spoc_fleet.core.cli import run_async
+
+    async def flight():
+        try:
+            await asyncio.sleep(30)
+        except asyncio.CancelledError:
+            raise RuntimeError("copter 0 failed before take-off") from None
+
+    threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()
+    with pytest.raises(SystemExit) as exc:
+        run_async(flight())
+    assert exc.value.code == 130
+
+    async def fails():
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        run_async(fails())

@@ -89,18 +89,23 @@ def run_async(coro, first_signal=None):
     async def main():
         task = asyncio.ensure_future(coro)
         loop = asyncio.get_running_loop()
-        seen = []
+        seen, cancelled = [], []
 
         def on_signal():
             seen.append(1)
             if not (first_signal is not None and len(seen) == 1 and first_signal()):
+                cancelled.append(1)
                 task.cancel()
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal)
         try:
             return await task
-        except asyncio.CancelledError:
+        except (asyncio.CancelledError, Exception):
+            # a coroutine that turned the cancel into another error (a flight that reports "did not get ready")
+            # was still stopped by the signal: exit 130, or a caller would go on (the next run of an evaluation)
+            if not cancelled and not isinstance(sys.exc_info()[1], asyncio.CancelledError):
+                raise
             err_console.print("interrupted: stopped every process this run started")
             raise SystemExit(EXIT_INTERRUPTED) from None
 
