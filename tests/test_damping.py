@@ -187,3 +187,15 @@ def test_the_jsbsim_backend_flies_the_cohesive_genome_cohesively(mission):
 
     rs = evaluate([load_genome(COHESIVE)], mission, repeats=3, seed=0, backend="jsbsim", workers=1)[0]
     assert not rs.collided.any() and rs.success.all()
+
+
+def test_ideal_fidelity_divides_the_velocity_by_one_plus_the_damping(mission):
+    """Single-integrator kinematics (velocity = force, 1 m/s per N): force - c v = v gives v = force / (1 + c)."""
+    from sim_bridge.batch.simulator import simulate
+
+    m = mission.with_changes(simulator={"fidelity": "ideal"}, scenario={"swarm_size": 1, "swarm_phase_s": 3.0})
+    g = reference_genome("I")
+    free, damped = (simulate([g.model_copy(update={"damping_n_s_per_m": c})], m, [1]).positions_ned[0, :, 0, :2]
+                    for c in (0.0, 1.5))
+    np.testing.assert_allclose(damped[-1] - damped[0], (free[-1] - free[0]) / 2.5, rtol=1e-9)
+    assert np.linalg.norm(free[-1] - free[0]) > 2.0  # the lone leader moved (1 N for 3 s)

@@ -4,7 +4,7 @@ Each control tick: cone sensing with sonar noise and dropouts -> AR behaviour ->
 force / mass -> limit -> latency buffer. Each physics step: the delayed command is followed with
 a first-order lag, linear drag and an Ornstein-Uhlenbeck gust; speed limit; collisions by centre
 distance. All of it runs in one compiled call (`episode.run_episodes`). `fidelity = "ideal"` is
-single-integrator kinematics (velocity = summed force) with every other copter sensed at its true
+single-integrator kinematics (velocity = summed force, over 1 + the damping gene) with every other copter sensed at its true
 distance and bearing, for analytical checks (numpy).
 
 Every run's randomness is a function of its own seed and counters (`rng`), so a batch equals the
@@ -120,6 +120,8 @@ def _ideal(genes: GenomeArrays, mission: Mission, pos, ticks, substeps, record_e
         for sub in range(substeps):  # an accurate ODE
             dist, det, syaw = true_neighbours(pos, yaw)
             vel = swarm_force(genes.ar_id, genes.pa, genes.pb, genes.pc, dist, det, yaw[..., None] + syaw, leader)
+            # the damping gene: velocity = force - c x velocity (1 m/s per N), so velocity = force / (1 + c)
+            vel = vel / (1.0 + genes.damping_n_s_per_m)[:, None, None]
             pos[..., :2] += vel * dt
             hit = collisions(pos, mission) & ~collided
             first_collision[hit] = (k * substeps + sub + 1) * dt
