@@ -166,7 +166,7 @@ def test_calibrate_reality_gap_with_the_real_firmware_as_the_top_level(tmp_path,
     out = r.stdout.replace("\n", " ")
     for pair in ("after_jsbsim", "jsbsim_ardupilot", "after_ardupilot"):
         assert re.search(rf"level_{pair}_aggregation_spearman=-?[0-9.]+|level_{pair}_aggregation_spearman=nan", out)
-    assert "ardupilot: run 3/3" in out
+    assert "ardupilot: genome 3/3, run 1/1 (genome" in " ".join(r.stdout.split())  # rich wraps where it likes
     assert fig.stat().st_size > 10_000 and fig.read_bytes()[:4] == b"\x89PNG"
     assert leftovers(str(tmp_path)) == []
 
