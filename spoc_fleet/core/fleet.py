@@ -313,12 +313,16 @@ def check_homes(ids, homes_ne_m, mission) -> None:
     collision on the record before anything flew (each copter's pose is its own local position + its `home_ne_m`)."""
     import numpy as np
 
+    from spoc_fleet.core.episode import centres_collide
+
     h = np.asarray(homes_ne_m, float).reshape(-1, 2)
-    d = np.hypot(*(h[:, None, :] - h[None, :, :]).transpose(2, 0, 1))
+    dx, dy = (h[:, None, :] - h[None, :, :]).transpose(2, 0, 1)
+    d = np.hypot(dx, dy)
     lim = mission.vehicle.collision_distance_m
+    close = centres_collide(dx, dy, lim)  # the one collision rule
     for a in range(len(h)):
         for b in range(a + 1, len(h)):
-            if d[a, b] < lim:
+            if close[a, b]:
                 raise SpocInputError("home_ne_m", f"copters {ids[a]} and {ids[b]} stand {d[a, b]:.2f} m apart "
                                      f"({tuple(h[a])} and {tuple(h[b])}), closer than the collision distance "
                                      f"{lim:g} m: give each [[copter]] its own home_ne_m (its place in the "
