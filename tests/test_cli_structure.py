@@ -28,7 +28,7 @@ def _callbacks(cmd, path=()):
 
 
 @pytest.mark.parametrize("name", ["evolve", "campaign", "compare", "explore", "report", "baseline", "fly", "sim",
-                                  "rehearse", "router", "fleet", "genome"])
+                                  "rehearse", "router", "fleet", "genome", "evaluate", "calibrate"])
 def test_commands_are_module_level_functions(name):
     for path, cb in _callbacks(load_command(name), (name,)):
         assert "<locals>" not in cb.__qualname__, (path, cb.__qualname__)

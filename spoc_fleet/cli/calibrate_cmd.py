@@ -22,89 +22,91 @@ GAP_SCHEMA = "spoc.reality-gap/1"
 MAX_GAP_GENOMES = 1000
 
 
+@guarded
+def calibrate_cmd(
+    mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
+    settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
+                                       help="change one mission field, e.g. scenario.swarm_size=3 (repeatable; "
+                                            "VALUE is a TOML scalar, validated like the file)"),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="write the calibrated mission (TOML)"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="step responses before/after the fit (PNG/SVG/PDF)"),
+    reality_gap: int = typer.Option(0, "--reality-gap", help="also evaluate N random genomes on both backends "
+                                    "and print the Spearman rank correlation per objective (0 = no)"),
+    repeats: int = typer.Option(20, "--repeats", "-n", help="reality gap: runs per genome and backend (fewer make "
+                                 "the per-genome means too noisy to rank: see the printed ceiling)"),
+    seed: int = typer.Option(0, "--seed", help="reality gap: seed of the genomes and of the repeats"),
+    sitl: bool = typer.Option(False, "--sitl", help="reality gap: also fly every run through the whole fleet "
+                              "stack (evaluate --backend sitl: world, agent processes, coordinator; slow)"),
+    workers: int = typer.Option(0, "--workers", help="reality gap: processes (0 = one per core)"),
+    figure: Optional[Path] = typer.Option(None, "--figure", help="reality gap: scatter batch vs JSBSim per "
+                                          "objective, e.g. docs/figures/reality-gap.png"),
+    gap_json: Optional[Path] = typer.Option(None, "--gap-json", help="reality gap: per-genome means and "
+                                            "correlations as JSON (spoc.reality-gap/1)"),
+    arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="reality gap: also fly every run on "
+                                              "this real ArduCopter SITL binary (evaluate --backend ardupilot: "
+                                              "the top level; minutes per run)"),
+    pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
+                                        "(apm.pdef.xml[.gz]); default the one beside the binary"),
+):
+    """Fit latency, lag, acceleration/speed limits and drag to JSBSim step responses; print the fit error."""
+    if reality_gap < 0 or reality_gap == 1 or reality_gap > MAX_GAP_GENOMES:
+        raise SpocInputError("--reality-gap", f"must be 0 (off) or 2 to {MAX_GAP_GENOMES} genomes "
+                                              f"(got {reality_gap})")
+    if repeats < 1:
+        raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
+    check_workers(workers)
+    if not reality_gap and sitl:
+        raise SpocInputError("--sitl", "only with --reality-gap N")
+    if not reality_gap and (figure is not None or gap_json is not None):
+        raise SpocInputError("--figure/--gap-json", "only with --reality-gap N")
+    if not reality_gap and arducopter is not None:
+        raise SpocInputError("--arducopter", "only with --reality-gap N")
+    if pdef is not None and arducopter is None:
+        raise SpocInputError("--pdef", "only with --arducopter PATH")
+    for p, name in ((output, "--output"), (plot, "--plot"), (figure, "--figure"), (gap_json, "--gap-json")):
+        if p is not None:
+            check_writable(p, name)
+    m = apply_settings(load_mission(mission), settings)
+    from spoc_fleet.calibration import calibrate, calibrated_mission, plot_fit
+    from sim_bridge.jsbsim_backend import validate
+
+    validate([], m, 1)
+    firmware = None
+    if arducopter is not None:  # the binary, its facts or metadata, the mission's swarm: before anything starts
+        from spoc_fleet.core.backend import backend
+
+        firmware = {k: v for k, v in (("arducopter", arducopter), ("pdef", pdef)) if v is not None}
+        backend("ardupilot", firmware).validate([], m, m.scenario.swarm_size)
+    src = str(mission) if mission is not None else f"{default_mission_path().stem} (shipped)"
+    with console.status("flying the JSBSim FINken through the step program and fitting", spinner="dots"):
+        fit = calibrate(m)
+    cal = calibrated_mission(m, fit, spoc_fleet.__version__)
+
+    t = Table(title=f"batch simulator [simulator] fitted to JSBSim ({src})")
+    t.add_column("setting")
+    t.add_column("mission", justify="right")
+    t.add_column("calibrated", justify="right")
+    for k in fit.before:
+        t.add_row(k, f"{fit.before[k]:g}", f"{fit.after[k]:g}")
+    console.print(t)
+    console.print(f"fit error (RMS velocity over the step program): before {fit.rms_before_mps:.4f} m/s, "
+                  f"after {fit.rms_after_mps:.4f} m/s")
+    if output is not None:
+        header = (f"# Written by spoc-fleet {spoc_fleet.__version__} calibrate from {src}.\n"
+                  f"# [simulator] latency/lag/limits/drag fitted to the JSBSim FINken's acceleration-setpoint\n"
+                  f"# steps: RMS velocity error {fit.rms_before_mps:.4f} -> {fit.rms_after_mps:.4f} m/s.\n")
+        write_text_atomic(output, header + cal.to_toml(), "--output")
+        console.print(f"wrote {output}")
+    if plot is not None:
+        plot_fit(fit, plot, f"batch simulator fitted to JSBSim acceleration-setpoint steps ({m.name})")
+        console.print(f"wrote {plot}")
+    if reality_gap:
+        _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json, sitl,
+             firmware, settings)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("calibrate")
-    @guarded
-    def calibrate_cmd(
-        mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
-        settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
-                                           help="change one mission field, e.g. scenario.swarm_size=3 (repeatable; "
-                                                "VALUE is a TOML scalar, validated like the file)"),
-        output: Optional[Path] = typer.Option(None, "--output", "-o", help="write the calibrated mission (TOML)"),
-        plot: Optional[Path] = typer.Option(None, "--plot", help="step responses before/after the fit (PNG/SVG/PDF)"),
-        reality_gap: int = typer.Option(0, "--reality-gap", help="also evaluate N random genomes on both backends "
-                                        "and print the Spearman rank correlation per objective (0 = no)"),
-        repeats: int = typer.Option(20, "--repeats", "-n", help="reality gap: runs per genome and backend (fewer make "
-                                     "the per-genome means too noisy to rank: see the printed ceiling)"),
-        seed: int = typer.Option(0, "--seed", help="reality gap: seed of the genomes and of the repeats"),
-        sitl: bool = typer.Option(False, "--sitl", help="reality gap: also fly every run through the whole fleet "
-                                  "stack (evaluate --backend sitl: world, agent processes, coordinator; slow)"),
-        workers: int = typer.Option(0, "--workers", help="reality gap: processes (0 = one per core)"),
-        figure: Optional[Path] = typer.Option(None, "--figure", help="reality gap: scatter batch vs JSBSim per "
-                                              "objective, e.g. docs/figures/reality-gap.png"),
-        gap_json: Optional[Path] = typer.Option(None, "--gap-json", help="reality gap: per-genome means and "
-                                                "correlations as JSON (spoc.reality-gap/1)"),
-        arducopter: Optional[Path] = typer.Option(None, "--arducopter", help="reality gap: also fly every run on "
-                                                  "this real ArduCopter SITL binary (evaluate --backend ardupilot: "
-                                                  "the top level; minutes per run)"),
-        pdef: Optional[Path] = typer.Option(None, "--pdef", help="--arducopter: the binary's parameter metadata "
-                                            "(apm.pdef.xml[.gz]); default the one beside the binary"),
-    ):
-        """Fit latency, lag, acceleration/speed limits and drag to JSBSim step responses; print the fit error."""
-        if reality_gap < 0 or reality_gap == 1 or reality_gap > MAX_GAP_GENOMES:
-            raise SpocInputError("--reality-gap", f"must be 0 (off) or 2 to {MAX_GAP_GENOMES} genomes "
-                                                  f"(got {reality_gap})")
-        if repeats < 1:
-            raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
-        check_workers(workers)
-        if not reality_gap and sitl:
-            raise SpocInputError("--sitl", "only with --reality-gap N")
-        if not reality_gap and (figure is not None or gap_json is not None):
-            raise SpocInputError("--figure/--gap-json", "only with --reality-gap N")
-        if not reality_gap and arducopter is not None:
-            raise SpocInputError("--arducopter", "only with --reality-gap N")
-        if pdef is not None and arducopter is None:
-            raise SpocInputError("--pdef", "only with --arducopter PATH")
-        for p, name in ((output, "--output"), (plot, "--plot"), (figure, "--figure"), (gap_json, "--gap-json")):
-            if p is not None:
-                check_writable(p, name)
-        m = apply_settings(load_mission(mission), settings)
-        from spoc_fleet.calibration import calibrate, calibrated_mission, plot_fit
-        from sim_bridge.jsbsim_backend import validate
-
-        validate([], m, 1)
-        firmware = None
-        if arducopter is not None:  # the binary, its facts or metadata, the mission's swarm: before anything starts
-            from spoc_fleet.core.backend import backend
-
-            firmware = {k: v for k, v in (("arducopter", arducopter), ("pdef", pdef)) if v is not None}
-            backend("ardupilot", firmware).validate([], m, m.scenario.swarm_size)
-        src = str(mission) if mission is not None else f"{default_mission_path().stem} (shipped)"
-        with console.status("flying the JSBSim FINken through the step program and fitting", spinner="dots"):
-            fit = calibrate(m)
-        cal = calibrated_mission(m, fit, spoc_fleet.__version__)
-
-        t = Table(title=f"batch simulator [simulator] fitted to JSBSim ({src})")
-        t.add_column("setting")
-        t.add_column("mission", justify="right")
-        t.add_column("calibrated", justify="right")
-        for k in fit.before:
-            t.add_row(k, f"{fit.before[k]:g}", f"{fit.after[k]:g}")
-        console.print(t)
-        console.print(f"fit error (RMS velocity over the step program): before {fit.rms_before_mps:.4f} m/s, "
-                      f"after {fit.rms_after_mps:.4f} m/s")
-        if output is not None:
-            header = (f"# Written by spoc-fleet {spoc_fleet.__version__} calibrate from {src}.\n"
-                      f"# [simulator] latency/lag/limits/drag fitted to the JSBSim FINken's acceleration-setpoint\n"
-                      f"# steps: RMS velocity error {fit.rms_before_mps:.4f} -> {fit.rms_after_mps:.4f} m/s.\n")
-            write_text_atomic(output, header + cal.to_toml(), "--output")
-            console.print(f"wrote {output}")
-        if plot is not None:
-            plot_fit(fit, plot, f"batch simulator fitted to JSBSim acceleration-setpoint steps ({m.name})")
-            console.print(f"wrote {plot}")
-        if reality_gap:
-            _gap(m, cal, src, reality_gap, repeats, seed, workers or os.cpu_count() or 1, figure, gap_json, sitl,
-                 firmware, settings)
+    app.command("calibrate")(calibrate_cmd)
 
 
 def _gap(m, cal, src, n, repeats, seed, workers, figure, gap_json, sitl=False, firmware=None, settings=()) -> None:
