@@ -107,6 +107,7 @@ def watched_sitl(arducopter, arducopter_defaults, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_the_agent_arms_from_any_mode_a_flight_or_a_pilot_leaves(watched_sitl, ref3, mission, tmp_path):
     """BRAKE (MAVSDK's offboard.stop()), LAND (a landing, or a dead agent's GCS failsafe), LOITER, STABILIZE,
     ALT_HOLD: each mission switches to GUIDED, waits for the firmware's pre-arm checks, arms, takes off, flies its
@@ -141,6 +142,7 @@ def test_the_agent_arms_from_any_mode_a_flight_or_a_pilot_leaves(watched_sitl, r
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_a_copter_whose_arming_is_refused_stops_the_fleet_within_5_s(arducopter, arducopter_defaults, ref3, mission,
                                                                        tmp_path):
     """A real ArduCopter with a rangefinder that is not there (MaxBotix I2C at 0x72: SITL simulates 0x70/0x71 only)

@@ -111,6 +111,7 @@ def test_the_default_genome_of_fly_sim_is_the_shipped_cohesive_one_and_installed
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_fly_sim_without_a_genome_flies_the_cohesive_genome_cohesively(tmp_path):
     """The README's first command: `fly --sim` with no --genome flies the shipped cohesive genome (7 copters, the
     thesis mission, 60 s) and the flight is cohesive flight; --reference flies the thesis's reference instead."""

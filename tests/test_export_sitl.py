@@ -120,6 +120,7 @@ def _wait_ready_and_arm(conn, arm_timeout_s: float, ready_timeout_s: float = 300
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_the_sitl_file_arms_in_guided_and_differs_only_in_the_sonar_types(arducopter, arducopter_defaults,
                                                                           arducopter_pdef, tmp_path):
     pdef = load_pdef(arducopter_pdef)
@@ -145,6 +146,7 @@ def test_the_sitl_file_arms_in_guided_and_differs_only_in_the_sonar_types(arduco
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_the_real_file_does_not_arm_in_sitl(arducopter, arducopter_defaults, arducopter_pdef, tmp_path):
     """Why --sitl exists: SITL cannot simulate the real file's third and later MaxBotix sonars."""
     export(tmp_path, "real.param", "--pdef", str(arducopter_pdef))

@@ -202,6 +202,7 @@ def test_reply_is_the_specific_force_in_the_body_frame():
 
 # ---- real firmware, end to end --------------------------------------------------------------------------------
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter, arducopter_pdef):
     r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
             "--speed", 0, "--seed", 5)
@@ -218,6 +219,7 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter, arducopter_pdef):
     r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 10,
             "--speed", 0, "--fault", "kill-firmware:1@3")
@@ -235,6 +237,7 @@ def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arducopter_pdef):
     p = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 60,
             "--speed", 0, wait=False)
@@ -261,6 +264,7 @@ def _trace(run: Path) -> list[dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_the_same_seed_boots_the_same_until_the_first_command(tmp_path, arducopter, arducopter_pdef):
     """The file is loaded on the bench (its reboot there), the flight's firmwares boot from that eeprom at the world's
     first frame: two runs of one seed are the same frame state for frame state (the world's trace, exact) from the

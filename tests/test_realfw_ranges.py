@@ -56,6 +56,7 @@ def firmwares_on_one_world(arducopter, pdef, mission, genome, tmp_path, n: int =
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_the_firmwares_distance_sensors_carry_the_worlds_ranges_to_the_agents_reader(tmp_path, arducopter,
                                                                                    arducopter_pdef, noiseless):
     from spoc_fleet.fly.firmware import DistanceSensorMap

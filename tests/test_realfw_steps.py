@@ -232,6 +232,7 @@ GAPS = {("yaw", "overshoot_pct"): 20.0, ("accel", "overshoot_pct"): 15.0, ("yaw"
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_yaw_and_lateral_acceleration_steps_real_firmware_against_the_simulated_vehicle(tmp_path, arducopter,
                                                                                         arducopter_pdef, mission):
     genome = reference_genome()

@@ -106,6 +106,7 @@ def test_copters_standing_on_each_other_are_bad_input(tmp_path, lab, arducopter,
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_three_real_arducopters_rehearse_twice_on_the_same_instances(tmp_path, lab, arducopter, arducopter_pdef,
                                                                       arducopter_defaults):
     out, sitl_dir = tmp_path / "run", tmp_path / "sitl"
@@ -153,6 +154,7 @@ def test_three_real_arducopters_rehearse_twice_on_the_same_instances(tmp_path, l
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_ctrl_c_stops_every_sitl_agent_and_router(tmp_path, arducopter, arducopter_pdef, arducopter_defaults):
     r = spoc("fleet", "init", "--name", "lab", "--copters", 2, "-o", tmp_path / "lab", "--router-host", "127.0.0.1")
     assert r.returncode == 0, r.stderr
@@ -184,6 +186,7 @@ def test_ctrl_c_stops_every_sitl_agent_and_router(tmp_path, arducopter, arducopt
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_a_second_command_on_the_kept_sitl_folders_finds_the_copters_as_left(tmp_path, arducopter, arducopter_pdef,
                                                                             arducopter_defaults):
     """--sitl-dir: a user's next rehearsal boots the same copters (their eeprom: ids and parameters as loaded)."""
