@@ -34,14 +34,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spoc_fleet.core.constants import GRAVITY_MPS2 as GRAVITY
-from spoc_fleet.core.episode import collided_now
+from spoc_fleet.core.episode import collided_now, formation
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.messages import (PoseMessage, SimControlMessage, StatusMessage, check_fleet_name, copter_key,
                                       decode_lockstep, sim_control_key)
 
 from .ardupilot_json import (BASE_PORT, MalformedPacket, launch_line, motor_commands, parse_servo_packet,
                              quaternion_from_rpy)
-from spoc_fleet.core.episode import formation
 from .ranges import RangeService
 
 log = logging.getLogger("sim_bridge.json_world")
@@ -71,7 +70,7 @@ RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
 BOOT_DONE_PHASES = ("ready", "error", "landed")
-# `--trace FILE`: one row per copter per sonar sample (10 Hz) from the first frame on; tick -1 = before lockstep,
+# `--json-trace FILE`: one row per copter per sonar sample (10 Hz) from the first frame on; tick -1 = before lockstep,
 # restarts = how often its firmware re-executed so far, pwm_max_us = its highest motor output; states exact (repr)
 TRACE_COLUMNS = ("time_s", "tick", "copter", "restarts", "pwm_max_us", "north_m", "east_m", "down_m", "vn_mps",
                  "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad")
