@@ -70,6 +70,9 @@ RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
 BOOT_DONE_PHASES = ("ready", "error", "landed")
+# with the relay (sim_bridge.serial_relay) the ticks start once every agent has read its firmware's parameters: the
+# agents then arm, take off and climb on ticks, each command delivered while the clock stands
+RELAY_BOOT_DONE_PHASES = ("preflight", "takeoff", *BOOT_DONE_PHASES)
 # `--json-trace FILE`: one row per copter per sonar sample (10 Hz) from the first frame on; tick -1 = before lockstep,
 # restarts = how often its firmware re-executed so far, pwm_max_us = its highest motor output; states exact (repr)
 TRACE_COLUMNS = ("time_s", "tick", "copter", "restarts", "pwm_max_us", "north_m", "east_m", "down_m", "vn_mps",
@@ -352,8 +355,9 @@ class JsonWorldRuntime:
     """The world's loop with the bus: ranges and poses at the sonar rate, the boot, then lockstep ticks."""
 
     def __init__(self, world: JsonWorld, session=None, fleet: str = "sim", lockstep: bool = False,
-                 grace_s: float = 10.0, coordinator: bool = True, trace_path=None):
+                 grace_s: float = 10.0, coordinator: bool = True, trace_path=None, relay=None):
         check_fleet_name(fleet)
+        self.relay = relay  # sim_bridge.serial_relay.SerialRelay: each agent's MAVLink to its firmware, or None
         self._trace = None
         if trace_path is not None:  # every copter's state at every sonar sample, boot included (TRACE_COLUMNS)
             self._trace = open(trace_path, "w", buffering=1 << 16)
@@ -393,8 +397,22 @@ class JsonWorldRuntime:
                 log.warning("copter %d: its firmware process exited (the launcher says): not waiting for it", i)
 
     def boot_done(self) -> bool:
-        return len(self._phases) >= self.world.n and all(
-            self._phases.get(i) in BOOT_DONE_PHASES for i in range(self.world.n))
+        done = RELAY_BOOT_DONE_PHASES if self.relay is not None else BOOT_DONE_PHASES
+        return len(self._phases) >= self.world.n and all(self._phases.get(i) in done for i in range(self.world.n))
+
+    def _stand(self, t: float) -> None:
+        """Stand at this tick until every live participant answered it; with the relay, until what each agent's
+        answer names has come, then write every agent's bytes of this tick to its firmware (before any reply)."""
+        from spoc_fleet.core.messages import copter_participant
+
+        eps = self.relay.endpoints if self.relay is not None else []
+        for e in eps:  # ticked while its agent is in lockstep: what it sends waits for a standing clock
+            e.ticked = copter_participant(e.copter_id) in self.gate.live and not e.lockstep_out
+        answers = self.gate.wait(self.ticks, t, eps, (), self._stop, self.world.collision_s)
+        for e in eps:
+            a = answers.get(copter_participant(e.copter_id))
+            e.release(a.setpoint_ned if a is not None else None)
+            e.ticked = copter_participant(e.copter_id) in self.gate.live and not e.lockstep_out
 
     def stop(self) -> None:
         self._stop.set()
@@ -421,6 +439,10 @@ class JsonWorldRuntime:
         """Serve the firmwares until stop(), `duration_s` of sim time, or every firmware is gone."""
         w, stop = self.world, self._stop
         wall0 = sim0 = None
+        if self.relay is not None:  # the first frame waits for every agent: their start-up takes no sim time
+            log.warning("waiting for every agent to connect to its relay before the first frame")
+            if not self.relay.wait_connected(stop):
+                return
         while not stop.is_set():
             if not w.wait_frames(stop):
                 break
@@ -447,7 +469,7 @@ class JsonWorldRuntime:
                         self.booting = False
                         log.warning("every agent is %s at sim time %.2f s: lockstep ticks from here",
                                     "/".join(sorted(set(self._phases.values()))), t)
-                    self.gate.wait(self.ticks, t, [], (), stop, w.collision_s)
+                    self._stand(t)
                     w.collision_s = None
                     self.ticks += 1
                     if not self.gate.active:
@@ -472,6 +494,8 @@ class JsonWorldRuntime:
                     pass
         if self.gate is not None:
             self.gate.close()
+        if self.relay is not None:
+            self.relay.close()
         self.world.close()
 
     def stats(self) -> dict:
@@ -479,6 +503,8 @@ class JsonWorldRuntime:
         out["ticks"] = self.ticks
         if self.gate is not None:
             out["lockstep"] = {"dropped": list(self.gate.dropped), "waited_wall_s": round(self.gate.waited_wall_s, 3)}
+        if self.relay is not None:
+            out["relay"] = self.relay.stats()
         return out
 
 
@@ -494,7 +520,8 @@ def rangefinder_genes(genome: Genome, firmware: str) -> list[int | None]:
 def json_world_command(genome_path, mission_path, copters: int = 1, instance: int = 0, free_ports: bool = False,
                        seed: int = 0, speed: float = 0.0, fleet: str = "sim", zenoh_connect=(), zenoh_listen=(),
                        zenoh: bool = True, lockstep: bool = False, grace_s: float = 10.0, coordinator: bool = True,
-                       duration_s: float = 0.0, firmware: str = "copter-4.7", trace_path=None) -> dict:
+                       duration_s: float = 0.0, firmware: str = "copter-4.7", trace_path=None,
+                       relay_ports: list[int] | None = None) -> dict:
     """`spoc-fleet sim --backend ardupilot-json`: one world for `copters` JSON firmwares until SIGINT/SIGTERM (or
     `duration_s` of sim time). Prints one line per copter naming its UDP port (`--sim-port-out` of its firmware)."""
     import json
@@ -514,6 +541,9 @@ def json_world_command(genome_path, mission_path, copters: int = 1, instance: in
         raise SpocInputError("--instance", f"must lie in [0, {top}] (UDP 9002 + 10 x instance, one per copter)")
     if not duration_s >= 0:
         raise SpocInputError("--duration", f"must be >= 0 (got {duration_s})")
+    if relay_ports and (len(relay_ports) != copters or not all(0 < p < 65536 for p in relay_ports)):
+        raise SpocInputError("--json-relay", f"needs one TCP port (1..65535) per copter ({copters}), got "
+                                             f"{','.join(map(str, relay_ports))}")
     m = load_mission(mission_path)
     g = load_genome(genome_path, m.sensors)
     validate([g], m, copters)
@@ -529,11 +559,18 @@ def json_world_command(genome_path, mission_path, copters: int = 1, instance: in
         from spoc_fleet.core.bus import open_session
 
         session = open_session(tuple(zenoh_listen), tuple(zenoh_connect))
-    rt = JsonWorldRuntime(world, session, fleet, lockstep, grace_s, coordinator, trace_path)
+    relay = None
+    if relay_ports:
+        from .serial_relay import SerialRelay
+
+        relay = SerialRelay(relay_ports)
+    rt = JsonWorldRuntime(world, session, fleet, lockstep, grace_s, coordinator, trace_path, relay)
     old = {s: signal.signal(s, lambda _s, _f: rt.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for i, p in enumerate(world.ports):
             print(f"copter {i}: json udp 127.0.0.1:{p}")
+        for i, p in enumerate(relay.ports if relay is not None else ()):
+            print(f"relay {i}: tcp 127.0.0.1:{p} (MAVLink to the firmware's TCP {relay_ports[i]})")
         how = ("arducopter --model JSON:127.0.0.1 ... --sim-port-out PORT (each copter's port above)" if free_ports
                else "; ".join(launch_line(instance + k) for k in range(copters)))
         print(f"ardupilot-json: {copters} FINkens, {1 / world.dt_s:g} Hz frames (genome {g.sha256()[:12]}, mission "

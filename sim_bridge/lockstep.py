@@ -26,6 +26,12 @@ KEEPALIVE_S = 0.5  # wall: re-send the tick and the vehicles' streams this often
 SERVICE_PERIOD_S = 0.005  # wall: while waiting, serve a vehicle that is sending its parameter list this often
 
 
+def _arrived(vehicle, answer: AnswerMessage) -> bool:
+    """Has what the answer names come over MAVLink: its setpoint, and (real firmware, the world's relay) its commands?"""
+    return ((answer.setpoint_ned is None or vehicle.has_setpoint(answer.setpoint_ned))
+            and (not answer.commands or vehicle.has_commands(answer.commands)))
+
+
 class LockstepGate:
     """Publishes ticks and collects answers; `wait()` blocks (serving MAVLink) until the tick is answered."""
 
@@ -99,9 +105,7 @@ class LockstepGate:
                     self.left.add(who)
                     self.phases[who] = a.phase or "left"
                     answers.pop(who)
-            missing = [w for w in self.live if w not in answers or (
-                answers[w].setpoint_ned is not None and w in by_id
-                and not by_id[w].has_setpoint(answers[w].setpoint_ned))]
+            missing = [w for w in self.live if w not in answers or (w in by_id and not _arrived(by_id[w], answers[w]))]
             if not missing or (stop is not None and stop.is_set()):
                 break
             now = time.monotonic()

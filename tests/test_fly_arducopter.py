@@ -259,33 +259,71 @@ def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arduc
     assert leftovers(str(tmp_path)) == []
 
 
-def _trace(run: Path) -> list[dict]:
-    return list(csv.DictReader((run / "logs" / "world-trace.csv").open()))
+def _trace(run: Path) -> dict:
+    """{(time_s, copter): row} of a run's world trace (logs/world-trace.csv: exact states at 10 Hz from the first
+    frame)."""
+    return {(r["time_s"], r["copter"]): r for r in csv.DictReader((run / "logs" / "world-trace.csv").open())}
+
+
+STATE = ("north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad", "pwm_max_us")
+
+
+def _flight(d: Path, arducopter, arducopter_pdef, speed: float = 0.0) -> tuple[dict, dict]:
+    d.mkdir()
+    r = fly(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
+            "--speed", speed, "--seed", 5, "--logs", timeout=1500)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert leftovers(str(d)) == []
+    return _trace(d / "run"), json.loads((d / "run" / "summary.json").read_text())
+
+
+def _swarm_spread_m(a: tuple[dict, dict], b: tuple[dict, dict]) -> tuple[float, int]:
+    """The largest position difference of any copter between two runs over run a's swarm phase (same sim instants)."""
+    (ta, sa), (tb, _sb) = a, b
+    t0, t1 = sa["start_sim_time_s"], sa["start_sim_time_s"] + sa["swarm_phase_s"]
+    keys = [k for k in ta if k in tb and t0 - 1e-6 <= float(k[0]) <= t1 + 1e-6]
+    spread = max(abs(float(ta[k][x]) - float(tb[k][x])) for k in keys for x in ("north_m", "east_m", "down_m"))
+    return spread, len(keys)
+
+
+@pytest.fixture(scope="module")
+def speed0_flight(tmp_path_factory, arducopter, arducopter_pdef):
+    return _flight(tmp_path_factory.mktemp("same-seed") / "a", arducopter, arducopter_pdef)
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
-def test_the_same_seed_boots_the_same_until_the_first_command(tmp_path, arducopter, arducopter_pdef):
-    """The file is loaded on the bench (its reboot there), the flight's firmwares boot from that eeprom at the world's
-    first frame: two runs of one seed are the same frame state for frame state (the world's trace, exact) from the
-    first frame until the first motor output, the agents' arming, which still arrives at a wall-time-dependent
-    firmware instant (docs/fly.md, "Same seed, same flight?")."""
-    runs = []
-    for k in range(2):
-        d = tmp_path / f"run{k}"
-        d.mkdir()
-        r = fly(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 3,
-                "--speed", 0, "--seed", 5, "--logs")
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        runs.append(_trace(d / "run"))
-    keys = ("north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad",
-            "pwm_max_us")
+def test_the_same_seed_flies_the_same_flight(tmp_path, speed0_flight, arducopter, arducopter_pdef):
+    """Two runs of one seed (3 copters, 15 s, --speed 0): the firmwares boot from the bench's eeprom at the world's
+    first frame, every command the agents send reaches its firmware through the world's relay while the clock
+    stands, at a tick decided on ticks and acks only: the same boot to the last bit and the same swarm phase within
+    1 cm (measured: bit-equal; docs/fly.md, "Same seed, same flight?")."""
+    a, b = speed0_flight, _flight(tmp_path / "b", arducopter, arducopter_pdef)
+    (ta, sa), (tb, sb) = a, b
+    assert all(r["restarts"] == "0" for t in (ta, tb) for r in t.values())  # no reboot in the flight: the bench had it
+    first_motor = min(float(k[0]) for k, r in ta.items() if int(r["pwm_max_us"]) > 1000)
+    boot = [k for k in ta if k in tb and float(k[0]) < first_motor]
+    assert max(float(k[0]) for k in boot) > 30.0  # the EKF's start and the GPS fix are in it
+    assert [k for k in sorted(boot) if any(ta[k][x] != tb[k][x] for x in STATE)] == []
+    assert sa["start_sim_time_s"] == sb["start_sim_time_s"]
+    spread, n = _swarm_spread_m(a, b)
+    assert n >= 3 * 150  # every copter at 10 Hz over the 15 s swarm phase
+    assert spread <= 0.01, f"{spread:.4g} m apart over the swarm phase"
 
-    def before_motors(rows):
-        first = min(float(r["time_s"]) for r in rows if int(r["pwm_max_us"]) > 1000)
-        return {(r["time_s"], r["copter"]): tuple(r[k] for k in keys) for r in rows if float(r["time_s"]) < first}
-    a, b = (before_motors(rows) for rows in runs)
-    common = set(a) & set(b)
-    assert max(float(t) for t, _c in common) > 30.0  # the EKF's start and the GPS fix are in it
-    assert all(r["restarts"] == "0" for rows in runs for r in rows)  # no reboot in the flight: the bench had it
-    assert [k for k in sorted(common) if a[k] != b[k]] == []
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
+def test_the_same_seed_flies_the_same_at_speed_1_under_two_busy_loops(tmp_path, speed0_flight, arducopter,
+                                                                     arducopter_pdef):
+    """The flight does not depend on wall time: speed 1 with two busy loops on the machine flies what --speed 0
+    flew (the swarm phase within 1 cm)."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        c = _flight(tmp_path / "c", arducopter, arducopter_pdef, speed=1.0)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    spread, n = _swarm_spread_m(speed0_flight, c)
+    assert n >= 3 * 150
+    assert spread <= 0.01, f"{spread:.4g} m apart over the swarm phase"

@@ -47,10 +47,11 @@ def parser() -> argparse.ArgumentParser:
     a("--test-faults", action="store_true", help=argparse.SUPPRESS)  # simulation: SIGUSR1 freezes the control loop
     a("--lockstep", action="store_true", help="simulation: sim time from the world's ticks, one answer per tick "
                                               "(fly --sim starts agents so)")
-    a("--lockstep-join", choices=("takeoff", "ready"), default="takeoff",
+    a("--lockstep-join", choices=("takeoff", "ready", "preflight"), default="takeoff",
       help="lockstep: join the world's ticks at the take-off (a world that stands at t = 0 while the copters are "
-           "armed: the simulated vehicle) or once ready (real firmware, whose clock must run while it arms and "
-           "climbs) [default: takeoff]")
+           "armed: the simulated vehicle), once ready (real firmware, whose clock must run while it arms and "
+           "climbs), or once its parameters are read (real firmware behind the world's relay: arm, take-off and "
+           "climb on the ticks, fly --sim --arducopter) [default: takeoff]")
     a("--verbose", "-v", action="store_true", help="log to stderr")
     a("--insecure", action="store_true", help="use a bus without mutual TLS and authentication (refused otherwise, "
                                               "unless every endpoint is loopback)")
@@ -140,7 +141,8 @@ def run(o: argparse.Namespace) -> int:
                                  zenoh_connect=tuple(o.zenoh_connect), zenoh_listen=tuple(o.zenoh_listen),
                                  ranges_source=o.ranges or "zenoh", speed=o.speed, publish_pose=o.publish_pose,
                                  **extra, lockstep=o.lockstep, sysid=sysid,
-                                 lockstep_join_ready=o.lockstep_join == "ready")
+                                 lockstep_join_ready=o.lockstep_join == "ready",
+                                 ticked_boot=o.lockstep_join == "preflight")
     check_choice(settings.ranges_source, "--ranges", RANGES_SOURCES)
     agent_app = Agent(settings)
     return run_async(agent_app.run(), first_signal=agent_app.request_land)

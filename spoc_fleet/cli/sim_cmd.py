@@ -67,13 +67,17 @@ def sim(
                                          "print them (each firmware's --sim-port-out; fly --sim --arducopter)"),
     json_trace: Path = typer.Option(None, "--json-trace", help="ardupilot-json: write every copter's state at 10 Hz "
                                     "from the first frame on (boot included) to this CSV, to compare two runs"),
+    json_relay: str = typer.Option("", "--json-relay", help="ardupilot-json with --lockstep: relay each agent's "
+                                   "MAVLink to its firmware's TCP port (comma-separated, one per copter; the world "
+                                   "prints the port each agent connects to) and deliver it only while the clock "
+                                   "stands (fly --sim --arducopter)"),
 ):
     """Run the world until SIGINT/SIGTERM; prints one line per copter with the URL a MAVSDK client uses."""
     if ctx.invoked_subcommand is not None:
         return
     world = WorldOptions(check_choice(backend, "--backend", WORLD_BACKENDS), copters, genome, mission, autopilot,
                          firmware, seed, speed, duration, tuple(param_override), base_port, sysids, instance,
-                         json_free_ports, json_trace)
+                         json_free_ports, json_trace, json_relay)
     bus = BusOptions(fleet, tuple(zenoh_listen), tuple(zenoh_connect), not no_zenoh, lockstep, lockstep_grace,
                      not lockstep_no_coordinator)
     (run_json_world if world.backend == "ardupilot-json" else run_mavlink_world)(world, bus)
@@ -98,6 +102,7 @@ class WorldOptions:
     instance: int  # ardupilot-json
     json_free_ports: bool  # ardupilot-json
     json_trace: Path | None = None  # ardupilot-json: every copter's state at 10 Hz to this CSV
+    json_relay: str = ""  # ardupilot-json: "P0,P1,...": each firmware's SERIAL2 TCP port, relayed at the ticks
 
 
 @dataclass(frozen=True)
@@ -125,10 +130,19 @@ def run_json_world(world: WorldOptions, bus: BusOptions) -> None:
     copters = 1 if world.copters is None else world.copters
     check_swarm("--copters", copters, MAX_MAVLINK_COPTERS, "(one firmware each)")
     _check_speed(world.speed)
+    relay_ports = None
+    if world.json_relay:
+        try:
+            relay_ports = [int(x) for x in world.json_relay.split(",")]
+        except ValueError:
+            raise SpocInputError("--json-relay", f"must be comma-separated TCP ports (got {world.json_relay!r})") \
+                from None
+        if not bus.lockstep:
+            raise SpocInputError("--json-relay", "needs --lockstep (it delivers at the lockstep ticks)")
     json_world_command(world.genome, world.mission, copters, world.instance, world.json_free_ports, world.seed,
                        world.speed, bus.fleet, list(bus.zenoh_connect), list(bus.zenoh_listen), bus.zenoh,
                        bus.lockstep, bus.lockstep_grace_s, bus.lockstep_coordinator, world.duration_s, world.firmware,
-                       world.json_trace)
+                       world.json_trace, relay_ports)
 
 
 def world_setup(world: WorldOptions, bus: BusOptions):

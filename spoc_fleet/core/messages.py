@@ -387,7 +387,8 @@ class TickMessage(BaseModel):
 
 class AnswerMessage(BaseModel):
     """A participant is done with tick `tick`; a copter names itself and the one setpoint it sent through MAVSDK for
-    it, the coordinator the sequence number of the newest command it has sent."""
+    it (and, on real firmware, the MAV_CMD ids of the COMMAND_LONGs it sent at this tick: the world's relay holds
+    the tick until they are in), the coordinator the sequence number of the newest command it has sent."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
     schema_: Literal["spoc.answer/1"] = Field(ANSWER_SCHEMA, alias="schema")
@@ -398,6 +399,7 @@ class AnswerMessage(BaseModel):
     setpoint_ned: tuple[float, float, float] | None = None
     copter_id: int | None = Field(None, ge=0)
     command_seq: int | None = Field(None, ge=0)
+    commands: tuple[int, ...] = Field((), max_length=16)
     leaving: bool = False
 
     def to_bytes(self) -> bytes:

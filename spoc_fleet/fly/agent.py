@@ -50,6 +50,8 @@ COPTER_GUIDED = 4  # ArduCopter/mode.h Mode::Number::GUIDED
 MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 176, 1
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS bit: ArduPilot's pre-arm checks (AP_Arming::update, 1 Hz)
 MAV_RESULTS = ("ACCEPTED", "TEMPORARILY_REJECTED", "DENIED", "UNSUPPORTED", "FAILED", "IN_PROGRESS", "CANCELLED")
+MAV_CMD_NAV_TAKEOFF, MAV_CMD_COMPONENT_ARM_DISARM = 22, 400  # MAVLink common.xml
+GRID_S = 1.0  # ticked boot: commands go out at ticks whose sim time is a multiple of this (and retry at the next)
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -83,6 +85,10 @@ class AgentSettings:
     # lockstep with real firmware (fly --sim --arducopter): arm, climb and start offboard while the world runs free
     # (the firmware handles MAVLink only while its clock runs), and join the ticks once ready
     lockstep_join_ready: bool = False
+    # real firmware behind the world's relay (fly --sim --arducopter): join the ticks once the parameters are read and
+    # send every command at a tick on the GRID_S grid (the relay delivers it while the clock stands), deciding only on
+    # the ticks, the commands' acks and the world's pose: the same seed flies the same flight
+    ticked_boot: bool = False
     sysid: int = 1  # the copter's MAVLink system id: the agent speaks as agent_system_id(sysid), component 191, the
     #                 id the exported SYSID_MYGCS / MAV_GCS_SYSID names, so the GCS failsafe watches this agent
 
@@ -180,6 +186,7 @@ class Agent:
         self._status_texts: list[str] = []  # the flight controller's recent STATUSTEXTs (why it refused something)
         self._direct = None  # MAVSDK MavlinkDirect: raw HEARTBEAT / SYS_STATUS, DO_SET_MODE
         self._offboard = False  # offboard started (MAVSDK resends the last setpoint until stopped)
+        self._offboard_start = None  # ticked boot: MAVSDK's offboard start, answered while the control loop ticks
         self.setpoints_filtered = 0
         self.clock = None  # LockstepClock in lockstep
         self.firmware = ""  # the flight controller's AUTOPILOT_VERSION, as read once connected
@@ -492,7 +499,8 @@ class Agent:
         await self._read_firmware(system)
 
         end = time.monotonic() + sf.agent_health_timeout_s
-        while not await self._call(tel.health_all_ok(), "read health"):
+        # ticked boot: MAVSDK's health is wall-timed telemetry; the firmware's own checks on the grid decide instead
+        while not s.ticked_boot and not await self._call(tel.health_all_ok(), "read health"):
             if time.monotonic() > end:
                 raise TimeoutError(f"the flight controller is not healthy after {sf.agent_health_timeout_s:.0f} s")
             await asyncio.sleep(0.2)
@@ -516,14 +524,17 @@ class Agent:
             return 0 if cmd else 1
         alt = s.mission.scenario.takeoff_altitude_m
         self.phase = "takeoff"
-        await self._call(act.set_takeoff_altitude(alt), "set take-off altitude")
-        await self._ready_to_arm(direct)
-        await self._vehicle_action(act.arm(), "arm")
-        await self._vehicle_action(act.takeoff(), "take off")
+        if s.ticked_boot:
+            await self._ticked_takeoff(direct, alt)
+        else:
+            await self._call(act.set_takeoff_altitude(alt), "set take-off altitude")
+            await self._ready_to_arm(direct)
+            await self._vehicle_action(act.arm(), "arm")
+            await self._vehicle_action(act.takeoff(), "take off")
         self._event(f"armed, taking off to {alt} m")
         end = time.monotonic() + sf.takeoff_timeout_s / s.speed
         t_end = self.mission_now_s() + sf.takeoff_timeout_s
-        ticking = self.clock is not None and not s.lockstep_join_ready
+        ticking = self.clock is not None and (not s.lockstep_join_ready or s.ticked_boot)
         while True:
             if ticking:
                 await self._next_tick()  # the first tick answered is the join
@@ -544,13 +555,74 @@ class Agent:
         if self.clock is None:  # lockstep: a stalled agent stalls the world, which leaves it out (and it holds)
             self._watchdog = ControlWatchdog(max(s.watchdog_s / s.speed, WATCHDOG_MIN_WALL_S),
                                              lambda age: self._on_stall(act, off, age))
-        await self._vehicle_action(off.start(), "start offboard")
+        if s.ticked_boot:  # already GUIDED: MAVSDK's mode command is a no-op there, so the ready tick waits not for it
+            self._offboard_start = asyncio.ensure_future(self._vehicle_action(off.start(), "start offboard"))
+        else:
+            await self._vehicle_action(off.start(), "start offboard")
         self._offboard = True
         if self._watchdog is not None:
             self._watchdog.arm()
         self.phase = "ready"
         self._event("ready: hovering in offboard mode, waiting for the start")
         return await self._control_loop(act, off)
+
+    async def _ticked_takeoff(self, direct, alt_m: float) -> None:
+        """Ticked boot: GUIDED, arm, take off, each a COMMAND_LONG sent at a grid tick and tried again at the next
+        grid tick until the firmware accepts it. The arming is refused until the firmware's own (deterministic)
+        boot passes its pre-arm checks, so it is accepted at the first grid tick after that, whenever the agents were
+        up; what came before changes nothing that flies (measured: GUIDED taken at 3 s or at 5 s of sim time, with
+        as many fewer refused arming tries, flew the same swarm phase to the last bit)."""
+        budget_s = self.s.mission.safety.agent_health_timeout_s
+        t0 = None
+        for command, params, what in ((MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED),
+                                       "switch to GUIDED"),
+                                      (MAV_CMD_COMPONENT_ARM_DISARM, (1,), "arm"),
+                                      (MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m), "take off")):
+            tries = 0
+            while True:
+                t = await self._grid_tick()
+                t0 = t.time_s if t0 is None else t0
+                tries += 1
+                result = await self._command_at_tick(direct, command, params, what)
+                if result == 0:
+                    break
+                if t.time_s - t0 > budget_s:
+                    await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
+            if command == MAV_CMD_COMPONENT_ARM_DISARM and tries == 1:  # it was armable before the agent asked
+                self._event(f"the firmware armed at the first try (sim time {t.time_s:.1f} s): the agents' start-up, "
+                            "not the firmware's boot, decided when; this flight may not repeat exactly (docs/fly.md)",
+                            "warning")
+
+    async def _grid_tick(self):
+        """Answer ticks until one on the GRID_S grid; returns it (not answered yet: ours to act on)."""
+        while True:
+            t = self.clock.current or await self._next_tick()
+            k = t.time_s / GRID_S
+            if abs(k - round(k)) < 1e-6:
+                return t
+            await self._next_tick()
+
+    async def _command_at_tick(self, direct, command: int, params, what: str) -> int:
+        """One COMMAND_LONG at this tick: named in the tick's answer (the world's relay holds the clock until it is
+        in and delivers it before the firmware's next frame); its ack, which the firmware sends within the next
+        tick, is awaited there while the world stands. Returns the MAV_RESULT."""
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        target = self.latest.fc_sysid or self.s.sysid
+        p = list(params) + [0] * (7 - len(params))
+        fields = {"target_system": target, "target_component": 1, "command": command, "confirmation": 0,
+                  **{f"param{i + 1}": x for i, x in enumerate(p)}}
+        self._status_texts = []
+        sent = asyncio.ensure_future(direct.send_command(MavlinkMessage(
+            message_name="COMMAND_LONG", target_system_id=target, target_component_id=1,
+            fields_json=json.dumps(fields))))
+        self.clock.commands.append(command)
+        await self._next_tick()
+        ack = await self._call(sent, what)
+        try:
+            return int(json.loads(ack.fields_json)["result"])
+        except (ValueError, KeyError, TypeError):
+            return -1
 
     async def _ready_to_arm(self, direct) -> None:
         """Make an ArduPilot copter armable from whatever mode a previous flight or a pilot left it in.
@@ -661,6 +733,15 @@ class Agent:
         self._event(f"flight controller firmware: {self.firmware}")
 
     async def _wait_command(self, wanted, timeout_s: float) -> str | None:
+        if self.s.ticked_boot:  # on the ticks: the command acts at the tick after it was sent
+            t_end = None
+            while t_end is None or self.clock.now_s < t_end:
+                await self._next_tick()
+                t_end = self.clock.now_s + timeout_s if t_end is None else t_end
+                cmd = self._take_command()
+                if cmd in wanted:
+                    return cmd
+            return None
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             cmd = self._take_command()
@@ -776,6 +857,9 @@ class Agent:
                     self._event("control loop resumed after the watchdog held the copter: landing", "warning")
                     return await self._land(act, off)
             inputs = await self._wake(period_wall)
+            if self._offboard_start is not None and self._offboard_start.done():
+                self._offboard_start, started = None, self._offboard_start
+                started.result()  # a refusal (VehicleRefused) stops the agent as it does when awaited
             rx_wall = la.ranges_wall_s
             fresh = rx_wall > self._last_ranges_rx  # ranges that arrived since the last tick
             self._last_ranges_rx = rx_wall
@@ -816,7 +900,7 @@ class Agent:
         """Real firmware in lockstep: a command that waits for the flight controller's answer (land, offboard stop,
         kill) would wait for ever while the world stands at this tick; leave the ticks first, so the world's clock
         (and with it the firmware's) runs on while the command is answered."""
-        if self.clock is not None and self.s.lockstep_join_ready:
+        if self.clock is not None and (self.s.lockstep_join_ready or self.s.ticked_boot):
             self.clock.leave()
 
     async def _land(self, act, off) -> int:

@@ -165,8 +165,8 @@ def _spoc(*args) -> list[str]:
     return [sys.executable, "-m", "spoc_fleet", *map(str, args)]
 
 
-async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[str]:
-    """Read the world's stdout until it printed its n copter URLs."""
+async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float, prefix: str = "copter ") -> list[str]:
+    """Read the world's stdout until it printed its n copter URLs (lines `<prefix><i>: <url>`)."""
     loop = asyncio.get_running_loop()
     urls: list[str] = []
     end = time.monotonic() + timeout_s
@@ -177,7 +177,7 @@ async def _wait_world(proc: subprocess.Popen, n: int, timeout_s: float) -> list[
             raise RuntimeError(f"the sim world did not start ({len(urls)} of {n} copters up): {err}")
         line = await asyncio.wait_for(loop.run_in_executor(None, proc.stdout.readline), left)
         text = line.decode(errors="replace").strip()
-        if text.startswith("copter "):
+        if text.startswith(prefix):
             urls.append(text.split(": ", 1)[1])
     return urls
 

@@ -28,6 +28,7 @@ class LockstepClock:
         self.now_s = 0.0
         self.current: TickMessage | None = None  # the tick being worked on (not answered yet)
         self.setpoint_ned: tuple[float, float, float] | None = None  # what the answer will name
+        self.commands: list[int] = []  # the MAV_CMD ids sent at this tick (real firmware: the relay waits for them)
         self._answered = -1
         self._latest: TickMessage | None = None
         self._event = asyncio.Event()
@@ -52,7 +53,8 @@ class LockstepClock:
     def _put(self, tick: int, time_s: float, leaving: bool = False) -> None:
         self._pub.put(AnswerMessage(who=self.who, tick=tick, time_s=time_s, phase=self.phase()[:32],
                                     setpoint_ned=self.setpoint_ned, copter_id=self.copter_id,
-                                    command_seq=self.command_seq(), leaving=leaving).to_bytes())
+                                    command_seq=self.command_seq(), commands=tuple(self.commands)[:16],
+                                    leaving=leaving).to_bytes())
 
     def answer(self) -> None:
         """Answer the current tick (idempotent: one answer per tick)."""
@@ -60,7 +62,7 @@ class LockstepClock:
         if cur is not None and cur.tick > self._answered:
             self._put(cur.tick, cur.time_s)
             self._answered = cur.tick
-        self.current, self.setpoint_ned = None, None
+        self.current, self.setpoint_ned, self.commands = None, None, []
 
     async def tick(self, timeout_s: float = NO_TICK_TIMEOUT_S) -> TickMessage:
         """Answer the current tick, then wait for the next one; returns it (its time is `now_s`)."""

@@ -154,12 +154,12 @@ def _load(sitl: ArduCopterSitl, path: Path, fw: RealFirmware):
     return load_param_file(sitl.pymavlink_url(0), path, reboot_names=fw.reboot_names, connect_timeout_s=120.0)
 
 
-def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool) -> ArduCopterSitl:
-    """One copter's SITL process (not started) on the JSON world's UDP port `sim_port`, free TCP ports."""
+def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool, ports: SitlPorts | None = None) -> ArduCopterSitl:
+    """One copter's SITL process (not started) on the JSON world's UDP port `sim_port`, free TCP ports (or `ports`)."""
     return ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
                           defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
                           speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe,
-                          ports=replace(SitlPorts.free(), sim_out=sim_port))
+                          ports=replace(ports or SitlPorts.free(), sim_out=sim_port))
 
 
 async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict, kids, progress) -> list:
@@ -245,17 +245,21 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                  + (f", rebooted for {', '.join(reports[0].reboot_required[:3])}..." if reports[0].reboot_required
                     else "") + f", {max(r.seconds for r in reports):.1f} s)")
         # 2. the flight: the world from sim time 0 and each firmware booting from that eeprom at its first frame, so
-        # the boot is the same in every run (the load's wall-timed PARAM_SETs and reboot stay on the bench)
+        # the boot is the same in every run (the load's wall-timed PARAM_SETs and reboot stay on the bench); each
+        # agent's MAVLink goes through the world's relay to its firmware's SERIAL2, delivered while the clock stands
+        fw_ports = [SitlPorts.free() for _ in range(n)]
         world_args = ["sim", "--backend", "ardupilot-json", "--json-free-ports", "--copters", n, "--genome",
                       cfg.genome_path, "--speed", cfg.speed, "--fleet", cfg.fleet, "--zenoh-connect", hub,
                       "--seed", cfg.seed, "--firmware", fw.facts, "--lockstep", "--lockstep-grace",
-                      cfg.lockstep_grace_s, "--json-trace", work_dir / WORLD_TRACE]
+                      cfg.lockstep_grace_s, "--json-trace", work_dir / WORLD_TRACE,
+                      "--json-relay", ",".join(str(p.serial2) for p in fw_ports)]
         if cfg.mission_path is not None:
             world_args += ["--mission", cfg.mission_path]
         world = kids.start("world", _spoc(*world_args))
         ports = [int(u.rsplit(":", 1)[1]) for u in await _wait_world(world, n, 120.0)]  # "json udp 127.0.0.1:P"
+        relays = [u.split()[1] for u in await _wait_world(world, n, 120.0, "relay ")]  # "tcp 127.0.0.1:R (...)"
         for i in range(n):
-            sitls.append(_firmware(fw, work_dir / f"firmware-{i}", ports[i], wipe=False).launch())
+            sitls.append(_firmware(fw, work_dir / f"firmware-{i}", ports[i], wipe=False, ports=fw_ports[i]).launch())
             sitls[-1].sysid = sim_copter_sysid(i)  # its eeprom says so (MAV_SYSID); not on its command line
             kids.procs[f"firmware-{i}"] = sitls[-1].proc  # faults (kill-firmware) and the exit watcher see it
         progress(f"world: {n} JSBSim FINkens for {n} ArduCopter {fw.binary.version} SITL (JSON), Zenoh hub {hub}, "
@@ -264,9 +268,10 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
         for s in sitls:
             await loop.run_in_executor(None, s.wait_ports, 120.0)
         for i, s in enumerate(sitls):
-            args = ["agent", "--connection", s.url(2), "--copter-id", i, "--sysid", sim_copter_sysid(i),
-                    "--genome", cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub, "--speed", 1,
-                    "--ranges", cfg.ranges_source, "--lockstep", "--lockstep-join", "ready", "--test-faults",
+            args = ["agent", "--connection", f"tcpout://{relays[i]}", "--copter-id", i, "--sysid",
+                    sim_copter_sysid(i), "--genome", cfg.genome_path, "--fleet", cfg.fleet, "--zenoh-connect", hub,
+                    "--speed", 1, "--ranges", cfg.ranges_source, "--lockstep", "--lockstep-join", "preflight",
+                    "--test-faults",
                     "--firmware", fw.facts]
             if cfg.mission_path is not None:
                 args += ["--mission", cfg.mission_path]

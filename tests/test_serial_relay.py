@@ -1,0 +1,94 @@
+"""The world's relay between an agent and its firmware's SERIAL2 (sim_bridge.serial_relay), over real TCP sockets:
+free, it forwards at once; ticked, it holds what the agent sends until the world stands and releases it, the
+answered setpoint only, command retries dropped; the firmware's bytes always go straight to the agent."""
+
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_bridge.serial_relay import SerialRelay, split_frames
+
+MAV = mav.MAVLink(None, srcSystem=245, srcComponent=191)
+
+
+def command(cmd: int, confirmation: int = 0) -> bytes:
+    return MAV.command_long_encode(1, 1, cmd, confirmation, 1, 0, 0, 0, 0, 0, 0).pack(MAV)
+
+
+def setpoint(a_n: float, a_e: float, a_d: float) -> bytes:
+    return MAV.set_position_target_local_ned_encode(0, 1, 1, 1, 3135, 0, 0, 0, 0, 0, 0, a_n, a_e, a_d, 0, 0).pack(MAV)
+
+
+def heartbeat() -> bytes:
+    return MAV.heartbeat_encode(6, 8, 0, 0, 4).pack(MAV)
+
+
+def read_frames(sock: socket.socket, wait_s: float = 0.5) -> list:
+    sock.settimeout(0.05)
+    buf = bytearray()
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end:
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            continue
+        if not data:
+            break
+        buf += data
+    parser = mav.MAVLink(None)
+    return [parser.decode(bytearray(f)) for f in split_frames(buf)]
+
+
+def until(ok, wait_s: float = 5.0) -> bool:
+    end = time.monotonic() + wait_s
+    while not ok() and time.monotonic() < end:
+        time.sleep(0.01)
+    return ok()
+
+
+@pytest.fixture
+def relay_pair():
+    fw_listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    fw_listen.bind(("127.0.0.1", 0))
+    fw_listen.listen(1)
+    relay = SerialRelay([fw_listen.getsockname()[1]])
+    agent = socket.create_connection(("127.0.0.1", relay.ports[0]), timeout=5)
+    fw_listen.settimeout(5)
+    firmware, _ = fw_listen.accept()
+    try:
+        assert until(relay.all_connected)
+        yield relay, relay.endpoints[0], agent, firmware
+    finally:
+        relay.close()
+        for s in (agent, firmware, fw_listen):
+            s.close()
+
+
+def test_free_forwards_at_once_both_ways(relay_pair):
+    _relay, _ep, agent, firmware = relay_pair
+    agent.sendall(heartbeat() + setpoint(0.5, 0, 0))
+    got = read_frames(firmware)
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED"]
+    firmware.sendall(MAV.command_ack_encode(400, 0).pack(MAV))
+    assert [m.get_type() for m in read_frames(agent)] == ["COMMAND_ACK"]
+
+
+def test_ticked_holds_until_released_with_the_answered_setpoint_only(relay_pair):
+    _relay, ep, agent, firmware = relay_pair
+    ep.ticked = True
+    agent.sendall(setpoint(0.1, 0, 0) + heartbeat() + setpoint(0.25, -0.5, 0.125) + command(400) + command(400, 1)
+                  + setpoint(0.1, 0, 0))
+    assert until(lambda: ep.has_commands((400,)) and ep.has_setpoint((0.25, -0.5, 0.125)))
+    assert not ep.has_commands((400, 400))  # the retry (confirmation 1) was dropped
+    assert not ep.has_setpoint((0.3, 0, 0))
+    assert read_frames(firmware, 0.3) == []  # nothing while the world runs
+    ep.release((0.25, -0.5, 0.125))
+    got = read_frames(firmware)
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"]
+    assert (got[1].afx, got[1].afy, got[1].afz) == (0.25, -0.5, 0.125)
+    assert got[2].command == 400 and got[2].confirmation == 0
+    assert ep.counts["dropped_setpoints"] == 2 and ep.counts["dropped_retries"] == 1
+    firmware.sendall(MAV.command_ack_encode(400, 0).pack(MAV))  # the firmware's side is never held
+    assert [m.get_type() for m in read_frames(agent)] == ["COMMAND_ACK"]
