@@ -69,18 +69,20 @@ class _Rate:
 def _info(stats, rate: _Rate) -> str:
     b = stats.best
     coh = f" coh {b['cohesion']:.2f} m" if "cohesion" in b else ""
+    ok = f" success {b['success']:.0%}" if "success" in b else ""
     return (f"gen {stats.generation + 1} ({stats.phase})  {rate.per_s:.0f} eval/s  archive {stats.archive_size}  "
-            f"front {stats.front_size}  best agg {b['aggregation']:.3g}  motion {b['motion']:.3f}{coh}  "
+            f"front {stats.front_size}  best agg {b['aggregation']:.3g}  motion {b['motion']:.3f}{coh}{ok}  "
             f"age {stats.max_age}")
 
 
 def front_table(title: str, front: list[dict], limit: int = 30) -> Table:
     t = Table(title=title)
     for col, just in (("id", "right"), ("aggregation ↓", "right"), ("motion ↑", "right"), ("cohesion [m] ↓", "right"),
-                      ("age", "right"), ("genome file", "left")):
+                      ("success ↑", "right"), ("age", "right"), ("genome file", "left")):
         t.add_column(col, justify=just)
     for d in front[:limit]:
-        t.add_row(str(d["id"]), f"{d['aggregation']:.3f}", f"{d['motion']:.4f}", f"{d['cohesion']:.2f}",
+        ok = "" if d.get("success") is None else f"{d['success']:.0%}"
+        t.add_row(str(d["id"]), f"{d['aggregation']:.3f}", f"{d['motion']:.4f}", f"{d['cohesion']:.2f}", ok,
                   str(d["age"]), Path(d.get("file", "")).name)
     if len(front) > limit:
         t.caption = f"... and {len(front) - limit} more (summary.json)"
@@ -139,6 +141,9 @@ def evolve_cmd(
     seed: Optional[int] = typer.Option(None, "--seed", help="seed of the run"),
     cohesion: Optional[bool] = typer.Option(None, "--cohesion/--no-cohesion",
                                             help="add the cohesion objective (beyond the thesis)"),
+    success: Optional[bool] = typer.Option(None, "--success/--no-success",
+                                           help="add the success-rate objective: the share of an individual's "
+                                                "evaluations that were cohesive flight (beyond the thesis)"),
     selection: Optional[str] = typer.Option(None, "--selection", help=f"{SELECTIONS[0]} (thesis) or {SELECTIONS[1]}"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     backend: Optional[str] = typer.Option(None, "--backend", help="simulator backend"),
@@ -153,7 +158,8 @@ def evolve_cmd(
 
     given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, damping_init_range_n_s_per_m=damping,
                  generations=generations,
-                 population=population, seed=seed, cohesion_objective=cohesion, selection=selection)
+                 population=population, seed=seed, cohesion_objective=cohesion, success_objective=success,
+                 selection=selection)
     check_workers(workers)
     if out.exists() and not out.is_dir():
         raise SpocInputError("--out", f"{out} is a file; give a folder")
@@ -252,6 +258,9 @@ def compare_cmd(
                               "Wilcoxon signed-rank test)"),
     alpha: float = typer.Option(0.05, "--alpha", help="significance level of the one-sided tests"),
     cohesion: bool = typer.Option(False, "--cohesion", help="also compare the cohesion objective"),
+    validate: int = typer.Option(31, "--validate", help="study / --baseline: runs that measure each run's best "
+                                 "front member's success rate, on seeds the re-evaluation that picked it did not "
+                                 "use (0 = report the picking rate itself, biased upwards)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="JSON result (default FOLDER/compare.json)"),
     workers: int = typer.Option(0, "--workers", help="local processes (0 = one per core)"),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
@@ -264,7 +273,7 @@ def compare_cmd(
 
     if folder.is_dir() and (baseline or is_study(folder)):
         return compare_methods_cmd(folder, baseline or [], repeats if repeats != 31 else 10, seed, alpha, out,
-                                   workers, scheduler)
+                                   workers, scheduler, validate)
     from spoc_fleet.evolution.compare import compare
     from spoc_fleet.evolution.distributed import Evaluator
     from spoc_fleet.core.fileio import check_writable, write_json_atomic
@@ -457,7 +466,7 @@ LIKE_HELP = "a SPOC evolve run folder, a campaign folder, or an experiment/campa
 def baseline_cmd(
     ctx: typer.Context,
     like: Path = typer.Option(..., "--like", help=LIKE_HELP),
-    out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/1) per experiment"),
+    out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/2) per experiment"),
     budget: Optional[int] = typer.Option(None, "--budget", help="evaluations (default: exactly the SPOC run's)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="seed (default: the SPOC run's)"),
     resume: bool = typer.Option(False, "--resume", help="continue the baseline stored in --out"),
@@ -509,7 +518,7 @@ def study_cmd(
 
 
 def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed: int, alpha: float,
-                        out: Optional[Path], workers: int, scheduler: Optional[str]) -> None:
+                        out: Optional[Path], workers: int, scheduler: Optional[str], validate: int = 31) -> None:
     """`compare STUDY` / `compare RUN --baseline B ...`: final hypervolume per method, tests, JSON."""
     from spoc_fleet.evolution.baselines import is_study, paired_results, study_results
     from spoc_fleet.evolution.compare import compare_methods
@@ -520,6 +529,8 @@ def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed:
         raise SpocInputError("--repeats", f"must be at least 1 (got {repeats})")
     if not 0 < alpha < 1:
         raise SpocInputError("--alpha", f"must lie in (0, 1) (got {alpha})")
+    if validate < 0:
+        raise SpocInputError("--validate", f"must be 0 or more runs (got {validate})")
     for b in baselines:
         if not b.is_dir():
             raise SpocInputError("--baseline", f"{b} is not a folder")
@@ -529,7 +540,7 @@ def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed:
     with Evaluator(workers=workers, scheduler=scheduler) as ev:
         with console.status(f"re-evaluating {sum(len(r['front']) for r in results)} front members of "
                             f"{len(results)} runs {repeats} times on {ev.where}"):
-            res = compare_methods(results, ev, repeats, seed, alpha, str(folder))
+            res = compare_methods(results, ev, repeats, seed, alpha, str(folder), validate)
     write_json_atomic(out, res)
     console.print(methods_table(res))
     spent = {m: sorted({n for e in res["experiments"] for n in e["methods"][m]["evaluations"]}) for m in res["methods"]}
@@ -546,8 +557,9 @@ def compare_methods_cmd(folder: Path, baselines: list[Path], repeats: int, seed:
 def methods_table(res: dict) -> Table:
     ref = tuple(res["hypervolume_ref"])
     runs = max((d["runs"] for e in res["experiments"] for d in e["methods"].values()), default=0)
-    t = Table(title=f"Final hypervolume, median of {runs} runs per method (front re-evaluated {res['repeats']}x, "
-                    f"ref {ref}) · median best success rate (cohesive flight); p: one-sided Mann-Whitney U, SPOC "
+    t = Table(title=f"Final hypervolume on {', '.join(res['objectives'])}, median of {runs} runs per method (front "
+                    f"re-evaluated {res['repeats']}x, ref {ref}{', 0' if 'success' in res['objectives'] else ''}) · median best success rate (cohesive flight, the best member's rate on "
+                    f"{res.get('validation_runs') or res['repeats']} runs of its own); p: one-sided Mann-Whitney U, SPOC "
                     f"greater, on hypervolume · on best success rate (Holm); A12: P(SPOC > baseline)")
     t.add_column("experiment", justify="left", no_wrap=True)
     for m in res["methods"]:

@@ -23,6 +23,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.schema import schema_name
 
 ARCHIVE_SCHEMA = schema_name("spoc.archive")
+OLD_SCHEMA = "spoc.archive/1"
 ARCHIVE_FILE = "archive.sqlite"
 
 SCHEMA_SQL = """
@@ -43,7 +44,8 @@ CREATE TABLE individuals (
     age INTEGER NOT NULL DEFAULT 0,      -- evaluations so far (the age objective)
     fit_aggregation REAL,                -- effective fitness = running mean of all its evaluations
     fit_motion REAL,
-    fit_cohesion REAL
+    fit_cohesion REAL,
+    fit_success REAL                     -- share of its evaluations that were cohesive flight (NULL: none known)
 );
 CREATE INDEX individuals_sha ON individuals (genome_sha256);
 CREATE TABLE evaluations (
@@ -57,6 +59,7 @@ CREATE TABLE evaluations (
     seed INTEGER NOT NULL,               -- run seed of the simulator
     backend TEXT NOT NULL,
     session_id INTEGER REFERENCES sessions(id),
+    success INTEGER,                     -- cohesive flight (core.objectives.cohesive_flight), NULL in a /1 archive
     PRIMARY KEY (generation, slot)
 ) WITHOUT ROWID;
 CREATE INDEX evaluations_individual ON evaluations (individual_id);
@@ -69,6 +72,7 @@ CREATE TABLE population (
     fit_aggregation REAL,
     fit_motion REAL,
     fit_cohesion REAL,
+    fit_success REAL,
     PRIMARY KEY (generation, slot)
 ) WITHOUT ROWID;
 CREATE TABLE generations (
@@ -86,6 +90,14 @@ CREATE TABLE generations (
 
 TABLES = ("meta", "sessions", "individuals", "evaluations", "population", "generations")
 
+# spoc.archive/1 -> /2: each evaluation's cohesive-flight success, so that success can be an objective (its running
+# mean is the individual's success rate). A /1 archive gains the columns, empty: its runs' success is not known.
+MIGRATE_1_TO_2 = (
+    "ALTER TABLE evaluations ADD COLUMN success INTEGER",
+    "ALTER TABLE individuals ADD COLUMN fit_success REAL",
+    "ALTER TABLE population ADD COLUMN fit_success REAL",
+)
+
 
 @dataclass(frozen=True)
 class EvalRow:
@@ -98,6 +110,7 @@ class EvalRow:
     collided: bool
     seed: int
     backend: str
+    success: bool | None = None
 
 
 def _now() -> str:
@@ -179,6 +192,9 @@ class Archive:
         except sqlite3.DatabaseError as exc:
             raise SpocInputError("archive", f"the database cannot be read ({exc}); corrupt or not an archive",
                                  str(path)) from None
+        if schema == OLD_SCHEMA and set(TABLES) <= names:
+            con = _migrated(con, readonly)
+            schema = ARCHIVE_SCHEMA
         if schema != ARCHIVE_SCHEMA or not set(TABLES) <= names:
             con.close()
             found = f"schema {schema!r}" if schema else f"tables {', '.join(sorted(names)) or 'none'}"
@@ -251,21 +267,23 @@ class Archive:
         return json.loads(row[0])
 
     def evaluated(self):
-        """(ids, age, fitness matrix [aggregation, motion, cohesion]) of every evaluated individual, by id."""
-        rows = self.con.execute("SELECT id, age, fit_aggregation, fit_motion, fit_cohesion FROM individuals "
+        """(id, age, aggregation, motion, cohesion, success) effective fitness of every evaluated individual, by id."""
+        rows = self.con.execute("SELECT id, age, fit_aggregation, fit_motion, fit_cohesion, fit_success FROM individuals "
                                 "WHERE age > 0 ORDER BY id").fetchall()
         return rows
 
     def histories(self, ids) -> dict[int, dict]:
-        out = {int(i): {"aggregation": [], "motion": [], "cohesion": []} for i in ids}
+        out = {int(i): {"aggregation": [], "motion": [], "cohesion": [], "success": []} for i in ids}
         q = ",".join("?" * len(out))
-        for iid, a, m, c in self.con.execute(
-                f"SELECT individual_id, aggregation, motion, cohesion FROM evaluations WHERE individual_id IN ({q}) "
-                "ORDER BY generation, slot", list(out)):
+        for iid, a, m, c, ok in self.con.execute(
+                f"SELECT individual_id, aggregation, motion, cohesion, success FROM evaluations "
+                f"WHERE individual_id IN ({q}) ORDER BY generation, slot", list(out)):
             h = out[iid]
             h["aggregation"].append(a)
             h["motion"].append(m)
             h["cohesion"].append(c)
+            if ok is not None:
+                h["success"].append(float(ok))
         return out
 
     def parents(self, generation: int) -> list[int]:
@@ -295,13 +313,29 @@ class Archive:
         """Store finished evaluations (one transaction); a slot already stored is never written twice."""
         with self.transaction() as con:
             con.executemany(
-                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(r.generation, r.slot, r.individual_id, float(r.aggregation), float(r.motion), float(r.cohesion),
-                  int(bool(r.collided)), int(r.seed), r.backend, self.session_id) for r in rows])
+                  int(bool(r.collided)), int(r.seed), r.backend, self.session_id,
+                  None if r.success is None else int(bool(r.success))) for r in rows])
 
     def set_meta(self, con, key: str, value) -> None:
         con.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value if isinstance(value, str)
                                                                    else json.dumps(value)))
+
+
+def _migrated(con: sqlite3.Connection, readonly: bool) -> sqlite3.Connection:
+    """A /1 archive as /2: in place in one transaction, or (read-only) in a copy in memory, the file untouched."""
+    if readonly:
+        mem = sqlite3.connect(":memory:", isolation_level=None)
+        con.backup(mem)
+        con.close()
+        con = mem
+    con.execute("BEGIN IMMEDIATE")
+    for stmt in MIGRATE_1_TO_2:
+        con.execute(stmt)
+    con.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (ARCHIVE_SCHEMA,))
+    con.execute("COMMIT")
+    return con
 
 
 def archive_path(out_dir: Path) -> Path:
@@ -315,7 +349,7 @@ def content_digest(path: Path) -> dict:
     out = {
         "individuals": q("SELECT * FROM individuals ORDER BY id").fetchall(),
         "evaluations": q("SELECT generation, slot, individual_id, aggregation, motion, cohesion, collided, seed, "
-                         "backend FROM evaluations ORDER BY generation, slot").fetchall(),
+                         "backend, success FROM evaluations ORDER BY generation, slot").fetchall(),
         "population": q("SELECT * FROM population ORDER BY generation, slot").fetchall(),
         "generations": q("SELECT generation, phase, archive_size, front_size, hypervolume, best_aggregation, "
                          "best_motion, best_cohesion, max_age, parents, rng_state FROM generations "

@@ -3,7 +3,7 @@
 Does SPOC's EA (archive of every individual, age objective, re-evaluated parents) find better
 configurations than drawing random genomes, or than DEAP's textbook NSGA-II without archive and
 age, with the same number of simulator runs? A baseline is an `EvolutionRun` with
-`evolution.algorithm = "random" | "nsga2"`, so it writes the same archive (`spoc.archive/1`)
+`evolution.algorithm = "random" | "nsga2"`, so it writes the same archive (`spoc.archive/2`)
 that `report` and `compare` read.
 
 `like(path)`: the experiments and budgets a baseline copies from a SPOC run folder, a campaign
@@ -213,21 +213,22 @@ def hypervolume_curve(archive: Archive, upto: int | None = None) -> tuple[np.nda
     return arr[:, 0], arr[:, 1]
 
 
-def front_at(archive: Archive, generation: int) -> list[dict]:
-    """The non-dominated set on (aggregation, motion) when `generation` closed: every individual evaluated so far
-    with the running mean of its evaluations up to then (what `fit_*` held at that moment, and what that
-    generation's stored hypervolume measured)."""
+def front_at(archive: Archive, generation: int, objectives: tuple[str, ...] = ("aggregation", "motion")) -> list[dict]:
+    """The non-dominated set on `objectives` (the run's hypervolume objectives) when `generation` closed: every
+    individual evaluated so far with the running mean of its evaluations up to then (what `fit_*` held at that
+    moment, and what that generation's stored hypervolume measured)."""
     from .selection import GOALS, front_ranks
 
     rows = archive.con.execute(
-        "SELECT individual_id, COUNT(*), AVG(aggregation), AVG(motion) FROM evaluations WHERE generation <= ? "
-        "GROUP BY individual_id ORDER BY individual_id", (generation,)).fetchall()
+        "SELECT individual_id, COUNT(*), AVG(aggregation), AVG(motion), AVG(success) FROM evaluations "
+        "WHERE generation <= ? GROUP BY individual_id ORDER BY individual_id", (generation,)).fetchall()
     if not rows:
         return []
-    vals = np.array([r[2:] for r in rows], float)
-    rank = front_ranks(vals, [GOALS["aggregation"], GOALS["motion"]], max_needed=1)
-    return [{"id": r[0], "age": r[1], "aggregation": r[2], "motion": r[3], "genome": archive.genome_json(r[0])}
-            for r, k in zip(rows, rank) if k == 0]
+    col = {"aggregation": 2, "motion": 3, "success": 4}
+    vals = np.array([[r[col[o]] for o in objectives] for r in rows], float)
+    rank = front_ranks(vals, [GOALS[o] for o in objectives], max_needed=1)
+    return [{"id": r[0], "age": r[1], "aggregation": r[2], "motion": r[3], "success": r[4],
+             "genome": archive.genome_json(r[0])} for r, k in zip(rows, rank) if k == 0]
 
 
 def configurations(results: list[dict]) -> list[str]:
@@ -249,9 +250,12 @@ def run_result(folder: Path, label: str | None = None, upto: int | None = None) 
         return {"label": label or exp.label, "method": exp.evolution.algorithm, "configuration": exp.configuration,
                 "ar_function": exp.evolution.ar_function, "swarm_size": exp.evolution.swarm_size,
                 "init_range": exp.evolution.init_range, "seed": exp.evolution.seed, "folder": str(folder),
-                "generations": last + 1, "evaluations": evals, "hypervolume": hv, "front": front_at(a, last),
+                "generations": last + 1, "evaluations": evals, "hypervolume": hv,
+                "front": front_at(a, last, exp.evolution.hypervolume_objectives),
                 "mission_toml": meta["mission"], "mission": a.mission(), "backend": exp.backend,
-                "hypervolume_ref": tuple(exp.evolution.hypervolume_ref)}
+                "hypervolume_ref": tuple(exp.evolution.hypervolume_ref),
+                "hypervolume_objectives": list(exp.evolution.hypervolume_objectives),
+                "hypervolume_point": exp.evolution.hypervolume_point}
     finally:
         a.close()
 

@@ -131,7 +131,8 @@ METHODS_SCHEMA = "spoc.compare-methods/1"
 METHODS_TEST = ("one-sided Mann-Whitney U per experiment on the re-evaluated final hypervolume (SPOC greater), "
                 "Holm-corrected over experiments; per AR function one-sided Wilcoxon signed-rank over the "
                 "experiments' medians; success_tests: the same Mann-Whitney U + Holm on each run's best success "
-                "rate (cohesive flight: its best front member's rate over the re-evaluations)")
+                "rate (cohesive flight: the rate, on validation runs of its own, of the front member with the best "
+                "rate over the re-evaluations)")
 
 
 def vargha_delaney_a12(x, y) -> float:
@@ -151,11 +152,30 @@ def holm(p: list[float]) -> list[float]:
     return adj.tolist()
 
 
-def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -> None:
+def _evaluate_means(jobs: list["Job"], evaluator, n: int) -> np.ndarray:
+    """(n, 5) mean (aggregation, motion, cohesion, collided, success) per job key over its runs."""
+    sums, counts = np.zeros((n, 5)), np.zeros(n)
+
+    def store(reqs, res):
+        for k, rq in enumerate(reqs):
+            sums[rq.key] += [float(res[o][k]) for o in range(5)]
+            counts[rq.key] += 1
+
+    evaluator.evaluate(jobs, store)
+    return sums / np.maximum(counts, 1)[:, None]
+
+
+def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int, validate: int = 0) -> None:
     """Evaluate each run's final front `repeats` times with common seeds; add per member the means and per run
     `final_hypervolume` (of the means, against the run's reference point): a front judged on fresh runs, so
-    a method whose front holds one lucky evaluation per member is not favoured over one that re-evaluates."""
-    from .selection import hypervolume_2d
+    a method whose front holds one lucky evaluation per member is not favoured over one that re-evaluates.
+
+    Best success rate: the member with the best rate over those runs (ties: the lower mean aggregation) is the
+    run's pick; with `validate` > 0 the pick flies `validate` further runs on seeds of their own and
+    `best_success_rate` is its rate there. The maximum over a front of rates each estimated from a few runs is
+    biased upwards (the larger the front, the more), so the rate that picked the member is not the one reported;
+    `front_best_success_rate` keeps it."""
+    from .selection import hypervolume
 
     missions: dict[str, Mission] = {}
     seeds = [run_seed(seed, k) for k in range(repeats)]
@@ -166,23 +186,29 @@ def reevaluate_fronts(results: list[dict], evaluator, repeats: int, seed: int) -
             g = parse_genome(json.loads(member["genome"]))
             jobs += [Job(len(where), g, m, s, r["backend"]) for s in seeds]
             where.append((i, j))
-    sums = np.zeros((len(where), 5))
-
-    def store(reqs, res):
-        for k, rq in enumerate(reqs):
-            sums[rq.key] += [float(res[o][k]) for o in range(5)]
-
-    evaluator.evaluate(jobs, store)
-    means = sums / max(repeats, 1)
+    means = _evaluate_means(jobs, evaluator, len(where))
     for (i, j), mean in zip(where, means):
         results[i]["front"][j]["mean"] = dict(zip(("aggregation", "motion", "cohesion", "collided", "success"), mean.tolist()))
+    picks = []
     for r in results:
-        agg = [m["mean"]["aggregation"] for m in r["front"]]
-        mot = [m["mean"]["motion"] for m in r["front"]]
-        r["final_hypervolume"] = hypervolume_2d(agg, mot, r["hypervolume_ref"])
-        # cohesive flight: the success rate of the run's best front member over the fresh runs
-        r["best_success_rate"] = max((m["mean"]["success"] for m in r["front"]), default=0.0)
+        objs = tuple(r["hypervolume_objectives"])
+        vals = np.array([[m["mean"][o] for o in objs] for m in r["front"]], float).reshape(-1, len(objs))
+        r["final_hypervolume"] = hypervolume(vals, objs, r["hypervolume_point"])
         r["archive_hypervolume"] = float(r["hypervolume"][-1]) if len(r["hypervolume"]) else 0.0
+        pick = min(range(len(r["front"])), default=None,
+                   key=lambda k: (-r["front"][k]["mean"]["success"], r["front"][k]["mean"]["aggregation"]))
+        r["front_best_success_rate"] = r["front"][pick]["mean"]["success"] if pick is not None else 0.0
+        r["best_success_rate"] = r["front_best_success_rate"]
+        r["best_success_pick"] = None if pick is None else r["front"][pick]["id"]
+        picks.append(pick)
+    if validate > 0:  # the picks on seeds the picking did not see
+        vseeds = [run_seed(seed, repeats + k) for k in range(validate)]
+        vjobs = [Job(i, parse_genome(json.loads(r["front"][k]["genome"])), missions[r["mission_toml"]], s,
+                     r["backend"]) for i, (r, k) in enumerate(zip(results, picks)) if k is not None for s in vseeds]
+        vmeans = _evaluate_means(vjobs, evaluator, len(results))
+        for i, (r, k) in enumerate(zip(results, picks)):
+            r["best_success_rate"] = float(vmeans[i, 4]) if k is not None else 0.0
+            r["best_success_validation_runs"] = validate
 
 
 def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
@@ -250,9 +276,10 @@ def method_statistics(results: list[dict], alpha: float = 0.05) -> dict:
 
 
 def compare_methods(results: list[dict], evaluator, repeats: int = 10, seed: int = 0, alpha: float = 0.05,
-                    source: str = "") -> dict:
-    """SPOC vs each baseline on the hypervolume of the final front, re-evaluated `repeats` times per member."""
-    reevaluate_fronts(results, evaluator, repeats, seed)
+                    source: str = "", validate: int = 31) -> dict:
+    """SPOC vs each baseline on the hypervolume of the final front, re-evaluated `repeats` times per member, and
+    on the best success rate, the rate of each run's best member on `validate` further runs (`reevaluate_fronts`)."""
+    reevaluate_fronts(results, evaluator, repeats, seed, validate)
     stats = method_statistics(results, alpha)
     runs = [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()
              if k not in ("mission_toml", "mission")} for r in results]
@@ -260,6 +287,9 @@ def compare_methods(results: list[dict], evaluator, repeats: int = 10, seed: int
         for m in r["front"]:
             m["genome"] = json.loads(m["genome"])
     return {"schema": METHODS_SCHEMA, "version": spoc_fleet.__version__, "source": source, "repeats": repeats,
+            "validation_runs": validate,
             "generations": sorted({r.get("generations") for r in results if r.get("generations")}),
             "seed": seed, "alpha": alpha, "hypervolume_ref": list(results[0]["hypervolume_ref"]) if results else [],
-            "objectives": ["aggregation", "motion"], "test": METHODS_TEST, **stats, "runs": runs}
+            "objectives": sorted({o for r in results for o in r["hypervolume_objectives"]},
+                                 key=["aggregation", "motion", "success"].index),
+            "test": METHODS_TEST, **stats, "runs": runs}

@@ -31,9 +31,9 @@ from spoc_fleet.core.mission import Mission
 from .archive import Archive, EvalRow, archive_path
 from .experiment import Experiment
 from .operators import Chromosome, breed_pair, make_toolbox, python_random
-from .selection import front_ranks, hypervolume_2d, select_mann_whitney, select_nsga2
+from .selection import GOALS, front_ranks, hypervolume, select_mann_whitney, select_nsga2
 
-OBJ_COLUMNS = {"aggregation": 2, "motion": 3, "cohesion": 4}  # columns of Archive.evaluated() rows
+OBJ_COLUMNS = {"aggregation": 2, "motion": 3, "cohesion": 4, "success": 5}  # columns of Archive.evaluated() rows
 
 
 def eval_seed(seed: int, generation: int, slot: int) -> int:
@@ -154,10 +154,10 @@ class EvolutionRun:
                 for slot, iid, gj in self.archive.population(g) if slot not in have]
 
     def record(self, requests: list[RunRequest], results: tuple) -> None:
-        agg, mot, coh, col = results[:4]
+        agg, mot, coh, col, ok = results[:5]
         self.archive.add_evaluations([
-            EvalRow(r.generation, r.slot, r.individual_id, agg[i], mot[i], coh[i], bool(col[i]), r.seed, r.backend)
-            for i, r in enumerate(requests)])
+            EvalRow(r.generation, r.slot, r.individual_id, agg[i], mot[i], coh[i], bool(col[i]), r.seed, r.backend,
+                    bool(ok[i])) for i, r in enumerate(requests)])
 
     def close(self) -> GenerationStats:
         """Update the archive, select the parents, breed the next population: one transaction."""
@@ -167,17 +167,18 @@ class EvolutionRun:
             raise RuntimeError(f"generation {g} is not fully evaluated")
         a = self.archive
         with a.transaction() as con:
-            for slot, iid, _ in pop:  # update(archive, pop): running mean and age
+            for slot, iid, _ in pop:  # update(archive, pop): running mean and age (success: the success rate)
                 vals = np.array(con.execute("SELECT aggregation, motion, cohesion FROM evaluations "
                                             "WHERE individual_id = ? ORDER BY generation, slot", (iid,)).fetchall())
-                mean = [float(v) for v in vals.mean(axis=0)]
-                con.execute("UPDATE individuals SET age = ?, fit_aggregation = ?, fit_motion = ?, fit_cohesion = ? "
-                            "WHERE id = ?", (len(vals), *mean, iid))
-                con.execute("UPDATE population SET age = ?, fit_aggregation = ?, fit_motion = ?, fit_cohesion = ? "
-                            "WHERE generation = ? AND slot = ?", (len(vals), *mean, g, slot))
+                rate = con.execute("SELECT AVG(success) FROM evaluations WHERE individual_id = ?", (iid,)).fetchone()
+                mean = [float(v) for v in vals.mean(axis=0)] + [rate[0]]
+                fit = "age = ?, fit_aggregation = ?, fit_motion = ?, fit_cohesion = ?, fit_success = ?"
+                con.execute(f"UPDATE individuals SET {fit} WHERE id = ?", (len(vals), *mean, iid))
+                con.execute(f"UPDATE population SET {fit} WHERE generation = ? AND slot = ?", (len(vals), *mean, g, slot))
             rows = a.evaluated()
             ids = [r[0] for r in rows]
-            table = np.array([r[1:] for r in rows], dtype=float)  # age, aggregation, motion, cohesion
+            # age, aggregation, motion, cohesion, success (NaN where a /1 archive does not know it)
+            table = np.array([[np.nan if v is None else v for v in r[1:]] for r in rows], dtype=float)
             objs = self.evo.objectives
             values = np.column_stack([table[:, OBJ_COLUMNS[o] - 1] for o in objs])
             parents = self._select(g, ids, values, table[:, 0])
@@ -263,12 +264,11 @@ class EvolutionRun:
 
     def _stats(self, g, phase, values, parents) -> GenerationStats:
         objs = self.evo.objectives
-        weights = [-1.0 if o != "motion" else 1.0 for o in objs]
-        rank = front_ranks(values, weights, max_needed=1)
+        rank = front_ranks(values, [GOALS[o] for o in objs], max_needed=1)
         front = values[rank == 0]
-        ref = self.evo.hypervolume_ref
-        hv = hypervolume_2d(front[:, 0], front[:, 1], ref)
-        best = {o: float(values[:, k].max() if o == "motion" else values[:, k].min()) for k, o in enumerate(objs)}
+        hv_objs = self.evo.hypervolume_objectives
+        hv = hypervolume(front[:, [objs.index(o) for o in hv_objs]], hv_objs, self.evo.hypervolume_point)
+        best = {o: float(values[:, k].max() if GOALS[o] > 0 else values[:, k].min()) for k, o in enumerate(objs)}
         max_age = self.archive.con.execute("SELECT MAX(age) FROM individuals").fetchone()[0]
         return GenerationStats(g, phase, len(values), int(front.shape[0]), hv, best, int(max_age), parents)
 
@@ -280,11 +280,12 @@ class EvolutionRun:
             return []
         objs = self.evo.objectives
         values = np.array([[r[OBJ_COLUMNS[o]] for o in objs] for r in rows], float)
-        rank = front_ranks(values, [-1.0 if o != "motion" else 1.0 for o in objs], max_needed=1)
+        rank = front_ranks(values, [GOALS[o] for o in objs], max_needed=1)
         out = []
         for r, k in zip(rows, rank):
             if k == 0:
-                out.append({"id": r[0], "age": r[1], "aggregation": r[2], "motion": r[3], "cohesion": r[4]})
+                out.append({"id": r[0], "age": r[1], "aggregation": r[2], "motion": r[3], "cohesion": r[4],
+                            "success": r[5]})
         return sorted(out, key=lambda d: d["aggregation"])
 
     def write_front(self) -> tuple[Path, list[dict]]:
@@ -300,7 +301,7 @@ class EvolutionRun:
             meta = {"origin": f"evolved, {self.experiment.label}", "archive": str(self.archive.path),
                     "individual_id": d["id"], "experiment": self.experiment.label, "seed": self.evo.seed,
                     "mission": self.mission.name, "swarm_size": self.evo.swarm_size,
-                    "fitness": {k: d[k] for k in ("aggregation", "motion", "cohesion", "age")},
+                    "fitness": {k: d[k] for k in ("aggregation", "motion", "cohesion", "success", "age")},
                     "version": spoc_fleet.__version__}
             path = folder / f"ind-{d['id']:05d}-{g.sha256()[:8]}.genome.json"
             write_text_atomic(path, g.model_copy(update={"meta": meta}).to_json())

@@ -58,6 +58,9 @@ class Evolution(BaseModel):
     generations: int = Field(150, ge=1, le=1_000_000)
     seed: int = Field(0, ge=0)
     cohesion_objective: bool = Field(False, description="also minimise the mean distance to the swarm centre")
+    success_objective: bool = Field(False, description=(
+        "beyond the thesis (issue 24): also maximise the success rate, the share of an individual's evaluations "
+        "that were cohesive flight (a running mean like every objective: SPOC's re-evaluations make it a rate)"))
     selection: Literal[SELECTIONS] = "nsga2"
     hypervolume_ref: tuple[float, float] = Field(
         (10000.0, 0.0), description="reference point (aggregation m^2, motion) of the per-generation hypervolume"
@@ -117,7 +120,19 @@ class Evolution(BaseModel):
     @property
     def objectives(self) -> tuple[str, ...]:
         """Objectives the selection sees, besides age."""
-        return ("aggregation", "motion", "cohesion") if self.cohesion_objective else ("aggregation", "motion")
+        return (("aggregation", "motion") + (("cohesion",) if self.cohesion_objective else ())
+                + (("success",) if self.success_objective else ()))
+
+    @property
+    def hypervolume_objectives(self) -> tuple[str, ...]:
+        """The objectives the hypervolume measures: the selection's, but cohesion (a distance with no natural
+        reference point; a cohesion run's hypervolume is the thesis's (aggregation, motion) one, as before)."""
+        return tuple(o for o in self.objectives if o != "cohesion")
+
+    @property
+    def hypervolume_point(self) -> dict[str, float]:
+        """The reference point per objective: `hypervolume_ref` for aggregation and motion, a success rate of 0."""
+        return {"aggregation": self.hypervolume_ref[0], "motion": self.hypervolume_ref[1], "success": 0.0}
 
     def phase(self, generation: int) -> str:
         """Algorithm 2: sensor phase when gen mod 2C < C, else AR phase."""

@@ -11,7 +11,7 @@ import numpy as np
 from deap import base, tools
 from scipy.stats import mannwhitneyu, wilcoxon
 
-GOALS = {"aggregation": -1.0, "motion": 1.0, "cohesion": -1.0, "age": 1.0}
+GOALS = {"aggregation": -1.0, "motion": 1.0, "cohesion": -1.0, "success": 1.0, "age": 1.0}
 
 
 class _Candidate:
@@ -162,17 +162,27 @@ def select_mann_whitney(histories: list[dict], means: np.ndarray, k: int, object
     return chosen
 
 
-def hypervolume_2d(aggregation, motion, ref=(10000.0, 0.0)) -> float:
-    """Area dominated by the (aggregation min, motion max) points up to the reference point."""
-    from deap.benchmarks.tools import hypervolume
+def hypervolume(points, objectives: tuple[str, ...], ref: dict[str, float]) -> float:
+    """Volume dominated by the points (rows: values of `objectives` in natural units) up to the reference point
+    `ref` (objective -> value); points not strictly better than the reference in every objective add nothing."""
+    from deap.benchmarks.tools import hypervolume as deap_hypervolume
 
-    pts = [(a, m) for a, m in zip(aggregation, motion) if a < ref[0] and m > ref[1]]
-    if not pts:
+    goals = np.array([GOALS[o] for o in objectives])
+    r = np.array([ref[o] for o in objectives], float)
+    pts = np.asarray(points, float).reshape(-1, len(objectives))
+    pts = pts[np.all((pts - r) * goals > 0, axis=1)]
+    if not len(pts):
         return 0.0
-    fit = fitness_class(("aggregation", "motion"))
+    fit = fitness_class(objectives)
     cands = []
     for p in pts:
         f = fit()
-        f.values = p
+        f.values = tuple(p)
         cands.append(_Candidate(0, f))
-    return float(hypervolume(cands, ref=np.array([ref[0], -ref[1]])))
+    return float(deap_hypervolume(cands, ref=-goals * r))  # DEAP minimises -wvalues
+
+
+def hypervolume_2d(aggregation, motion, ref=(10000.0, 0.0)) -> float:
+    """Area dominated by the (aggregation min, motion max) points up to the reference point."""
+    return hypervolume(np.column_stack([aggregation, motion]) if len(aggregation) else np.empty((0, 2)),
+                       ("aggregation", "motion"), {"aggregation": ref[0], "motion": ref[1]})
