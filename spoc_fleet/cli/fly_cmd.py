@@ -23,12 +23,10 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import default_genome_path, load_genome, reference_genome
 from spoc_fleet.core.mission import default_mission_path, load_mission
 
-from ..core.cli import choice, console, err_console, guarded, run_async, warn_insecure
+from ..core.cli import EXIT_PREFLIGHT, choice, console, err_console, guarded, run_async, warn_insecure
 from .agent_cmd import check_speed
 
 Autopilot, Firmware, Ranges = choice(*AUTOPILOTS), choice(*FIRMWARES), choice(*RANGES_SOURCES)
-
-EXIT_PREFLIGHT = 3
 
 
 def _print_summary(summary: dict, out: Path) -> None:
