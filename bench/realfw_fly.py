@@ -2,9 +2,11 @@
 
 Prints
   realfw_sim_per_wall=<x> x     real ArduCopter SITL, N copters, from the first lockstep tick to the record
-                                (swarm phase + landing; the boot, EKF and take-off run before it, free)
-  realfw_boot_wall_s=<s> s      the whole command's wall time minus that lockstep part (start-up, EKF on GPS,
-                                arming, take-off: the firmware needs ~40 s of sim time before it arms)
+                                (since the relay the ticks start once the parameters are read, ~3 s of sim time:
+                                EKF start, arming and take-off, at one stand a second, are in it; swarm, landing)
+  realfw_swarm_sim_per_wall=<x> the swarm phase alone (coordinator's record clock: start tick to end tick)
+  realfw_boot_wall_s=<s> s      the whole command's wall time minus that lockstep part (start-up, the bench's
+                                parameter load, the firmwares and agents up)
   simvehicle_sim_per_wall=<x> x the same flight with the simulated vehicle (`fly --sim`), in the same run
   realfw_over_simvehicle=<r>    the ratio of the two
   realfw_cpu_per_wall=...       CPU seconds per wall second over the whole command: world, firmwares, agents and
@@ -103,6 +105,8 @@ def main() -> None:
     r, v = s_r["clock"]["sim_per_wall"], s_s["clock"]["sim_per_wall"]
     print(f"realfw_sim_per_wall={r:.3g} x  ({args.copters} copters, {s_r['clock']['sim_s']:g} s of sim in "
           f"{s_r['clock']['wall_s']:g} s of wall, ArduCopter {s_r['firmware']['version']})")
+    print(f"realfw_swarm_sim_per_wall={s_r['clock'].get('swarm_sim_per_wall')} x  (the swarm phase alone, "
+          f"{s_r['clock'].get('swarm_wall_s')} s of wall; simulated vehicle {s_s['clock'].get('swarm_sim_per_wall')} x)")
     print(f"realfw_boot_wall_s={wall_r - s_r['clock']['wall_s']:.1f} s  (command {wall_r:.1f} s)")
     print(f"simvehicle_sim_per_wall={v:.3g} x  (command {wall_s:.1f} s)")
     print(f"realfw_over_simvehicle={r / v:.3g}")

@@ -400,6 +400,17 @@ class JsonWorldRuntime:
         done = RELAY_BOOT_DONE_PHASES if self.relay is not None else BOOT_DONE_PHASES
         return len(self._phases) >= self.world.n and all(self._phases.get(i) in done for i in range(self.world.n))
 
+    def _stands_at(self, t: float) -> bool:
+        """Every tick, but with the relay while a copter is still taking off only the ticks on BOOT_TICK_S's grid
+        (its agent sends its commands there: 40 stands for the ~40 s the firmware takes to be armable, not 400)."""
+        from spoc_fleet.core.messages import BOOT_PHASES, BOOT_TICK_S
+
+        if self.relay is None or not any(self.gate.phases.get(p, "") in BOOT_PHASES for p in self.gate.live
+                                         if p != "coordinator"):
+            return True
+        k = t / BOOT_TICK_S
+        return abs(k - round(k)) < 1e-6
+
     def _stand(self, t: float) -> None:
         """Stand at this tick until every live participant answered it; with the relay, until what each agent's
         answer names has come, then write every agent's bytes of this tick to its firmware (before any reply)."""
@@ -456,6 +467,8 @@ class JsonWorldRuntime:
                     w.overruns += 1
                     wall0 -= wait
             w.step()
+            if self.relay is not None:  # the firmwares' MAVLink to their agents, the agents' (held or forwarded)
+                self.relay.poll()
             t = w.time_s
             if w.steps % w.per_tick == 0:
                 if w.steps % (w.per_tick * 100) == 0:
@@ -464,7 +477,7 @@ class JsonWorldRuntime:
                                 now - self._report_wall, "booting" if self.booting else f"tick {self.ticks}")
                     self._report_wall = now
                 self._publish(t)
-                if self.gate is not None and not (self.booting and not self.boot_done()):
+                if self.gate is not None and not (self.booting and not self.boot_done()) and self._stands_at(t):
                     if self.booting:
                         self.booting = False
                         log.warning("every agent is %s at sim time %.2f s: lockstep ticks from here",

@@ -6,17 +6,23 @@ physics reply). Bytes that reach its socket while the world runs free are read a
 then, which depends on wall time; so two runs of one seed flew apart from the agents' first command on
 (docs/fly.md, "Same seed, same flight?"). Through this relay:
 
-- firmware -> agent: forwarded at once (the firmware's own output is a function of its frames);
-- agent -> firmware, while the copter is *free* (before the ticks, after its agent left them): forwarded at once;
+- firmware -> agent: forwarded at every frame and while the clock stands (the firmware's output is a function of
+  its frames);
+- agent -> firmware, while the copter is *free* (before the ticks, after its agent left them): forwarded the same;
 - agent -> firmware, while the copter is *ticked* (its agent answers the world's ticks): held, and written to the
   firmware when the world stands at a tick (`release`), after the agent's answer to that tick and before the world
   replies to the firmware's next frame; the world waits until what the answer names (its setpoint, its commands)
-  is here (`has_setpoint`, `has_commands`, the LockstepGate's vehicle interface), and `release` returns once the
-  firmware's kernel has taken every byte (TIOCOUTQ 0: sent and acknowledged), so the firmware's next frame reads
-  all of it. Of the held acceleration setpoints only the one the answer names is written (MAVSDK re-sends the last
-  setpoint every 50 ms of wall time; the simulated vehicle also applies only the answered one), and command
-  retransmissions (COMMAND_LONG confirmation > 0: MAVSDK's wall-timed retries) are dropped: the first one was
-  delivered at a tick and its answer is on its way.
+  is here (`has_setpoint`, `has_commands`, the LockstepGate's vehicle interface), and `release` returns once every
+  byte has left this socket (SIOCOUTQNSD 0: nothing unsent), so the firmware's next frame reads all of it: on
+  loopback a sent segment is queued for the receiving socket in the sender's own softirq, before the world's physics
+  reply (sent after it, also over loopback) is. Waiting for the ACK as well (TIOCOUTQ) would wait for the
+  firmware kernel's delayed ACK (the link carries data both ways, so Linux delays it up to 40 ms), per copter per
+  tick (measured, 3 copters, load 2: the swarm phase at 0.62x real time with TIOCOUTQ, 1.42-1.76x with SIOCOUTQNSD).
+  Of the held
+  acceleration setpoints only the one the answer names is written (MAVSDK re-sends the last setpoint every 50 ms of
+  wall time; the simulated vehicle also applies only the answered one), and command retransmissions (COMMAND_LONG
+  confirmation > 0: MAVSDK's wall-timed retries) are dropped: the first one was delivered at a tick and its answer
+  is on its way.
 
 MAVSDK's other wall-timed traffic (HEARTBEAT, TIMESYNC, stream-rate and message requests) reaches the firmware at
 whichever tick follows it: it moves no physics (two runs were bit-equal through the whole boot with it).
@@ -29,7 +35,6 @@ import logging
 import select
 import socket
 import struct
-import termios
 import threading
 import time
 
@@ -41,7 +46,8 @@ MSG_COMMAND_LONG = 76  # MAVLink common.xml
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 COMMAND_LONG_LEN = 33  # 7 float params, command u16, target system/component, confirmation (wire order)
 SETPOINT_LEN = 53  # time_boot_ms, x y z, vx vy vz, afx afy afz, yaw, yaw_rate, type_mask, targets, frame
-FLUSH_TIMEOUT_S = 2.0  # wall: the firmware's kernel takes loopback bytes in microseconds
+FLUSH_TIMEOUT_S = 2.0  # wall: loopback sends the bytes in microseconds
+SIOCOUTQNSD = 0x894B  # linux/sockios.h: bytes of a TCP socket's send queue not sent yet (TIOCOUTQ counts unacked too)
 
 
 def split_frames(buf: bytearray) -> list[bytes]:
@@ -86,40 +92,32 @@ def acceleration_of(payload: bytes) -> np.ndarray:
 class RelayEndpoint:
     """One copter: the agent's connection (accepted here), the firmware's SERIAL2 (connected to), what is held."""
 
-    def __init__(self, copter_id: int, firmware_port: int, host: str = "127.0.0.1"):
-        self.copter_id, self.firmware_port, self.host = copter_id, int(firmware_port), host
+    def __init__(self, copter_id: int, firmware_port: int, host: str = "127.0.0.1", relay=None):
+        self.copter_id, self.firmware_port, self.host, self.relay = copter_id, int(firmware_port), host, relay
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listener.bind((host, 0))
         self.listener.listen(1)
         self.listener.setblocking(False)
-        self.agent: socket.socket | None = None
+        self.agent: socket.socket | None = None  # blocking for sendall; read with MSG_DONTWAIT
         self.firmware: socket.socket | None = None
         self.ticked = False
         self.lockstep_out = False  # LockstepGate sets it when the agent missed a tick (the copter is then free)
         self.sending_params = False
         self._in = bytearray()
         self.held: list[tuple[int, bytes, object]] = []  # (msgid, frame, command id | setpoint) since the last release
-        self.lock = threading.Lock()
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
         self.counts = {"to_firmware": 0, "to_agent": 0, "held": 0, "dropped_setpoints": 0, "dropped_retries": 0}
 
     @property
     def port(self) -> int:
         return self.listener.getsockname()[1]
 
-    # ---- the LockstepGate's vehicle interface ------------------------------------------------------------------
+    # ---- the LockstepGate's vehicle interface (the gate's wait selects on the relay's epoll and serves it) -------
     def fileno(self) -> int:
-        return self._wake_r.fileno()
+        return self.relay.fileno()
 
     def receive(self) -> None:
-        try:
-            while self._wake_r.recv(4096):
-                pass
-        except (BlockingIOError, OSError):
-            pass
+        self.relay.poll()
 
     def keepalive(self) -> None:
         pass
@@ -127,46 +125,41 @@ class RelayEndpoint:
     def service(self) -> None:
         pass
 
+    @property
+    def waits(self) -> bool:
+        """Ticked and linked: the world waits for what the agent's answer names (a closed link brings nothing)."""
+        return self.ticked and self.firmware is not None and self.agent is not None
+
     def has_setpoint(self, accel_ned) -> bool:
         want = np.asarray(accel_ned, np.float32)
-        with self.lock:
-            return not self.ticked or any(kind == MSG_SET_POSITION_TARGET_LOCAL_NED and np.array_equal(x, want)
-                                          for kind, _f, x in self.held)
+        return not self.waits or any(kind == MSG_SET_POSITION_TARGET_LOCAL_NED and np.array_equal(x, want)
+                                      for kind, _f, x in self.held)
 
     def has_commands(self, commands) -> bool:
-        with self.lock:
-            if not self.ticked:
-                return True
-            held = [x for kind, _f, x in self.held if kind == MSG_COMMAND_LONG]
+        if not self.waits:
+            return True
+        held = [x for kind, _f, x in self.held if kind == MSG_COMMAND_LONG]
         return all(held.count(c) >= list(commands).count(c) for c in set(commands))
 
-    # ---- the relay thread's side --------------------------------------------------------------------------------
-    def _wake(self) -> None:
-        try:
-            self._wake_w.send(b"\0")
-        except OSError:
-            pass
-
+    # ---- the relay's side -------------------------------------------------------------------------------------
     def from_agent(self, data: bytes) -> None:
-        with self.lock:
-            self._in += data
-            for frame in split_frames(self._in):
-                msgid, payload = frame_msgid(frame)
-                if not self.ticked:
-                    self._write(frame)
+        self._in += data
+        for frame in split_frames(self._in):
+            msgid, payload = frame_msgid(frame)
+            if not self.ticked:
+                self._write(frame)
+                continue
+            key = None
+            if msgid == MSG_COMMAND_LONG:
+                cmd, confirmation = command_of(payload)
+                if confirmation > 0:
+                    self.counts["dropped_retries"] += 1
                     continue
-                key = None
-                if msgid == MSG_COMMAND_LONG:
-                    cmd, confirmation = command_of(payload)
-                    if confirmation > 0:
-                        self.counts["dropped_retries"] += 1
-                        continue
-                    key = cmd
-                elif msgid == MSG_SET_POSITION_TARGET_LOCAL_NED:
-                    key = acceleration_of(payload)
-                self.held.append((msgid, frame, key))
-                self.counts["held"] += 1
-        self._wake()
+                key = cmd
+            elif msgid == MSG_SET_POSITION_TARGET_LOCAL_NED:
+                key = acceleration_of(payload)
+            self.held.append((msgid, frame, key))
+            self.counts["held"] += 1
 
     def _write(self, data: bytes) -> None:
         if self.firmware is not None:
@@ -178,24 +171,23 @@ class RelayEndpoint:
 
     # ---- the world's side (its thread, while the clock stands) -------------------------------------------------
     def release(self, setpoint_ned) -> None:
-        """Write what was held to the firmware (the answered setpoint only, the rest in order) and wait until its
-        kernel has taken it all."""
+        """Write what was held to the firmware (the answered setpoint only, the rest in order) and wait until all of it
+        has been sent."""
+        self.relay.poll()  # what came while the world decided
         want = None if setpoint_ned is None else np.asarray(setpoint_ned, np.float32)
-        with self.lock:
-            held, self.held = self.held, []
-            last = None
-            if want is not None:
-                last = max((k for k, (kind, _f, x) in enumerate(held) if kind == MSG_SET_POSITION_TARGET_LOCAL_NED
-                            and np.array_equal(x, want)), default=None)
-            out = []
-            for k, (kind, frame, _x) in enumerate(held):
-                if kind == MSG_SET_POSITION_TARGET_LOCAL_NED and k != last:
-                    self.counts["dropped_setpoints"] += 1
-                    continue
-                out.append(frame)
-            if out:
-                self._write(b"".join(out))
+        held, self.held = self.held, []
+        last = None
+        if want is not None:
+            last = max((k for k, (kind, _f, x) in enumerate(held) if kind == MSG_SET_POSITION_TARGET_LOCAL_NED
+                        and np.array_equal(x, want)), default=None)
+        out = []
+        for k, (kind, frame, _x) in enumerate(held):
+            if kind == MSG_SET_POSITION_TARGET_LOCAL_NED and k != last:
+                self.counts["dropped_setpoints"] += 1
+                continue
+            out.append(frame)
         if out and self.firmware is not None:
+            self._write(b"".join(out))
             self._flushed()
 
     def _flushed(self) -> None:
@@ -203,17 +195,17 @@ class RelayEndpoint:
         end = time.monotonic() + FLUSH_TIMEOUT_S
         while time.monotonic() < end:
             try:
-                fcntl.ioctl(self.firmware.fileno(), termios.TIOCOUTQ, buf)
+                fcntl.ioctl(self.firmware.fileno(), SIOCOUTQNSD, buf)
             except OSError:
                 return
             if struct.unpack("i", buf)[0] == 0:
                 return
             time.sleep(0.0001)
-        log.warning("copter %d: the firmware has not taken the relayed bytes after %g s", self.copter_id,
+        log.warning("copter %d: the relayed bytes have not left for the firmware after %g s", self.copter_id,
                     FLUSH_TIMEOUT_S)
 
     def close(self) -> None:
-        for s in (self.agent, self.firmware, self.listener, self._wake_r, self._wake_w):
+        for s in (self.agent, self.firmware, self.listener):
             if s is not None:
                 try:
                     s.close()
@@ -222,19 +214,40 @@ class RelayEndpoint:
 
 
 class SerialRelay:
-    """Every copter's RelayEndpoint, served by one thread (select over the agents' and firmwares' sockets)."""
+    """Every copter's RelayEndpoint, served from the world's own thread: `poll()` at every frame and, while the
+    clock stands, from the LockstepGate's wait (it selects on the relay's epoll and calls `RelayEndpoint.receive`).
+    Not a thread of its own: one that wakes for the firmwares' telemetry would take the GIL from the world's frame
+    loop each time."""
 
     CONNECT_TIMEOUT_S = 60.0  # wall: the firmware's SERIAL2 is open before its agent starts (the launcher waits)
 
     def __init__(self, firmware_ports: list[int], host: str = "127.0.0.1"):
-        self.endpoints = [RelayEndpoint(i, p, host) for i, p in enumerate(firmware_ports)]
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="serial-relay", daemon=True)
-        self._thread.start()
+        self.endpoints = [RelayEndpoint(i, p, host, self) for i, p in enumerate(firmware_ports)]
+        self._epoll = select.epoll()
+        self._by_fd: dict[int, tuple[RelayEndpoint, str]] = {}
+        for e in self.endpoints:
+            self._watch(e.listener, e, "listen")
 
     @property
     def ports(self) -> list[int]:
         return [e.port for e in self.endpoints]
+
+    def _watch(self, sock: socket.socket, e: RelayEndpoint, kind: str) -> None:
+        self._epoll.register(sock.fileno(), select.EPOLLIN)
+        self._by_fd[sock.fileno()] = (e, kind)
+
+    def _unwatch(self, sock: socket.socket | None) -> None:
+        if sock is None:
+            return
+        try:
+            self._epoll.unregister(sock.fileno())
+        except (OSError, ValueError):
+            pass
+        self._by_fd.pop(sock.fileno(), None)
+        sock.close()
+
+    def fileno(self) -> int:
+        return self._epoll.fileno()
 
     def all_connected(self) -> bool:
         return all(e.agent is not None and e.firmware is not None for e in self.endpoints)
@@ -242,9 +255,9 @@ class SerialRelay:
     def wait_connected(self, stop: threading.Event) -> bool:
         """Until every agent has connected (and its firmware's SERIAL2 with it); False when stopped first."""
         while not self.all_connected():
-            if stop.is_set() or self._stop.is_set():
+            if stop.is_set():
                 return False
-            time.sleep(0.05)
+            self.poll(0.05)
         return True
 
     def _connect_firmware(self, e: RelayEndpoint) -> None:
@@ -254,71 +267,74 @@ class SerialRelay:
                 s = socket.create_connection((e.host, e.firmware_port), timeout=2.0)
                 break
             except OSError as exc:
-                if time.monotonic() > end or self._stop.is_set():
+                if time.monotonic() > end:
                     log.error("copter %d: the firmware's SERIAL2 (TCP %d) does not answer: %s", e.copter_id,
                               e.firmware_port, exc)
                     raise
                 time.sleep(0.2)
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        s.setblocking(True)
+        s.settimeout(None)
         e.firmware = s
 
-    def _run(self) -> None:
-        by_sock: dict[socket.socket, tuple[RelayEndpoint, str]] = {e.listener: (e, "listen") for e in self.endpoints}
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select(list(by_sock), [], [], 0.2)
-            except (OSError, ValueError):
-                if self._stop.is_set():
-                    return
-                by_sock = {s: v for s, v in by_sock.items() if s.fileno() >= 0}
+    def poll(self, timeout_s: float = 0.0) -> None:
+        """Serve every socket that is ready: accept an agent (and connect its firmware), forward the firmware's
+        bytes to its agent, hand the agent's to its endpoint (forwarded or held)."""
+        try:
+            events = self._epoll.poll(timeout_s)
+        except (OSError, ValueError):
+            return
+        for fd, _ev in events:
+            e, kind = self._by_fd.get(fd, (None, ""))
+            if e is None:
                 continue
-            for s in ready:
-                e, kind = by_sock[s]
-                if kind == "listen":
-                    try:
-                        conn, _addr = s.accept()
-                    except OSError:
-                        continue
-                    if e.agent is not None:  # one agent per copter: a second client is refused
-                        conn.close()
-                        continue
-                    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    try:
-                        self._connect_firmware(e)
-                    except OSError:
-                        conn.close()
-                        continue
-                    e.agent = conn
-                    by_sock[conn] = (e, "agent")
-                    by_sock[e.firmware] = (e, "firmware")
-                    continue
+            if kind == "listen":
+                self._accept(e)
+                continue
+            sock = e.agent if kind == "agent" else e.firmware
+            try:
+                data = sock.recv(65536, socket.MSG_DONTWAIT) if sock is not None else b""
+            except BlockingIOError:
+                continue
+            except OSError:
+                data = b""
+            if not data:  # one side closed: close both (the agent reconnects if it wants)
+                log.warning("copter %d: the %s closed its side of the relay", e.copter_id, kind)
+                self._unwatch(e.agent)
+                self._unwatch(e.firmware)
+                e.agent = e.firmware = None
+                continue
+            if kind == "agent":
+                e.from_agent(data)
+            elif e.agent is not None:
                 try:
-                    data = s.recv(65536)
+                    e.agent.sendall(data)
+                    e.counts["to_agent"] += 1
                 except OSError:
-                    data = b""
-                if not data:  # one side closed: close both (the agent reconnects if it wants)
-                    log.warning("copter %d: the %s closed its side of the relay", e.copter_id, kind)
-                    for x in (e.agent, e.firmware):
-                        by_sock.pop(x, None)
-                        if x is not None:
-                            x.close()
-                    e.agent = e.firmware = None
-                    continue
-                if kind == "agent":
-                    e.from_agent(data)
-                elif e.agent is not None:
-                    try:
-                        e.agent.sendall(data)
-                        e.counts["to_agent"] += 1
-                    except OSError:
-                        pass
+                    pass
+
+    def _accept(self, e: RelayEndpoint) -> None:
+        try:
+            conn, _addr = e.listener.accept()
+        except OSError:
+            return
+        if e.agent is not None:  # one agent per copter: a second client is refused
+            conn.close()
+            return
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        try:
+            self._connect_firmware(e)
+        except OSError:
+            conn.close()
+            return
+        conn.settimeout(None)
+        e.agent = conn
+        self._watch(conn, e, "agent")
+        self._watch(e.firmware, e, "firmware")
 
     def stats(self) -> dict:
         return {e.copter_id: dict(e.counts) for e in self.endpoints}
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
         for e in self.endpoints:
             e.close()
+        self._epoll.close()

@@ -25,11 +25,13 @@ def heartbeat() -> bytes:
     return MAV.heartbeat_encode(6, 8, 0, 0, 4).pack(MAV)
 
 
-def read_frames(sock: socket.socket, wait_s: float = 0.5) -> list:
-    sock.settimeout(0.05)
+def read_frames(sock: socket.socket, relay: SerialRelay, wait_s: float = 0.5) -> list:
+    """What arrives on `sock` within wait_s while the relay is served (the world's thread polls it at every frame)."""
+    sock.settimeout(0.01)
     buf = bytearray()
     end = time.monotonic() + wait_s
     while time.monotonic() < end:
+        relay.poll(0.01)
         try:
             data = sock.recv(65536)
         except socket.timeout:
@@ -41,10 +43,10 @@ def read_frames(sock: socket.socket, wait_s: float = 0.5) -> list:
     return [parser.decode(bytearray(f)) for f in split_frames(buf)]
 
 
-def until(ok, wait_s: float = 5.0) -> bool:
+def until(ok, relay: SerialRelay, wait_s: float = 5.0) -> bool:
     end = time.monotonic() + wait_s
     while not ok() and time.monotonic() < end:
-        time.sleep(0.01)
+        relay.poll(0.01)
     return ok()
 
 
@@ -55,10 +57,10 @@ def relay_pair():
     fw_listen.listen(1)
     relay = SerialRelay([fw_listen.getsockname()[1]])
     agent = socket.create_connection(("127.0.0.1", relay.ports[0]), timeout=5)
+    assert until(relay.all_connected, relay)  # the relay accepted the agent and connected to the firmware
     fw_listen.settimeout(5)
     firmware, _ = fw_listen.accept()
     try:
-        assert until(relay.all_connected)
         yield relay, relay.endpoints[0], agent, firmware
     finally:
         relay.close()
@@ -67,28 +69,28 @@ def relay_pair():
 
 
 def test_free_forwards_at_once_both_ways(relay_pair):
-    _relay, _ep, agent, firmware = relay_pair
+    relay, _ep, agent, firmware = relay_pair
     agent.sendall(heartbeat() + setpoint(0.5, 0, 0))
-    got = read_frames(firmware)
+    got = read_frames(firmware, relay)
     assert [m.get_type() for m in got] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED"]
     firmware.sendall(MAV.command_ack_encode(400, 0).pack(MAV))
-    assert [m.get_type() for m in read_frames(agent)] == ["COMMAND_ACK"]
+    assert [m.get_type() for m in read_frames(agent, relay)] == ["COMMAND_ACK"]
 
 
 def test_ticked_holds_until_released_with_the_answered_setpoint_only(relay_pair):
-    _relay, ep, agent, firmware = relay_pair
+    relay, ep, agent, firmware = relay_pair
     ep.ticked = True
     agent.sendall(setpoint(0.1, 0, 0) + heartbeat() + setpoint(0.25, -0.5, 0.125) + command(400) + command(400, 1)
                   + setpoint(0.1, 0, 0))
-    assert until(lambda: ep.has_commands((400,)) and ep.has_setpoint((0.25, -0.5, 0.125)))
+    assert until(lambda: ep.has_commands((400,)) and ep.has_setpoint((0.25, -0.5, 0.125)), relay)
     assert not ep.has_commands((400, 400))  # the retry (confirmation 1) was dropped
     assert not ep.has_setpoint((0.3, 0, 0))
-    assert read_frames(firmware, 0.3) == []  # nothing while the world runs
+    assert read_frames(firmware, relay, 0.3) == []  # nothing while the world runs
     ep.release((0.25, -0.5, 0.125))
-    got = read_frames(firmware)
+    got = read_frames(firmware, relay)
     assert [m.get_type() for m in got] == ["HEARTBEAT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"]
     assert (got[1].afx, got[1].afy, got[1].afz) == (0.25, -0.5, 0.125)
     assert got[2].command == 400 and got[2].confirmation == 0
     assert ep.counts["dropped_setpoints"] == 2 and ep.counts["dropped_retries"] == 1
     firmware.sendall(MAV.command_ack_encode(400, 0).pack(MAV))  # the firmware's side is never held
-    assert [m.get_type() for m in read_frames(agent)] == ["COMMAND_ACK"]
+    assert [m.get_type() for m in read_frames(agent, relay)] == ["COMMAND_ACK"]

@@ -341,6 +341,10 @@ class BusDecoder:
 
 # ---- lockstep (simulation only): the world's clock ticks and the participants' answers ---------------------------
 TICK_SCHEMA = "spoc.tick/1"
+# real firmware behind the world's relay: while a copter is still taking off (phase preflight / takeoff) the world
+# stands only at ticks on this sim-time grid, and the agents send their start-up commands there
+BOOT_TICK_S = 1.0
+BOOT_PHASES = ("", "preflight", "takeoff")
 ANSWER_SCHEMA = "spoc.answer/1"
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 from spoc_fleet.core.fleet import Zenoh
 from spoc_fleet.core.genome import Genome, copter_genes
-from spoc_fleet.core.messages import (CommandMessage, EventMessage, HeartbeatMessage, ParamRequestMessage, PoseMessage,
+from spoc_fleet.core.messages import (BOOT_TICK_S, CommandMessage, EventMessage, HeartbeatMessage, ParamRequestMessage, PoseMessage,
                                  RangesMessage, StatusMessage, command_key, event_key, heartbeat_key, params_request_key,
                                  pose_key, ranges_key, status_key)
 from spoc_fleet.core.episode import at_altitude
@@ -51,7 +51,16 @@ MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 176, 1
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000  # SYS_STATUS bit: ArduPilot's pre-arm checks (AP_Arming::update, 1 Hz)
 MAV_RESULTS = ("ACCEPTED", "TEMPORARILY_REJECTED", "DENIED", "UNSUPPORTED", "FAILED", "IN_PROGRESS", "CANCELLED")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_COMPONENT_ARM_DISARM = 22, 400  # MAVLink common.xml
-GRID_S = 1.0  # ticked boot: commands go out at ticks whose sim time is a multiple of this (and retry at the next)
+GRID_S = BOOT_TICK_S  # ticked boot: commands go out at ticks whose sim time is a multiple of this (the world
+#                       stands only there until every copter is ready), and are tried again at the next one
+
+
+def ack_result(ack) -> int:
+    """The MAV_RESULT of a COMMAND_ACK from MavlinkDirect (-1: no final ack)."""
+    try:
+        return int(json.loads(ack.fields_json)["result"])
+    except (ValueError, KeyError, TypeError):
+        return -1
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -606,23 +615,22 @@ class Agent:
         """One COMMAND_LONG at this tick: named in the tick's answer (the world's relay holds the clock until it is
         in and delivers it before the firmware's next frame); its ack, which the firmware sends within the next
         tick, is awaited there while the world stands. Returns the MAV_RESULT."""
+        self._status_texts = []
+        sent = asyncio.ensure_future(direct.send_command(self._command_long(command, params)))
+        self.clock.commands.append(command)
+        await self._next_tick()
+        return ack_result(await self._call(sent, what))
+
+    def _command_long(self, command: int, params):
+        """A COMMAND_LONG to the flight controller (MavlinkDirect's message; params beyond those given are 0)."""
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         target = self.latest.fc_sysid or self.s.sysid
         p = list(params) + [0] * (7 - len(params))
         fields = {"target_system": target, "target_component": 1, "command": command, "confirmation": 0,
                   **{f"param{i + 1}": x for i, x in enumerate(p)}}
-        self._status_texts = []
-        sent = asyncio.ensure_future(direct.send_command(MavlinkMessage(
-            message_name="COMMAND_LONG", target_system_id=target, target_component_id=1,
-            fields_json=json.dumps(fields))))
-        self.clock.commands.append(command)
-        await self._next_tick()
-        ack = await self._call(sent, what)
-        try:
-            return int(json.loads(ack.fields_json)["result"])
-        except (ValueError, KeyError, TypeError):
-            return -1
+        return MavlinkMessage(message_name="COMMAND_LONG", target_system_id=target, target_component_id=1,
+                              fields_json=json.dumps(fields))
 
     async def _ready_to_arm(self, direct) -> None:
         """Make an ArduPilot copter armable from whatever mode a previous flight or a pilot left it in.
@@ -653,22 +661,12 @@ class Agent:
     async def _set_mode(self, direct, custom_mode: int, name: str) -> None:
         """MAV_CMD_DO_SET_MODE (custom mode) and wait until the HEARTBEAT shows it; a refusal is VehicleRefused with
         the firmware's reason ("Mode change to GUIDED failed: requires position")."""
-        from mavsdk.plugins.mavlink_direct import MavlinkMessage
-
         la, sf = self.latest, self.s.mission.safety
-        target = la.fc_sysid or self.s.sysid
-        fields = {"target_system": target, "target_component": 1, "command": MAV_CMD_DO_SET_MODE, "confirmation": 0,
-                  "param1": MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, "param2": custom_mode, "param3": 0, "param4": 0,
-                  "param5": 0, "param6": 0, "param7": 0}
         what = f"switch to {name}"
         self._status_texts = []
-        ack = await self._call(direct.send_command(MavlinkMessage(
-            message_name="COMMAND_LONG", target_system_id=target, target_component_id=1,
-            fields_json=json.dumps(fields))), what)
-        try:
-            result = int(json.loads(ack.fields_json)["result"])
-        except (ValueError, KeyError, TypeError):
-            result = -1
+        ack = await self._call(direct.send_command(self._command_long(
+            MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode))), what)
+        result = ack_result(ack)
         if result != 0:
             await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
         end = time.monotonic() + sf.agent_call_timeout_s

@@ -110,6 +110,7 @@ class Coordinator:
         self.tick_msg = None
         self._window = None  # lockstep: (start, end) sim time of the swarm phase
         self._first_tick = None  # lockstep: (sim, wall) time of the first tick
+        self._swarm_wall = None  # lockstep: wall time of the swarm phase's first and last tick
         self._out_of_lockstep: set[int] = set()  # copters the world dropped (their statuses may still come)
         self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
         self._param_request: ParamRequestMessage | None = None
@@ -434,10 +435,12 @@ class Coordinator:
         self.log_event("coordinator", f"swarm phase starts at sim time {start_sim:.2f} s for {self.duration_s:g} s")
         end_sim = start_sim + self.duration_s
         self._window = (start_sim, end_sim)
+        self._swarm_wall = [time.monotonic(), None]
         try:
             await self._ticks_until(lambda: self.clock.now_s >= end_sim - 1e-6 and all(
                 t.poses and t.poses[-1][0] >= end_sim - 1e-6 for t in tr.values()),
                 self.duration_s + self.mission.safety.coordinator_swarm_slack_s, "swarm phase")
+            self._swarm_wall[1] = time.monotonic()
         finally:
             self.command("land")
         try:
@@ -519,6 +522,10 @@ class Coordinator:
             sim_s, wall_s = self.clock.now_s - self._first_tick[0], time.monotonic() - self._first_tick[1]
             clock = {"sim_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
                      "sim_per_wall": round(sim_s / wall_s, 3) if wall_s > 0 else None}
+            if self._swarm_wall is not None and self._swarm_wall[1] is not None:  # the swarm phase alone
+                swarm_wall = self._swarm_wall[1] - self._swarm_wall[0]
+                clock["swarm_wall_s"] = round(swarm_wall, 3)
+                clock["swarm_sim_per_wall"] = round(self.duration_s / swarm_wall, 3) if swarm_wall > 0 else None
         return FlightRecord(times, pos, yaw, readings if have_ranges else None, detected, collided, first,
                             self.events, statuses, start_sim, self.inbox.dropped, clock)
 
