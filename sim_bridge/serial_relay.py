@@ -219,8 +219,6 @@ class SerialRelay:
     Not a thread of its own: one that wakes for the firmwares' telemetry would take the GIL from the world's frame
     loop each time."""
 
-    CONNECT_TIMEOUT_S = 60.0  # wall: the firmware's SERIAL2 is open before its agent starts (the launcher waits)
-
     def __init__(self, firmware_ports: list[int], host: str = "127.0.0.1"):
         self.endpoints = [RelayEndpoint(i, p, host, self) for i, p in enumerate(firmware_ports)]
         self._epoll = select.epoll()
@@ -261,17 +259,16 @@ class SerialRelay:
         return True
 
     def _connect_firmware(self, e: RelayEndpoint) -> None:
-        end = time.monotonic() + self.CONNECT_TIMEOUT_S
-        while True:
-            try:
-                s = socket.create_connection((e.host, e.firmware_port), timeout=2.0)
-                break
-            except OSError as exc:
-                if time.monotonic() > end:
-                    log.error("copter %d: the firmware's SERIAL2 (TCP %d) does not answer: %s", e.copter_id,
-                              e.firmware_port, exc)
-                    raise
-                time.sleep(0.2)
+        """One attempt, never a wait: this is the world's thread (the firmware's SERIAL2 is open before its agent
+        starts; a firmware that died refuses at once, and its agent's reconnects are turned away)."""
+        try:
+            s = socket.create_connection((e.host, e.firmware_port), timeout=1.0)
+        except OSError as exc:
+            if e.counts.setdefault("refused", 0) == 0:
+                log.error("copter %d: the firmware's SERIAL2 (TCP %d) does not answer: %s", e.copter_id,
+                          e.firmware_port, exc)
+            e.counts["refused"] += 1
+            raise
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         s.settimeout(None)
         e.firmware = s
