@@ -13,7 +13,7 @@ Prints
                                 their mavsdk_servers, the launcher (coordinator)
   load=<1 min load average> before and after
   ratio_to_yardstick=           realfw_sim_per_wall against the shared yardstick, run before and after
-Usage: python bench/realfw_fly.py [--arducopter PATH] [--pdef F] [--copters 7] [--duration 20]
+Usage: python bench/realfw_fly.py [--arducopter PATH] [--pdef F] [--copters 7] [--duration 20] [--profile]
 """
 
 from __future__ import annotations
@@ -49,14 +49,34 @@ def kind(cmdline: str) -> str:
     return "other"
 
 
-def fly(out: Path, extra: list[str]) -> tuple[float, dict, dict]:
-    """Run one `fly --sim`; CPU per process kind sampled from /proc until it ends (children included)."""
+def schedstat_s(pid: int) -> tuple[float, float]:
+    """(on-CPU, waiting-for-a-CPU) seconds of every thread of `pid` (/proc/PID/task/*/schedstat, nanoseconds)."""
+    run = wait = 0
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return 0.0, 0.0
+    for t in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{t}/schedstat") as f:
+                a, b, _n = f.read().split()
+            run, wait = run + int(a), wait + int(b)
+        except (OSError, ValueError):
+            pass
+    return run * 1e-9, wait * 1e-9
+
+
+def fly(out: Path, extra: list[str], env: dict | None = None) -> tuple[float, dict, dict, dict]:
+    """Run one `fly --sim`; CPU and run-queue wait per process kind sampled from /proc until it ends (children
+    included; threads that ended between two samples are missed)."""
     import psutil
 
     t0 = time.monotonic()
     p = subprocess.Popen([sys.executable, "-m", "spoc_fleet", "fly", "--sim", "--speed", "0", "--seed", "5", "--out",
-                          str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          str(out), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, **(env or {})})
     cpu: dict[int, tuple[str, float]] = {}
+    runq: dict[int, tuple[str, float]] = {}
     root = psutil.Process(p.pid)
 
     def sample():
@@ -68,7 +88,9 @@ def fly(out: Path, extra: list[str]) -> tuple[float, dict, dict]:
             for q in procs:
                 try:
                     t = q.cpu_times()
-                    cpu[q.pid] = (kind(" ".join(q.cmdline())), t.user + t.system)
+                    k = kind(" ".join(q.cmdline()))
+                    cpu[q.pid] = (k, t.user + t.system)
+                    runq[q.pid] = (k, schedstat_s(q.pid)[1])
                 except psutil.Error:
                     pass
             time.sleep(0.5)
@@ -80,10 +102,13 @@ def fly(out: Path, extra: list[str]) -> tuple[float, dict, dict]:
     wall = time.monotonic() - t0
     if p.returncode != 0:
         raise SystemExit(f"fly failed ({p.returncode}):\n{stdout[-3000:]}\n{stderr[-3000:]}")
-    by = defaultdict(float)
+    by, wait = defaultdict(float), defaultdict(float)
     for k, c in cpu.values():
         by[k] += c
-    return wall, json.loads((out / "summary.json").read_text()), {k: round(v / wall, 3) for k, v in by.items()}
+    for k, c in runq.values():
+        wait[k] += c
+    return (wall, json.loads((out / "summary.json").read_text()), {k: round(v / wall, 3) for k, v in by.items()},
+            {k: round(v / wall, 3) for k, v in wait.items()})
 
 
 def main() -> None:
@@ -92,14 +117,18 @@ def main() -> None:
     ap.add_argument("--pdef", default=None)
     ap.add_argument("--copters", type=int, default=7)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--profile", action="store_true", help="the world writes where its wall time goes "
+                    "(sim_bridge.json_world.FrameProfile); printed as realfw_profile_* lines")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-realfw-"))
     common = ["--copters", str(args.copters), "--duration", str(args.duration)]
     load0 = os.getloadavg()[0]
     y0 = yardstick_evals_per_s()
     real = common + ["--arducopter", args.arducopter] + (["--pdef", args.pdef] if args.pdef else [])
-    wall_r, s_r, cpu_r = fly(tmp / "realfw", real)
-    wall_s, s_s, _ = fly(tmp / "simvehicle", common)
+    prof_path = tmp / "world-profile.json"
+    wall_r, s_r, cpu_r, runq_r = fly(tmp / "realfw", real, {"SPOC_JSON_PROFILE": str(prof_path)} if args.profile
+                                     else None)
+    wall_s, s_s, _, _ = fly(tmp / "simvehicle", common)
     y1 = yardstick_evals_per_s()
     load1 = os.getloadavg()[0]
     r, v = s_r["clock"]["sim_per_wall"], s_s["clock"]["sim_per_wall"]
@@ -111,6 +140,17 @@ def main() -> None:
     print(f"simvehicle_sim_per_wall={v:.3g} x  (command {wall_s:.1f} s)")
     print(f"realfw_over_simvehicle={r / v:.3g}")
     print("realfw_cpu_per_wall=" + ",".join(f"{k}:{c}" for k, c in sorted(cpu_r.items())))
+    print("realfw_runq_wait_per_wall=" + ",".join(f"{k}:{c}" for k, c in sorted(runq_r.items()))
+          + "  (seconds a process kind's threads waited for a CPU, per wall second)")
+    if args.profile and prof_path.exists():
+        prof = json.loads(prof_path.read_text())
+        for ph, parts in prof["us_per_frame"].items():
+            if prof["frames"][ph]:
+                print(f"realfw_profile_{ph}_us_per_frame=" + ",".join(f"{k}:{v}" for k, v in parts.items() if v)
+                      + f"  ({prof['frames'][ph]} frames)")
+        for key in ("rtt_us", "last_share", "world_wake_us", "world_wake_pct_us", "world_wake_over_2ms_s"):
+            print(f"realfw_profile_{key}=" + json.dumps(prof[key], separators=(",", ":")))
+        print(f"realfw_profile_json={prof_path}")
     print(f"load={load0:.1f} before, {load1:.1f} after (2 cores: {os.cpu_count()})")
     print(ratio_line(y0, y1, r, "realfw_sim_per_wall"))
 

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import socket
+import struct
 import threading
 import time
 import uuid
@@ -77,6 +79,69 @@ RELAY_BOOT_DONE_PHASES = ("preflight", "takeoff", *BOOT_DONE_PHASES)
 # restarts = how often its firmware re-executed so far, pwm_max_us = its highest motor output; states exact (repr)
 TRACE_COLUMNS = ("time_s", "tick", "copter", "restarts", "pwm_max_us", "north_m", "east_m", "down_m", "vn_mps",
                  "ve_mps", "vd_mps", "roll_rad", "pitch_rad", "yaw_rad")
+PROFILE_ENV = "SPOC_JSON_PROFILE"  # a file path: the world writes where its wall time went (FrameProfile) at close
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # linux/socket.h: kernel receive time of each datagram
+
+
+class FrameProfile:
+    """Where the world's wall time goes (`SPOC_JSON_PROFILE=FILE`, bench/realfw_fly.py --profile): seconds per part of
+    the frame loop, split by phase (PHASES), and each firmware's round trip
+    (the kernel's receive time of its servo packet minus when its reply was sent: its wake-up, its frame, its send)."""
+
+    PHASES = ("free", "boot_ticks", "ticks")  # before tick 0; stands once a second while a copter takes off; 10 Hz
+    PARTS = ("wait_frames", "step", "relay_poll", "publish", "stand", "release", "reply", "other")
+
+    def __init__(self, n: int):
+        self.n = n
+        self.wall = {ph: dict.fromkeys(self.PARTS, 0.0) for ph in self.PHASES}
+        self.frames = dict.fromkeys(self.PHASES, 0)
+        self.stands = 0
+        self.rtt_s = {ph: [0.0] * n for ph in self.PHASES}  # summed round trips of copter i
+        self.rtt_n = {ph: [0] * n for ph in self.PHASES}
+        self.last = {ph: [0] * n for ph in self.PHASES}  # how often copter i's frame was the last one in
+        self.world_wake_s = dict.fromkeys(self.PHASES, 0.0)  # the last frame in (kernel) until the world's recv had it
+        self.cycles = dict.fromkeys(self.PHASES, 0)
+        self.wakes = {ph: [] for ph in self.PHASES}  # each cycle's world wake-up, for its percentiles
+
+        self.phase = "free"
+        self._t = time.perf_counter()
+
+    def lap(self, part: str) -> None:
+        """The wall time since the last lap goes to `part` of the current phase."""
+        now = time.perf_counter()
+        self.wall[self.phase][part] += now - self._t
+        self._t = now
+
+    def frame_in(self, links) -> None:
+        """After wait_frames: which firmware was last, the round trips, the world's own wake-up."""
+        arr = [(lk.rx_kernel_s, lk.copter_id, lk.rx_user_s) for lk in links if lk.rx_kernel_s > lk.sent_s > 0]
+        if not arr:
+            return
+        ph = self.phase
+        for t, i, _u in arr:
+            self.rtt_s[ph][i] += t - links[i].sent_s
+            self.rtt_n[ph][i] += 1
+        t, i, u = max(arr)
+        self.last[ph][i] += 1
+        self.world_wake_s[ph] += max(0.0, u - t)
+        self.wakes[ph].append(u - t)
+        self.cycles[ph] += 1
+
+    def summary(self) -> dict:
+        out = {"frames": self.frames, "stands": self.stands,
+               "wall_s": {ph: {k: round(v, 3) for k, v in parts.items()} for ph, parts in self.wall.items()},
+               "us_per_frame": {ph: {k: round(1e6 * v / max(1, self.frames[ph]), 1) for k, v in parts.items()}
+                                for ph, parts in self.wall.items()},
+               "rtt_us": {ph: [round(1e6 * s / max(1, n), 1) for s, n in zip(self.rtt_s[ph], self.rtt_n[ph])]
+                          for ph in self.PHASES},
+               "last_share": {ph: [round(k / max(1, self.cycles[ph]), 3) for k in self.last[ph]] for ph in self.PHASES},
+               "world_wake_us": {ph: round(1e6 * self.world_wake_s[ph] / max(1, self.cycles[ph]), 1)
+                                 for ph in self.PHASES},
+               "world_wake_pct_us": {ph: [round(1e6 * float(x), 1) for x in np.percentile(w, (50, 90, 99, 99.9, 100))]
+                                     for ph, w in self.wakes.items() if w},
+               "world_wake_over_2ms_s": {ph: round(sum(x for x in w if x > 0.002), 3) for ph, w in self.wakes.items()}}
+        return out
+
 
 
 @dataclass
@@ -94,6 +159,12 @@ class JsonLink:
     dead_at_s: float | None = None  # sim time it stopped sending
     gone: bool = False  # its process has exited (the launcher says so): do not wait for its frames
     restarts: int = 0  # frame_count went back: the firmware re-executed (a reboot)
+    ahead: int = 0  # its next frames answered before they came (JsonWorld.reply_with_next): consumed, not pending
+    ahead_reply: bytes = b""
+    stamp: bool = False  # FrameProfile: receive with the kernel's timestamp, note when each reply left
+    rx_kernel_s: float = 0.0  # CLOCK_REALTIME, the kernel's receive time of the last datagram (stamp only)
+    rx_user_s: float = 0.0  # time.time() when recv returned it
+    sent_s: float = 0.0  # time.time() when the last reply was sent
     counts: dict = field(default_factory=lambda: {"frames": 0, "resend": 0, "malformed": 0, "reset": 0})
 
     @classmethod
@@ -136,8 +207,13 @@ class JsonLink:
         if self.last_count is not None and pkt.frame_count < self.last_count:
             self.counts["reset"] += 1  # the firmware restarted (a reboot re-executes SITL)
             self.restarts += 1
+            self.ahead = 0
             log.warning("copter %d: frame_count went back from %d to %d: the firmware restarted",
                         self.copter_id, self.last_count, pkt.frame_count)
+        elif self.ahead:  # its answer is already in the firmware's socket
+            self.ahead -= 1
+            self.last_count, self.last_reply = pkt.frame_count, self.ahead_reply
+            return
         self.pending = pkt
 
     def wait_pending(self, stop: threading.Event, limit_s: float) -> bool:
@@ -146,7 +222,15 @@ class JsonLink:
             if stop.is_set() or self.gone:
                 return False
             try:
-                data, addr = self.sock.recvfrom(2048)
+                if self.stamp:
+                    data, anc, _flags, addr = self.sock.recvmsg(2048, 64)
+                    self.rx_user_s = time.time()
+                    for level, kind, raw in anc:
+                        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+                            sec, ns = struct.unpack_from("qq", raw)
+                            self.rx_kernel_s = sec + 1e-9 * ns
+                else:
+                    data, addr = self.sock.recvfrom(2048)
             except socket.timeout:
                 if time.monotonic() - self.last_rx_wall > limit_s:
                     return False
@@ -160,8 +244,20 @@ class JsonLink:
         pkt, self.pending = self.pending, None
         self.last_count = pkt.frame_count
         self.last_reply = payload
+        self._send(payload)
+
+    def reply_ahead(self, payload: bytes) -> None:
+        """Answer the firmware's next frame now, before it is sent (`handle` consumes that frame when it comes)."""
+        self.ahead += 1
+        self.ahead_reply = payload
+        self.counts["ahead"] = self.counts.get("ahead", 0) + 1
+        self._send(payload)
+
+    def _send(self, payload: bytes) -> None:
         self.last_reply_wall = time.monotonic()
         self.counts["frames"] += 1
+        if self.stamp:
+            self.sent_s = time.time()
         try:
             self.sock.sendto(payload, self.addr)
         except OSError:
@@ -195,7 +291,7 @@ class JsonWorld:
     def __init__(self, genome: Genome, mission, n_copters: int, seed: int = 0,
                  physics_rate_hz: float = PHYSICS_RATE_HZ, fdm_rate_hz: float = FDM_RATE_HZ, speed: float = 0.0, initial_positions_ned=None,
                  rangefinder_genes: list[int | None] | None = None, host: str = "127.0.0.1",
-                 ports: list[int] | None = None):
+                 ports: list[int] | None = None, answer_ahead: bool = True):
         from .jsbsim.fdm import FinkenFDM
 
         self.genome, self.mission, self.n = genome, mission, int(n_copters)
@@ -203,6 +299,7 @@ class JsonWorld:
         self.frames_per_fdm_step = max(1, int(round(physics_rate_hz / fdm_rate_hz)))
         self.fdm_dt_s = self.dt_s * self.frames_per_fdm_step
         self.speed = float(speed)
+        self.answer_ahead = bool(answer_ahead)  # reply_with_next where it may (False: frame by frame, as before)
         if initial_positions_ned is None:
             init = formation(self.n, mission)
             init[:, 2] = 0.0  # on the ground: the firmware arms and takes off
@@ -335,11 +432,34 @@ class JsonWorld:
         return [max(-self._rows[i][2], 0.0) + 0.05 if gene is None else latest[i][gene]  # sonar ~5 cm above feet
                 for gene in self.rangefinder_genes]
 
-    def reply_all(self) -> None:
+    def _replies(self) -> list[tuple[JsonLink, bytes]]:
         t = self.time_s
-        for i, lk in enumerate(self.links):
-            if lk.pending is not None:
-                lk.reply(fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
+        return [(lk, fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
+                for i, lk in enumerate(self.links) if lk.pending is not None]
+
+    def reply_all(self) -> None:
+        for lk, payload in self._replies():
+            lk.reply(payload)
+
+    def next_frame_needs_none(self) -> bool:
+        """Does the next frame's reply depend on nothing the firmwares send in it? So when it starts no JSBSim step
+        (the frames inside a step see the state interpolated, whatever motor outputs they carry) and publishes no
+        tick (a tick's stand must come while every firmware waits for that frame's reply)."""
+        return (self.answer_ahead and self.steps % self.frames_per_fdm_step != 0
+                and (self.steps + 1) % self.per_tick != 0)
+
+    def reply_with_next(self) -> None:
+        """Reply to this frame and, stepped once more, to each firmware's next frame too, in one go
+        (`next_frame_needs_none` must hold): the firmware then reads its next reply without waiting, so the world
+        and the N firmwares meet once per JSBSim step instead of once per frame. Each firmware reads the same
+        replies in the same order as frame by frame: the same flight (bench/realfw_determinism.py)."""
+        now = self._replies()
+        self.step()
+        t = self.time_s
+        for lk, payload in now:
+            i = lk.copter_id
+            lk.reply(payload)
+            lk.reply_ahead(fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
 
     def close(self) -> None:
         for lk in self.links:
@@ -351,6 +471,10 @@ class JsonWorld:
                 "links": {lk.copter_id: {**lk.counts, "dead_at_s": lk.dead_at_s} for lk in self.links}}
 
 
+def _no_lap(_part: str) -> None:
+    pass
+
+
 class JsonWorldRuntime:
     """The world's loop with the bus: ranges and poses at the sonar rate, the boot, then lockstep ticks."""
 
@@ -358,6 +482,12 @@ class JsonWorldRuntime:
                  grace_s: float = 10.0, coordinator: bool = True, trace_path=None, relay=None):
         check_fleet_name(fleet)
         self.relay = relay  # sim_bridge.serial_relay.SerialRelay: each agent's MAVLink to its firmware, or None
+        self._profile_path = os.environ.get(PROFILE_ENV) or None
+        self.prof = FrameProfile(world.n) if self._profile_path else None
+        if self.prof is not None:
+            for lk in world.links:
+                lk.stamp = True
+                lk.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self._trace = None
         if trace_path is not None:  # every copter's state at every sonar sample, boot included (TRACE_COLUMNS)
             self._trace = open(trace_path, "w", buffering=1 << 16)
@@ -405,8 +535,11 @@ class JsonWorldRuntime:
         (its agent sends its commands there: 40 stands for the ~40 s the firmware takes to be armable, not 400)."""
         from spoc_fleet.core.messages import BOOT_PHASES, BOOT_TICK_S
 
-        if self.relay is None or not any(self.gate.phases.get(p, "") in BOOT_PHASES for p in self.gate.live
-                                         if p != "coordinator"):
+        boot = self.relay is not None and any(self.gate.phases.get(p, "") in BOOT_PHASES for p in self.gate.live
+                                              if p != "coordinator")
+        if self.prof is not None:
+            self.prof.phase = "boot_ticks" if boot else "ticks"
+        if not boot:
             return True
         k = t / BOOT_TICK_S
         return abs(k - round(k)) < 1e-6
@@ -416,14 +549,18 @@ class JsonWorldRuntime:
         answer names has come, then write every agent's bytes of this tick to its firmware (before any reply)."""
         from spoc_fleet.core.messages import copter_participant
 
+        lap = self.prof.lap if self.prof is not None else _no_lap
+
         eps = self.relay.endpoints if self.relay is not None else []
         for e in eps:  # ticked while its agent is in lockstep: what it sends waits for a standing clock
             e.ticked = copter_participant(e.copter_id) in self.gate.live and not e.lockstep_out
         answers = self.gate.wait(self.ticks, t, eps, (), self._stop, self.world.collision_s)
+        lap("stand")
         for e in eps:
             a = answers.get(copter_participant(e.copter_id))
             e.release(a.setpoint_ned if a is not None else None)
             e.ticked = copter_participant(e.copter_id) in self.gate.live and not e.lockstep_out
+        lap("release")
 
     def stop(self) -> None:
         self._stop.set()
@@ -448,15 +585,22 @@ class JsonWorldRuntime:
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve the firmwares until stop(), `duration_s` of sim time, or every firmware is gone."""
-        w, stop = self.world, self._stop
+        w, stop, prof = self.world, self._stop, self.prof
+        lap = prof.lap if prof is not None else _no_lap
         wall0 = sim0 = None
         if self.relay is not None:  # the first frame waits for every agent: their start-up takes no sim time
             log.warning("waiting for every agent to connect to its relay before the first frame")
             if not self.relay.wait_connected(stop):
                 return
+        if prof is not None:
+            lap("other")
         while not stop.is_set():
             if not w.wait_frames(stop):
                 break
+            if prof is not None:
+                prof.frame_in(w.links)
+                prof.frames[prof.phase] += 1
+                lap("wait_frames")
             if w.speed > 0:
                 if wall0 is None:
                     wall0, sim0 = time.monotonic(), w.time_s
@@ -466,9 +610,12 @@ class JsonWorldRuntime:
                 elif wait < -0.25:
                     w.overruns += 1
                     wall0 -= wait
+                lap("other")
             w.step()
+            lap("step")
             if self.relay is not None:  # the firmwares' MAVLink to their agents, the agents' (held or forwarded)
                 self.relay.poll()
+                lap("relay_poll")
             t = w.time_s
             if w.steps % w.per_tick == 0:
                 if w.steps % (w.per_tick * 100) == 0:
@@ -477,12 +624,15 @@ class JsonWorldRuntime:
                                 now - self._report_wall, "booting" if self.booting else f"tick {self.ticks}")
                     self._report_wall = now
                 self._publish(t)
+                lap("publish")
                 if self.gate is not None and not (self.booting and not self.boot_done()) and self._stands_at(t):
                     if self.booting:
                         self.booting = False
                         log.warning("every agent is %s at sim time %.2f s: lockstep ticks from here",
                                     "/".join(sorted(set(self._phases.values()))), t)
                     self._stand(t)
+                    if prof is not None:
+                        prof.stands += 1
                     w.collision_s = None
                     self.ticks += 1
                     if not self.gate.active:
@@ -490,12 +640,25 @@ class JsonWorldRuntime:
                     wall0 = None  # pace again from here: the stand took wall time, not sim time
                     for lk in w.links:  # a stand is not silence
                         lk.last_rx_wall = max(lk.last_rx_wall, time.monotonic())
-            w.reply_all()
-            if duration_s is not None and t + 1e-9 >= duration_s:
+                    lap("other")
+            if w.next_frame_needs_none() and (duration_s is None or w.time_s + w.dt_s + 1e-9 < duration_s):
+                w.reply_with_next()
+                if prof is not None:
+                    prof.frames[prof.phase] += 1
+            else:
+                w.reply_all()
+            lap("reply")
+            if duration_s is not None and w.time_s + 1e-9 >= duration_s:
                 break
 
     def close(self) -> None:
         self._stop.set()
+        if self.prof is not None and self._profile_path:
+            import json
+
+            with open(self._profile_path, "w") as f:
+                json.dump({"sim_time_s": round(self.world.time_s, 3), **self.prof.summary()}, f, indent=1)
+            self._profile_path = None
         if self._trace is not None:
             self._trace.close()
             self._trace = None

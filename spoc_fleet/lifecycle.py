@@ -31,6 +31,21 @@ def preexec_die_with_parent() -> None:
     set_parent_death_signal()
 
 
+def preexec_lockstep_peer() -> None:
+    """`preexec_die_with_parent` for a lockstep world's peer (a real firmware), which also runs SCHED_BATCH
+    (sched(7)): woken by the world's reply, it does not preempt the world (it waits for a free core or the tick), so
+    the world sends all N replies at once instead of one firmware frame apart (bench/realfw_fly.py --profile: the
+    replies took 650 us a frame for 7 copters, 230 with this). Any user may lower their own process's policy; where it
+    is not available the child runs as usual."""
+    set_parent_death_signal()
+    if os.environ.get("SPOC_PEER_SCHED", "batch") != "batch":
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 def die_with_parent(parent_pid: int | None = None) -> None:
     """Pool-worker initializer: end this process when `parent_pid` (default: the current parent) dies."""
     parent = os.getppid() if parent_pid is None else parent_pid

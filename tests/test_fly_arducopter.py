@@ -161,6 +161,55 @@ def test_the_world_steps_every_copter_together_and_answers_each_frame_once(missi
         w.close()
 
 
+def _fly_fake_firmwares(mission, answer_ahead: bool, duration_s: float = 0.3) -> tuple[list[list[bytes]], dict]:
+    """Two FakeFirmwares whose motor outputs change every frame, served by a JsonWorldRuntime until `duration_s`:
+    every reply each one read, in order, and the world's stats."""
+    from sim_bridge.json_world import JsonWorldRuntime
+
+    g = reference_genome()
+    w = JsonWorld(g, mission.with_changes(scenario={"swarm_size": 2}), 2, answer_ahead=answer_ahead,
+                  rangefinder_genes=rangefinder_genes(g, "copter-4.7"))
+    rt = JsonWorldRuntime(w)
+    fws = [FakeFirmware(p) for p in w.ports]
+    got: list[list[bytes]] = [[], []]
+
+    def peer(i: int) -> None:
+        f = fws[i]
+        f.sock.settimeout(1.0)
+        while True:
+            f.pwm = 1100 + 97 * ((f.count * (i + 3)) % 9)  # a different output each frame: each one matters
+            f.frame()
+            try:
+                got[i].append(f.sock.recv(4096))
+            except socket.timeout:
+                return
+            f.count += 1
+
+    peers = [threading.Thread(target=peer, args=(i,)) for i in range(2)]
+    for t in peers:
+        t.start()
+    try:
+        rt.run(duration_s)
+    finally:
+        rt.close()
+        for t in peers:
+            t.join(5)
+    return got, rt.stats()
+
+
+def test_answering_the_next_frame_ahead_gives_each_firmware_the_same_replies(mission):
+    """The world answers a firmware's next frame together with this one where that reply needs nothing the frame
+    carries (inside a JSBSim step, not at a tick): the firmwares read the very bytes, in the same order, as frame by
+    frame, so the flight is the same; half the frames are answered ahead."""
+    ahead, stats = _fly_fake_firmwares(mission, True)
+    plain, plain_stats = _fly_fake_firmwares(mission, False)
+    assert len(plain[0]) == len(plain[1]) == 240  # 0.3 s of 800 Hz frames
+    assert ahead == plain
+    assert json.loads(ahead[0][-1])["timestamp"] == pytest.approx(0.3)
+    n_ahead = stats["links"][0].get("ahead", 0)
+    assert 110 <= n_ahead < 120 and "ahead" not in plain_stats["links"][0]  # one frame in two, but not at ticks
+
+
 def test_a_silent_firmware_is_declared_gone_and_the_others_go_on(mission, monkeypatch):
     import sim_bridge.json_world as jw
 

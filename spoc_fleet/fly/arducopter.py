@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Sequence
 
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.lifecycle import preexec_die_with_parent
+from spoc_fleet.lifecycle import preexec_die_with_parent, preexec_lockstep_peer
 
 ENV_VAR = "SPOC_ARDUCOPTER"
 HOW_TO_BUILD = ("build ArduCopter SITL from ArduPilot's source (git clone --recurse-submodules of ArduPilot; "
@@ -149,6 +149,7 @@ class ArduCopterSitl:
     wipe: bool = False
     extra_args: Sequence[str] = ()
     ports: SitlPorts = field(default_factory=SitlPorts.free)
+    lockstep_peer: bool = False  # its scheduling as a lockstep world's peer (lifecycle.preexec_lockstep_peer)
     proc: subprocess.Popen | None = field(default=None, init=False, repr=False)
 
     @property
@@ -178,7 +179,8 @@ class ArduCopterSitl:
         with self.log_path.open("ab") as log:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=preexec_die_with_parent)
+                                         preexec_fn=preexec_lockstep_peer if self.lockstep_peer
+                                         else preexec_die_with_parent)
         return self
 
     def start(self, ready_timeout_s: float = 60.0) -> "ArduCopterSitl":

@@ -158,7 +158,7 @@ def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool, ports: Sitl
     """One copter's SITL process (not started) on the JSON world's UDP port `sim_port`, free TCP ports (or `ports`)."""
     return ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
                           defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
-                          speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe,
+                          speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe, lockstep_peer=True,
                           ports=replace(ports or SitlPorts.free(), sim_out=sim_port))
 
 
