@@ -148,7 +148,8 @@ def main() -> None:
             if prof["frames"][ph]:
                 print(f"realfw_profile_{ph}_us_per_frame=" + ",".join(f"{k}:{v}" for k, v in parts.items() if v)
                       + f"  ({prof['frames'][ph]} frames)")
-        for key in ("rtt_us", "last_share", "world_wake_us", "world_wake_pct_us", "world_wake_over_2ms_s"):
+        for key in ("rtt_us", "last_share", "world_wake_us", "world_wake_pct_us", "world_wake_over_2ms_s",
+                    "stalls"):
             print(f"realfw_profile_{key}=" + json.dumps(prof[key], separators=(",", ":")))
         print(f"realfw_profile_json={prof_path}")
     print(f"load={load0:.1f} before, {load1:.1f} after (2 cores: {os.cpu_count()})")

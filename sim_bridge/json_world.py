@@ -69,6 +69,8 @@ DEAD_AFTER_S = 5.0  # wall without a packet from a firmware that was sending: go
 #                    others stand meanwhile, so not longer: their agents' MAVLink links would time out. A firmware
 #                    that sends again (a reboot, slow under load) is served again (`revive`).
 RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop and silence
+RELAY_POLL_S = 0.005  # sim: the relay is served this often between stands (not every frame: each poll that finds
+#                      telemetry wakes an agent's mavsdk_server, and the poll is 10 % of the world's frame loop)
 RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
 BOOT_DONE_PHASES = ("ready", "error", "landed")
@@ -102,6 +104,7 @@ class FrameProfile:
         self.world_wake_s = dict.fromkeys(self.PHASES, 0.0)  # the last frame in (kernel) until the world's recv had it
         self.cycles = dict.fromkeys(self.PHASES, 0)
         self.wakes = {ph: [] for ph in self.PHASES}  # each cycle's world wake-up, for its percentiles
+        self.stalls: list[tuple[float, float, int]] = []  # (sim time, wake-up s, copter) of wake-ups over 50 ms
 
         self.phase = "free"
         self._t = time.perf_counter()
@@ -112,7 +115,7 @@ class FrameProfile:
         self.wall[self.phase][part] += now - self._t
         self._t = now
 
-    def frame_in(self, links) -> None:
+    def frame_in(self, links, time_s: float = 0.0) -> None:
         """After wait_frames: which firmware was last, the round trips, the world's own wake-up."""
         arr = [(lk.rx_kernel_s, lk.copter_id, lk.rx_user_s) for lk in links if lk.rx_kernel_s > lk.sent_s > 0]
         if not arr:
@@ -125,6 +128,8 @@ class FrameProfile:
         self.last[ph][i] += 1
         self.world_wake_s[ph] += max(0.0, u - t)
         self.wakes[ph].append(u - t)
+        if u - t > 0.05:  # a stall: when, who
+            self.stalls.append((round(time_s, 3), round(u - t, 3), i))
         self.cycles[ph] += 1
 
     def summary(self) -> dict:
@@ -139,6 +144,7 @@ class FrameProfile:
                                  for ph in self.PHASES},
                "world_wake_pct_us": {ph: [round(1e6 * float(x), 1) for x in np.percentile(w, (50, 90, 99, 99.9, 100))]
                                      for ph, w in self.wakes.items() if w},
+               "stalls": self.stalls[:50],
                "world_wake_over_2ms_s": {ph: round(sum(x for x in w if x > 0.002), 3) for ph, w in self.wakes.items()}}
         return out
 
@@ -588,6 +594,7 @@ class JsonWorldRuntime:
         w, stop, prof = self.world, self._stop, self.prof
         lap = prof.lap if prof is not None else _no_lap
         wall0 = sim0 = None
+        relay_due, relay_every = 0, max(1, int(round(RELAY_POLL_S / w.dt_s)))
         if self.relay is not None:  # the first frame waits for every agent: their start-up takes no sim time
             log.warning("waiting for every agent to connect to its relay before the first frame")
             if not self.relay.wait_connected(stop):
@@ -598,7 +605,7 @@ class JsonWorldRuntime:
             if not w.wait_frames(stop):
                 break
             if prof is not None:
-                prof.frame_in(w.links)
+                prof.frame_in(w.links, w.time_s)
                 prof.frames[prof.phase] += 1
                 lap("wait_frames")
             if w.speed > 0:
@@ -613,8 +620,9 @@ class JsonWorldRuntime:
                 lap("other")
             w.step()
             lap("step")
-            if self.relay is not None:  # the firmwares' MAVLink to their agents, the agents' (held or forwarded)
-                self.relay.poll()
+            if self.relay is not None and w.steps >= relay_due:  # the firmwares' MAVLink to their agents, the
+                self.relay.poll()  # agents' (held or forwarded); and at every stand (the gate's wait, the release)
+                relay_due = w.steps + relay_every
                 lap("relay_poll")
             t = w.time_s
             if w.steps % w.per_tick == 0:

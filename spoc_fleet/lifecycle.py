@@ -31,15 +31,14 @@ def preexec_die_with_parent() -> None:
     set_parent_death_signal()
 
 
-def preexec_lockstep_peer() -> None:
-    """`preexec_die_with_parent` for a lockstep world's peer (a real firmware), which also runs SCHED_BATCH
-    (sched(7)): woken by the world's reply, it does not preempt the world (it waits for a free core or the tick), so
-    the world sends all N replies at once instead of one firmware frame apart (bench/realfw_fly.py --profile: the
-    replies took 650 us a frame for 7 copters, 230 with this). Any user may lower their own process's policy; where it
-    is not available the child runs as usual."""
+def preexec_batch_die_with_parent() -> None:
+    """`preexec_die_with_parent`, and the child runs SCHED_BATCH (sched(7)): woken, it does not preempt the running
+    process but waits for a free core or the tick; its share of the CPU is the same. For the real-firmware world's
+    peers (the firmwares, the agents and their mavsdk_server): the world's frame loop is the critical path, and each
+    firmware its reply woke, each agent its telemetry woke, took the world's core until it was done
+    (bench/realfw_fly.py --profile: the 7 replies of a frame took 650 us, 230 with this). Any user may lower their
+    own process's policy; where it is not available the child runs as usual."""
     set_parent_death_signal()
-    if os.environ.get("SPOC_PEER_SCHED", "batch") != "batch":
-        return
     try:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     except (AttributeError, OSError):

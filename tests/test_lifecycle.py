@@ -101,3 +101,21 @@ def test_a_pool_worker_ends_when_its_parent_dies_without_the_kernel_signal():
         proc.kill()
         if child is not None and child.is_running():
             child.kill()
+
+
+def test_a_lockstep_peer_runs_sched_batch_and_what_it_starts_too():
+    """The real-firmware world's peers (`fly --sim --arducopter`: firmwares, agents) are started SCHED_BATCH, so a
+    peer woken by the world never preempts it; threads and children inherit it. Other children run as usual."""
+    from spoc_fleet.fly.launcher import Children
+
+    kids = Children(None)
+    code = "import os, subprocess, sys; print(os.sched_getscheduler(0), subprocess.run([sys.executable, '-c', " \
+           "'import os; print(os.sched_getscheduler(0))'], capture_output=True, text=True).stdout.strip())"
+    try:
+        batch = kids.start("peer", [sys.executable, "-c", code], batch=True)
+        plain = kids.start("plain", [sys.executable, "-c", code])
+        out_b, out_p = batch.communicate(timeout=60)[0].split(), plain.communicate(timeout=60)[0].split()
+    finally:
+        kids.stop()
+    assert out_b == [str(os.SCHED_BATCH).encode()] * 2  # (Children reads bytes)
+    assert out_p == [str(os.SCHED_OTHER).encode()] * 2

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Sequence
 
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.lifecycle import preexec_die_with_parent, preexec_lockstep_peer
+from spoc_fleet.lifecycle import preexec_batch_die_with_parent, preexec_die_with_parent
 
 ENV_VAR = "SPOC_ARDUCOPTER"
 HOW_TO_BUILD = ("build ArduCopter SITL from ArduPilot's source (git clone --recurse-submodules of ArduPilot; "
@@ -149,7 +149,7 @@ class ArduCopterSitl:
     wipe: bool = False
     extra_args: Sequence[str] = ()
     ports: SitlPorts = field(default_factory=SitlPorts.free)
-    lockstep_peer: bool = False  # its scheduling as a lockstep world's peer (lifecycle.preexec_lockstep_peer)
+    batch: bool = False  # SCHED_BATCH, as a lockstep world's peer (lifecycle.preexec_batch_die_with_parent)
     proc: subprocess.Popen | None = field(default=None, init=False, repr=False)
 
     @property
@@ -179,7 +179,7 @@ class ArduCopterSitl:
         with self.log_path.open("ab") as log:
             self.proc = subprocess.Popen(self.argv(), cwd=self.workdir, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=preexec_lockstep_peer if self.lockstep_peer
+                                         preexec_fn=preexec_batch_die_with_parent if self.batch
                                          else preexec_die_with_parent)
         return self
 

@@ -25,7 +25,7 @@ from spoc_fleet.core.fc_params import DEFAULT_FIRMWARE, sim_copter_sysid
 from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.genome import Genome
 from spoc_fleet.core.mission import Mission
-from spoc_fleet.lifecycle import preexec_die_with_parent
+from spoc_fleet.lifecycle import preexec_batch_die_with_parent, preexec_die_with_parent
 
 from ..core.bus import open_router
 from .coordinator import Coordinator, FleetNotReady
@@ -121,13 +121,14 @@ class Children:
         self.log_dir = log_dir
         self._logs = []
 
-    def start(self, name: str, argv: list[str], cwd: Path | None = None) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], cwd: Path | None = None, batch: bool = False) -> subprocess.Popen:
         err = subprocess.PIPE if self.log_dir is None else open(self.log_dir / f"{name}.log", "wb")
         if err is not subprocess.PIPE:
             self._logs.append(err)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, cwd=cwd,
-                             start_new_session=True, preexec_fn=preexec_die_with_parent, env=env)
+                             start_new_session=True, env=env,
+                             preexec_fn=preexec_batch_die_with_parent if batch else preexec_die_with_parent)
         self.procs[name] = p
         return p
 

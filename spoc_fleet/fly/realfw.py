@@ -158,7 +158,7 @@ def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool, ports: Sitl
     """One copter's SITL process (not started) on the JSON world's UDP port `sim_port`, free TCP ports (or `ports`)."""
     return ArduCopterSitl(fw.binary, wd, model="JSON:127.0.0.1",
                           defaults=[fw.sitl_defaults] if fw.sitl_defaults is not None else [],
-                          speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe, lockstep_peer=True,
+                          speedup=FIRMWARE_SPEEDUP, home=home_of_site(), wipe=wipe, batch=True,
                           ports=replace(ports or SitlPorts.free(), sim_out=sim_port))
 
 
@@ -277,7 +277,7 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                 args += ["--mission", cfg.mission_path]
             if log_dir is not None:
                 args.append("--verbose")
-            kids.start(f"agent-{i}", _spoc(*args))
+            kids.start(f"agent-{i}", _spoc(*args), batch=True)  # it and its mavsdk_server never preempt the world
         progress(f"agents: {n} processes (MAVSDK on each firmware's SERIAL2)")
         versions_task = asyncio.gather(*(loop.run_in_executor(None, autopilot_version, s) for s in sitls))
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
