@@ -40,6 +40,7 @@ class RunSet:
     success: np.ndarray  # cohesive flight per run (core.objectives.cohesive_flight)
     times_s: np.ndarray | None = None
     positions_ned: np.ndarray | None = None  # (R, T, C, 3)
+    score: np.ndarray | None = None  # flight score per run (core.objectives.flight_score; 1 = cohesive flight)
 
     def summary(self) -> dict:
         def stats(x):
@@ -60,7 +61,7 @@ def _run_chunk(args, progress=None):
     res = be.simulate(genomes, mission, seeds) if progress is None else be.simulate(genomes, mission, seeds,
                                                                                    progress=progress)
     o = res.objectives
-    return (o.aggregation, o.motion, o.cohesion, o.collided, o.success, res.times_s,
+    return (o.aggregation, o.motion, o.cohesion, o.collided, o.success, o.score, res.times_s,
             res.positions_ned if keep else None)
 
 
@@ -75,7 +76,7 @@ def evaluate_runs(
     progress=None,
 ):
     """Evaluate run i = (genomes[i], seeds[i]); split across `workers` processes (at most the backend's
-    `max_workers`). Returns per-run arrays (aggregation, motion, cohesion, collided, success), the record times
+    `max_workers`). Returns per-run arrays (aggregation, motion, cohesion, collided, success, score), the record times
     and the trajectories (or None). `backend_options`: the backend's own (`--arducopter PATH`); `progress(done,
     total, line)`: a per-run backend's word after each run (its own line when the runs fly in this process)."""
     get_backend(backend, backend_options).validate(list(genomes), mission)  # bad input fails here, not in a worker
@@ -100,9 +101,9 @@ def evaluate_runs(
                     fut.result()
                     progress(done, n, f"run {done}/{n} done ({workers} at once)")
             parts = [f.result() for f in futures]
-    agg, mot, coh, col, ok = (np.concatenate([p[i] for p in parts]) for i in range(5))
-    pos = np.concatenate([p[6] for p in parts]) if keep_trajectories else None
-    return agg, mot, coh, col, ok, parts[0][5], pos
+    agg, mot, coh, col, ok, score = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    pos = np.concatenate([p[7] for p in parts]) if keep_trajectories else None
+    return agg, mot, coh, col, ok, score, parts[0][6], pos
 
 
 def evaluate(
@@ -124,13 +125,13 @@ def evaluate(
     seeds = [run_seed(seed, r) for r in range(repeats)]
     flat_g = [g for g in genomes for _ in range(repeats)]
     flat_s = seeds * len(genomes)
-    agg, mot, coh, col, ok, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories,
+    agg, mot, coh, col, ok, score, times, pos = evaluate_runs(flat_g, flat_s, mission, backend, workers, keep_trajectories,
                                                        backend_options, progress)
     out = []
     for i, g in enumerate(genomes):
         sl = slice(i * repeats, (i + 1) * repeats)
         out.append(
             RunSet(g, seeds, agg[sl], mot[sl], coh[sl], col[sl], ok[sl], times if keep_trajectories else None,
-                   pos[sl] if pos is not None else None)
+                   pos[sl] if pos is not None else None, score[sl])
         )
     return out

@@ -18,7 +18,8 @@ def feed(run, values_of):
     """Store hand-made objective values for the pending runs: values_of(individual_id, generation) -> (a, m, c)."""
     reqs = run.pending()
     vals = np.array([values_of(r.individual_id, r.generation) for r in reqs], float)
-    run.record(reqs, (vals[:, 0], vals[:, 1], vals[:, 2], np.zeros(len(reqs), bool), np.zeros(len(reqs), bool)))
+    run.record(reqs, (vals[:, 0], vals[:, 1], vals[:, 2], np.zeros(len(reqs), bool), np.zeros(len(reqs), bool),
+                      np.zeros(len(reqs))))
     return run.close()
 
 
@@ -185,7 +186,7 @@ def test_evolve_command_writes_front_genomes(tmp_path, short_mission_file):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["schema"] == "spoc.evolution-summary/1" and summary["counts"]["evaluations"] == 30
     meta = Archive.open(archive_path(out)).meta()
-    assert meta["schema"] == "spoc.archive/2" and meta["experiment"]["evolution"]["init_range"] == 25
+    assert meta["schema"] == "spoc.archive/3" and meta["experiment"]["evolution"]["init_range"] == 25
 
 
 def test_front_ranks_match_brute_force(rng):

@@ -22,7 +22,8 @@ def feed(run, rng):
     """Store random objective values for the pending runs, then close the generation."""
     reqs = run.pending()
     n = len(reqs)
-    run.record(reqs, (rng.uniform(0, 100, n), rng.uniform(0, 1, n), rng.uniform(0, 10, n), np.zeros(n, bool), np.zeros(n, bool)))
+    run.record(reqs, (rng.uniform(0, 100, n), rng.uniform(0, 1, n), rng.uniform(0, 10, n), np.zeros(n, bool), np.zeros(n, bool),
+                      np.zeros(n)))
     return run.close()
 
 

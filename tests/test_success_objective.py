@@ -1,7 +1,8 @@
-"""The success objective (issue 24): each evaluation's cohesive-flight success in the archive (spoc.archive/2), its
+"""The success objective (issue 24): each evaluation's cohesive-flight success in the archive (spoc.archive/2; /3 adds the flight score), its
 running mean as an objective, the hypervolume over it, and the study's best success rate measured on runs of its own."""
 
 import json
+import re
 import shutil
 import sqlite3
 
@@ -20,7 +21,7 @@ def feed(run, success):
     reqs = run.pending()
     n = len(reqs)
     ok = np.array([success(r.slot) for r in reqs], bool)
-    run.record(reqs, (np.full(n, 5.0), np.full(n, 0.5), np.full(n, 2.0), np.zeros(n, bool), ok))
+    run.record(reqs, (np.full(n, 5.0), np.full(n, 0.5), np.full(n, 2.0), np.zeros(n, bool), ok, ok.astype(float)))
     return run.close()
 
 
@@ -54,23 +55,26 @@ def test_selection_and_hypervolume_maximise_success():
     assert hypervolume_2d([1.0, 5.0], [0.5, 0.8], ref=(10.0, 0.0)) == pytest.approx(9 * 0.5 + 5 * 0.3)
 
 
-def _old_archive(path):
-    """An archive as spoc.archive/1 wrote it: no success column, schema /1."""
-    new = Archive.create(path.with_name("new.sqlite"), {"experiment": {}, "mission": ""})
-    new.close()
+def _old_sql(version: int) -> str:
+    """The schema as spoc.archive/`version` wrote it: /1 without success and score, /2 without score."""
+    drop = ("score", "success") if version == 1 else ("score",)
+    lines = [ln for ln in SCHEMA_SQL.splitlines()
+             if not any(re.match(rf"\s*(fit_)?{c} (REAL|INTEGER)", ln) for c in drop)]
+    return re.sub(r",(\s*--[^\n]*)?\n\)", r"\1\n)", "\n".join(lines))
+
+
+def _old_archive(path, version=1):
+    """An archive as spoc.archive/`version` wrote it, with one individual and one evaluation."""
     con = sqlite3.connect(path)
-    old_sql = (SCHEMA_SQL.replace(",\n    fit_success REAL                     -- share of its evaluations that were "
-                                  "cohesive flight (NULL: none known)", "")
-               .replace("    success INTEGER,                     -- cohesive flight (core.objectives.cohesive_flight),"
-                        " NULL in a /1 archive\n", "")
-               .replace("    fit_success REAL,\n", ""))
-    assert "success" not in old_sql
+    old_sql = _old_sql(version)
+    assert "score" not in old_sql and ("success" not in old_sql) == (version == 1)
     con.executescript(old_sql)
-    con.execute("INSERT INTO meta VALUES ('schema', 'spoc.archive/1')")
+    con.execute(f"INSERT INTO meta VALUES ('schema', 'spoc.archive/{version}')")
     con.execute("INSERT INTO individuals (id, genome, genome_sha256, generation_born, phase_born, operator, n_sensors, "
                 "age, fit_aggregation, fit_motion, fit_cohesion) VALUES (1, '{}', 'x', 0, 'init', 'random', 4, 1, "
                 "2.0, 0.5, 1.0)")
-    con.execute("INSERT INTO evaluations VALUES (0, 0, 1, 2.0, 0.5, 1.0, 0, 7, 'batch', NULL)")
+    success = "" if version == 1 else ", 1"
+    con.execute(f"INSERT INTO evaluations VALUES (0, 0, 1, 2.0, 0.5, 1.0, 0, 7, 'batch', NULL{success})")
     con.commit()
     con.close()
 
@@ -80,19 +84,29 @@ def test_a_version_1_archive_is_read_without_changing_it_and_migrated_when_opene
     _old_archive(path)
     before = path.read_bytes()
     a = Archive.open(path, readonly=True)  # report / compare: the file stays as it was
-    assert a.meta()["schema"] == "spoc.archive/2"
-    assert a.evaluated() == [(1, 1, 2.0, 0.5, 1.0, None)]
+    assert a.meta()["schema"] == "spoc.archive/3"
+    assert a.evaluated() == [(1, 1, 2.0, 0.5, 1.0, None, None)]
     assert a.histories([1])[1]["success"] == []  # not known, not "failed"
     a.close()
     assert path.read_bytes() == before
     a = Archive.open(path)  # resume: migrated in place, once
     cols = {r[1] for r in a.con.execute("PRAGMA table_info(evaluations)")}
-    assert "success" in cols and a.meta()["schema"] == "spoc.archive/2"
+    assert "success" in cols and a.meta()["schema"] == "spoc.archive/3"
     a.close()
     a = Archive.open(path)
-    assert a.meta()["schema"] == "spoc.archive/2"
+    assert a.meta()["schema"] == "spoc.archive/3"
     a.close()
     assert len(MIGRATE_1_TO_2) == 3
+
+
+def test_a_version_2_archive_gains_the_flight_score_columns_empty(tmp_path):
+    path = tmp_path / "archive.sqlite"
+    _old_archive(path, version=2)
+    a = Archive.open(path)
+    assert a.meta()["schema"] == "spoc.archive/3"
+    assert a.con.execute("SELECT success, score FROM evaluations").fetchall() == [(1, None)]
+    assert {"fit_score"} <= {r[1] for r in a.con.execute("PRAGMA table_info(individuals)")}
+    a.close()
 
 
 def test_the_best_success_rate_is_measured_on_runs_that_did_not_pick_it(tmp_path, short_mission_file):
@@ -108,7 +122,7 @@ def test_the_best_success_rate_is_measured_on_runs_that_did_not_pick_it(tmp_path
         reqs = run.pending()
         n = len(reqs)
         run.record(reqs, (rng.uniform(0, 100, n), rng.uniform(0, 1, n), rng.uniform(0, 10, n), np.zeros(n, bool),
-                          rng.uniform(size=n) < 0.5))
+                          (ok := rng.uniform(size=n) < 0.5), ok.astype(float)))
         run.close()
     run.archive.close()
     picked, validated = dict(run_result(tmp_path / "r")), dict(run_result(tmp_path / "r"))

@@ -144,7 +144,10 @@ def evolve_cmd(
     success: Optional[bool] = typer.Option(None, "--success/--no-success",
                                            help="add the success-rate objective: the share of an individual's "
                                                 "evaluations that were cohesive flight (beyond the thesis)"),
-    selection: Optional[str] = typer.Option(None, "--selection", help=f"{SELECTIONS[0]} (thesis) or {SELECTIONS[1]}"),
+    selection: Optional[str] = typer.Option(None, "--selection", help=f"{SELECTIONS[0]} (thesis), {SELECTIONS[1]} "
+                                            f"or {SELECTIONS[2]} (the flight score first; beyond the thesis)"),
+    warm_start: Optional[int] = typer.Option(None, "--warm-start", help="the first K generations are random "
+                                             "genomes, then the EA selects from all of them (beyond the thesis)"),
     mission: Optional[Path] = typer.Option(None, "--mission", "-m", help="mission file; default thesis"),
     backend: Optional[str] = typer.Option(None, "--backend", help="simulator backend"),
     resume: bool = typer.Option(False, "--resume", help="continue the run stored in --out"),
@@ -159,7 +162,7 @@ def evolve_cmd(
     given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, damping_init_range_n_s_per_m=damping,
                  generations=generations,
                  population=population, seed=seed, cohesion_objective=cohesion, success_objective=success,
-                 selection=selection)
+                 selection=selection, warm_start_generations=warm_start)
     check_workers(workers)
     if out.exists() and not out.is_dir():
         raise SpocInputError("--out", f"{out} is a file; give a folder")
@@ -466,7 +469,7 @@ LIKE_HELP = "a SPOC evolve run folder, a campaign folder, or an experiment/campa
 def baseline_cmd(
     ctx: typer.Context,
     like: Path = typer.Option(..., "--like", help=LIKE_HELP),
-    out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/2) per experiment"),
+    out: Path = typer.Option(..., "--out", "-o", help="new folder: one archive (spoc.archive/3) per experiment"),
     budget: Optional[int] = typer.Option(None, "--budget", help="evaluations (default: exactly the SPOC run's)"),
     seed: Optional[int] = typer.Option(None, "--seed", help="seed (default: the SPOC run's)"),
     resume: bool = typer.Option(False, "--resume", help="continue the baseline stored in --out"),

@@ -42,7 +42,8 @@ ALGORITHM: dict[str, Algorithm] = {a.name: a for a in (
 ALGORITHMS = tuple(ALGORITHM)  # ("spoc", "random", "nsga2")
 BASELINES = tuple(n for n, a in ALGORITHM.items() if a.baseline)
 
-SELECTIONS = ("nsga2", "mann-whitney")  # the EA's survivor selection: NSGA-II (the thesis) or Mann-Whitney ranks
+# the EA's parent selection: NSGA-II (the thesis), Mann-Whitney ranks, or the flight score first (issue 24)
+SELECTIONS = ("nsga2", "mann-whitney", "cohesive-first")
 
 
 @dataclass(frozen=True)

@@ -51,11 +51,8 @@ def motion_quality(positions, window=25):
     return per_copter.mean(axis=-1)
 
 
-def cohesive_flight(positions, collided, heading_rad, radius_m, follow_fraction=0.5, min_travel_m=0.0, window=25):
-    """Success of each run (B,) bool, *cohesive flight* (docs/evolution.md): no collision; over the last `window`
-    samples every copter within `radius_m` of the swarm centre; and the centre's displacement over the whole run
-    along the leader's heading at least `follow_fraction` x the leader's own (copter 0) and at least
-    `min_travel_m`, so the swarm moves with the leader instead of letting it leave or holding it back."""
+def _flight(positions, collided, heading_rad, radius_m, follow_fraction, min_travel_m, window):
+    """(score, success) of each run: `flight_score` and `cohesive_flight` from one pass."""
     pos = np.asarray(positions, dtype=float)[..., :2]
     win = _window(pos, window)
     centre_w = win.mean(axis=-2, keepdims=True)
@@ -64,8 +61,29 @@ def cohesive_flight(positions, collided, heading_rad, radius_m, follow_fraction=
     centre = pos.mean(axis=-2)  # (B, T, 2)
     centre_travel_m = (centre[..., -1, :] - centre[..., 0, :]) @ heading
     leader_travel_m = (pos[..., -1, 0, :] - pos[..., 0, 0, :]) @ heading
-    return (~np.asarray(collided, dtype=bool) & (spread_m <= radius_m)
-            & (centre_travel_m >= follow_fraction * leader_travel_m) & (centre_travel_m >= min_travel_m))
+    need_m = np.maximum(follow_fraction * leader_travel_m, min_travel_m)
+    collided = np.asarray(collided, dtype=bool)
+    ok = ~collided & (spread_m <= radius_m) & (centre_travel_m >= need_m)
+    near = np.minimum(1.0, radius_m / np.maximum(spread_m, 1e-12))
+    travel = np.clip(centre_travel_m / np.where(need_m > 0, need_m, 1.0), 0.0, 1.0)
+    partial = np.where(collided, 0.0, np.minimum(near * travel, np.nextafter(1.0, 0.0)))
+    return np.where(ok, 1.0, partial), ok
+
+
+def flight_score(positions, collided, heading_rad, radius_m, follow_fraction=0.5, min_travel_m=0.0, window=25):
+    """How close each run (B,) came to *cohesive flight*, in [0, 1]: exactly 1 for cohesive flight
+    (`cohesive_flight`), 0 after a collision, else (radius / spread, at most 1) x (the centre's travel along the
+    leader's heading over the travel required, clipped to [0, 1]). A graded signal for a search that has not yet
+    seen a cohesive run (docs/evolution.md, "The flight score"): a wider swarm, or one that lags, scores less."""
+    return _flight(positions, collided, heading_rad, radius_m, follow_fraction, min_travel_m, window)[0]
+
+
+def cohesive_flight(positions, collided, heading_rad, radius_m, follow_fraction=0.5, min_travel_m=0.0, window=25):
+    """Success of each run (B,) bool, *cohesive flight* (docs/evolution.md): no collision; over the last `window`
+    samples every copter within `radius_m` of the swarm centre; and the centre's displacement over the whole run
+    along the leader's heading at least `follow_fraction` x the leader's own (copter 0) and at least
+    `min_travel_m`, so the swarm moves with the leader instead of letting it leave or holding it back."""
+    return _flight(positions, collided, heading_rad, radius_m, follow_fraction, min_travel_m, window)[1]
 
 
 @dataclass(frozen=True)
@@ -77,6 +95,7 @@ class Objectives:
     cohesion: np.ndarray  # minimise
     collided: np.ndarray  # bool
     success: np.ndarray  # bool, cohesive flight (`cohesive_flight`)
+    score: np.ndarray  # in [0, 1], how close to cohesive flight (`flight_score`; 1 = success)
 
     def row(self, i: int) -> dict:
         return {
@@ -85,6 +104,7 @@ class Objectives:
             "cohesion": float(self.cohesion[i]),
             "collided": bool(self.collided[i]),
             "success": bool(self.success[i]),
+            "score": float(self.score[i]),
         }
 
 
@@ -96,12 +116,13 @@ def score(positions, collided, mission) -> Objectives:
     collided = np.asarray(collided, dtype=bool)
     pen_min = np.where(collided, scenario.penalty_minimised, 1.0)
     pen_max = np.where(collided, scenario.penalty_maximised, 1.0)
+    flight, ok = _flight(positions, collided, math.radians(scenario.leader_heading_deg), mission.cohesive_radius_m,
+                         mission.success.follow_fraction, mission.cohesive_min_travel_m, w)
     return Objectives(
         aggregation=aggregation_quality(positions, w) * pen_min,
         motion=motion_quality(positions, w) * pen_max,
         cohesion=cohesion(positions, w) * pen_min,
         collided=collided,
-        success=cohesive_flight(positions, collided, math.radians(scenario.leader_heading_deg),
-                                mission.cohesive_radius_m, mission.success.follow_fraction,
-                                mission.cohesive_min_travel_m, w),
+        success=ok,
+        score=flight,
     )

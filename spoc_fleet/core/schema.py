@@ -23,7 +23,7 @@ CURRENT: dict[str, int] = {
     "spoc.fleet": 1,
     "spoc.agent": 1,
     "spoc.flight": 1,
-    "spoc.archive": 2,
+    "spoc.archive": 3,
 }
 
 _NAME = re.compile(r"^(spoc\.[a-z_-]+)/(\d+)$")

@@ -23,7 +23,7 @@ from spoc_fleet.core.errors import SpocInputError
 from spoc_fleet.core.schema import schema_name
 
 ARCHIVE_SCHEMA = schema_name("spoc.archive")
-OLD_SCHEMA = "spoc.archive/1"
+OLD_SCHEMAS = ("spoc.archive/1", "spoc.archive/2")  # migrated when opened (`_migrated`)
 ARCHIVE_FILE = "archive.sqlite"
 
 SCHEMA_SQL = """
@@ -45,7 +45,8 @@ CREATE TABLE individuals (
     fit_aggregation REAL,                -- effective fitness = running mean of all its evaluations
     fit_motion REAL,
     fit_cohesion REAL,
-    fit_success REAL                     -- share of its evaluations that were cohesive flight (NULL: none known)
+    fit_success REAL,                    -- share of its evaluations that were cohesive flight (NULL: none known)
+    fit_score REAL                       -- mean flight score of its evaluations (NULL: none known)
 );
 CREATE INDEX individuals_sha ON individuals (genome_sha256);
 CREATE TABLE evaluations (
@@ -60,6 +61,7 @@ CREATE TABLE evaluations (
     backend TEXT NOT NULL,
     session_id INTEGER REFERENCES sessions(id),
     success INTEGER,                     -- cohesive flight (core.objectives.cohesive_flight), NULL in a /1 archive
+    score REAL,                          -- flight score in [0, 1] (core.objectives.flight_score), NULL before /3
     PRIMARY KEY (generation, slot)
 ) WITHOUT ROWID;
 CREATE INDEX evaluations_individual ON evaluations (individual_id);
@@ -73,6 +75,7 @@ CREATE TABLE population (
     fit_motion REAL,
     fit_cohesion REAL,
     fit_success REAL,
+    fit_score REAL,
     PRIMARY KEY (generation, slot)
 ) WITHOUT ROWID;
 CREATE TABLE generations (
@@ -97,6 +100,13 @@ MIGRATE_1_TO_2 = (
     "ALTER TABLE individuals ADD COLUMN fit_success REAL",
     "ALTER TABLE population ADD COLUMN fit_success REAL",
 )
+# /2 -> /3: each evaluation's flight score (how close to cohesive flight), the `cohesive-first` selection's signal.
+MIGRATE_2_TO_3 = (
+    "ALTER TABLE evaluations ADD COLUMN score REAL",
+    "ALTER TABLE individuals ADD COLUMN fit_score REAL",
+    "ALTER TABLE population ADD COLUMN fit_score REAL",
+)
+MIGRATIONS = {"spoc.archive/1": MIGRATE_1_TO_2 + MIGRATE_2_TO_3, "spoc.archive/2": MIGRATE_2_TO_3}
 
 
 @dataclass(frozen=True)
@@ -111,6 +121,7 @@ class EvalRow:
     seed: int
     backend: str
     success: bool | None = None
+    score: float | None = None
 
 
 def _now() -> str:
@@ -192,8 +203,8 @@ class Archive:
         except sqlite3.DatabaseError as exc:
             raise SpocInputError("archive", f"the database cannot be read ({exc}); corrupt or not an archive",
                                  str(path)) from None
-        if schema == OLD_SCHEMA and set(TABLES) <= names:
-            con = _migrated(con, readonly)
+        if schema in OLD_SCHEMAS and set(TABLES) <= names:
+            con = _migrated(con, schema, readonly)
             schema = ARCHIVE_SCHEMA
         if schema != ARCHIVE_SCHEMA or not set(TABLES) <= names:
             con.close()
@@ -267,9 +278,10 @@ class Archive:
         return json.loads(row[0])
 
     def evaluated(self):
-        """(id, age, aggregation, motion, cohesion, success) effective fitness of every evaluated individual, by id."""
-        rows = self.con.execute("SELECT id, age, fit_aggregation, fit_motion, fit_cohesion, fit_success FROM individuals "
-                                "WHERE age > 0 ORDER BY id").fetchall()
+        """(id, age, aggregation, motion, cohesion, success, score) effective fitness of every evaluated individual,
+        by id."""
+        rows = self.con.execute("SELECT id, age, fit_aggregation, fit_motion, fit_cohesion, fit_success, fit_score "
+                                "FROM individuals WHERE age > 0 ORDER BY id").fetchall()
         return rows
 
     def histories(self, ids) -> dict[int, dict]:
@@ -313,25 +325,27 @@ class Archive:
         """Store finished evaluations (one transaction); a slot already stored is never written twice."""
         with self.transaction() as con:
             con.executemany(
-                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(r.generation, r.slot, r.individual_id, float(r.aggregation), float(r.motion), float(r.cohesion),
                   int(bool(r.collided)), int(r.seed), r.backend, self.session_id,
-                  None if r.success is None else int(bool(r.success))) for r in rows])
+                  None if r.success is None else int(bool(r.success)),
+                  None if r.score is None else float(r.score)) for r in rows])
 
     def set_meta(self, con, key: str, value) -> None:
         con.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, value if isinstance(value, str)
                                                                    else json.dumps(value)))
 
 
-def _migrated(con: sqlite3.Connection, readonly: bool) -> sqlite3.Connection:
-    """A /1 archive as /2: in place in one transaction, or (read-only) in a copy in memory, the file untouched."""
+def _migrated(con: sqlite3.Connection, schema: str, readonly: bool) -> sqlite3.Connection:
+    """An older archive as the current one: in place in one transaction, or (read-only) in a copy in memory, the
+    file untouched."""
     if readonly:
         mem = sqlite3.connect(":memory:", isolation_level=None)
         con.backup(mem)
         con.close()
         con = mem
     con.execute("BEGIN IMMEDIATE")
-    for stmt in MIGRATE_1_TO_2:
+    for stmt in MIGRATIONS[schema]:
         con.execute(stmt)
     con.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (ARCHIVE_SCHEMA,))
     con.execute("COMMIT")
@@ -349,7 +363,7 @@ def content_digest(path: Path) -> dict:
     out = {
         "individuals": q("SELECT * FROM individuals ORDER BY id").fetchall(),
         "evaluations": q("SELECT generation, slot, individual_id, aggregation, motion, cohesion, collided, seed, "
-                         "backend, success FROM evaluations ORDER BY generation, slot").fetchall(),
+                         "backend, success, score FROM evaluations ORDER BY generation, slot").fetchall(),
         "population": q("SELECT * FROM population ORDER BY generation, slot").fetchall(),
         "generations": q("SELECT generation, phase, archive_size, front_size, hypervolume, best_aggregation, "
                          "best_motion, best_cohesion, max_age, parents, rng_state FROM generations "

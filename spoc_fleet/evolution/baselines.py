@@ -3,7 +3,7 @@
 Does SPOC's EA (archive of every individual, age objective, re-evaluated parents) find better
 configurations than drawing random genomes, or than DEAP's textbook NSGA-II without archive and
 age, with the same number of simulator runs? A baseline is an `EvolutionRun` with
-`evolution.algorithm = "random" | "nsga2"`, so it writes the same archive (`spoc.archive/2`)
+`evolution.algorithm = "random" | "nsga2"`, so it writes the same archive (`spoc.archive/3`)
 that `report` and `compare` read.
 
 `like(path)`: the experiments and budgets a baseline copies from a SPOC run folder, a campaign
@@ -102,7 +102,9 @@ def baseline_experiment(t: Template, algorithm: str, budget: int | None = None, 
         where = f" ({t.source} holds no finished generation)" if budget is None else ""
         raise SpocInputError("--budget", f"must be at least 1 evaluation (got {b}){where}")
     e = t.experiment.evolution
-    changes = dict(algorithm=algorithm, budget=b, generations=math.ceil(b / e.population), selection="nsga2")
+    # SPOC's own options (its selection, its warm start) are not the baseline's: a baseline is the textbook method
+    changes = dict(algorithm=algorithm, budget=b, generations=math.ceil(b / e.population), selection="nsga2",
+                   warm_start_generations=0)
     if seed is not None:
         changes["seed"] = seed
     return t.experiment.with_evolution(**changes).model_copy(update={"name": ""})

@@ -18,11 +18,13 @@ from spoc_fleet.lifecycle import die_with_parent
 
 
 def evaluate_chunk(backend: str, mission, genomes, seeds) -> tuple[np.ndarray, ...]:
-    """One vectorised call of the evaluator: (aggregation, motion, cohesion, collided, success) per run."""
+    """One vectorised call of the evaluator: (aggregation, motion, cohesion, collided, success, score) per run."""
     from spoc_fleet.evaluation import evaluate_runs
 
-    agg, mot, coh, col, ok, _, _ = evaluate_runs(list(genomes), list(seeds), mission, backend=backend, workers=1)
-    return np.asarray(agg), np.asarray(mot), np.asarray(coh), np.asarray(col, bool), np.asarray(ok, bool)
+    agg, mot, coh, col, ok, score, _, _ = evaluate_runs(list(genomes), list(seeds), mission, backend=backend,
+                                                        workers=1)
+    return (np.asarray(agg), np.asarray(mot), np.asarray(coh), np.asarray(col, bool), np.asarray(ok, bool),
+            np.asarray(score, float))
 
 
 class Evaluator:

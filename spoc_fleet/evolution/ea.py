@@ -31,9 +31,9 @@ from spoc_fleet.core.mission import Mission
 from .archive import Archive, EvalRow, archive_path
 from .experiment import Experiment
 from .operators import Chromosome, breed_pair, make_toolbox, python_random
-from .selection import GOALS, front_ranks, hypervolume, select_mann_whitney, select_nsga2
+from .selection import GOALS, front_ranks, hypervolume, select_cohesive_first, select_mann_whitney, select_nsga2
 
-OBJ_COLUMNS = {"aggregation": 2, "motion": 3, "cohesion": 4, "success": 5}  # columns of Archive.evaluated() rows
+OBJ_COLUMNS = {"aggregation": 2, "motion": 3, "cohesion": 4, "success": 5, "score": 6}  # Archive.evaluated() columns
 
 
 def eval_seed(seed: int, generation: int, slot: int) -> int:
@@ -154,10 +154,11 @@ class EvolutionRun:
                 for slot, iid, gj in self.archive.population(g) if slot not in have]
 
     def record(self, requests: list[RunRequest], results: tuple) -> None:
-        agg, mot, coh, col, ok = results[:5]
+        """Store finished runs: results = per-run arrays (aggregation, motion, cohesion, collided, success, score)."""
+        agg, mot, coh, col, ok, score = results[:6]
         self.archive.add_evaluations([
             EvalRow(r.generation, r.slot, r.individual_id, agg[i], mot[i], coh[i], bool(col[i]), r.seed, r.backend,
-                    bool(ok[i])) for i, r in enumerate(requests)])
+                    bool(ok[i]), float(score[i])) for i, r in enumerate(requests)])
 
     def close(self) -> GenerationStats:
         """Update the archive, select the parents, breed the next population: one transaction."""
@@ -170,18 +171,19 @@ class EvolutionRun:
             for slot, iid, _ in pop:  # update(archive, pop): running mean and age (success: the success rate)
                 vals = np.array(con.execute("SELECT aggregation, motion, cohesion FROM evaluations "
                                             "WHERE individual_id = ? ORDER BY generation, slot", (iid,)).fetchall())
-                rate = con.execute("SELECT AVG(success) FROM evaluations WHERE individual_id = ?", (iid,)).fetchone()
-                mean = [float(v) for v in vals.mean(axis=0)] + [rate[0]]
-                fit = "age = ?, fit_aggregation = ?, fit_motion = ?, fit_cohesion = ?, fit_success = ?"
+                rate = con.execute("SELECT AVG(success), AVG(score) FROM evaluations WHERE individual_id = ?",
+                                   (iid,)).fetchone()
+                mean = [float(v) for v in vals.mean(axis=0)] + list(rate)
+                fit = "age = ?, fit_aggregation = ?, fit_motion = ?, fit_cohesion = ?, fit_success = ?, fit_score = ?"
                 con.execute(f"UPDATE individuals SET {fit} WHERE id = ?", (len(vals), *mean, iid))
                 con.execute(f"UPDATE population SET {fit} WHERE generation = ? AND slot = ?", (len(vals), *mean, g, slot))
             rows = a.evaluated()
             ids = [r[0] for r in rows]
-            # age, aggregation, motion, cohesion, success (NaN where a /1 archive does not know it)
+            # age, aggregation, motion, cohesion, success, score (NaN where an older archive does not know it)
             table = np.array([[np.nan if v is None else v for v in r[1:]] for r in rows], dtype=float)
             objs = self.evo.objectives
             values = np.column_stack([table[:, OBJ_COLUMNS[o] - 1] for o in objs])
-            parents = self._select(g, ids, values, table[:, 0])
+            parents = self._select(g, ids, values, table)
             next_pop, children = self._breed(g, parents)
             for slot, (role, iid) in enumerate(next_pop):
                 con.execute("INSERT INTO population (generation, slot, individual_id, role) VALUES (?, ?, ?, ?)",
@@ -206,9 +208,10 @@ class EvolutionRun:
         self._t0 = time.perf_counter()
         return stats
 
-    def _select(self, g: int, ids: list[int], values: np.ndarray, age: np.ndarray) -> list[int]:
-        """SPOC: M parents from the whole archive on (objectives, age). Baselines: random search selects
-        nothing; plain NSGA-II keeps N survivors of (last survivors + this generation) on the objectives alone."""
+    def _select(self, g: int, ids: list[int], values: np.ndarray, table: np.ndarray) -> list[int]:
+        """SPOC: M parents from the whole archive on (objectives, age), or cohesive-first (the mean flight score,
+        then that). Baselines: random search selects nothing; plain NSGA-II keeps N survivors of (last survivors +
+        this generation) on the objectives alone. `table`: (age, aggregation, motion, cohesion, success, score)."""
         m = self.evo.parents
         objs = self.evo.objectives
         if self.evo.algorithm == "random":
@@ -221,8 +224,11 @@ class EvolutionRun:
         if self.evo.selection == "mann-whitney":
             hist = self.archive.histories(ids)
             idx = select_mann_whitney([hist[i] for i in ids], values, m, objs)
+        elif self.evo.selection == "cohesive-first":
+            idx = select_cohesive_first(table[:, OBJ_COLUMNS["score"] - 1], np.column_stack([values, table[:, 0]]),
+                                        m, objs + ("age",))
         else:
-            idx = select_nsga2(np.column_stack([values, age]), m, objs + ("age",))
+            idx = select_nsga2(np.column_stack([values, table[:, 0]]), m, objs + ("age",))
         return [ids[i] for i in idx]
 
     def _breed(self, g: int, parents: list[int]):
@@ -230,11 +236,12 @@ class EvolutionRun:
 
         SPOC: the parents (re-evaluated) + offspring of randomly paired parents until N (fill_to_n drops o2).
         nsga2: N offspring of randomly paired survivors, same operators, nobody re-evaluated.
-        random: fresh random genomes, drawn like the initial population."""
+        random (and every method's warm-start generations): fresh random genomes, drawn like the initial
+        population."""
         rng = _rng(self.archive.rng_state(g))
         phase = self.evo.phase(g)
         size = self.evo.generation_size(g + 1)
-        if self.evo.algorithm == "random":
+        if self.evo.algorithm == "random" or g + 1 < self.evo.warm_start_generations:
             cat, e = self.mission.sensors, self.evo
             children = [(random_genome(rng, cat, e.ar_function, e.init_range, e.damping_init_range_n_s_per_m), None,
                          None, "init", "random") for _ in range(size)]

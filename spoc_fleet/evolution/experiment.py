@@ -61,7 +61,12 @@ class Evolution(BaseModel):
     success_objective: bool = Field(False, description=(
         "beyond the thesis (issue 24): also maximise the success rate, the share of an individual's evaluations "
         "that were cohesive flight (a running mean like every objective: SPOC's re-evaluations make it a rate)"))
-    selection: Literal[SELECTIONS] = "nsga2"
+    selection: Literal[SELECTIONS] = Field("nsga2", description=(
+        "SPOC's parent selection: nsga2 (the thesis: NSGA-II on the objectives and age), mann-whitney (thesis 7.2), "
+        "cohesive-first (beyond the thesis, issue 24: the mean flight score first, then nsga2 among the tied)"))
+    warm_start_generations: int = Field(0, ge=0, description=(
+        "beyond the thesis (issue 24): the first K generations are random genomes (as random search draws them); "
+        "the EA then selects from all of them. 0 = the thesis's start (one random population)"))
     hypervolume_ref: tuple[float, float] = Field(
         (10000.0, 0.0), description="reference point (aggregation m^2, motion) of the per-generation hypervolume"
     )
@@ -91,6 +96,9 @@ class Evolution(BaseModel):
         if self.algorithm != "spoc" and self.selection != "nsga2":
             raise ValueError(f"selection {self.selection!r} is SPOC's option; the {self.algorithm} baseline has "
                              "its own (use selection = \"nsga2\")")
+        if self.warm_start_generations >= self.generations:
+            raise ValueError(f"warm_start_generations {self.warm_start_generations} leaves no generation of the EA "
+                             f"(generations = {self.generations})")
         if self.budget is not None:
             if self.algorithm == "spoc":
                 raise ValueError("budget: SPOC evaluates population x generations; set generations instead")

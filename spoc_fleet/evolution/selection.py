@@ -85,6 +85,21 @@ def select_nsga2_full(values: np.ndarray, k: int, objectives: tuple[str, ...]) -
     return [c.index for c in tools.selNSGA2(cands, k)]
 
 
+def select_cohesive_first(score: np.ndarray, values: np.ndarray, k: int, objectives: tuple[str, ...]) -> list[int]:
+    """Indices of k rows: the highest mean flight score first (how close the individual's runs came to cohesive
+    flight, 1 = every run cohesive); rows tied at the cut are chosen by NSGA-II on `values` (SPOC's objectives
+    and age: among equally cohesive individuals the better-evaluated and better-aggregating ones). Beyond the
+    thesis (issue 24; docs/evolution.md "Cohesive-first selection")."""
+    s = np.nan_to_num(np.asarray(score, float), nan=-1.0)
+    cut = np.sort(s)[::-1][min(k, len(s)) - 1]
+    above = np.flatnonzero(s > cut)
+    tied = np.flatnonzero(s == cut)
+    need = min(k, len(s)) - len(above)
+    if need < len(tied):
+        tied = tied[select_nsga2(np.asarray(values, float)[tied], need, objectives)]
+    return [int(i) for i in above] + [int(i) for i in tied]
+
+
 # ---- Mann-Whitney dominance (thesis 6.4 and its proposal in 7.2) --------------------------
 def significantly_better(x, y, goal: float, alpha: float = 0.05, paired: bool = False) -> bool:
     """Is sample x better than y (less when minimised, greater when maximised) at p < alpha?
