@@ -81,3 +81,24 @@ def test_a_warm_start_must_leave_the_ea_a_generation(short_mission_file):
     with pytest.raises(Exception, match="warm_start_generations 4 leaves no generation"):
         small_experiment(short_mission_file, generations=4, warm_start_generations=4)
     assert math.isfinite(small_experiment(short_mission_file).evolution.warm_start_generations)
+
+
+def _roles(tmp_path, name, mission_file, **evo):
+    run = EvolutionRun.start(tmp_path / name, small_experiment(mission_file, generations=8, **evo))
+    rng = np.random.default_rng(0)
+    while not run.done:
+        reqs = run.pending()
+        n = len(reqs)
+        run.record(reqs, (rng.uniform(0, 100, n), rng.uniform(0, 1, n), rng.uniform(0, 10, n), np.zeros(n, bool),
+                          np.zeros(n, bool), rng.uniform(size=n)))
+        run.close()
+    roles = [r for (r,) in run.archive.con.execute("SELECT role FROM population WHERE generation < 8")]
+    run.archive.close()
+    return roles
+
+
+def test_novel_children_are_never_clones_of_the_archive(tmp_path, short_mission_file):
+    thesis = _roles(tmp_path, "thesis", short_mission_file)
+    novel = _roles(tmp_path, "novel", short_mission_file, novel_children=True)
+    assert thesis.count("clone") > 5  # the thesis's operators often give a parent back unchanged
+    assert novel.count("clone") == 0 and novel.count("offspring") == 7 * 7 and novel.count("parent") == 3 * 7

@@ -261,6 +261,9 @@ class EvolutionRun:
                     i = j = 0
                 p1, p2 = parents[int(i)], parents[int(j)]
                 o1, o2 = breed_pair(self.toolbox, phase, chrom[p1], chrom[p2])
+                if self.evo.novel_children:
+                    o1 = self._novel(phase, o1, children)
+                    o2 = self._novel(phase, o2, children + [(o1, p1, p2)])
                 children.append((o1, p1, p2))
                 if len(children) < n_children:
                     children.append((o2, p2, p1))
@@ -268,6 +271,18 @@ class EvolutionRun:
         op = "cxTwoPoint(sensors)" if phase == "sensor" else "cxOnePoint(ar)"
         return carried, [(c.to_genome(), p1, p2, phase, op + ("+mutGaussian" if c.mutated else ""))
                          for c, p1, p2 in children]
+
+    def _novel(self, phase: str, c: Chromosome, children: list, tries: int = 200) -> Chromosome:
+        """`c`, mutated again (the phase's operator) while its genes equal an archive member's or a sibling's."""
+        mutate = self.toolbox.mutate_sensor if phase == "sensor" else self.toolbox.mutate_ar
+        taken = {k.to_genome().sha256() for k, _, _ in children}
+        for _ in range(tries):
+            sha = c.to_genome().sha256()
+            known = self.archive.con.execute("SELECT 1 FROM individuals WHERE genome_sha256 = ?", (sha,)).fetchone()
+            if not known and sha not in taken:
+                return c
+            c = mutate(c)
+        return c  # a genome no mutation moves (every gene at a bound): evaluated again, as a clone
 
     def _stats(self, g, phase, values, parents) -> GenerationStats:
         objs = self.evo.objectives

@@ -64,6 +64,9 @@ class Evolution(BaseModel):
     selection: Literal[SELECTIONS] = Field("nsga2", description=(
         "SPOC's parent selection: nsga2 (the thesis: NSGA-II on the objectives and age), mann-whitney (thesis 7.2), "
         "cohesive-first (beyond the thesis, issue 24: the mean flight score first, then nsga2 among the tied)"))
+    novel_children: bool = Field(False, description=(
+        "beyond the thesis (issue 24): a child equal to a genome already in the archive is mutated again (the "
+        "phase's mutation) until it is new, so every child's run explores; re-evaluation is the parents' alone"))
     warm_start_generations: int = Field(0, ge=0, description=(
         "beyond the thesis (issue 24): the first K generations are random genomes (as random search draws them); "
         "the EA then selects from all of them. 0 = the thesis's start (one random population)"))
