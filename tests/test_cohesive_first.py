@@ -1,10 +1,12 @@
 """Cohesive-first selection, the flight score and the warm start (issue 24, docs/evolution.md "Cohesive-first")."""
 
+import json
 import math
+import sqlite3
 
 import numpy as np
 import pytest
-from evolution_helpers import short_mission_file, small_experiment  # noqa: F401  (a fixture)
+from evolution_helpers import cli, short_mission_file, small_experiment  # noqa: F401  (a fixture)
 from test_objectives import HEADING, UNIT, swarm
 
 from spoc_fleet.core.objectives import cohesive_flight, flight_score
@@ -102,3 +104,17 @@ def test_novel_children_are_never_clones_of_the_archive(tmp_path, short_mission_
     novel = _roles(tmp_path, "novel", short_mission_file, novel_children=True)
     assert thesis.count("clone") > 5  # the thesis's operators often give a parent back unchanged
     assert novel.count("clone") == 0 and novel.count("offspring") == 7 * 7 and novel.count("parent") == 3 * 7
+
+
+def test_the_cli_options(tmp_path, short_mission_file):
+    r = cli("evolve", "--out", tmp_path / "run", "--mission", short_mission_file, "--swarm", "4", "-g", "3",
+            "--success", "--selection", "cohesive-first", "--warm-start", "1", "--novel-children", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    con = sqlite3.connect(tmp_path / "run" / "archive.sqlite")
+    evo = json.loads(con.execute("SELECT value FROM meta WHERE key = 'experiment'").fetchone()[0])["evolution"]
+    assert (evo["selection"], evo["warm_start_generations"], evo["novel_children"]) == ("cohesive-first", 1, True)
+    scores = [s for (s,) in con.execute("SELECT score FROM evaluations")]
+    assert len(scores) == 30 and all(0.0 <= s <= 1.0 for s in scores)  # every run's flight score is stored
+    r = cli("evolve", "--out", tmp_path / "bad", "--mission", short_mission_file, "-g", "2", "--warm-start", "2")
+    assert r.returncode == 2 and "warm_start_generations 2 leaves no generation" in r.stderr
+    assert not (tmp_path / "bad" / "archive.sqlite").exists()
