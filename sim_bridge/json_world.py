@@ -90,7 +90,8 @@ class FrameProfile:
     the frame loop, split by phase (PHASES), and each firmware's round trip
     (the kernel's receive time of its servo packet minus when its reply was sent: its wake-up, its frame, its send)."""
 
-    PHASES = ("free", "boot_ticks", "ticks")  # before tick 0; stands once a second while a copter takes off; 10 Hz
+    # before tick 0; stands once a second while a copter takes off; at 10 Hz; no agent in the ticks (landing, the end)
+    PHASES = ("free", "boot_ticks", "ticks", "landing")
     PARTS = ("wait_frames", "step", "relay_poll", "publish", "stand", "release", "reply", "other")
 
     def __init__(self, n: int):
@@ -314,7 +315,10 @@ class JsonWorld:
         yaw0 = math.radians(mission.scenario.initial_yaw_deg)
         self.fdms = [FinkenFDM(mission, genome, self.fdm_dt_s, init[k], yaw0) for k in range(self.n)]
         self.rotors = self.fdms[0].rotor_count
-        self._rows = self._fdm_rows = self._prev = [f.read() for f in self.fdms]
+        rows0 = [f.read() for f in self.fdms]
+        self._rows, self._fdm_rows, self._prev = list(rows0), list(rows0), list(rows0)  # per copter, replaced by row
+        self._prepared: dict[int, tuple[bytes, bytes | None]] = {}  # `prepare`: copter -> (this reply, the next)
+        self._prepare_next = False
         self._acc_rows = [[0.0, 0.0, 0.0] for _ in range(self.n)]
         # the collision rule every 1/200 s, as the simulated-vehicle world checks it at each of its 200 Hz steps
         self.collision_every = max(1, int(round(physics_rate_hz / 200.0)))
@@ -355,9 +359,11 @@ class JsonWorld:
         return np.array([r[8] for r in self._rows])
 
     # ---- frames --------------------------------------------------------------------------------
-    def wait_frames(self, stop: threading.Event) -> bool:
+    def wait_frames(self, stop: threading.Event, until_s: float | None = None) -> bool:
         """Until every live firmware's next frame is here (True), or stop / all gone (False). One blocking receive
-        per firmware in turn: they all run meanwhile, so the wait is the slowest one's (no select loop per frame)."""
+        per firmware in turn: they all run meanwhile, so the wait is the slowest one's (no select loop per frame).
+        Where it may (`preparing`), each copter is stepped and its replies formatted as its frame comes."""
+        prepare = self.preparing(until_s)
         t0 = time.monotonic()
         if self._started_wall is None:
             self._started_wall = t0
@@ -370,6 +376,8 @@ class JsonWorld:
                 lk.dead_at_s = self.time_s
                 log.error("copter %d: no frame from its firmware: gone at sim time %.2f s; its FINken's motors stop",
                           lk.copter_id, self.time_s)
+            elif prepare and lk.alive:
+                self.prepare(lk)
         for lk in self.links:
             if not lk.alive:
                 self._revive(lk)
@@ -394,32 +402,35 @@ class JsonWorld:
 
     def step(self) -> None:
         """One firmware frame for every copter. JSBSim steps once per `frames_per_fdm_step` frames (at 1/dt of
-        `fdm_rate_hz`) with the pending motor outputs of the frame that starts the step; the frames inside a step
-        see the state interpolated linearly in time (angles the short way round), so the firmware's IMU samples a
-        smooth state at the frame rate. ArduCopter sets its motors once per 400 Hz main loop, so both frames of a
-        400 Hz step carry the same outputs but for the odd loop that straddles two steps. Plain lists: numpy on
-        7 x 12 numbers per frame costs more than it saves."""
+        `fdm_rate_hz`) with the pending motor outputs of the frame that starts the step (a copter `prepare` stepped
+        already is not stepped again); the frames inside a step see the state interpolated linearly in time (angles
+        the short way round), so the firmware's IMU samples a smooth state at the frame rate. ArduCopter sets its
+        motors once per 400 Hz main loop, so both frames of a 400 Hz step carry the same outputs but for the odd loop
+        that straddles two steps. Plain lists: numpy on 7 x 12 numbers per frame costs more than it saves."""
         k = self.steps % self.frames_per_fdm_step
         if k == 0:
-            zero = [0.0] * self.rotors
-            inv_dt = 1.0 / self.fdm_dt_s
-            self._prev = self._fdm_rows
-            rows, acc = [], []
-            for f, lk, old in zip(self.fdms, self.links, self._prev):
-                row = f.step(motor_commands(lk.pending.pwm_us, self.rotors) if lk.pending is not None else zero)
-                rows.append(row)
-                acc.append([(row[3] - old[3]) * inv_dt, (row[4] - old[4]) * inv_dt, (row[5] - old[5]) * inv_dt])
-            self._fdm_rows, self._acc_rows = rows, acc
+            for i, lk in enumerate(self.links):
+                if i not in self._prepared:
+                    self._step_fdm(i, lk.pending.pwm_us if lk.pending is not None else None)
         self.steps += 1
-        k += 1
-        if k == self.frames_per_fdm_step:
-            self._rows = self._fdm_rows
-        else:
-            a = k / self.frames_per_fdm_step
-            self._rows = [_interpolate(p, q, a) for p, q in zip(self._prev, self._fdm_rows)]
+        self._rows = [self._row(i, k + 1) for i in range(self.n)]
         if self.steps % self.collision_every == 0 and self.collision_s is None and collided_now(
                 [r[:3] for r in self._fdm_rows], self.mission):
             self.collision_s = self.time_s  # the next tick reports it (the coordinator counts it in the swarm phase)
+
+    def _step_fdm(self, i: int, pwm_us) -> None:
+        """Copter i's JSBSim step with these motor outputs (None: motors stopped)."""
+        old = self._fdm_rows[i]
+        row = self.fdms[i].step(motor_commands(pwm_us, self.rotors) if pwm_us is not None else [0.0] * self.rotors)
+        inv_dt = 1.0 / self.fdm_dt_s
+        self._prev[i], self._fdm_rows[i] = old, row
+        self._acc_rows[i] = [(row[3] - old[3]) * inv_dt, (row[4] - old[4]) * inv_dt, (row[5] - old[5]) * inv_dt]
+
+    def _row(self, i: int, k: int) -> list[float]:
+        """Copter i's state k frames into the current JSBSim step (k = frames_per_fdm_step: the step's end)."""
+        if k == self.frames_per_fdm_step:
+            return self._fdm_rows[i]
+        return _interpolate(self._prev[i], self._fdm_rows[i], k / self.frames_per_fdm_step)
 
     @property
     def state(self) -> np.ndarray:
@@ -438,34 +449,58 @@ class JsonWorld:
         return [max(-self._rows[i][2], 0.0) + 0.05 if gene is None else latest[i][gene]  # sonar ~5 cm above feet
                 for gene in self.rangefinder_genes]
 
-    def _replies(self) -> list[tuple[JsonLink, bytes]]:
-        t = self.time_s
-        return [(lk, fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
-                for i, lk in enumerate(self.links) if lk.pending is not None]
+    def _reply_text(self, i: int) -> bytes:
+        return fdm_reply(self.time_s, self._rows[i], self._acc_rows[i], self._rng_text[i])
 
     def reply_all(self) -> None:
-        for lk, payload in self._replies():
-            lk.reply(payload)
+        for i, lk in enumerate(self.links):
+            if lk.pending is not None:
+                lk.reply(self._prepared[i][0] if i in self._prepared else self._reply_text(i))
+        self._prepared.clear()
 
-    def next_frame_needs_none(self) -> bool:
-        """Does the next frame's reply depend on nothing the firmwares send in it? So when it starts no JSBSim step
-        (the frames inside a step see the state interpolated, whatever motor outputs they carry) and publishes no
-        tick (a tick's stand must come while every firmware waits for that frame's reply)."""
-        return (self.answer_ahead and self.steps % self.frames_per_fdm_step != 0
-                and (self.steps + 1) % self.per_tick != 0)
+    def answers_next(self, steps: int, until_s: float | None = None) -> bool:
+        """Once `steps` frames are done, does the next frame's reply depend on nothing the firmwares send in it? So
+        when it starts no JSBSim step (the frames inside a step see the state interpolated, whatever motor outputs
+        they carry), publishes no tick (a tick's stand must come while every firmware waits for that frame's reply)
+        and is not past `until_s`. Then that reply goes out with this one (`reply_with_next`)."""
+        return (self.answer_ahead and steps % self.frames_per_fdm_step != 0 and (steps + 1) % self.per_tick != 0
+                and (until_s is None or (steps + 1) * self.dt_s + 1e-9 < until_s))
 
     def reply_with_next(self) -> None:
-        """Reply to this frame and, stepped once more, to each firmware's next frame too, in one go
-        (`next_frame_needs_none` must hold): the firmware then reads its next reply without waiting, so the world
-        and the N firmwares meet once per JSBSim step instead of once per frame. Each firmware reads the same
-        replies in the same order as frame by frame: the same flight (bench/realfw_determinism.py)."""
-        now = self._replies()
+        """Reply to this frame and, stepped once more, to each firmware's next frame too, in one go (`answers_next`
+        must hold): the firmware then reads its next reply without waiting, so the world and the N firmwares meet once
+        per JSBSim step instead of once per frame. Each firmware reads the same replies in the same order as frame
+        by frame: the same flight (bench/realfw_determinism.py)."""
+        now = [(i, lk) for i, lk in enumerate(self.links) if lk.pending is not None]
+        first = {i: self._prepared[i][0] if i in self._prepared else self._reply_text(i) for i, _lk in now}
+        prepared = dict(self._prepared)
+        self._prepared.clear()
         self.step()
-        t = self.time_s
-        for lk, payload in now:
-            i = lk.copter_id
-            lk.reply(payload)
-            lk.reply_ahead(fdm_reply(t, self._rows[i], self._acc_rows[i], self._rng_text[i]))
+        for i, lk in now:
+            lk.reply(first[i])
+            nxt = prepared.get(i, (b"", None))[1]
+            lk.reply_ahead(nxt if nxt is not None else self._reply_text(i))
+
+    def preparing(self, until_s: float | None = None) -> bool:
+        """Does this frame start a JSBSim step whose first reply is no tick's? Then `wait_frames` steps each copter
+        and formats its replies (`prepare`) as its frame comes, while the others' firmwares still compute theirs,
+        and the replies go out together once all are in. Notes whether the next frame's reply is formatted too."""
+        s = self.steps
+        ok = self.answer_ahead and s % self.frames_per_fdm_step == 0 and (s + 1) % self.per_tick != 0
+        self._prepare_next = ok and self.answers_next(s + 1, until_s)
+        return ok
+
+    def prepare(self, lk: JsonLink) -> None:
+        """Step copter `lk`'s FINken on its frame now and format its reply (and its next frame's): between two ticks
+        nothing couples the copters (ranges are sampled at ticks, the collision rule reads the states after `step`),
+        so these are the bytes `step` and `reply_all` / `reply_with_next` would format later."""
+        i = lk.copter_id
+        self._step_fdm(i, lk.pending.pwm_us)
+        mid = fdm_reply((self.steps + 1) * self.dt_s, self._row(i, 1), self._acc_rows[i], self._rng_text[i])
+        nxt = (fdm_reply((self.steps + 2) * self.dt_s, self._row(i, 2), self._acc_rows[i], self._rng_text[i])
+               if self._prepare_next else None)
+        self._prepared[i] = (mid, nxt)
+        lk.counts["prepared"] = lk.counts.get("prepared", 0) + 1
 
     def close(self) -> None:
         for lk in self.links:
@@ -544,7 +579,8 @@ class JsonWorldRuntime:
         boot = self.relay is not None and any(self.gate.phases.get(p, "") in BOOT_PHASES for p in self.gate.live
                                               if p != "coordinator")
         if self.prof is not None:
-            self.prof.phase = "boot_ticks" if boot else "ticks"
+            self.prof.phase = ("boot_ticks" if boot else "ticks" if any(p != "coordinator" for p in self.gate.live)
+                               else "landing")
         if not boot:
             return True
         k = t / BOOT_TICK_S
@@ -602,7 +638,7 @@ class JsonWorldRuntime:
         if prof is not None:
             lap("other")
         while not stop.is_set():
-            if not w.wait_frames(stop):
+            if not w.wait_frames(stop, duration_s):
                 break
             if prof is not None:
                 prof.frame_in(w.links, w.time_s)
@@ -649,7 +685,7 @@ class JsonWorldRuntime:
                     for lk in w.links:  # a stand is not silence
                         lk.last_rx_wall = max(lk.last_rx_wall, time.monotonic())
                     lap("other")
-            if w.next_frame_needs_none() and (duration_s is None or w.time_s + w.dt_s + 1e-9 < duration_s):
+            if w.answers_next(w.steps, duration_s):
                 w.reply_with_next()
                 if prof is not None:
                     prof.frames[prof.phase] += 1

@@ -199,8 +199,9 @@ def _fly_fake_firmwares(mission, answer_ahead: bool, duration_s: float = 0.3) ->
 
 def test_answering_the_next_frame_ahead_gives_each_firmware_the_same_replies(mission):
     """The world answers a firmware's next frame together with this one where that reply needs nothing the frame
-    carries (inside a JSBSim step, not at a tick): the firmwares read the very bytes, in the same order, as frame by
-    frame, so the flight is the same; half the frames are answered ahead."""
+    carries (inside a JSBSim step, not at a tick), and steps each copter and formats its replies as its frame comes:
+    the firmwares read the very bytes, in the same order, as frame by frame with all copters stepped together, so
+    the flight is the same."""
     ahead, stats = _fly_fake_firmwares(mission, True)
     plain, plain_stats = _fly_fake_firmwares(mission, False)
     assert len(plain[0]) == len(plain[1]) == 240  # 0.3 s of 800 Hz frames
@@ -208,6 +209,7 @@ def test_answering_the_next_frame_ahead_gives_each_firmware_the_same_replies(mis
     assert json.loads(ahead[0][-1])["timestamp"] == pytest.approx(0.3)
     n_ahead = stats["links"][0].get("ahead", 0)
     assert 110 <= n_ahead < 120 and "ahead" not in plain_stats["links"][0]  # one frame in two, but not at ticks
+    assert stats["links"][0]["prepared"] == 120  # stepped and formatted as its frame came: every JSBSim step's first
 
 
 def test_a_silent_firmware_is_declared_gone_and_the_others_go_on(mission, monkeypatch):
