@@ -4,8 +4,12 @@ Each firmware sends one servo packet per physics frame to its own UDP socket her
 (libraries/SITL/SIM_JSON.cpp at ArduPilot 90700977: `output_servos` sends `<HHI16H` from the firmware's
 socket to `--sim-port-out`, `recv_fdm` waits on that same socket for the reply, re-sending the servos after
 1 s without one; `--sim-port-in` is not used by the JSON backend). This world waits until every live
-firmware has sent its next frame, steps all N FINkens once together (so ranges between copters and the
-collision rule see one instant), and replies to each.
+firmware has sent its next frame, steps all N FINkens to one instant (so ranges between copters and the
+collision rule see one instant), and replies to each. Two things make a frame cheaper without changing a byte a
+firmware reads (docs/simulation-jsbsim.md, "Where the wall time goes"): each copter is stepped and its replies
+formatted as its frame comes (`prepare`; nothing couples the copters between ticks), and the second frame of a
+JSBSim step, whose reply needs nothing its servo packet carries, is answered with the first (`reply_with_next`:
+SIM_JSON reads one datagram per `recv_fdm`, so the firmware finds it waiting): one meeting per JSBSim step.
 
 The physics rate is the world's: the reply's `timestamp` advances by `1 / physics_rate_hz`, and the firmware
 takes its frame time from it (`recv_fdm`: `adjust_frame_time(1 / deltat)`; `update` then moves `rate_hz`
