@@ -70,7 +70,9 @@ def test_serves_a_packet_and_stops_on_sigterm(genome_file):
         rc = proc.wait(timeout=15)
         err = proc.stderr.read()
         assert rc == 0, err
-        assert "stopped at sim time 0.004 s" in err and '"frames": 3' in err
+        # 3 packets, 4 frames: the reply to the 4th went out with the 3rd's (the second frame of a JSBSim step needs
+        # nothing its packet carries, sim_bridge.json_world.JsonWorld.reply_with_next), as with the 2nd and the 1st
+        assert "stopped at sim time 0.005 s" in err and '"frames": 4' in err and '"ahead": 2' in err
     finally:
         if proc.poll() is None:
             proc.kill()
