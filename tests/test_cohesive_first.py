@@ -73,10 +73,12 @@ def test_a_warm_start_draws_random_generations_then_selects_from_all(tmp_path, s
 
 
 def test_baselines_are_textbook_whatever_spocs_options(short_mission_file):
-    exp = small_experiment(short_mission_file, generations=6, warm_start_generations=2, selection="cohesive-first")
+    exp = small_experiment(short_mission_file, generations=6, warm_start_generations=2, selection="cohesive-first",
+                           novel_children=True, restart_generations=3)
     for method in ("random", "nsga2"):
         e = baseline_experiment(Template(exp, exp.evolution.evaluations), method).evolution
-        assert (e.selection, e.warm_start_generations, e.evaluations) == ("nsga2", 0, 60)
+        assert (e.selection, e.warm_start_generations, e.novel_children, e.restart_generations, e.evaluations) == \
+            ("nsga2", 0, False, 0, 60)
 
 
 def test_a_warm_start_must_leave_the_ea_a_generation(short_mission_file):
@@ -118,3 +120,35 @@ def test_the_cli_options(tmp_path, short_mission_file):
     r = cli("evolve", "--out", tmp_path / "bad", "--mission", short_mission_file, "-g", "2", "--warm-start", "2")
     assert r.returncode == 2 and "warm_start_generations 2 leaves no generation" in r.stderr
     assert not (tmp_path / "bad" / "archive.sqlite").exists()
+
+
+def _fly(run, success_of):
+    """Feed random objective values; success_of(generation) says whether every run of it was cohesive."""
+    rng = np.random.default_rng(0)
+    while not run.done:
+        reqs = run.pending()
+        n = len(reqs)
+        ok = np.full(n, success_of(run.generation))
+        run.record(reqs, (rng.uniform(0, 100, n), rng.uniform(0, 1, n), rng.uniform(0, 10, n), np.zeros(n, bool), ok,
+                          np.where(ok, 1.0, rng.uniform(0, 0.9, n))))
+        run.close()
+
+
+def _random_generations(run) -> list[int]:
+    return [g for g in range(run.evo.generations) if run._is_random(g)]
+
+
+def test_a_restart_draws_random_generations_again_when_no_run_was_cohesive(tmp_path, short_mission_file):
+    exp = small_experiment(short_mission_file, generations=10, warm_start_generations=2, restart_generations=2,
+                           selection="cohesive-first")
+    run = EvolutionRun.start(tmp_path / "never", exp)
+    _fly(run, lambda g: False)
+    assert _random_generations(run) == [0, 1, 4, 5, 8, 9]  # 2 random, 2 bred, no cohesive run: 2 random again ...
+    # ... and after a restart the parents come only from what was born since
+    first_new = run.archive.con.execute("SELECT MIN(id) FROM individuals WHERE generation_born >= 4").fetchone()[0]
+    assert min(run.archive.parents(5)) >= first_new and min(run.archive.parents(7)) >= first_new
+    run.archive.close()
+    run = EvolutionRun.start(tmp_path / "found", exp)
+    _fly(run, lambda g: g == 3)  # a cohesive generation in the epoch: no restart
+    assert _random_generations(run) == [0, 1]
+    run.archive.close()

@@ -148,6 +148,8 @@ def evolve_cmd(
                                             f"or {SELECTIONS[2]} (the flight score first; beyond the thesis)"),
     warm_start: Optional[int] = typer.Option(None, "--warm-start", help="the first K generations are random "
                                              "genomes, then the EA selects from all of them (beyond the thesis)"),
+    restart: Optional[int] = typer.Option(None, "--restart", help="draw random generations again when K bred "
+                                          "generations flew no cohesive run (beyond the thesis)"),
     novel: Optional[bool] = typer.Option(None, "--novel-children/--no-novel-children",
                                          help="mutate a child equal to an archive member until it is new "
                                               "(beyond the thesis)"),
@@ -165,7 +167,8 @@ def evolve_cmd(
     given = dict(ar_function=ar, swarm_size=swarm, init_range=init_range, damping_init_range_n_s_per_m=damping,
                  generations=generations,
                  population=population, seed=seed, cohesion_objective=cohesion, success_objective=success,
-                 selection=selection, warm_start_generations=warm_start, novel_children=novel)
+                 selection=selection, warm_start_generations=warm_start, novel_children=novel,
+                 restart_generations=restart)
     check_workers(workers)
     if out.exists() and not out.is_dir():
         raise SpocInputError("--out", f"{out} is a file; give a folder")

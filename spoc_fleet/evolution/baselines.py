@@ -102,9 +102,10 @@ def baseline_experiment(t: Template, algorithm: str, budget: int | None = None, 
         where = f" ({t.source} holds no finished generation)" if budget is None else ""
         raise SpocInputError("--budget", f"must be at least 1 evaluation (got {b}){where}")
     e = t.experiment.evolution
-    # SPOC's own options (its selection, warm start, novel children) are not the baseline's: a baseline is the textbook method
+    # SPOC's own options (its selection, warm start, novel children, restarts) are not the baseline's: a baseline is the textbook method
     changes = dict(algorithm=algorithm, budget=b, generations=math.ceil(b / e.population), selection="nsga2",
-                   warm_start_generations=0, novel_children=False)
+                   warm_start_generations=0, novel_children=False,
+                   restart_generations=0)
     if seed is not None:
         changes["seed"] = seed
     return t.experiment.with_evolution(**changes).model_copy(update={"name": ""})

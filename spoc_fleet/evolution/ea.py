@@ -178,6 +178,10 @@ class EvolutionRun:
                 con.execute(f"UPDATE individuals SET {fit} WHERE id = ?", (len(vals), *mean, iid))
                 con.execute(f"UPDATE population SET {fit} WHERE generation = ? AND slot = ?", (len(vals), *mean, g, slot))
             rows = a.evaluated()
+            if self.evo.restart_generations:  # after a restart SPOC selects only from what was born since
+                (first_id,) = con.execute("SELECT MIN(id) FROM individuals WHERE generation_born >= ?",
+                                          (self._random_block(g)[0],)).fetchone()
+                rows = [r for r in rows if r[0] >= first_id]
             ids = [r[0] for r in rows]
             # age, aggregation, motion, cohesion, success, score (NaN where an older archive does not know it)
             table = np.array([[np.nan if v is None else v for v in r[1:]] for r in rows], dtype=float)
@@ -241,7 +245,7 @@ class EvolutionRun:
         rng = _rng(self.archive.rng_state(g))
         phase = self.evo.phase(g)
         size = self.evo.generation_size(g + 1)
-        if self.evo.algorithm == "random" or g + 1 < self.evo.warm_start_generations:
+        if self.evo.algorithm == "random" or self._draw_random(g):
             cat, e = self.mission.sensors, self.evo
             children = [(random_genome(rng, cat, e.ar_function, e.init_range, e.damping_init_range_n_s_per_m), None,
                          None, "init", "random") for _ in range(size)]
@@ -271,6 +275,38 @@ class EvolutionRun:
         op = "cxTwoPoint(sensors)" if phase == "sensor" else "cxOnePoint(ar)"
         return carried, [(c.to_genome(), p1, p2, phase, op + ("+mutGaussian" if c.mutated else ""))
                          for c, p1, p2 in children]
+
+    # ---- warm start and restarts: which generations are random genomes --------------------------
+    def _is_random(self, generation: int) -> bool:
+        roles = {r for (r,) in self.archive.con.execute("SELECT role FROM population WHERE generation = ?",
+                                                        (generation,))}
+        return roles == {"initial"}
+
+    def _random_block(self, g: int) -> tuple[int, int]:
+        """(first, last) generation of the latest run of random generations at or before `g` (the warm start,
+        or a restart's): the epoch `g` belongs to begins there."""
+        last = g
+        while last > 0 and not self._is_random(last):
+            last -= 1
+        first = last
+        while first > 0 and self._is_random(first - 1):
+            first -= 1
+        return first, last
+
+    def _draw_random(self, g: int) -> bool:
+        """Is generation g + 1 random genomes? During the warm start and a restart's as many generations (at least
+        one), and, SPOC with `restart_generations` K, when K bred generations since them flew no cohesive run."""
+        if not self.evo.restart_generations and g + 1 >= self.evo.warm_start_generations:
+            return False  # no restarts: random only during the warm start (and no walk through the history)
+        first, last = self._random_block(g)
+        if last == g:
+            return g - first + 1 < max(1, self.evo.warm_start_generations)
+        k = self.evo.restart_generations
+        if not k or self.evo.algorithm != "spoc" or g - last < k:
+            return False
+        seen = self.archive.con.execute("SELECT 1 FROM evaluations WHERE generation >= ? AND success = 1 LIMIT 1",
+                                        (first,)).fetchone()
+        return seen is None
 
     def _novel(self, phase: str, c: Chromosome, children: list, tries: int = 200) -> Chromosome:
         """`c`, mutated again (the phase's operator) while its genes equal an archive member's or a sibling's."""

@@ -67,6 +67,10 @@ class Evolution(BaseModel):
     novel_children: bool = Field(False, description=(
         "beyond the thesis (issue 24): a child equal to a genome already in the archive is mutated again (the "
         "phase's mutation) until it is new, so every child's run explores; re-evaluation is the parents' alone"))
+    restart_generations: int = Field(0, ge=0, description=(
+        "beyond the thesis (issue 24): when K generations of the EA after the random ones have flown no cohesive "
+        "run, draw random generations again (as many as the warm start, at least one) and select only from what "
+        "is born from then on; 0 = never"))
     warm_start_generations: int = Field(0, ge=0, description=(
         "beyond the thesis (issue 24): the first K generations are random genomes (as random search draws them); "
         "the EA then selects from all of them. 0 = the thesis's start (one random population)"))
