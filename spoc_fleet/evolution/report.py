@@ -298,7 +298,7 @@ spoc_fleet {spoc_fleet.__version__} &middot; schema spoc.report/1</p>
 
 
 # ---- SPOC beside its baselines (a `baseline study` folder, or `report RUN --baseline B`) ---------------
-METHOD_STYLE = {"spoc": ("C0", "SPOC (archive + age)"), "random": ("C3", "random search"),
+METHOD_STYLE = {"spoc": ("C0", "SPOC"), "random": ("C3", "random search"),
                 "nsga2": ("C2", "plain NSGA-II")}
 
 
@@ -344,8 +344,19 @@ def fig_methods_hypervolume(results, path, ref):
                                 alpha=0.2, lw=0)
     _finish_panels(fig, axes, configs, path, "evaluations (simulator runs, re-evaluations included)",
                    "hypervolume of the archive's front",
-                   f"Hypervolume over evaluations, (aggregation ↓, motion ↑) against the reference point "
-                   f"(aggregation {ref[0]:g} m², motion {ref[1]:g}); median, terciles shaded")
+                   f"Hypervolume over evaluations on {_hv_space(results, ref)}; median, terciles shaded")
+
+
+def _hv_space(results, ref) -> str:
+    """'(aggregation ↓, motion ↑, success ↑) against (10000 m², 0, 0)': the objectives the runs' hypervolume spans."""
+    objs = results[0].get("hypervolume_objectives", ["aggregation", "motion"]) if results else ["aggregation", "motion"]
+    point = results[0].get("hypervolume_point") if results else None
+    point = point or {"aggregation": ref[0], "motion": ref[1], "success": 0.0}
+    arrow = {"aggregation": "↓", "motion": "↑", "success": "↑"}
+    unit = {"aggregation": " m²"}
+    names = ", ".join(f"{o} {arrow.get(o, '')}".strip() for o in objs)
+    values = ", ".join(f"{point[o]:g}{unit.get(o, '')}" for o in objs)
+    return f"({names}) against ({values})"
 
 
 def fig_methods_fronts(results, path):
