@@ -9,7 +9,7 @@ import pytest
 from pymavlink import mavutil
 
 from spoc_fleet.core.errors import SpocInputError
-from spoc_fleet.fly.arducopter import ArduCopterSitl, check_arducopter
+from spoc_fleet.fly.arducopter import ArduCopterSitl, SitlPorts, _ephemeral_low, check_arducopter
 
 
 def test_bad_binaries_name_the_option_and_the_problem(tmp_path):
@@ -33,6 +33,17 @@ def test_bad_binaries_name_the_option_and_the_problem(tmp_path):
     banner_only.chmod(0o755)
     with pytest.raises(SpocInputError, match="not a SITL build"):
         check_arducopter(banner_only)
+
+
+def test_firmware_ports_lie_below_the_ephemeral_range_so_no_port_0_socket_takes_one():
+    """A firmware binds its ports only when it boots; the world's and the relay's port-0 sockets, bound meanwhile,
+    come from the kernel's ephemeral range, so ports chosen below it cannot be handed out twice (a free-port race
+    seen as "bind failed on port ... Address already in use")."""
+    low = _ephemeral_low()
+    for _ in range(20):
+        p = SitlPorts.free()
+        udp = [p.rc_in, p.irlock, p.sim_in, p.sim_out]
+        assert all(1024 < x < low for x in [p.serial0, p.serial2, *udp]) and len(set(udp)) == len(udp)
 
 
 def test_the_shared_binary_is_the_dev_build_its_readme_names(arducopter):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import random
 import re
 import signal
 import socket
@@ -77,7 +78,28 @@ def check_arducopter(path: str | os.PathLike, option: str = "--arducopter") -> A
     return ArduCopterBinary(path=p.resolve(), version=version, git_hash=git_hash)
 
 
+def _ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (where every bind to port 0 lands); 32768 if unknown."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def _free_port(kind: int) -> int:
+    """A free port below the kernel's ephemeral range: the firmware binds it only when it boots, and a socket the
+    world, the relay or a test binds to port 0 in the meantime could otherwise be given the same port ("bind
+    failed ... Address already in use"). Falls back to a port-0 port where that range is too small."""
+    top = _ephemeral_low() - 4  # room for the TCP base's + 2 and + 3
+    rng = random.SystemRandom()
+    for _ in range(200 if top > 12_000 else 0):
+        p = rng.randrange(10_000, top)
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("0.0.0.0", p))
+            except OSError:
+                continue
+            return p
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("0.0.0.0", 0))
         return s.getsockname()[1]
