@@ -120,6 +120,8 @@ def test_the_cli_options(tmp_path, short_mission_file):
     r = cli("evolve", "--out", tmp_path / "bad", "--mission", short_mission_file, "-g", "2", "--warm-start", "2")
     assert r.returncode == 2 and "warm_start_generations 2 leaves no generation" in r.stderr
     assert not (tmp_path / "bad" / "archive.sqlite").exists()
+    r = cli("evolve", "--out", tmp_path / "bad", "--mission", short_mission_file, "--restart", "-1")
+    assert r.returncode == 2 and "--restart: Input should be greater than or equal to 0 (got -1)" in r.stderr
 
 
 def _fly(run, success_of):

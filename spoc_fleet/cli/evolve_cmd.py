@@ -89,6 +89,14 @@ def front_table(title: str, front: list[dict], limit: int = 30) -> Table:
     return t
 
 
+# the Evolution field each `evolve` option sets, so that an error names the option the user typed
+OPTION_OF = {"ar_function": "--ar", "swarm_size": "--swarm", "init_range": "--init-range",
+             "damping_init_range_n_s_per_m": "--damping", "generations": "--generations", "population": "--population",
+             "seed": "--seed", "cohesion_objective": "--cohesion", "success_objective": "--success",
+             "selection": "--selection", "warm_start_generations": "--warm-start", "restart_generations": "--restart",
+             "novel_children": "--novel-children"}
+
+
 def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
     from spoc_fleet.evolution.experiment import Experiment, load_experiment
 
@@ -111,7 +119,9 @@ def _experiment_from_options(experiment: Optional[Path], base=None, **opts):
         from spoc_fleet.core.errors import from_pydantic
 
         if isinstance(exc, ValidationError):
-            raise from_pydantic(exc, "command line", prefix="--") from None
+            err = from_pydantic(exc, "command line")
+            raise SpocInputError(OPTION_OF.get(err.field, "options" if err.field == "(file)" else f"--{err.field}"),
+                                 err.problem, err.source) from None
         raise
     return e.model_copy(update=top) if top else e
 

@@ -36,7 +36,7 @@ def from_pydantic(exc, source: str | None = None, prefix: str = "") -> SpocInput
     msg = first.get("msg", "invalid")
     if first.get("type") == "extra_forbidden":
         msg = "unknown field (check the spelling against the documented schema)"
-    elif "input" in first and first.get("type") not in ("missing",):
+    elif "input" in first and first.get("type") not in ("missing",) and parts:  # a whole model's input says nothing
         msg = f"{msg} (got {first['input']!r})"
     more = f" (and {len(errors) - 1} more problem(s))" if len(errors) > 1 else ""
     return SpocInputError(field, msg + more, source)

@@ -120,7 +120,7 @@ def fig_hypervolume(runs, path):
     for r in runs:
         ax.plot(np.arange(1, len(r["hypervolume"]) + 1), r["hypervolume"], lw=1, label=r["label"])
     ev = runs[0]["experiment"].evolution
-    ax.set_title(f"Hypervolume of the archive's front (aggregation, motion) vs ref {tuple(ev.hypervolume_ref)}")
+    ax.set_title("Hypervolume of the archive's front on " + _hv_space(ev.hypervolume_objectives, ev.hypervolume_point))
     ax.set_xlabel("generation")
     ax.set_ylabel("hypervolume")
     ax.grid(alpha=0.3)
@@ -325,7 +325,7 @@ def _finish_panels(fig, axes, titles, path, xlabel, ylabel, title):
     _save(fig, path)
 
 
-def fig_methods_hypervolume(results, path, ref):
+def fig_methods_hypervolume(results, path):
     """Hypervolume over evaluations per experiment: median over each method's runs, terciles shaded."""
     configs = configurations(results)
     fig, axes = _panels(len(configs))
@@ -344,18 +344,19 @@ def fig_methods_hypervolume(results, path, ref):
                                 alpha=0.2, lw=0)
     _finish_panels(fig, axes, configs, path, "evaluations (simulator runs, re-evaluations included)",
                    "hypervolume of the archive's front",
-                   f"Hypervolume over evaluations on {_hv_space(results, ref)}; median, terciles shaded")
+                   f"Hypervolume over evaluations on {_methods_hv_space(results)}; median, terciles shaded")
 
 
-def _hv_space(results, ref) -> str:
-    """'(aggregation ↓, motion ↑, success ↑) against (10000 m², 0, 0)': the objectives the runs' hypervolume spans."""
-    objs = results[0].get("hypervolume_objectives", ["aggregation", "motion"]) if results else ["aggregation", "motion"]
-    point = results[0].get("hypervolume_point") if results else None
-    point = point or {"aggregation": ref[0], "motion": ref[1], "success": 0.0}
-    arrow = {"aggregation": "↓", "motion": "↑", "success": "↑"}
-    unit = {"aggregation": " m²"}
-    names = ", ".join(f"{o} {arrow.get(o, '')}".strip() for o in objs)
-    values = ", ".join(f"{point[o]:g}{unit.get(o, '')}" for o in objs)
+def _methods_hv_space(results) -> str:
+    return _hv_space(results[0]["hypervolume_objectives"], results[0]["hypervolume_point"])
+
+
+def _hv_space(objs, point: dict) -> str:
+    """'(aggregation ↓, motion ↑, success ↑) against (10000 m², 0, 0)': the objectives a hypervolume spans."""
+    from .selection import GOALS
+
+    names = ", ".join(f"{o} {'↓' if GOALS[o] < 0 else '↑'}" for o in objs)
+    values = ", ".join(f"{point[o]:g}{' m²' if o == 'aggregation' else ''}" for o in objs)
     return f"({names}) against ({values})"
 
 
@@ -413,12 +414,11 @@ def report_methods(folder: Path, results: list[dict], res: dict | None, out: Pat
             for m in r["front"]:
                 if (r["folder"], m["id"]) in fresh:
                     m["mean"] = fresh[(r["folder"], m["id"])]
-    ref = results[0]["hypervolume_ref"]
-    figs = [("methods_hypervolume.png", f"Hypervolume of each method's front over the evaluations it spent, "
-             f"reference point (aggregation {ref[0]:g} m², motion {ref[1]:g}); median over runs, terciles shaded."),
+    figs = [("methods_hypervolume.png", f"Hypervolume of each method's front over the evaluations it spent, on "
+             f"{_methods_hv_space(results)}; median over runs, terciles shaded."),
             ("methods_fronts.png", "Final non-dominated sets of every run, SPOC beside random search and plain "
              "NSGA-II.")]
-    fig_methods_hypervolume(results, out / figs[0][0], ref)
+    fig_methods_hypervolume(results, out / figs[0][0])
     fig_methods_fronts(results, out / figs[1][0])
     table = ""
     if res:
