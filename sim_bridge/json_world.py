@@ -75,7 +75,7 @@ DEAD_AFTER_S = 5.0  # wall without a packet from a firmware that was sending: go
 RECV_POLL_S = 0.2  # wall: a blocking receive wakes this often to check for stop and silence
 RELAY_POLL_S = 0.005  # sim: the relay is served this often between stands (not every frame: each poll that finds
 #                      telemetry wakes an agent's mavsdk_server, and the poll is 10 % of the world's frame loop)
-RESEND_AFTER_S = 0.5  # wall: a firmware re-sending a frame answered this long ago lost our answer: answer again
+RESEND_AFTER_S = 0.5  # wall: two re-sends of an answered frame read this far apart: our answer was lost, answer again
 N_RNG = 6  # rng_1..rng_6 in the JSON reply (SIM_JSON.cpp keytable)
 BOOT_DONE_PHASES = ("ready", "error", "landed")
 # with the relay (sim_bridge.serial_relay) the ticks start once every agent has read its firmware's parameters: the
@@ -166,7 +166,8 @@ class JsonLink:
     last_count: int | None = None
     last_reply: bytes = b""
     last_rx_wall: float = 0.0
-    last_reply_wall: float = 0.0
+    resent_wall: float | None = None  # when the last re-send of the frame last answered was read (None: since then
+    #                                   a new frame came, or our answer went out)
     dead_at_s: float | None = None  # sim time it stopped sending
     gone: bool = False  # its process has exited (the launcher says so): do not wait for its frames
     restarts: int = 0  # frame_count went back: the firmware re-executed (a reboot)
@@ -198,8 +199,9 @@ class JsonLink:
 
     def handle(self, data: bytes, addr) -> None:
         """One datagram: a new frame becomes `pending`; a re-sent one (same frame_count as the frame last answered)
-        is answered again only when that answer is long gone (lost), never twice in a row otherwise: a second copy
-        of a reply in the firmware's buffer would be read as the next frame (time standing still for a frame)."""
+        is answered again only when the firmware is seen still waiting for it (`_lost_reply`), never otherwise: a
+        second copy of a reply in the firmware's buffer would be read as its next frame, and the firmware would then
+        run one frame behind the world for good (time standing still for a frame, each time it happens)."""
         self.last_rx_wall = now = time.monotonic()
         try:
             pkt = parse_servo_packet(data)
@@ -211,10 +213,11 @@ class JsonLink:
         self.addr = addr
         if self.last_count is not None and pkt.frame_count == self.last_count:
             self.counts["resend"] += 1
-            if self.pending is None and now - self.last_reply_wall > RESEND_AFTER_S:
+            if self.pending is None and self._lost_reply(now):
+                self.counts["reanswered"] = self.counts.get("reanswered", 0) + 1
                 self.sock.sendto(self.last_reply, addr)
-                self.last_reply_wall = now
             return
+        self.resent_wall = None
         if self.last_count is not None and pkt.frame_count < self.last_count:
             self.counts["reset"] += 1  # the firmware restarted (a reboot re-executes SITL)
             self.restarts += 1
@@ -226,6 +229,15 @@ class JsonLink:
             self.last_count, self.last_reply = pkt.frame_count, self.ahead_reply
             return
         self.pending = pkt
+
+    def _lost_reply(self, now: float) -> bool:
+        """A re-sent frame: is the firmware still waiting for our answer? SIM_JSON re-sends once a second while it
+        waits (SIM_JSON.cpp recv_fdm), so re-sends come RESEND_AFTER_S or more apart when our answer was lost; those
+        it sent before our answer came (a stand of > 1 s wall) are read back to back after it, however late the world
+        reads them (a slow machine): those are no sign of a lost answer."""
+        waiting = self.resent_wall is not None and now - self.resent_wall > RESEND_AFTER_S
+        self.resent_wall = now
+        return waiting
 
     def wait_pending(self, stop: threading.Event, limit_s: float) -> bool:
         """Block until this firmware's next frame is pending (True); False when stopped or silent for `limit_s`."""
@@ -265,7 +277,7 @@ class JsonLink:
         self._send(payload)
 
     def _send(self, payload: bytes) -> None:
-        self.last_reply_wall = time.monotonic()
+        self.resent_wall = None
         self.counts["frames"] += 1
         if self.stamp:
             self.sent_s = time.time()

@@ -86,7 +86,26 @@ def test_resend_repeats_a_lost_reply_once_without_stepping(server):
     time.sleep(0.6)  # SIM_JSON re-sends after 1 s without a reply: then the reply was lost, answer again
     again = exchange(peer, addr, servo16(1, 1500))
     assert again == b and b["timestamp"] > a["timestamp"]
-    assert bridge["resend"] == 2 and bridge["frames"] == 2
+    assert bridge["resend"] == 2 and bridge["frames"] == 2 and bridge["reanswered"] == 1
+
+
+def test_resends_read_late_and_back_to_back_are_not_answered_again(server):
+    """A stand of over 1 s wall leaves the firmware's re-sends of its frame in the world's socket; a slow machine
+    reads them well after the answer went out. Answered again, the firmware would read the copy as its next frame's
+    answer and run a frame behind the world from then on (CI, session 8: a copter that never settled at 5 m)."""
+    bridge, peer, addr = server
+    exchange(peer, addr, servo16(0, 1500))
+    b = exchange(peer, addr, servo16(1, 1500))
+    time.sleep(0.7)
+    for _ in range(3):
+        peer.sendto(servo16(1, 1500), addr)
+    peer.settimeout(0.3)
+    with pytest.raises(socket.timeout):
+        peer.recv(65536)
+    peer.settimeout(2.0)
+    assert bridge["resend"] == 3 and bridge.get("reanswered", 0) == 0
+    c = exchange(peer, addr, servo16(2, 1500))
+    assert c["timestamp"] == pytest.approx(b["timestamp"] + 1 / RATE)
 
 
 def test_a_restarted_firmware_flies_on_in_the_same_world(server):
