@@ -51,6 +51,29 @@ def leftovers(marker: str, wait_s: float = 15.0) -> list[int]:
     return mine(marker)
 
 
+def diagnosis(run: Path) -> str:
+    """What a failed real-firmware flight left (run with --logs): the events that were no routine, each copter's
+    last traced state, the tails of the world's and agents' logs. So a CI failure says why, not only that."""
+    out = []
+    try:
+        s = json.loads((run / "summary.json").read_text())
+        out += [f"{e['time_s']} {e['source']}: {e['text']}" for e in s.get("events", [])
+                if e["level"] != "info" or e["text"].startswith(("armed", "ready"))]
+    except (OSError, ValueError) as exc:
+        out.append(f"no summary.json: {exc}")
+    logs = run / "logs"
+    try:
+        rows = list(csv.DictReader((logs / "world-trace.csv").open()))
+        last = {r["copter"]: r for r in rows}
+        out += [f"copter {c} at {r['time_s']} s: down {r['down_m']} m, vd {r['vd_mps']} m/s, pwm {r['pwm_max_us']}"
+                for c, r in sorted(last.items())]
+    except (OSError, KeyError) as exc:
+        out.append(f"no world trace: {exc}")
+    for log_file in sorted(logs.rglob("*.log")):  # the world's, the agents', each firmware's own output
+        out.append(f"--- {log_file.relative_to(logs)}: " + " | ".join(log_file.read_text(errors="replace").splitlines()[-12:]))
+    return "\n".join(out)[-6000:]
+
+
 def fly(tmp_path, *args, timeout=900, wait=True):
     genome = tmp_path / "genome.json"
     genome.write_text(REFERENCE.read_text())
@@ -256,8 +279,8 @@ def test_reply_is_the_specific_force_in_the_body_frame():
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter, arducopter_pdef):
     r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
-            "--speed", 0, "--seed", 5)
-    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+            "--speed", 0, "--seed", 5, "--logs")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(tmp_path / "run")
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     fw = s["firmware"]
     assert {v["version"] + " " + v["type"] for v in fw["autopilot_version"].values()} == {"4.7.0 dev"}
@@ -273,8 +296,8 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter, arducopter_pdef):
     r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 10,
-            "--speed", 0, "--fault", "kill-firmware:1@3")
-    assert r.returncode == 1, r.stdout[-4000:] + r.stderr[-4000:]
+            "--speed", 0, "--fault", "kill-firmware:1@3", "--logs")
+    assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(tmp_path / "run")
     assert "firmware died mid-flight: copter 1" in r.stderr.replace("\n", " ")
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     deaths = s["firmware"]["deaths"]
@@ -291,13 +314,18 @@ def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_pat
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arducopter_pdef):
     p = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 60,
-            "--speed", 0, wait=False)
+            "--speed", 0, "--logs", wait=False)
     try:
         end = time.monotonic() + 600  # boot, EKF, take-off: not timed against anything but a hang
         seen = ""
         while "swarm phase starts" not in seen and time.monotonic() < end and p.poll() is None:
             seen += p.stdout.readline()
-        assert "swarm phase starts" in seen, seen[-3000:]
+        if "swarm phase starts" not in seen:
+            try:
+                p.communicate(timeout=300)  # it lands and writes its summary; then say why
+            except subprocess.TimeoutExpired:
+                pass
+        assert "swarm phase starts" in seen, seen[-3000:] + diagnosis(tmp_path / "run")
         assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=120)
@@ -323,7 +351,7 @@ def _flight(d: Path, arducopter, arducopter_pdef, speed: float = 0.0) -> tuple[d
     d.mkdir()
     r = fly(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
             "--speed", speed, "--seed", 5, "--logs", timeout=1500)
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(d / "run")
     assert leftovers(str(d)) == []
     return _trace(d / "run"), json.loads((d / "run" / "summary.json").read_text())
 
