@@ -555,7 +555,9 @@ class Agent:
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
             if self.mission_now_s() > t_end if ticking else time.monotonic() > end:
-                raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s")
+                raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s: at {-d:.2f} m, "
+                                   f"{-self.latest.velocity_ned[2]:+.2f} m/s up (ready within "
+                                   f"{s.mission.safety.ready_altitude_m} m, {s.mission.safety.ready_climb_mps} m/s)")
             if not ticking:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
