@@ -287,3 +287,23 @@ def test_fast_flight_outside_lockstep_trips_only_the_killed_agents_gcs_failsafe(
     for i in (0, 2):
         assert any(src == f"copter {i}" and t == "landed" for src, t in ev), i
     assert leftovers(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_a_take_off_that_times_out_says_where_the_copter_is_and_keeps_the_logs(tmp_path):
+    """A fleet that does not get ready exits 1 with no run folder, but with --logs the flight's logs are kept under
+    it (they say why), and the agent's one line names where its copter was against the ready barrier."""
+    from spoc_fleet.core.mission import default_mission_path
+
+    text = default_mission_path().read_text()
+    assert "\ntakeoff_timeout_s = 60.0" in text
+    mission = tmp_path / "impatient.toml"  # a climb to 5 m takes seconds: 1 s is not enough
+    mission.write_text(text.replace("\ntakeoff_timeout_s = 60.0", "\ntakeoff_timeout_s = 1.0"))
+    r, out = fly(tmp_path, "--copters", 2, "--duration", 5, "--mission", mission, "--logs")
+    assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
+    said = " ".join((r.stdout + r.stderr).split())
+    assert "did not get ready" in said
+    assert __import__("re").search(r"not at 5\.0 m after 1 s: at \d+\.\d\d m, [+-]\d+\.\d\d m/s up", said), said
+    assert not (out / "summary.json").exists()
+    assert (out / "logs" / "world.log").stat().st_size > 0 and list((out / "logs").glob("agent-*.log"))
+    assert leftovers(tmp_path) == []

@@ -290,6 +290,11 @@ def flight_run_folder(src: FlightSource, output: FlightOutput, prefix: str, m, n
         t0 = time.monotonic()
         try:
             record = _guard_flight(lambda: run_async(run(g, gpath, mpath, log_dir, live.pose if live else None)))
+        except SystemExit:
+            if log_dir:  # a flight that failed: no run folder, but its logs say why
+                shutil.copytree(log_dir, out / "logs")
+                err_console.print(f"the flight's logs: {out / 'logs'}", highlight=False)
+            raise
         finally:
             if live is not None:
                 live.close()
