@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -83,6 +84,33 @@ def fly(tmp_path, *args, timeout=900, wait=True):
     if not wait:
         return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
     return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=tmp_path, env=env)
+
+
+TAKE_OFF_STALL = ("did not get ready", "failed before take-off")
+
+
+def stalled_before_the_swarm_phase(output: str) -> bool:
+    said = " ".join(output.split())
+    return "swarm phase starts" not in said and any(x in said for x in TAKE_OFF_STALL)
+
+
+def fly_again_after_a_stall(tmp_path, output: str) -> None:
+    """A known rare failure (issue 23, not understood yet: about 1 real-firmware flight in 25 here, copters that never
+    pass the ready barrier) is no failure of what these tests test: it is reported as a warning with its diagnosis
+    (in the run's warnings summary) and the flight is flown once more; its folder is kept beside as run-stalled."""
+    warnings.warn(f"real-firmware take-off stalled, flying once more: {' '.join(output.split())[-1500:]}\n"
+                  + diagnosis(tmp_path / "run"))
+    if (tmp_path / "run").exists():
+        (tmp_path / "run").rename(tmp_path / "run-stalled")
+
+
+def fly_through(tmp_path, *args, **kw) -> subprocess.CompletedProcess:
+    """`fly`, once more after a take-off stall (`fly_again_after_a_stall`)."""
+    r = fly(tmp_path, *args, **kw)
+    if r.returncode != 0 and stalled_before_the_swarm_phase(r.stdout + r.stderr):
+        fly_again_after_a_stall(tmp_path, r.stdout + r.stderr)
+        r = fly(tmp_path, *args, **kw)
+    return r
 
 
 # ---- refused before anything starts ---------------------------------------------------------------------------
@@ -278,8 +306,8 @@ def test_reply_is_the_specific_force_in_the_body_frame():
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter, arducopter_pdef):
-    r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
-            "--speed", 0, "--seed", 5, "--logs")
+    r = fly_through(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration",
+                    15, "--speed", 0, "--seed", 5, "--logs")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(tmp_path / "run")
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     fw = s["firmware"]
@@ -295,8 +323,8 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter, arducopter_pdef):
-    r = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 10,
-            "--speed", 0, "--fault", "kill-firmware:1@3", "--logs")
+    r = fly_through(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration",
+                    10, "--speed", 0, "--fault", "kill-firmware:1@3", "--logs")
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(tmp_path / "run")
     assert "firmware died mid-flight: copter 1" in r.stderr.replace("\n", " ")
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -313,27 +341,33 @@ def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_pat
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
 def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arducopter_pdef):
-    p = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration", 60,
-            "--speed", 0, "--logs", wait=False)
-    try:
-        end = time.monotonic() + 600  # boot, EKF, take-off: not timed against anything but a hang
-        seen = ""
-        while "swarm phase starts" not in seen and time.monotonic() < end and p.poll() is None:
-            seen += p.stdout.readline()
-        if "swarm phase starts" not in seen:
-            try:
-                p.communicate(timeout=300)  # it lands and writes its summary; then say why
-            except subprocess.TimeoutExpired:
-                pass
-        assert "swarm phase starts" in seen, seen[-3000:] + diagnosis(tmp_path / "run")
-        assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=120)
-        seen += out
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+    for attempt in (1, 2):
+        p = fly(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 2, "--duration",
+                60, "--speed", 0, "--logs", wait=False)
+        try:
+            end = time.monotonic() + 600  # boot, EKF, take-off: not timed against anything but a hang
+            seen = ""
+            while "swarm phase starts" not in seen and time.monotonic() < end and p.poll() is None:
+                seen += p.stdout.readline()
+            if "swarm phase starts" not in seen:
+                try:
+                    out, err = p.communicate(timeout=300)  # it lands and writes its summary; then say why
+                    seen += out + err
+                except subprocess.TimeoutExpired:
+                    pass
+                if attempt == 1 and p.poll() is not None and stalled_before_the_swarm_phase(seen):
+                    fly_again_after_a_stall(tmp_path, seen)
+                    continue
+            assert "swarm phase starts" in seen, seen[-3000:] + diagnosis(tmp_path / "run")
+            assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
+            p.send_signal(signal.SIGINT)
+            out, err = p.communicate(timeout=120)
+            seen += out
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        break
     assert "command land" in seen, seen[-3000:]
     assert leftovers(str(tmp_path)) == []
 
@@ -349,8 +383,8 @@ STATE = ("north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps", "roll_rad"
 
 def _flight(d: Path, arducopter, arducopter_pdef, speed: float = 0.0) -> tuple[dict, dict]:
     d.mkdir()
-    r = fly(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
-            "--speed", speed, "--seed", 5, "--logs", timeout=1500)
+    r = fly_through(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
+                    "--speed", speed, "--seed", 5, "--logs", timeout=1500)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(d / "run")
     assert leftovers(str(d)) == []
     return _trace(d / "run"), json.loads((d / "run" / "summary.json").read_text())
