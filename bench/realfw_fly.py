@@ -126,7 +126,10 @@ def main() -> None:
     y0 = yardstick_evals_per_s()
     real = common + ["--arducopter", args.arducopter] + (["--pdef", args.pdef] if args.pdef else [])
     prof_path = tmp / "world-profile.json"
-    wall_r, s_r, cpu_r, runq_r = fly(tmp / "realfw", real, {"SPOC_JSON_PROFILE": str(prof_path)} if args.profile
+    agent_prof = tmp / "agent-profiles"
+    agent_prof.mkdir()
+    wall_r, s_r, cpu_r, runq_r = fly(tmp / "realfw", real, {"SPOC_JSON_PROFILE": str(prof_path),
+                                                           "SPOC_AGENT_PROFILE": str(agent_prof)} if args.profile
                                      else None)
     wall_s, s_s, _, _ = fly(tmp / "simvehicle", common)
     y1 = yardstick_evals_per_s()
@@ -152,6 +155,12 @@ def main() -> None:
                     "stalls"):
             print(f"realfw_profile_{key}=" + json.dumps(prof[key], separators=(",", ":")))
         print(f"realfw_profile_json={prof_path}")
+        agents = [json.loads(f.read_text()) for f in sorted(agent_prof.glob("agent-*.json"))]
+        if agents:  # spoc_fleet.fly.lockstep.TickProfile: the mean over the agents of each part, per swarm tick
+            parts = {k: round(sum(a["us_per_tick"][k] for a in agents) / len(agents), 1) for k in agents[0]["us_per_tick"]}
+            cpu = round(sum(a["cpu_us_per_tick"] for a in agents) / len(agents), 1)
+            print("realfw_profile_agent_us_per_tick=" + ",".join(f"{k}:{v}" for k, v in parts.items())
+                  + f",cpu:{cpu}  ({len(agents)} agents, {agents[0]['ticks']} swarm ticks)")
     print(f"load={load0:.1f} before, {load1:.1f} after (2 cores: {os.cpu_count()})")
     print(ratio_line(y0, y1, r, "realfw_sim_per_wall"))
 

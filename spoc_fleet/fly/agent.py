@@ -20,9 +20,11 @@ import asyncio
 import json
 import logging
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from spoc_fleet.core.fleet import Zenoh
 from spoc_fleet.core.genome import Genome, copter_genes
@@ -36,6 +38,7 @@ from spoc_fleet.core.mission import Mission
 from ..core.bus import Inbox, Publisher, open_bus
 from ..core.control import hold_acceleration, readings_vector, setpoint, swarm_acceleration
 from .firmware import DistanceSensorMap, request_message_rates
+from .lockstep import PROFILE_ENV, TickProfile
 from .safety import Inputs, SafetyLayer
 from .watchdog import ControlWatchdog
 
@@ -199,6 +202,9 @@ class Agent:
         self.setpoints_filtered = 0
         self.clock = None  # LockstepClock in lockstep
         self.firmware = ""  # the flight controller's AUTOPILOT_VERSION, as read once connected
+        self._tick_perf_s = 0.0  # lockstep: when the control loop got its tick (perf_counter)
+        self.profile = None  # TickProfile of the swarm ticks (lockstep, SPOC_AGENT_PROFILE)
+        self._profile_dir = os.environ.get(PROFILE_ENV)
 
     # ---- clocks ------------------------------------------------------------------------------
     def mission_age_s(self, wall_s: float) -> float:
@@ -463,6 +469,8 @@ class Agent:
                 pass
             if self.clock is not None:
                 self.clock.close()
+            if self.profile is not None:
+                Path(self._profile_dir, f"agent-{self.s.copter_id}.json").write_text(json.dumps(self.profile.summary()))
             mavsdk.destroy()
             self.inbox.close()
             self.pub.close()
@@ -783,6 +791,8 @@ class Agent:
     async def _send(self, off, accel_ned) -> None:
         from mavsdk.asyncio.plugins.offboard import AccelerationNed
 
+        if self.profile is not None:
+            self.profile.lap("decide")
         a = tuple(float(x) for x in accel_ned)
         if not all(map(math.isfinite, a)):
             # ArduPilot would fly a NaN acceleration (it does not filter it): never send one, hold instead
@@ -793,14 +803,20 @@ class Agent:
             a = self._hold_setpoint(la.position_ned[:2])
             if not all(map(math.isfinite, a)):
                 a = (0.0, 0.0, 0.0)
-        await self._call(off.set_acceleration_ned(AccelerationNed(*a)), "send a setpoint", 1.0)
+        # MAVSDK's set_acceleration_ned stores the setpoint and sends it, waiting for no answer (offboard_impl.cpp):
+        # called directly, not through the async plugin's run_in_executor (two thread hand-offs per tick, 1.6 ms of
+        # wall per tick on the loaded 2-core machine, bench/realfw_fly.py --profile)
+        off._plugin.set_acceleration_ned(AccelerationNed(*a))
         self.setpoints += 1
         if self.clock is not None:  # the tick's answer names it; one per tick
             self.clock.setpoint_ned = tuple(float(x) for x in accel_ned)
+        if self.profile is not None:
+            self.profile.lap("send")
 
     async def _next_tick(self):
         """Lockstep: answer the tick, wait for the next; its pose and (unless muted) ranges came before it."""
         t = await self.clock.tick()
+        self._tick_perf_s = time.perf_counter()
         la = self.latest
         need_ranges = self.s.ranges_source == "zenoh" and self.s.copter_id not in t.muted
         seq = t.command_seq
@@ -856,7 +872,15 @@ class Agent:
                 if self._watchdog.fired.is_set():  # the loop stalled and the watchdog took over: land now
                     self._event("control loop resumed after the watchdog held the copter: landing", "warning")
                     return await self._land(act, off)
+            prof = self.profile
+            if prof is not None:
+                self.clock.answer()
+                prof.lap("answer")
             inputs = await self._wake(period_wall)
+            if prof is not None:
+                prof.lap("world", self.clock.rx_perf_s)
+                prof.lap("wake", self._tick_perf_s)
+                prof.lap("inputs")
             if self._offboard_start is not None and self._offboard_start.done():
                 self._offboard_start, started = None, self._offboard_start
                 started.result()  # a refusal (VehicleRefused) stops the agent as it does when awaited
@@ -878,6 +902,9 @@ class Agent:
                 await self._send(off, setpoint(a_ne, la.position_ned[2], la.velocity_ned, s.mission))
                 if fresh:
                     self.latencies_ms.append((time.monotonic() - rx_wall) * 1000.0)
+                if self.clock is not None and self._profile_dir:
+                    self.profile = self.profile or TickProfile()
+                    self.profile.tick_done()
             elif d.action == "hold":
                 await self._send(off, self._hold_setpoint(d.anchor_ne))
             elif d.action == "land":

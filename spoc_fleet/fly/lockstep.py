@@ -19,6 +19,43 @@ from spoc_fleet.core.messages import AnswerMessage, TickMessage, answer_key, dec
 log = logging.getLogger("spoc_fleet.fly.lockstep")
 
 NO_TICK_TIMEOUT_S = 120.0  # wall: no tick from the world for this long -> the world is gone
+PROFILE_ENV = "SPOC_AGENT_PROFILE"  # a folder: each agent writes where its swarm ticks' time went (TickProfile)
+
+
+class TickProfile:
+    """Where an agent's wall time goes per lockstep tick of its control loop (`SPOC_AGENT_PROFILE=DIR`,
+    bench/realfw_fly.py --profile): the world (answer sent until the next tick came in over Zenoh), the wake-up
+    (Zenoh's thread until the control loop runs), waiting for the tick's pose and ranges, the safety layer and
+    the behaviour, the setpoint's MAVSDK call, the answer; and the process's CPU (all its threads) per tick."""
+
+    PARTS = ("world", "wake", "inputs", "decide", "send", "answer")
+
+    def __init__(self):
+        self.wall = dict.fromkeys(self.PARTS, 0.0)
+        self.ticks = 0
+        self.cpu_s = 0.0
+        self._t = time.perf_counter()
+        self._cpu = time.process_time()
+
+    def lap(self, part: str, now: float | None = None) -> None:
+        now = time.perf_counter() if now is None else now
+        self.wall[part] += now - self._t
+        self._t = now
+
+    def tick_done(self) -> None:
+        """One tick's laps are in; the first tick only starts the count (its laps began before the loop)."""
+        cpu = time.process_time()
+        if self.ticks:
+            self.cpu_s += cpu - self._cpu
+        else:
+            self.wall = dict.fromkeys(self.PARTS, 0.0)
+        self._cpu = cpu
+        self.ticks += 1
+
+    def summary(self) -> dict:
+        n = max(1, self.ticks - 1)  # the first tick's laps start at the loop's start
+        return {"ticks": self.ticks, "us_per_tick": {k: round(1e6 * v / n, 1) for k, v in self.wall.items()},
+                "cpu_us_per_tick": round(1e6 * self.cpu_s / n, 1)}
 
 
 class LockstepClock:
@@ -30,6 +67,7 @@ class LockstepClock:
         self.setpoint_ned: tuple[float, float, float] | None = None  # what the answer will name
         self.commands: list[int] = []  # the MAV_CMD ids sent at this tick (real firmware: the relay waits for them)
         self._answered = -1
+        self.rx_perf_s = 0.0
         self._latest: TickMessage | None = None
         self._event = asyncio.Event()
         self._loop = loop
@@ -38,6 +76,7 @@ class LockstepClock:
         self._left = False
 
     def _on_sample(self, sample) -> None:  # Zenoh's thread
+        self.rx_perf_s = time.perf_counter()  # when the newest tick came in (the agent's profile: its wake-up)
         msg = decode_lockstep(TickMessage, sample.payload.to_bytes())
         if msg is not None:
             try:
