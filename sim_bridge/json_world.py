@@ -356,6 +356,7 @@ class JsonWorld:
             raise
         self.collision_s: float | None = None
         self.overruns = 0
+        self.silences = 0  # links declared gone for silence (wait_frames)
         self.waited_frames_wall_s = 0.0
         self._started_wall: float | None = None
         self.sampled()
@@ -390,6 +391,7 @@ class JsonWorld:
                 if stop.is_set():
                     return False
                 lk.dead_at_s = self.time_s
+                self.silences += 1
                 log.error("copter %d: no frame from its firmware: gone at sim time %.2f s; its FINken's motors stop",
                           lk.copter_id, self.time_s)
             elif prepare and lk.alive:
@@ -554,6 +556,7 @@ class JsonWorldRuntime:
         self._stop = threading.Event()
         self.ticks = 0
         self._report_wall = time.monotonic()
+        self._silences_told = 0
         self.booting = lockstep
         self._phases: dict[int, str] = {}
         self._status_sub = self._control_sub = None
@@ -582,6 +585,16 @@ class JsonWorldRuntime:
             if 0 <= i < self.world.n:
                 self.world.links[i].gone = True
                 log.warning("copter %d: its firmware process exited (the launcher says): not waiting for it", i)
+
+    def _tell_silent(self) -> None:
+        """Name the firmwares found silent (not those the launcher said exited) to the fleet: in each tick from now
+        on and in an error event, so that its agent and the launcher count it as a firmware that stopped."""
+        self._silences_told = self.world.silences
+        for lk in self.world.links:
+            if lk.dead_at_s is not None and not lk.gone:
+                self.gate.firmware_silent(lk.copter_id, lk.dead_at_s, f"its firmware sent no physics frame for "
+                                          f"{DEAD_AFTER_S:g} s of wall time: it hangs (its process is still there); "
+                                          "its FINken's motors stop")
 
     def boot_done(self) -> bool:
         done = RELAY_BOOT_DONE_PHASES if self.relay is not None else BOOT_DONE_PHASES
@@ -656,6 +669,8 @@ class JsonWorldRuntime:
         while not stop.is_set():
             if not w.wait_frames(stop, duration_s):
                 break
+            if w.silences != self._silences_told and self.gate is not None:
+                self._tell_silent()
             if prof is not None:
                 prof.frame_in(w.links, w.time_s)
                 prof.frames[prof.phase] += 1

@@ -45,6 +45,7 @@ class LockstepGate:
         self.phases: dict[str, str] = {}
         self.dropped: list[str] = []
         self.dropped_copters: list[int] = []
+        self.silent_copters: dict[int, float] = {}  # real firmware: copter id -> the sim time its firmware fell silent
         self.command_seq = 0  # the newest command the coordinator has answered with
         self.left: set[str] = set()
         self._answers: dict[str, AnswerMessage] = {}
@@ -80,6 +81,7 @@ class LockstepGate:
         self._tick_pub.put(TickMessage(tick=tick, time_s=time_s, source=self.source, phases=dict(self.phases),
                                        muted=tuple(sorted(muted)), dropped=tuple(self.dropped),
                                        dropped_copters=tuple(self.dropped_copters), command_seq=self.command_seq,
+                                       silent_copters=tuple(sorted(self.silent_copters)),
                                        collision_s=collision_s).to_bytes())
 
     @property
@@ -161,15 +163,24 @@ class LockstepGate:
         log.warning("%s: %s", who, text)
         if vehicle is not None:
             vehicle.lockstep_out = True
-            try:
-                pub = self._events.get(vehicle.copter_id)
-                if pub is None:
-                    pub = self._events[vehicle.copter_id] = self.session.declare_publisher(
-                        event_key(self.fleet, vehicle.copter_id))
-                pub.put(EventMessage(copter_id=vehicle.copter_id, time_s=time_s, source=self.source, text=text,
-                                     level="error").to_bytes())
-            except Exception as exc:  # the bus is best effort
-                log.warning("lockstep event not published: %s", exc)
+            self._event(vehicle.copter_id, time_s, text)
+
+    def firmware_silent(self, copter_id: int, time_s: float, text: str) -> None:
+        """A copter's firmware stopped sending physics frames (hung or dead, its process still there): named in
+        every tick from now on (`TickMessage.silent_copters`) and in an error event on its copter's key."""
+        if copter_id not in self.silent_copters:
+            self.silent_copters[copter_id] = time_s
+            self._event(copter_id, time_s, text)
+
+    def _event(self, copter_id: int, time_s: float, text: str) -> None:
+        try:
+            pub = self._events.get(copter_id)
+            if pub is None:
+                pub = self._events[copter_id] = self.session.declare_publisher(event_key(self.fleet, copter_id))
+            pub.put(EventMessage(copter_id=copter_id, time_s=time_s, source=self.source, text=text,
+                                 level="error").to_bytes())
+        except Exception as exc:  # the bus is best effort
+            log.warning("lockstep event not published: %s", exc)
 
     def close(self) -> None:
         for x in (self._sub, self._tick_pub, *self._events.values()):

@@ -153,4 +153,4 @@ def test_fault_kinds_are_the_rows():
         assert parse_fault(f"{name}:1@2.5", 3).kind == name
     with pytest.raises(SpocInputError, match="--fault: .*KIND one of " + ", ".join(choices.FAULTS)):
         parse_fault("explode:1@2", 3)
-    assert [n for n, k in choices.FAULT.items() if k.needs_firmware] == ["kill-firmware"]
+    assert [n for n, k in choices.FAULT.items() if k.needs_firmware] == ["kill-firmware", "freeze-firmware"]

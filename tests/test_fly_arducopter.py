@@ -284,6 +284,7 @@ def test_a_silent_firmware_is_declared_gone_and_the_others_go_on(mission, monkey
         assert w.wait_frames(stop)
         assert 0.4 < time.monotonic() - t0 < 3.0
         assert w.links[1].dead_at_s == pytest.approx(w.time_s) and w.links[0].alive
+        assert w.silences == 1  # what the runtime names to the fleet (TickMessage.silent_copters, an error event)
         w.step()
         w.reply_all()
         assert fws[0].answer()["timestamp"] == pytest.approx(2 / 800)
@@ -322,19 +323,26 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)  # the firmwares' and agents' start-up is inside it: room for a slower machine
-def test_a_firmware_that_dies_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter, arducopter_pdef):
+def test_a_firmware_that_dies_or_hangs_mid_flight_is_named_the_others_land_exit_1(tmp_path, arducopter,
+                                                                                  arducopter_pdef):
+    """Copter 1's firmware process is killed, copter 2's stopped (SIGSTOP: alive and silent, as a hung firmware).
+    Both are named with when; copter 0 flies on through the world's 5 s wait for the silent one (its link is
+    judged on sim time) and lands; exit 1, every process gone."""
     r = fly_through(tmp_path, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration",
-                    10, "--speed", 0, "--fault", "kill-firmware:1@3", "--logs")
+                    10, "--speed", 0, "--fault", "kill-firmware:1@3", "--fault", "freeze-firmware:2@5", "--logs")
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(tmp_path / "run")
-    assert "firmware died mid-flight: copter 1" in r.stderr.replace("\n", " ")
+    err = " ".join(r.stderr.split())
+    assert "firmware died mid-flight: copter 1 (status" in err and "copter 2 (hangs: silent" in err, err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     deaths = s["firmware"]["deaths"]
-    assert [d["copter_id"] for d in deaths] == [1] and deaths[0]["sim_time_s"] > 0
-    texts = [e["text"] for e in s["events"]]
-    assert any("ArduCopter SITL of copter 1 exited" in t for t in texts)
-    for cid in (0, 2):  # the others landed
-        assert any(e["source"] == f"copter {cid}" and e["text"] == "landed" for e in s["events"]) or \
-            (s["copter_status"].get(str(cid)) or {}).get("phase") == "landed", (s["copter_status"], s["events"])
+    assert [(d["copter_id"], d["how"]) for d in deaths] == [(1, "exited"), (2, "silent")], deaths
+    assert all(d["sim_time_s"] > 0 for d in deaths)
+    texts = [(e["source"], e["text"]) for e in s["events"]]
+    assert any("ArduCopter SITL of copter 1 exited" in t for _, t in texts)
+    assert any(src == "copter 2" and "its firmware sent no physics frame" in t for src, t in texts), texts
+    assert not any(src == "copter 0" and "link lost" in t for src, t in texts), texts
+    assert any(e["source"] == "copter 0" and e["text"] == "landed" for e in s["events"]) or \
+        (s["copter_status"].get("0") or {}).get("phase") == "landed", (s["copter_status"], s["events"])
     assert leftovers(str(tmp_path)) == []
 
 

@@ -246,3 +246,27 @@ def test_a_slow_lockstep_run_keeps_every_mavlink_link_alive_in_wall_time(ref3, m
         rt.close()
         conn.close()
         router.close()
+
+
+def test_in_lockstep_the_flight_controllers_link_is_judged_on_sim_time(ref3, mission):
+    """A world that stands (it waits up to 5 s of wall time for a silent firmware) trips MAVSDK's 3 s wall-clock
+    heartbeat rule for every agent; in lockstep the agent judges its link by its flight controller's HEARTBEATs
+    on sim time instead, so only the copter whose firmware fell silent loses it."""
+    from types import SimpleNamespace
+
+    from spoc_fleet.fly.agent import FC_SILENT_S, Agent, AgentSettings
+
+    a = Agent(AgentSettings(copter_id=0, connection="", genome=ref3, mission=mission))
+    a.latest.link_ok = False  # MAVSDK: no heartbeat for 3 s of wall time
+    assert not a.link_ok()  # not in lockstep: MAVSDK's verdict
+    a.clock = SimpleNamespace(now_s=40.0)
+    assert not a.link_ok()  # lockstep, before the first tick: still MAVSDK's
+    a._first_tick_s = 40.0
+    a.latest.fc_heartbeat_time_s = 12.0  # heard before the ticks began: the first tick counts as heard
+    assert a.link_ok()
+    a.clock.now_s = 40.0 + FC_SILENT_S
+    assert a.link_ok()
+    a.latest.fc_heartbeat_time_s = 43.0
+    a.clock.now_s = 43.0 + FC_SILENT_S + 0.1  # silent for more than 3 s of sim time: lost, whatever MAVSDK says
+    a.latest.link_ok = True
+    assert not a.link_ok()

@@ -236,8 +236,9 @@ def fly_simulation(src: FlightSource, world: SimOptions, output: FlightOutput, m
                                                 **({"firmware": record.firmware} if real_fw else {})})
     if real_fw is not None and summary["firmware"]["deaths"]:
         err_console.print("[bold red]firmware died mid-flight:[/] " + ", ".join(
-            f"copter {d['copter_id']} (status {d['status']}, sim time {d['sim_time_s']:.1f} s)"
-            for d in summary["firmware"]["deaths"]), highlight=False)
+            f"copter {d['copter_id']} ("
+            + ("hangs: silent" if d.get("how") == "silent" else f"status {d['status']}")
+            + f", sim time {d['sim_time_s']:.1f} s)" for d in summary["firmware"]["deaths"]), highlight=False)
         raise SystemExit(1)
 
 

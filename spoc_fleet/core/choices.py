@@ -85,6 +85,8 @@ FAULT: dict[str, FaultKind] = {f.name: f for f in (
     FaultKind("garbage", "malformed messages on the copter's and the command keys", False),
     FaultKind("freeze-agent", "the agent's control loop blocks for a few seconds; its MAVSDK threads live on", False),
     FaultKind("kill-firmware", "the copter's ArduCopter SITL process is killed", True),
+    FaultKind("freeze-firmware", "the copter's ArduCopter SITL process is stopped (SIGSTOP): it hangs, alive and "
+              "silent", True),
 )}
 FAULTS = tuple(FAULT)
 

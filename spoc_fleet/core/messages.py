@@ -368,8 +368,8 @@ class TickMessage(BaseModel):
     Published after this tick's ranges and poses. `phases` are the participants' phases from their answers
     to the previous tick (what the coordinator decides on; for people and logs), `command_seq` the newest command
     the coordinator had sent by then (an agent waits until it has that command), `muted` the copters whose ranges
-    were withheld, `dropped` the participants that missed the wall-clock grace (out of lockstep for good) and
-    `dropped_copters` their copter ids.
+    were withheld, `dropped` the participants that missed the wall-clock grace (out of lockstep for good),
+    `dropped_copters` their copter ids and `silent_copters` the copters whose firmware fell silent.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
@@ -382,6 +382,8 @@ class TickMessage(BaseModel):
     dropped: tuple[str, ...] = Field((), max_length=1000)
     dropped_copters: tuple[int, ...] = Field((), max_length=1000)
     command_seq: int = Field(0, ge=0)
+    silent_copters: tuple[int, ...] = Field((), max_length=1000, description="real firmware in the loop: copters "
+                                            "whose firmware stopped sending physics frames (hung or dead)")
     collision_s: float | None = Field(None, ge=0, description="first physics step since the previous tick at "
                                       "which the collision rule held (thesis 6.1), checked by the world")
 

@@ -47,6 +47,9 @@ log = logging.getLogger("spoc_fleet.agent")
 STATUS_PERIOD_S = 0.25  # wall
 POSE_PERIOD_S = 0.1  # mission time (10 Hz, the record rate)
 WATCHDOG_MIN_WALL_S = 1.0  # a busy host can pause an event loop for a fraction of a second without a fault
+FC_SILENT_S = 3.0  # lockstep: sim s without the flight controller's HEARTBEAT (1 Hz) before its link counts as lost;
+#                   MAVSDK's own rule on wall time (system_impl.h HEARTBEAT_TIMEOUT_S = 3.0), which a world standing
+#                   still (it waits up to 5 s wall for a silent firmware, json_world.DEAD_AFTER_S) would trip for all
 TEST_FREEZE_WALL_S = 6.0  # simulation fault `freeze-agent`: SIGUSR1 blocks the event loop this long
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 COPTER_GUIDED = 4  # ArduCopter/mode.h Mode::Number::GUIDED
@@ -173,6 +176,7 @@ class _Latest:
     custom_mode: int | None = None
     fc_sysid: int | None = None
     mode_wall_s: float = -math.inf
+    fc_heartbeat_time_s: float = -math.inf  # lockstep: the sim time of its last HEARTBEAT
     prearm_present: bool = False  # SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK: reported, and passing
     prearm_ok: bool = False
     prearm_wall_s: float = -math.inf
@@ -203,6 +207,7 @@ class Agent:
         self.clock = None  # LockstepClock in lockstep
         self.firmware = ""  # the flight controller's AUTOPILOT_VERSION, as read once connected
         self._tick_perf_s = 0.0  # lockstep: when the control loop got its tick (perf_counter)
+        self._first_tick_s: float | None = None  # lockstep: the sim time of the first tick
         self.profile = None  # TickProfile of the swarm ticks (lockstep, SPOC_AGENT_PROFILE)
         self._profile_dir = os.environ.get(PROFILE_ENV)
 
@@ -345,9 +350,20 @@ class Agent:
     async def _link_task(self, system) -> None:
         async for connected in system.is_connected_state():
             if self.latest.link_ok and not connected:
-                self._event("MAVLink link lost", "error")
+                if self.clock is None:
+                    self._event("MAVLink link lost", "error")
+                else:  # judged on sim time (`link_ok`): a world standing still is no link loss
+                    log.info("copter %d: MAVSDK: no heartbeat for 3 s of wall time", self.s.copter_id)
             self.latest.link_ok = bool(connected)
             self._ranges_event.set()
+
+    def link_ok(self) -> bool:
+        """The flight controller's link. MAVSDK's verdict (a HEARTBEAT within 3 s of wall time), and in lockstep,
+        once ticking, the same rule on sim time: the firmware's heartbeats come with the sim time it runs in."""
+        la = self.latest
+        if self.clock is None or self._first_tick_s is None:
+            return la.link_ok
+        return self.clock.now_s - max(la.fc_heartbeat_time_s, self._first_tick_s) <= FC_SILENT_S
 
     def _fleet_frame(self, position_ned) -> tuple[float, float, float]:
         """The flight controller's local position (from its home) in the fleet's frame (home = `home_ne_m`)."""
@@ -404,6 +420,8 @@ class Agent:
                 continue
             la = self.latest
             la.autopilot, la.custom_mode, la.fc_sysid, la.mode_wall_s = autopilot, mode, m.system_id, time.monotonic()
+            if self.clock is not None:
+                la.fc_heartbeat_time_s = self.clock.now_s
 
     async def _fc_prearm_task(self, direct) -> None:
         async for m in direct.subscribe_message("SYS_STATUS"):
@@ -562,6 +580,9 @@ class Agent:
             n, e, d = self.latest.position_ned
             if at_altitude(d, self.latest.velocity_ned[2], s.mission):
                 break
+            if ticking and not self.link_ok():  # its firmware fell silent (hung or dead): the fleet comes down
+                raise ConnectionError(f"MAVLink link lost during the take-off: no HEARTBEAT from the flight "
+                                      f"controller for {FC_SILENT_S:g} s of sim time (at {-d:.2f} m)")
             if self.mission_now_s() > t_end if ticking else time.monotonic() > end:
                 raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s: at {-d:.2f} m, "
                                    f"{-self.latest.velocity_ned[2]:+.2f} m/s up (ready within "
@@ -817,6 +838,8 @@ class Agent:
         """Lockstep: answer the tick, wait for the next; its pose and (unless muted) ranges came before it."""
         t = await self.clock.tick()
         self._tick_perf_s = time.perf_counter()
+        if self._first_tick_s is None:
+            self._first_tick_s = t.time_s
         la = self.latest
         need_ranges = self.s.ranges_source == "zenoh" and self.s.copter_id not in t.muted
         seq = t.command_seq
@@ -836,7 +859,8 @@ class Agent:
         if self.clock is not None:
             t = (await self._next_tick()).time_s
             return Inputs(now_s=t, position_ned=la.position_ned, ranges_age_s=t - la.ranges_time_s,
-                          coordinator_age_s=t - la.heartbeat_time_s, link_ok=la.link_ok, command=self._take_command())
+                          coordinator_age_s=t - la.heartbeat_time_s, link_ok=self.link_ok(),
+                          command=self._take_command())
         # a tick on new ranges (lowest latency) or at the control period, whichever comes first; the event
         # is cleared on waking, not before waiting, so ranges that arrive while a tick runs are not missed
         if not self._ranges_event.is_set():
@@ -847,7 +871,7 @@ class Agent:
         self._ranges_event.clear()
         return Inputs(now_s=self.mission_now_s(), position_ned=la.position_ned,
                       ranges_age_s=self.mission_age_s(la.ranges_wall_s),
-                      coordinator_age_s=self.mission_age_s(la.heartbeat_wall_s), link_ok=la.link_ok,
+                      coordinator_age_s=self.mission_age_s(la.heartbeat_wall_s), link_ok=self.link_ok(),
                       command=self._take_command())
 
     def _on_stall(self, act, off, age_s: float) -> None:
@@ -951,7 +975,7 @@ class Agent:
         while self.latest.in_air or self.latest.position_ned[2] < -sf.landed_height_m:
             if time.monotonic() > end if self.clock is None else self.mission_now_s() > t_end:
                 raise TimeoutError(f"still in the air {sf.landing_timeout_s:g} s after the land command")
-            if not self.latest.link_ok:
+            if not self.link_ok():
                 raise ConnectionError("MAVLink link lost while landing")
             await self._pause()
         self.phase = "landed"

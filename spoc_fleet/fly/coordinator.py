@@ -112,6 +112,7 @@ class Coordinator:
         self._first_tick = None  # lockstep: (sim, wall) time of the first tick
         self._swarm_wall = None  # lockstep: wall time of the swarm phase's first and last tick
         self._out_of_lockstep: set[int] = set()  # copters the world dropped (their statuses may still come)
+        self.firmware_silent: dict[int, float] = {}  # real firmware: copter -> sim time the world found it silent
         self.world_collision_s = None  # lockstep: the world's first collision in it, from the start
         self._param_request: ParamRequestMessage | None = None
 
@@ -378,6 +379,8 @@ class Coordinator:
         self.tick_msg = t
         if self._first_tick is None:
             self._first_tick = (t.time_s, time.monotonic())
+        for cid in t.silent_copters:  # its firmware hangs (the world's error event says so): a firmware that stopped
+            self.firmware_silent.setdefault(cid, round(t.time_s, 3))
         for cid in set(t.dropped_copters) - self._out_of_lockstep:  # out of lockstep for good: said once
             self._out_of_lockstep.add(cid)
             tr = self.tracks.get(cid)

@@ -296,10 +296,14 @@ class FaultInjector:
         coord.log_event("fault", f"{f.kind} copter {f.copter_id} at {f.at_s:g} s", "warning")
         if f.kind == "kill-agent":
             kids.kill(f"agent-{f.copter_id}")
-        elif f.kind == "kill-firmware":  # fly --sim --arducopter: the copter's ArduCopter SITL process
-            if f"firmware-{f.copter_id}" not in kids.procs:
-                coord.log_event("fault", "kill-firmware needs --arducopter (real firmware processes)", "warning")
-            kids.kill(f"firmware-{f.copter_id}")
+        elif f.kind in ("kill-firmware", "freeze-firmware"):  # fly --sim --arducopter: its ArduCopter SITL process
+            proc = kids.procs.get(f"firmware-{f.copter_id}")
+            if proc is None:
+                coord.log_event("fault", f"{f.kind} needs --arducopter (real firmware processes)", "warning")
+            elif f.kind == "kill-firmware":
+                kids.kill(f"firmware-{f.copter_id}")
+            elif proc.poll() is None:
+                proc.send_signal(signal.SIGSTOP)  # hangs until the end (ArduCopterSitl.stop kills it)
         elif f.kind == "freeze-agent":
             proc = kids.procs.get(f"agent-{f.copter_id}")
             if proc is not None and proc.poll() is None:

@@ -162,10 +162,11 @@ def _firmware(fw: RealFirmware, wd: Path, sim_port: int, wipe: bool, ports: Sitl
                           ports=replace(ports or SitlPorts.free(), sim_out=sim_port))
 
 
-async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict, kids, progress) -> list:
+async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict, kids, progress) -> tuple[list, list]:
     """Every copter's file loaded into a fresh firmware (wiped: a copter from the bench, system id 1, SITL's
     defaults) on a JSON world of this process, rebooted where the file needs it, then the firmwares stopped: their
-    working folders keep the parameters (eeprom.bin). Returns the loads' reports."""
+    working folders keep the parameters (eeprom.bin). Returns the loads' reports and each firmware's
+    AUTOPILOT_VERSION, read here on SERIAL0 so that nothing holds SERIAL0 in the flight (`autopilot_version`)."""
     import threading
 
     from sim_bridge.json_world import JsonWorld, JsonWorldRuntime
@@ -192,25 +193,31 @@ async def _load_on_the_bench(cfg, fw: RealFirmware, work_dir: Path, files: dict,
             await loop.run_in_executor(None, s.wait_ports, 120.0)
         reports = await asyncio.gather(*(loop.run_in_executor(None, _load, s, work_dir / f"firmware-{i}" /
                                                               "finken.param", fw) for i, s in enumerate(bench)))
-        for s in bench:  # the reboot's process has opened its ports: the file is in its eeprom
+        for i, s in enumerate(bench):  # the reboot's process has opened its ports: the file is in its eeprom
             await loop.run_in_executor(None, s.wait_ports, 120.0)
-        return reports
+            s.sysid = sim_copter_sysid(i)  # the file's MAV_SYSID, which it answers as now
+        versions = await asyncio.gather(*(loop.run_in_executor(None, autopilot_version, s) for s in bench))
+        return reports, versions
     finally:
+        rt.stop()  # the world first: a firmware stopped under a running world is reported gone (an error line)
+        await loop.run_in_executor(None, th.join, 10.0)
         for i, s in enumerate(bench):
             s.stop()
             kids.procs.pop(f"bench-firmware-{i}", None)
-        rt.stop()
-        await loop.run_in_executor(None, th.join, 10.0)
         rt.close()
         quiet.setLevel(level)
 
 
 @dataclass
 class FirmwareDeath:
+    """A firmware that stopped mid-flight: its process exited (`status`), or it hangs (`how` "silent": the world had
+    no physics frame from it for json_world.DEAD_AFTER_S of wall time)."""
+
     copter_id: int
-    wall_s: float
+    wall_s: float | None
     status: int | None
     sim_time_s: float | None
+    how: str = "exited"
 
 
 async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=print, log_dir: Path | None = None,
@@ -240,7 +247,7 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
         # 1. the bench: each copter's FINken file loaded as a user loads it, on a world of this process that only
         # serves the load (over MAVLink in file order on SERIAL0, then a reboot for the names its metadata marks
         # RebootRequired); the firmwares then stop with the file in their eeprom.bin
-        reports = await _load_on_the_bench(cfg, fw, work_dir, files, kids, progress)
+        reports, versions = await _load_on_the_bench(cfg, fw, work_dir, files, kids, progress)
         progress(f"loaded each copter's FINken file over MAVLink ({len(files[0])} parameters"
                  + (f", rebooted for {', '.join(reports[0].reboot_required[:3])}..." if reports[0].reboot_required
                     else "") + f", {max(r.seconds for r in reports):.1f} s)")
@@ -279,7 +286,6 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                 args.append("--verbose")
             kids.start(f"agent-{i}", _spoc(*args), batch=True)  # it and its mavsdk_server never preempt the world
         progress(f"agents: {n} processes (MAVSDK on each firmware's SERIAL2)")
-        versions_task = asyncio.gather(*(loop.run_in_executor(None, autopilot_version, s) for s in sitls))
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0, expected_params=files, progress=progress,
                             on_pose=on_pose, lockstep=True)
@@ -293,10 +299,13 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
             for t in (watcher, fw_watch):
                 t.cancel()
             await asyncio.gather(watcher, fw_watch, return_exceptions=True)
+        for i, t_s in coord.firmware_silent.items():  # alive but silent (hung): stopped as surely as one that exited
+            if i not in {d.copter_id for d in deaths}:
+                deaths.append(FirmwareDeath(i, None, None, t_s, "silent"))
         record.firmware = {"binary": str(fw.binary.path), "version": fw.binary.version, "git_hash": fw.binary.git_hash,
                            "facts": fw.facts, "pdef": str(fw.pdef) if fw.pdef else None, "notes": list(fw.notes),
                            "left_out": dropped, "rangefinders_off": unserved, "deaths": [d.__dict__ for d in deaths],
-                           "autopilot_version": dict(enumerate(await versions_task))}
+                           "autopilot_version": dict(enumerate(versions))}
         return record
     finally:
         _land_agents(kids)  # Ctrl-C in the air: the agents land on SIGTERM while firmware, world and bus still run
@@ -350,7 +359,10 @@ VERSION_TYPES = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}
 
 def autopilot_version(sitl: ArduCopterSitl, timeout_s: float = 60.0) -> dict:
     """AUTOPILOT_VERSION as the firmware reports it on SERIAL0 (MAV_CMD_REQUEST_MESSAGE 148, asked every second
-    until it answers): {"version": "4.7.0", "type": "dev", "git": "90700977"} or {"error": ...}."""
+    until it answers): {"version": "4.7.0", "type": "dev", "git": "90700977"} or {"error": ...}. On the bench only:
+    at --speedup > 1 SITL's main loop waits while SERIAL0's kernel send queue holds 1024 bytes or more (ArduPilot
+    libraries/AP_HAL_SITL/SITL_State.cpp, wait_clock), so a client on SERIAL0 that stops reading in the flight would
+    stop that firmware's clock; the flight's processes run the same binary (the agents report what they read)."""
     from pymavlink import mavutil
 
     try:
