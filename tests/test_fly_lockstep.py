@@ -270,3 +270,20 @@ def test_in_lockstep_the_flight_controllers_link_is_judged_on_sim_time(ref3, mis
     a.clock.now_s = 43.0 + FC_SILENT_S + 0.1  # silent for more than 3 s of sim time: lost, whatever MAVSDK says
     a.latest.link_ok = True
     assert not a.link_ok()
+
+
+def test_a_guided_the_firmware_left_is_seen_on_a_later_heartbeat(ref3, mission):
+    """ArduCopter SITL sets its RC mode switch's mode (STABILIZE) when RC input first comes in, 3.9 s of sim time
+    after boot: a GUIDED the agent got accepted before that is gone, and the copter would arm in STABILIZE and refuse
+    the take-off. The agent judges the mode on a HEARTBEAT sent a full period after GUIDED was accepted."""
+    from spoc_fleet.fly.agent import COPTER_GUIDED, Agent, AgentSettings
+
+    a = Agent(AgentSettings(copter_id=0, connection="", genome=ref3, mission=mission))
+    la = a.latest
+    la.custom_mode, la.fc_heartbeat_time_s = 0, 3.5  # STABILIZE
+    assert not a._left_guided(None)  # GUIDED not taken yet: nothing to judge
+    assert not a._left_guided(3.0)  # a heartbeat within a period of the change: maybe sent before it
+    la.fc_heartbeat_time_s = 4.5
+    assert a._left_guided(3.0)
+    la.custom_mode = COPTER_GUIDED
+    assert not a._left_guided(3.0)

@@ -613,18 +613,25 @@ class Agent:
         up; what came before changes nothing that flies (measured: GUIDED taken at 3 s or at 5 s of sim time, with
         as many fewer refused arming tries, flew the same swarm phase to the last bit)."""
         budget_s = self.s.mission.safety.agent_health_timeout_s
-        t0 = None
-        for command, params, what in ((MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED),
-                                       "switch to GUIDED"),
-                                      (MAV_CMD_COMPONENT_ARM_DISARM, (1,), "arm"),
+        t0 = guided_s = None
+        guided = (MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, COPTER_GUIDED), "switch to GUIDED")
+        for command, params, what in (guided, (MAV_CMD_COMPONENT_ARM_DISARM, (1,), "arm"),
                                       (MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m), "take off")):
             tries = 0
             while True:
                 t = await self._grid_tick()
                 t0 = t.time_s if t0 is None else t0
+                if command != MAV_CMD_DO_SET_MODE and self._left_guided(guided_s):
+                    self._event(f"the flight controller left GUIDED after taking it (its mode {self.latest.custom_mode} "
+                                f"at sim time {t.time_s:.1f} s): GUIDED again")
+                    if await self._command_at_tick(direct, *guided) == 0:
+                        guided_s = self.clock.now_s
+                    continue
                 tries += 1
                 result = await self._command_at_tick(direct, command, params, what)
                 if result == 0:
+                    if command == MAV_CMD_DO_SET_MODE:
+                        guided_s = self.clock.now_s
                     break
                 if t.time_s - t0 > budget_s:
                     await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
@@ -632,6 +639,16 @@ class Agent:
                 self._event(f"the firmware armed at the first try (sim time {t.time_s:.1f} s): the agents' start-up, "
                             "not the firmware's boot, decided when; this flight may not repeat exactly (docs/fly.md)",
                             "warning")
+
+    def _left_guided(self, guided_s: float | None) -> bool:
+        """Ticked boot: has the flight controller left GUIDED since it took it at sim time `guided_s`? Judged on a
+        HEARTBEAT a full heartbeat period (1 s) after that, so never on one sent before the change. ArduCopter SITL
+        sets the mode of its RC mode switch (FLTMODE_CH: STABILIZE) when RC input first comes in, 3.9 s of sim time
+        after boot (its dataflash log: MODE 0, reason RC_COMMAND): a GUIDED taken before that is lost, the copter
+        then arms in STABILIZE and refuses the take-off (MAV_RESULT_FAILED), seen when the agents were up early."""
+        la = self.latest
+        return (guided_s is not None and la.fc_heartbeat_time_s > guided_s + 1.0 + 1e-6
+                and la.custom_mode is not None and la.custom_mode != COPTER_GUIDED)
 
     async def _grid_tick(self):
         """Answer ticks until one on the GRID_S grid; returns it (not answered yet: ours to act on)."""
