@@ -31,16 +31,19 @@ def preexec_die_with_parent() -> None:
     set_parent_death_signal()
 
 
-def preexec_batch_die_with_parent() -> None:
+def preexec_batch_die_with_parent(nice: int = 0) -> None:
     """`preexec_die_with_parent`, and the child runs SCHED_BATCH (sched(7)): woken, it does not preempt the running
     process but waits for a free core or the tick; its share of the CPU is the same. For the real-firmware world's
     peers (the firmwares, the agents and their mavsdk_server): the world's frame loop is the critical path, and each
     firmware its reply woke, each agent its telemetry woke, took the world's core until it was done
     (bench/realfw_fly.py --profile: the 7 replies of a frame took 650 us, 230 with this). Any user may lower their
-    own process's policy; where it is not available the child runs as usual."""
+    own process's policy; where it is not available the child runs as usual. `nice`: that much nicer as well (the
+    agents: between two stands their work waits for nobody, the world's and the firmwares' does)."""
     set_parent_death_signal()
     try:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        if nice:
+            os.nice(nice)
     except (AttributeError, OSError):
         pass
 

@@ -326,8 +326,6 @@ class Agent:
     # ---- vehicle tasks -----------------------------------------------------------------------
     async def _position_task(self, tel) -> None:
         async for pv in tel.subscribe_position_velocity_ned():
-            if self.s.lockstep:  # the world's stamped pose is the state in lockstep
-                continue
             p, v = pv.position, pv.velocity
             self.latest.position_ned = (p.north_m, p.east_m, p.down_m)
             self.latest.velocity_ned = (v.north_m_s, v.east_m_s, v.down_m_s)
@@ -335,8 +333,6 @@ class Agent:
 
     async def _attitude_task(self, tel) -> None:
         async for att in tel.subscribe_attitude_euler():
-            if self.s.lockstep:
-                continue
             self.latest.yaw_rad = math.radians(att.yaw_deg)
 
     async def _armed_task(self, tel) -> None:
@@ -521,15 +517,17 @@ class Agent:
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         direct = MavlinkDirectAsync(system)
         self._direct = direct
-        for task in (self._position_task(tel), self._attitude_task(tel), self._armed_task(tel),
-                     self._in_air_task(tel), self._link_task(system), self._status_text_task(tel),
-                     self._fc_heartbeat_task(direct), self._fc_prearm_task(direct)):
+        # in lockstep the world's stamped pose is the state (_on_world_pose): the firmware's position and attitude
+        # streams are neither read nor asked for (each message woke the agent: 40 a second of sim time)
+        state = () if s.lockstep else (self._position_task(tel), self._attitude_task(tel))
+        for task in (*state, self._armed_task(tel), self._in_air_task(tel), self._link_task(system),
+                     self._status_text_task(tel), self._fc_heartbeat_task(direct), self._fc_prearm_task(direct)):
             self._tasks.append(asyncio.create_task(task))
         if s.ranges_source == "mavlink":
             self._tasks.append(asyncio.create_task(self._distance_sensor_task(system)))
         if s.publish_pose:
             self._tasks.append(asyncio.create_task(self._pose_task()))
-        asked = await request_message_rates(tel, s.ranges_source == "mavlink")
+        asked = await request_message_rates(tel, s.ranges_source == "mavlink", state=not s.lockstep)
         self._event("asked the flight controller for " + ", ".join(asked))
         await self._read_firmware(system)
 

@@ -22,8 +22,8 @@ log = logging.getLogger("spoc_fleet.agent")
 
 # (MAVSDK telemetry set_rate_* name, Hz): LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE (in air),
 # SYS_STATUS (health), GLOBAL_POSITION_INT (position, heading); DISTANCE_SENSOR is added with --ranges mavlink.
-MESSAGE_RATES_HZ = (("position_velocity_ned", 20.0), ("attitude_euler", 20.0), ("in_air", 5.0), ("health", 2.0),
-                    ("position", 5.0))
+STATE_RATES_HZ = (("position_velocity_ned", 20.0), ("attitude_euler", 20.0))  # the state the agent flies on
+MESSAGE_RATES_HZ = STATE_RATES_HZ + (("in_air", 5.0), ("health", 2.0), ("position", 5.0))
 DISTANCE_SENSOR_RATE_HZ = 10.0
 PROXIMITY_SENSOR_ID_START, PROXIMITY_MAX_DIRECTION = 10, 8  # libraries/AP_Proximity/AP_Proximity.h
 ORIENT_CUSTOM = 100  # MAV_SENSOR_ROTATION_CUSTOM: the simulated PX4's per-gene DISTANCE_SENSOR (id = gene)
@@ -32,13 +32,15 @@ HEADING_PARAM = "WP_YAW_BEHAVIOR"
 HEADING_HOLD = 0
 
 
-async def request_message_rates(tel, distance_sensor: bool, timeout_s: float = 5.0) -> list[str]:
-    """Ask the flight controller (MAV_CMD_SET_MESSAGE_INTERVAL via MAVSDK) for every stream the agent reads.
+async def request_message_rates(tel, distance_sensor: bool, state: bool = True, timeout_s: float = 5.0) -> list[str]:
+    """Ask the flight controller (MAV_CMD_SET_MESSAGE_INTERVAL via MAVSDK) for every stream the agent reads; with
+    `state=False` (lockstep: the world's stamped pose is the state) not the 20 Hz position and attitude streams.
 
     Returns what was asked, as "name Hz"; raises RuntimeError naming the message the flight controller refused."""
     import asyncio
 
-    rates = list(MESSAGE_RATES_HZ) + ([("distance_sensor", DISTANCE_SENSOR_RATE_HZ)] if distance_sensor else [])
+    rates = [r for r in MESSAGE_RATES_HZ if state or r not in STATE_RATES_HZ]
+    rates += [("distance_sensor", DISTANCE_SENSOR_RATE_HZ)] if distance_sensor else []
     asked = []
     for name, hz in rates:
         try:

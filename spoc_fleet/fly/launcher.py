@@ -9,6 +9,7 @@ injected for tests and experiments.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import os
 import re
@@ -121,14 +122,16 @@ class Children:
         self.log_dir = log_dir
         self._logs = []
 
-    def start(self, name: str, argv: list[str], cwd: Path | None = None, batch: bool = False) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], cwd: Path | None = None, batch: bool = False,
+              nice: int = 0) -> subprocess.Popen:
         err = subprocess.PIPE if self.log_dir is None else open(self.log_dir / f"{name}.log", "wb")
         if err is not subprocess.PIPE:
             self._logs.append(err)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, cwd=cwd,
                              start_new_session=True, env=env,
-                             preexec_fn=preexec_batch_die_with_parent if batch else preexec_die_with_parent)
+                             preexec_fn=functools.partial(preexec_batch_die_with_parent, nice) if batch
+                             else preexec_die_with_parent)
         self.procs[name] = p
         return p
 

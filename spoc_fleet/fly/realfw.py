@@ -39,6 +39,7 @@ JSON_RANGEFINDERS = 6  # SIM_JSON.cpp's keytable has rng_1..rng_6; other instanc
 SITL_DEFAULTS = "copter.parm"  # ArduPilot's Tools/autotest/default_params/copter.parm, beside the binary
 PDEF_NAME = "apm.pdef.xml.gz"
 WORLD_TRACE = "world-trace.csv"  # every copter's state at 10 Hz, boot included (kept in the run folder with --logs)
+AGENT_NICE = 5  # the agents' work between two stands waits for nobody; the world's and the firmwares' does
 FIRMWARE_SPEEDUP = 100.0  # the world paces; the firmware must never sleep on its own (SIM_JSON time_advance)
 
 
@@ -284,7 +285,8 @@ async def fly_sim_arducopter(cfg, fw: RealFirmware, work_dir: Path, progress=pri
                 args += ["--mission", cfg.mission_path]
             if log_dir is not None:
                 args.append("--verbose")
-            kids.start(f"agent-{i}", _spoc(*args), batch=True)  # it and its mavsdk_server never preempt the world
+            kids.start(f"agent-{i}", _spoc(*args), batch=True, nice=AGENT_NICE)  # it and its mavsdk_server never
+            #                                                                   preempt the world or a firmware
         progress(f"agents: {n} processes (MAVSDK on each firmware's SERIAL2)")
         coord = Coordinator(session, cfg.fleet, list(range(n)), cfg.genome, cfg.mission, speed=cfg.speed,
                             duration_s=cfg.duration_s, leader_id=0, expected_params=files, progress=progress,
