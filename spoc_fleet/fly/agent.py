@@ -61,6 +61,11 @@ GRID_S = BOOT_TICK_S  # ticked boot: commands go out at ticks whose sim time is 
 #                       stands only there until every copter is ready), and are tried again at the next one
 
 
+def result_name(result: int) -> str:
+    """A MAV_RESULT's name (ACCEPTED, DENIED, FAILED, ...; -1: NO_ACK)."""
+    return MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK"
+
+
 def ack_result(ack) -> int:
     """The MAV_RESULT of a COMMAND_ACK from MavlinkDirect (-1: no final ack)."""
     try:
@@ -622,8 +627,11 @@ class Agent:
                 if command != MAV_CMD_DO_SET_MODE and self._left_guided(guided_s):
                     self._event(f"the flight controller left GUIDED after taking it (its mode {self.latest.custom_mode} "
                                 f"at sim time {t.time_s:.1f} s): GUIDED again")
-                    if await self._command_at_tick(direct, *guided) == 0:
+                    result = await self._command_at_tick(direct, *guided)
+                    if result == 0:
                         guided_s = self.clock.now_s
+                    elif t.time_s - t0 > budget_s:
+                        await self._refused(guided[2], result_name(result))
                     continue
                 tries += 1
                 result = await self._command_at_tick(direct, command, params, what)
@@ -632,7 +640,7 @@ class Agent:
                         guided_s = self.clock.now_s
                     break
                 if t.time_s - t0 > budget_s:
-                    await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
+                    await self._refused(what, result_name(result))
             if command == MAV_CMD_COMPONENT_ARM_DISARM and tries == 1:  # it was armable before the agent asked
                 self._event(f"the firmware armed at the first try (sim time {t.time_s:.1f} s): the agents' start-up, "
                             "not the firmware's boot, decided when; this flight may not repeat exactly (docs/fly.md)",
@@ -714,7 +722,7 @@ class Agent:
             MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode))), what)
         result = ack_result(ack)
         if result != 0:
-            await self._refused(what, MAV_RESULTS[result] if 0 <= result < len(MAV_RESULTS) else "NO_ACK")
+            await self._refused(what, result_name(result))
         end = time.monotonic() + sf.agent_call_timeout_s
         while la.custom_mode != custom_mode:
             if time.monotonic() > end:
