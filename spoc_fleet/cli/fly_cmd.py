@@ -87,9 +87,10 @@ def fly(
     firmware: Firmware = typer.Option(DEFAULT_FIRMWARE, "--firmware", help="the copters' firmware: preflight "
                                       "compares every parameter of its file"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="run folder to create (default runs/fly-<time>)"),
-    fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): kill-agent:ID@T, "
-                                    "mute-ranges:ID@T, garbage:ID@T or freeze-agent:ID@T (the agent's control "
-                                    "loop hangs 6 s), T in s after the start (repeatable)"),
+    fault: list[str] = typer.Option([], "--fault", help="inject a fault (simulation): KIND:ID@T, T in s after the "
+                                    "start (repeatable); KIND: " + "; ".join(
+                                        f"{k} ({f.summary}{', with --arducopter' if f.needs_firmware else ''})"
+                                        for k, f in FAULT.items())),
     param_override: list[str] = typer.Option([], "--param-override", help="simulation: give copter ID's "
                                              "flight controller another value, ID:NAME=VALUE (repeatable)"),
     ranges: Ranges = typer.Option("zenoh", "--ranges", help="simulation: agents read ranges from zenoh (the world's "
