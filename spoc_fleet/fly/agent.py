@@ -624,23 +624,19 @@ class Agent:
             while True:
                 t = await self._grid_tick()
                 t0 = t.time_s if t0 is None else t0
-                if command != MAV_CMD_DO_SET_MODE and self._left_guided(guided_s):
+                again = command != MAV_CMD_DO_SET_MODE and self._left_guided(guided_s)  # GUIDED first, once more
+                if again:
                     self._event(f"the flight controller left GUIDED after taking it (its mode {self.latest.custom_mode} "
                                 f"at sim time {t.time_s:.1f} s): GUIDED again")
-                    result = await self._command_at_tick(direct, *guided)
-                    if result == 0:
-                        guided_s = self.clock.now_s
-                    elif t.time_s - t0 > budget_s:
-                        await self._refused(guided[2], result_name(result))
-                    continue
-                tries += 1
-                result = await self._command_at_tick(direct, command, params, what)
-                if result == 0:
-                    if command == MAV_CMD_DO_SET_MODE:
-                        guided_s = self.clock.now_s
+                sent, sent_params, sent_what = guided if again else (command, params, what)
+                tries += not again
+                result = await self._command_at_tick(direct, sent, sent_params, sent_what)
+                if result == 0 and sent == MAV_CMD_DO_SET_MODE:
+                    guided_s = self.clock.now_s
+                if result == 0 and not again:
                     break
-                if t.time_s - t0 > budget_s:
-                    await self._refused(what, result_name(result))
+                if result != 0 and t.time_s - t0 > budget_s:
+                    await self._refused(sent_what, result_name(result))
             if command == MAV_CMD_COMPONENT_ARM_DISARM and tries == 1:  # it was armable before the agent asked
                 self._event(f"the firmware armed at the first try (sim time {t.time_s:.1f} s): the agents' start-up, "
                             "not the firmware's boot, decided when; this flight may not repeat exactly (docs/fly.md)",
