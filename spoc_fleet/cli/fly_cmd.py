@@ -197,7 +197,7 @@ def fly_simulation(src: FlightSource, world: SimOptions, output: FlightOutput, m
     faults = [parse_fault(f, n) for f in world.faults]
     for f in faults if real_fw is None else ():
         if FAULT[f.kind].needs_firmware:
-            raise SpocInputError("--fault", f"{f.kind} needs --arducopter (a real firmware process to kill)")
+            raise SpocInputError("--fault", f"{f.kind} needs --arducopter (a real firmware process to act on)")
     for o in world.param_overrides:
         if ":" not in o or "=" not in o:
             raise SpocInputError("--param-override", f"must look like 2:GUID_TIMEOUT=3 (got {o!r})")
