@@ -629,7 +629,7 @@ class JsonWorldRuntime:
         lap("stand")
         for e in eps:
             a = answers.get(copter_participant(e.copter_id))
-            e.release(a.setpoint_ned if a is not None else None)
+            e.release(a.setpoint_ned if a is not None else None, t if a is not None else None)
             e.ticked = copter_participant(e.copter_id) in self.gate.live and not e.lockstep_out
         lap("release")
 

@@ -24,8 +24,19 @@ then, which depends on wall time; so two runs of one seed flew apart from the ag
   confirmation > 0: MAVSDK's wall-timed retries) are dropped: the first one was delivered at a tick and its answer
   is on its way.
 
-MAVSDK's other wall-timed traffic (HEARTBEAT, TIMESYNC, stream-rate and message requests) reaches the firmware at
-whichever tick follows it: it moves no physics (two runs were bit-equal through the whole boot with it).
+MAVSDK's other wall-timed traffic (TIMESYNC, stream-rate and message requests) reaches the firmware at whichever
+tick follows it: it moves no physics (two runs were bit-equal through the whole boot with it).
+
+HEARTBEAT is the exception: it is what keeps the firmware's GCS failsafe quiet (ArduPilot counts only a HEARTBEAT,
+RC_CHANNELS_OVERRIDE or MANUAL_CONTROL from `MAV_GCS_SYSID` as the GCS being there: `GCS_MAVLINK::handle_heartbeat`
+-> `sysid_mygcs_seen`, libraries/GCS_MAVLink/GCS_Common.cpp; `Copter::failsafe_gcs_check`, ArduCopter/events.cpp,
+compares it with FS_GCS_TIMEOUT, 5 s, in the firmware's own, i.e. sim, time). MAVSDK sends one per second of *wall*
+time, so a world running faster than 5x real time (`--speed 0` on a quick machine: 6x measured in CI) would starve
+the firmware of heartbeats in sim time: the GCS failsafe came on and off every few seconds, the take-off failed
+("PreArm: GCS failsafe on", the copters never left the ground). So at every stand where the agent answered its tick
+(it is alive in sim time) the relay writes the agent's own last HEARTBEAT frame again if none was written for
+HEARTBEAT_EVERY_S of sim time; an agent that stops answering (dead, hung, out of lockstep) gets none repeated, and the
+firmware's failsafe comes on as it should.
 """
 
 from __future__ import annotations
@@ -42,10 +53,12 @@ import numpy as np
 
 log = logging.getLogger("sim_bridge.serial_relay")
 
-MSG_COMMAND_LONG = 76  # MAVLink common.xml
+MSG_HEARTBEAT = 0  # MAVLink common.xml
+MSG_COMMAND_LONG = 76
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 COMMAND_LONG_LEN = 33  # 7 float params, command u16, target system/component, confirmation (wire order)
 SETPOINT_LEN = 53  # time_boot_ms, x y z, vx vy vz, afx afy afz, yaw, yaw_rate, type_mask, targets, frame
+HEARTBEAT_EVERY_S = 1.0  # sim time: MAVSDK's 1 Hz, well inside ArduPilot's FS_GCS_TIMEOUT (5 s)
 FLUSH_TIMEOUT_S = 2.0  # wall: loopback sends the bytes in microseconds
 SIOCOUTQNSD = 0x894B  # linux/sockios.h: bytes of a TCP socket's send queue not sent yet (TIOCOUTQ counts unacked too)
 
@@ -106,7 +119,10 @@ class RelayEndpoint:
         self.sending_params = False
         self._in = bytearray()
         self.held: list[tuple[int, bytes, object]] = []  # (msgid, frame, command id | setpoint) since the last release
-        self.counts = {"to_firmware": 0, "to_agent": 0, "held": 0, "dropped_setpoints": 0, "dropped_retries": 0}
+        self.heartbeat: bytes | None = None  # the agent's last HEARTBEAT frame
+        self.heartbeat_written_s = -np.inf  # sim time it last reached the firmware at a stand
+        self.counts = {"to_firmware": 0, "to_agent": 0, "held": 0, "dropped_setpoints": 0, "dropped_retries": 0,
+                       "heartbeats_repeated": 0}
 
     @property
     def port(self) -> int:
@@ -146,6 +162,8 @@ class RelayEndpoint:
         self._in += data
         for frame in split_frames(self._in):
             msgid, payload = frame_msgid(frame)
+            if msgid == MSG_HEARTBEAT:
+                self.heartbeat = frame
             if not self.ticked:
                 self._write(frame)
                 continue
@@ -170,9 +188,10 @@ class RelayEndpoint:
                 log.warning("copter %d: relay to the firmware: %s", self.copter_id, exc)
 
     # ---- the world's side (its thread, while the clock stands) -------------------------------------------------
-    def release(self, setpoint_ned) -> None:
+    def release(self, setpoint_ned, answered_at_s: float | None = None) -> None:
         """Write what was held to the firmware (the answered setpoint only, the rest in order) and wait until all of it
-        has been sent."""
+        has been sent. `answered_at_s`: the sim time of the tick the agent answered (None: it did not), when its last
+        HEARTBEAT is written again if none was for HEARTBEAT_EVERY_S (the module's docstring says why)."""
         self.relay.poll()  # what came while the world decided
         want = None if setpoint_ned is None else np.asarray(setpoint_ned, np.float32)
         held, self.held = self.held, []
@@ -186,6 +205,13 @@ class RelayEndpoint:
                 self.counts["dropped_setpoints"] += 1
                 continue
             out.append(frame)
+        if answered_at_s is not None:
+            if any(kind == MSG_HEARTBEAT for kind, _f, _x in held):
+                self.heartbeat_written_s = answered_at_s
+            elif self.heartbeat is not None and answered_at_s - self.heartbeat_written_s >= HEARTBEAT_EVERY_S - 1e-9:
+                out.append(self.heartbeat)
+                self.heartbeat_written_s = answered_at_s
+                self.counts["heartbeats_repeated"] += 1
         if out and self.firmware is not None:
             self._write(b"".join(out))
             self._flushed()

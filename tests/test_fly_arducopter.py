@@ -75,6 +75,13 @@ def diagnosis(run: Path) -> str:
     return "\n".join(out)[-6000:]
 
 
+def gcs_failsafes(run: Path) -> list[str]:
+    """The firmwares' "GCS Failsafe" STATUSTEXTs as the agents' MAVSDK logged them: none in a healthy flight, at any
+    speed of the world (the relay keeps each firmware's GCS failsafe fed in sim time, sim_bridge.serial_relay)."""
+    return [f"{f.name}: {line}" for f in sorted((run / "logs").glob("agent-*.log"))
+            for line in f.read_text(errors="replace").splitlines() if "GCS Failsafe" in line or "GCS failsafe" in line]
+
+
 def fly(tmp_path, *args, timeout=900, wait=True):
     genome = tmp_path / "genome.json"
     genome.write_text(REFERENCE.read_text())
@@ -318,6 +325,7 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
     assert {r["copter"] for r in rows} == {"0", "1", "2"}
     assert all(-6.0 < float(r["down_m"]) < -4.0 for r in rows)  # at the mission altitude the whole swarm phase
     assert s["clock"]["sim_s"] >= 15
+    assert gcs_failsafes(tmp_path / "run") == []
     assert leftovers(str(tmp_path)) == []
 
 
@@ -367,6 +375,7 @@ def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arduc
                     fly_again_after_a_stall(tmp_path, seen)
                     continue
             assert "swarm phase starts" in seen, seen[-3000:] + diagnosis(tmp_path / "run")
+            assert gcs_failsafes(tmp_path / "run") == []  # 2 copters at --speed 0 ran 6x real time in CI
             assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
             p.send_signal(signal.SIGINT)
             out, err = p.communicate(timeout=120)
@@ -394,6 +403,7 @@ def _flight(d: Path, arducopter, arducopter_pdef, speed: float = 0.0) -> tuple[d
     r = fly_through(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
                     "--speed", speed, "--seed", 5, "--logs", timeout=1500)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(d / "run")
+    assert gcs_failsafes(d / "run") == []
     assert leftovers(str(d)) == []
     return _trace(d / "run"), json.loads((d / "run" / "summary.json").read_text())
 

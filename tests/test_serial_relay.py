@@ -94,3 +94,22 @@ def test_ticked_holds_until_released_with_the_answered_setpoint_only(relay_pair)
     assert ep.counts["dropped_setpoints"] == 2 and ep.counts["dropped_retries"] == 1
     firmware.sendall(MAV.command_ack_encode(400, 0).pack(MAV))  # the firmware's side is never held
     assert [m.get_type() for m in read_frames(agent, relay)] == ["COMMAND_ACK"]
+
+
+def test_a_ticked_agent_keeps_the_firmwares_gcs_failsafe_fed_in_sim_time(relay_pair):
+    """MAVSDK's heartbeat is wall-timed (1 Hz); a world at 6x real time would give the firmware one per 6 s of sim
+    time, past FS_GCS_TIMEOUT (5 s). At each stand the agent answered, its last HEARTBEAT goes again if none went
+    for a second of sim time; a stand it did not answer gets none."""
+    relay, ep, agent, firmware = relay_pair
+    ep.ticked = True
+    agent.sendall(heartbeat())
+    assert until(lambda: ep.heartbeat is not None, relay)
+    kinds = []
+    for t_s in (3.0, 3.5, 4.0, 5.0, 6.0):  # ticks at sim times; one wall heartbeat, at the first
+        ep.release(None, t_s)
+        kinds.append([m.get_type() for m in read_frames(firmware, relay, 0.2)])
+    assert kinds == [["HEARTBEAT"], [], ["HEARTBEAT"], ["HEARTBEAT"], ["HEARTBEAT"]]
+    assert ep.counts["heartbeats_repeated"] == 3  # the first was the agent's own, held for the stand
+    ep.release(None, None)  # the agent did not answer the 7.0 s tick: the firmware's failsafe is told the truth
+    ep.release(None, None)
+    assert read_frames(firmware, relay, 0.3) == []

@@ -589,7 +589,8 @@ class Agent:
             if self.mission_now_s() > t_end if ticking else time.monotonic() > end:
                 raise TimeoutError(f"not at {alt} m after {sf.takeoff_timeout_s:.0f} s: at {-d:.2f} m, "
                                    f"{-self.latest.velocity_ned[2]:+.2f} m/s up (ready within "
-                                   f"{s.mission.safety.ready_altitude_m} m, {s.mission.safety.ready_climb_mps} m/s)")
+                                   f"{s.mission.safety.ready_altitude_m} m, {s.mission.safety.ready_climb_mps} m/s)"
+                                   f"{self._fc_said()}")
             if not ticking:
                 await asyncio.sleep(0.05)
         # hold in offboard acceleration mode from now on, so the start needs no mode change
@@ -820,6 +821,13 @@ class Agent:
         except MavsdkError as exc:
             result = getattr(getattr(exc, "result", None), "name", None) or str(exc)
             await self._refused(what, result)
+
+    def _fc_said(self) -> str:
+        """The flight controller's mode and its last STATUSTEXTs, for an error that its own state may explain."""
+        la = self.latest
+        mode = "" if la.custom_mode is None else f"; the flight controller in mode {la.custom_mode}"
+        said = f", it said: {'; '.join(self._status_texts)}" if self._status_texts else ""
+        return mode + said
 
     async def _refused(self, what: str, result: str):
         """One error event and a VehicleRefused with the flight controller's own STATUSTEXTs."""
