@@ -11,6 +11,8 @@ Prints
   realfw_over_simvehicle=<r>    the ratio of the two
   realfw_cpu_per_wall=...       CPU seconds per wall second over the whole command: world, firmwares, agents and
                                 their mavsdk_servers, the launcher (coordinator)
+  machine_idle_per_wall=, machine_steal_per_wall=  over the real-firmware flight: the cores' idle time and the
+                                time the hypervisor gave them to others (steal), CPU seconds per wall second
   load=<1 min load average> before and after
   ratio_to_yardstick=           realfw_sim_per_wall against the shared yardstick, run before and after
 Usage: python bench/realfw_fly.py [--arducopter PATH] [--pdef F] [--copters 7] [--duration 20] [--profile]
@@ -111,6 +113,13 @@ def fly(out: Path, extra: list[str], env: dict | None = None) -> tuple[float, di
             {k: round(v / wall, 3) for k, v in wait.items()})
 
 
+def machine_cpu_s() -> tuple[float, float]:
+    """(idle, steal) CPU seconds of the whole machine so far (/proc/stat's first line, proc(5))."""
+    f = open("/proc/stat").readline().split()
+    tick = os.sysconf("SC_CLK_TCK")
+    return (int(f[4]) + int(f[5])) / tick, int(f[8]) / tick
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--arducopter", default=os.environ.get("SPOC_ARDUCOPTER", str(SHARED / "arducopter")))
@@ -128,9 +137,11 @@ def main() -> None:
     prof_path = tmp / "world-profile.json"
     agent_prof = tmp / "agent-profiles"
     agent_prof.mkdir()
+    m0, t0 = machine_cpu_s(), time.monotonic()
     wall_r, s_r, cpu_r, runq_r = fly(tmp / "realfw", real, {"SPOC_JSON_PROFILE": str(prof_path),
                                                            "SPOC_AGENT_PROFILE": str(agent_prof)} if args.profile
                                      else None)
+    m1, t1 = machine_cpu_s(), time.monotonic()
     wall_s, s_s, _, _ = fly(tmp / "simvehicle", common)
     y1 = yardstick_evals_per_s()
     load1 = os.getloadavg()[0]
@@ -161,6 +172,8 @@ def main() -> None:
             cpu = round(sum(a["cpu_us_per_tick"] for a in agents) / len(agents), 1)
             print("realfw_profile_agent_us_per_tick=" + ",".join(f"{k}:{v}" for k, v in parts.items())
                   + f",cpu:{cpu}  ({len(agents)} agents, {agents[0]['ticks']} swarm ticks)")
+    print(f"machine_idle_per_wall={(m1[0] - m0[0]) / (t1 - t0):.2f}  machine_steal_per_wall="
+          f"{(m1[1] - m0[1]) / (t1 - t0):.3f}  (CPU s per wall s over the real-firmware command, {os.cpu_count()} cores)")
     print(f"load={load0:.1f} before, {load1:.1f} after (2 cores: {os.cpu_count()})")
     print(ratio_line(y0, y1, r, "realfw_sim_per_wall"))
 

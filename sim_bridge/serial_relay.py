@@ -63,6 +63,19 @@ FLUSH_TIMEOUT_S = 2.0  # wall: loopback sends the bytes in microseconds
 SIOCOUTQNSD = 0x894B  # linux/sockios.h: bytes of a TCP socket's send queue not sent yet (TIOCOUTQ counts unacked too)
 
 
+def quick_ack(sock: socket.socket) -> None:
+    """ACK what was just read from the agent at once. MAVSDK's TCP client leaves Nagle on (no TCP_NODELAY,
+    src/mavsdk/core/tcp_client_connection.cpp), so a setpoint sent while its previous bytes (a HEARTBEAT, a resend)
+    are unacknowledged waits for their ACK, which Linux delays up to 40 ms when nothing goes back to piggyback it:
+    at a stand the firmwares are silent. Measured (7 copters, --speed 0): the last setpoint of a tick reached the relay
+    18 ms after the tick p50, 46 ms p90; with this 9 ms and 12 ms. TCP_QUICKACK is not sticky (tcp(7)): set after
+    every read."""
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 1)
+    except OSError:
+        pass
+
+
 def split_frames(buf: bytearray) -> list[bytes]:
     """Whole MAVLink v1/v2 frames off the front of `buf` (consumed); bytes before a start marker are dropped."""
     out = []
@@ -327,6 +340,7 @@ class SerialRelay:
                 e.agent = e.firmware = None
                 continue
             if kind == "agent":
+                quick_ack(sock)
                 e.from_agent(data)
             elif e.agent is not None:
                 try:

@@ -113,3 +113,35 @@ def test_a_ticked_agent_keeps_the_firmwares_gcs_failsafe_fed_in_sim_time(relay_p
     ep.release(None, None)  # the agent did not answer the 7.0 s tick: the firmware's failsafe is told the truth
     ep.release(None, None)
     assert read_frames(firmware, relay, 0.3) == []
+
+
+def wait_for(sock: socket.socket, relay: SerialRelay, kind: str, wait_s: float = 5.0) -> float:
+    """Serve the relay until a `kind` message arrives on `sock`; the wall seconds it took."""
+    t0, buf = time.perf_counter(), bytearray()
+    parser = mav.MAVLink(None)
+    while time.perf_counter() - t0 < wait_s:
+        relay.poll(0.0005)
+        try:
+            buf += sock.recv(4096, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            continue
+        if any(parser.decode(bytearray(f)).get_type() == kind for f in split_frames(buf)):
+            return time.perf_counter() - t0
+    raise AssertionError(f"no {kind} within {wait_s} s")
+
+
+def test_the_agents_bytes_never_wait_for_a_delayed_ack(relay_pair):
+    """MAVSDK's TCP client leaves Nagle on: a setpoint sent right after a heartbeat waits for the heartbeat's ACK,
+    which the receiving kernel delays 40 ms when nothing goes back. The relay ACKs at once (TCP_QUICKACK)."""
+    relay, _ep, agent, firmware = relay_pair  # the agent's socket is a plain one: Nagle on, as MAVSDK's
+    waits_s = []
+    for _ in range(20):
+        agent.sendall(heartbeat())
+        time.sleep(0.002)
+        agent.sendall(setpoint(0.1, 0, 0))
+        waits_s.append(wait_for(firmware, relay, "SET_POSITION_TARGET_LOCAL_NED"))
+        firmware.sendall(heartbeat())  # the firmware's telemetry, forwarded to the agent
+        wait_for(agent, relay, "HEARTBEAT")
+        time.sleep(0.01)
+    median_s = sorted(waits_s)[len(waits_s) // 2]
+    assert median_s < 0.02, f"median {1e3 * median_s:.1f} ms: the agent's bytes waited for a delayed ACK"
