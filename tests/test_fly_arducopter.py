@@ -102,9 +102,11 @@ def stalled_before_the_swarm_phase(output: str) -> bool:
 
 
 def fly_again_after_a_stall(tmp_path, output: str) -> None:
-    """A known rare failure (issue 23, not understood yet: about 1 real-firmware flight in 25 here, copters that never
-    pass the ready barrier) is no failure of what these tests test: it is reported as a warning with its diagnosis
-    (in the run's warnings summary) and the flight is flown once more; its folder is kept beside as run-stalled."""
+    """A take-off that never reaches the swarm phase is no failure of what these tests test (the dies-or-hangs and
+    Ctrl-C paths, the same seed): it is reported as a warning with its diagnosis (in the run's warnings summary) and
+    the flight is flown once more; its folder is kept beside as run-stalled. Two causes were found and fixed (issue
+    23: SITL's RC mode switch taking GUIDED back, docs/fly.md "The rare take-off stall"; the GCS failsafe starved in
+    sim time, sim_bridge.serial_relay); a stall twice in a row fails the test."""
     warnings.warn(f"real-firmware take-off stalled, flying once more: {' '.join(output.split())[-1500:]}\n"
                   + diagnosis(tmp_path / "run"))
     if (tmp_path / "run").exists():
