@@ -689,6 +689,7 @@ class JsonWorldRuntime:
             lap("step")
             if self.relay is not None and w.steps >= relay_due:  # the firmwares' MAVLink to their agents, the
                 self.relay.poll()  # agents' (held or forwarded); and at every stand (the gate's wait, the release)
+                self.relay.feed_heartbeats(w.time_s)
                 relay_due = w.steps + relay_every
                 lap("relay_poll")
             t = w.time_s

@@ -35,8 +35,13 @@ time, so a world running faster than 5x real time (`--speed 0` on a quick machin
 the firmware of heartbeats in sim time: the GCS failsafe came on and off every few seconds, the take-off failed
 ("PreArm: GCS failsafe on", the copters never left the ground). So at every stand where the agent answered its tick
 (it is alive in sim time) the relay writes the agent's own last HEARTBEAT frame again if none was written for
-HEARTBEAT_EVERY_S of sim time; an agent that stops answering (dead, hung, out of lockstep) gets none repeated, and the
-firmware's failsafe comes on as it should.
+HEARTBEAT_EVERY_S of sim time; an agent that stops answering gets none repeated, and the firmware's failsafe comes on
+as it should. Between stands (the world runs free before tick 0, through the landing, and for an agent out of
+lockstep) the world feeds the relay its sim time (`SerialRelay.feed_heartbeats`) and the same repeat goes out while
+the agent's own heartbeats still come in wall time (one within AGENT_ALIVE_WALL_S): a world at 6x real time lands its
+copters in ~2 s of wall, within which MAVSDK's heartbeats left gaps of 6 s of sim. A dead agent's heartbeats stop,
+so do the repeats. `heartbeat_gap_max_s` (the relay's counts) is the longest sim time between two heartbeats that
+reached the firmware: the measure the flight tests hold under FS_GCS_TIMEOUT on a machine of any speed.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 COMMAND_LONG_LEN = 33  # 7 float params, command u16, target system/component, confirmation (wire order)
 SETPOINT_LEN = 53  # time_boot_ms, x y z, vx vy vz, afx afy afz, yaw, yaw_rate, type_mask, targets, frame
 HEARTBEAT_EVERY_S = 1.0  # sim time: MAVSDK's 1 Hz, well inside ArduPilot's FS_GCS_TIMEOUT (5 s)
+AGENT_ALIVE_WALL_S = 2.0  # wall: MAVSDK heartbeats once a second; none for this long, its sender is gone
 FLUSH_TIMEOUT_S = 2.0  # wall: loopback sends the bytes in microseconds
 SIOCOUTQNSD = 0x894B  # linux/sockios.h: bytes of a TCP socket's send queue not sent yet (TIOCOUTQ counts unacked too)
 
@@ -133,9 +139,11 @@ class RelayEndpoint:
         self._in = bytearray()
         self.held: list[tuple[int, bytes, object]] = []  # (msgid, frame, command id | setpoint) since the last release
         self.heartbeat: bytes | None = None  # the agent's last HEARTBEAT frame
-        self.heartbeat_written_s = -np.inf  # sim time it last reached the firmware at a stand
+        self.heartbeat_wall = -np.inf  # when it came (monotonic)
+        self.heartbeat_passed = False  # one went to the firmware directly (not ticked) since the last feed
+        self.heartbeat_written_s = -np.inf  # sim time one last reached the firmware
         self.counts = {"to_firmware": 0, "to_agent": 0, "held": 0, "dropped_setpoints": 0, "dropped_retries": 0,
-                       "heartbeats_repeated": 0}
+                       "heartbeats_repeated": 0, "heartbeat_gap_max_s": 0.0}
 
     @property
     def port(self) -> int:
@@ -176,7 +184,8 @@ class RelayEndpoint:
         for frame in split_frames(self._in):
             msgid, payload = frame_msgid(frame)
             if msgid == MSG_HEARTBEAT:
-                self.heartbeat = frame
+                self.heartbeat, self.heartbeat_wall = frame, time.monotonic()
+                self.heartbeat_passed |= not self.ticked
             if not self.ticked:
                 self._write(frame)
                 continue
@@ -218,16 +227,34 @@ class RelayEndpoint:
                 self.counts["dropped_setpoints"] += 1
                 continue
             out.append(frame)
+        passed, self.heartbeat_passed = self.heartbeat_passed, False
         if answered_at_s is not None:
-            if any(kind == MSG_HEARTBEAT for kind, _f, _x in held):
-                self.heartbeat_written_s = answered_at_s
-            elif self.heartbeat is not None and answered_at_s - self.heartbeat_written_s >= HEARTBEAT_EVERY_S - 1e-9:
-                out.append(self.heartbeat)
-                self.heartbeat_written_s = answered_at_s
-                self.counts["heartbeats_repeated"] += 1
+            out += self._gcs_fed(answered_at_s, passed or any(kind == MSG_HEARTBEAT for kind, _f, _x in held))
         if out and self.firmware is not None:
             self._write(b"".join(out))
             self._flushed()
+
+    def feed(self, t_s: float) -> None:
+        """Between stands (not ticked), at sim time `t_s`: the agent's last HEARTBEAT again if none reached the
+        firmware for HEARTBEAT_EVERY_S, while the agent's own still come (AGENT_ALIVE_WALL_S)."""
+        if self.ticked or self.firmware is None or self.agent is None:
+            return
+        passed, self.heartbeat_passed = self.heartbeat_passed, False
+        if passed or time.monotonic() - self.heartbeat_wall <= AGENT_ALIVE_WALL_S:
+            for frame in self._gcs_fed(t_s, passed):
+                self._write(frame)
+
+    def _gcs_fed(self, t_s: float, passed: bool) -> list[bytes]:
+        """The HEARTBEAT to write at sim time `t_s` (the module's docstring says why): none when the agent's own went
+        (`passed`) or one went less than HEARTBEAT_EVERY_S ago, else its last one again."""
+        repeat = not passed and self.heartbeat is not None and t_s - self.heartbeat_written_s >= HEARTBEAT_EVERY_S - 1e-9
+        if passed or repeat:
+            if np.isfinite(self.heartbeat_written_s):
+                gap_s = round(t_s - self.heartbeat_written_s, 3)
+                self.counts["heartbeat_gap_max_s"] = max(self.counts["heartbeat_gap_max_s"], gap_s)
+            self.heartbeat_written_s = t_s
+        self.counts["heartbeats_repeated"] += repeat
+        return [self.heartbeat] if repeat else []
 
     def _flushed(self) -> None:
         buf = bytearray(4)
@@ -367,6 +394,11 @@ class SerialRelay:
         e.agent = conn
         self._watch(conn, e, "agent")
         self._watch(e.firmware, e, "firmware")
+
+    def feed_heartbeats(self, t_s: float) -> None:
+        """Every endpoint's `feed` at sim time `t_s` (the world calls it between stands)."""
+        for e in self.endpoints:
+            e.feed(t_s)
 
     def stats(self) -> dict:
         return {e.copter_id: dict(e.counts) for e in self.endpoints}

@@ -75,11 +75,24 @@ def diagnosis(run: Path) -> str:
     return "\n".join(out)[-6000:]
 
 
-def gcs_failsafes(run: Path) -> list[str]:
-    """The firmwares' "GCS Failsafe" STATUSTEXTs as the agents' MAVSDK logged them: none in a healthy flight, at any
-    speed of the world (the relay keeps each firmware's GCS failsafe fed in sim time, sim_bridge.serial_relay)."""
-    return [f"{f.name}: {line}" for f in sorted((run / "logs").glob("agent-*.log"))
-            for line in f.read_text(errors="replace").splitlines() if "GCS Failsafe" in line or "GCS failsafe" in line]
+GCS_GAP_MAX_S = 2.5  # sim: the relay's heartbeats come each second (boot stands: up to 2 s apart); FS_GCS_TIMEOUT 5 s
+
+
+def gcs_starved(run: Path) -> list[str]:
+    """What says a firmware's GCS failsafe went hungry: its "GCS Failsafe" STATUSTEXTs as the agents' MAVSDK logged
+    them, and a copter whose heartbeats reached it more than GCS_GAP_MAX_S of sim time apart (the relay's
+    `heartbeat_gap_max_s`, in the world's closing line). None in a healthy flight at any speed of the world (the relay
+    keeps the failsafe fed in sim time, sim_bridge.serial_relay); the gap shows a starving relay on a machine too slow
+    to run the world past FS_GCS_TIMEOUT's 5x real time."""
+    logs = run / "logs"
+    out = [f"{f.name}: {line}" for f in sorted(logs.glob("agent-*.log"))
+           for line in f.read_text(errors="replace").splitlines() if "GCS Failsafe" in line or "GCS failsafe" in line]
+    closing = [line for line in (logs / "world.log").read_text(errors="replace").splitlines()
+               if line.startswith("stopped at sim time")]
+    assert closing, "the world's log has no closing line with its counts"
+    relay = json.loads(closing[-1].split(": ", 1)[1])["relay"]
+    return out + [f"copter {c}: heartbeats {r['heartbeat_gap_max_s']} s of sim apart" for c, r in sorted(relay.items())
+                  if r["heartbeat_gap_max_s"] > GCS_GAP_MAX_S]
 
 
 def fly(tmp_path, *args, timeout=900, wait=True):
@@ -327,7 +340,7 @@ def test_three_real_firmwares_fly_the_mission_on_one_world(tmp_path, arducopter,
     assert {r["copter"] for r in rows} == {"0", "1", "2"}
     assert all(-6.0 < float(r["down_m"]) < -4.0 for r in rows)  # at the mission altitude the whole swarm phase
     assert s["clock"]["sim_s"] >= 15
-    assert gcs_failsafes(tmp_path / "run") == []
+    assert gcs_starved(tmp_path / "run") == []
     assert leftovers(str(tmp_path)) == []
 
 
@@ -377,7 +390,6 @@ def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arduc
                     fly_again_after_a_stall(tmp_path, seen)
                     continue
             assert "swarm phase starts" in seen, seen[-3000:] + diagnosis(tmp_path / "run")
-            assert gcs_failsafes(tmp_path / "run") == []  # 2 copters at --speed 0 ran 6x real time in CI
             assert len(mine(str(tmp_path))) >= 2 + 2 + 1  # firmwares, agents, world (and mavsdk servers)
             p.send_signal(signal.SIGINT)
             out, err = p.communicate(timeout=120)
@@ -388,6 +400,7 @@ def test_ctrl_c_lands_everyone_and_leaves_no_process(tmp_path, arducopter, arduc
                 p.wait()
         break
     assert "command land" in seen, seen[-3000:]
+    assert gcs_starved(tmp_path / "run") == []  # 2 copters at --speed 0 ran 6x real time in CI
     assert leftovers(str(tmp_path)) == []
 
 
@@ -405,7 +418,7 @@ def _flight(d: Path, arducopter, arducopter_pdef, speed: float = 0.0) -> tuple[d
     r = fly_through(d, "--arducopter", arducopter.path, "--pdef", arducopter_pdef, "--copters", 3, "--duration", 15,
                     "--speed", speed, "--seed", 5, "--logs", timeout=1500)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:] + diagnosis(d / "run")
-    assert gcs_failsafes(d / "run") == []
+    assert gcs_starved(d / "run") == []
     assert leftovers(str(d)) == []
     return _trace(d / "run"), json.loads((d / "run" / "summary.json").read_text())
 

@@ -115,6 +115,34 @@ def test_a_ticked_agent_keeps_the_firmwares_gcs_failsafe_fed_in_sim_time(relay_p
     assert read_frames(firmware, relay, 0.3) == []
 
 
+def test_between_stands_the_firmware_gets_a_heartbeat_each_sim_second_while_the_agents_own_still_come(
+        relay_pair, monkeypatch):
+    """The world runs free before tick 0 and through the landing: at 6x real time MAVSDK's wall-timed heartbeats
+    were 6 s of sim apart there. The relay repeats the agent's last one each sim second while the agent's own still
+    come in wall time (AGENT_ALIVE_WALL_S), and stops once they stop: a dead agent still trips the failsafe."""
+    monkeypatch.setattr("sim_bridge.serial_relay.AGENT_ALIVE_WALL_S", 1.0)
+    relay, ep, agent, firmware = relay_pair
+    agent.sendall(heartbeat())
+    assert [m.get_type() for m in read_frames(firmware, relay, 0.2)] == ["HEARTBEAT"]  # free: forwarded at once
+    kinds = []
+    for t_s in (10.0, 10.5, 11.0, 11.5, 12.0, 13.0):  # the world's feeds at these sim times, within 1 s of wall
+        relay.feed_heartbeats(t_s)
+        kinds.append([m.get_type() for m in read_frames(firmware, relay, 0.02)])
+    assert kinds == [[], [], ["HEARTBEAT"], [], ["HEARTBEAT"], ["HEARTBEAT"]]  # the first: the agent's own went
+    assert ep.counts["heartbeats_repeated"] == 3 and ep.counts["heartbeat_gap_max_s"] == 1.0
+    time.sleep(1.1)  # the agent's heartbeats have stopped (in wall time)
+    for t_s in (14.0, 15.0, 20.0):
+        relay.feed_heartbeats(t_s)
+    assert read_frames(firmware, relay, 0.2) == [] and ep.counts["heartbeats_repeated"] == 3
+    agent.sendall(heartbeat())  # it is back: its own goes at once, and the gap it left is measured
+    assert [m.get_type() for m in read_frames(firmware, relay, 0.2)] == ["HEARTBEAT"]
+    relay.feed_heartbeats(21.0)
+    assert ep.counts["heartbeat_gap_max_s"] == 8.0
+    ep.ticked = True  # ticked: the world's stands decide (test above), feeding does nothing
+    relay.feed_heartbeats(30.0)
+    assert read_frames(firmware, relay, 0.2) == []
+
+
 def wait_for(sock: socket.socket, relay: SerialRelay, kind: str, wait_s: float = 5.0) -> float:
     """Serve the relay until a `kind` message arrives on `sock`; the wall seconds it took."""
     t0, buf = time.perf_counter(), bytearray()
