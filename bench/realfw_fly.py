@@ -115,7 +115,8 @@ def fly(out: Path, extra: list[str], env: dict | None = None) -> tuple[float, di
 
 def machine_cpu_s() -> tuple[float, float]:
     """(idle, steal) CPU seconds of the whole machine so far (/proc/stat's first line, proc(5))."""
-    f = open("/proc/stat").readline().split()
+    with open("/proc/stat") as stat:
+        f = stat.readline().split()
     tick = os.sysconf("SC_CLK_TCK")
     return (int(f[4]) + int(f[5])) / tick, int(f[8]) / tick
 

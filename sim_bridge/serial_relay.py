@@ -229,7 +229,10 @@ class RelayEndpoint:
             out.append(frame)
         passed, self.heartbeat_passed = self.heartbeat_passed, False
         if answered_at_s is not None:
-            out += self._gcs_fed(answered_at_s, passed or any(kind == MSG_HEARTBEAT for kind, _f, _x in held))
+            if passed or any(kind == MSG_HEARTBEAT for kind, _f, _x in held):
+                self._heartbeat_reached(answered_at_s)
+            else:
+                out += self._heartbeat_again(answered_at_s)
         if out and self.firmware is not None:
             self._write(b"".join(out))
             self._flushed()
@@ -239,22 +242,28 @@ class RelayEndpoint:
         firmware for HEARTBEAT_EVERY_S, while the agent's own still come (AGENT_ALIVE_WALL_S)."""
         if self.ticked or self.firmware is None or self.agent is None:
             return
-        passed, self.heartbeat_passed = self.heartbeat_passed, False
-        if passed or time.monotonic() - self.heartbeat_wall <= AGENT_ALIVE_WALL_S:
-            for frame in self._gcs_fed(t_s, passed):
+        if self.heartbeat_passed:
+            self.heartbeat_passed = False
+            self._heartbeat_reached(t_s)
+        elif time.monotonic() - self.heartbeat_wall <= AGENT_ALIVE_WALL_S:
+            for frame in self._heartbeat_again(t_s):
                 self._write(frame)
 
-    def _gcs_fed(self, t_s: float, passed: bool) -> list[bytes]:
-        """The HEARTBEAT to write at sim time `t_s` (the module's docstring says why): none when the agent's own went
-        (`passed`) or one went less than HEARTBEAT_EVERY_S ago, else its last one again."""
-        repeat = not passed and self.heartbeat is not None and t_s - self.heartbeat_written_s >= HEARTBEAT_EVERY_S - 1e-9
-        if passed or repeat:
-            if np.isfinite(self.heartbeat_written_s):
-                gap_s = round(t_s - self.heartbeat_written_s, 3)
-                self.counts["heartbeat_gap_max_s"] = max(self.counts["heartbeat_gap_max_s"], gap_s)
-            self.heartbeat_written_s = t_s
-        self.counts["heartbeats_repeated"] += repeat
-        return [self.heartbeat] if repeat else []
+    def _heartbeat_again(self, t_s: float) -> list[bytes]:
+        """The agent's last HEARTBEAT, to write at sim time `t_s`, if none reached the firmware for HEARTBEAT_EVERY_S
+        (the module's docstring says why); else nothing."""
+        if self.heartbeat is None or t_s - self.heartbeat_written_s < HEARTBEAT_EVERY_S - 1e-9:
+            return []
+        self._heartbeat_reached(t_s)
+        self.counts["heartbeats_repeated"] += 1
+        return [self.heartbeat]
+
+    def _heartbeat_reached(self, t_s: float) -> None:
+        """A HEARTBEAT reached the firmware at sim time `t_s`: the longest gap so far is counted."""
+        if np.isfinite(self.heartbeat_written_s):
+            gap_s = round(t_s - self.heartbeat_written_s, 3)
+            self.counts["heartbeat_gap_max_s"] = max(self.counts["heartbeat_gap_max_s"], gap_s)
+        self.heartbeat_written_s = t_s
 
     def _flushed(self) -> None:
         buf = bytearray(4)
